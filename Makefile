@@ -1,0 +1,36 @@
+# Two commands on a fresh machine: `make run` and `make test`.
+PY ?= python3
+VENV ?= .venv
+BIN := $(VENV)/bin
+STAMP := $(VENV)/.installed
+DEV_STAMP := $(VENV)/.installed-dev
+
+.PHONY: run test lint bench clean
+
+$(STAMP): pyproject.toml
+	$(PY) -m venv $(VENV)
+	$(BIN)/pip install -q --upgrade pip
+	$(BIN)/pip install -q -e .
+	touch $(STAMP)
+
+$(DEV_STAMP): $(STAMP)
+	$(BIN)/pip install -q -e '.[dev]'
+	touch $(DEV_STAMP)
+
+run: $(STAMP)  ## the whole pipeline on the embedded default (env=grid)
+	$(BIN)/tiebreak run env=grid
+
+test: $(DEV_STAMP)  ## the default test suite (slow checks: make test-slow)
+	$(BIN)/python -m pytest -q
+
+test-slow: $(DEV_STAMP)
+	$(BIN)/python -m pytest -q -m slow
+
+lint: $(DEV_STAMP)
+	$(BIN)/ruff check tiebreak tests bench
+
+bench: $(STAMP)  ## speed figures, measured side by side in one run
+	$(BIN)/python bench/bench_grid.py
+
+clean:
+	rm -rf outputs .pytest_cache

@@ -1,0 +1,5 @@
+# Risk bounds from the optimal policy's return distribution (thesis 3.6).
+percentile: 5.0     # lower bound: only p % of optimal rollouts fall below it
+gamma: 1.0          # discount of the evaluated return
+acceptable: 0.8     # within-bounds fraction >= this: acceptable
+unacceptable: 0.2   # <= this: unacceptable; in between: partial

@@ -1,0 +1,2 @@
+# @package _global_
+# Full scale: the values in the other groups stand.

@@ -1,0 +1,276 @@
+"""Thin typer CLI: parses flags, composes the Hydra config, runs a stage, reports.
+
+Every command takes Hydra overrides as trailing arguments (``tiebreak irl irl.lr=0.05``),
+``--cfg`` prints the composed config, ``-m/--multirun`` sweeps with Hydra's own sweeper and
+launchers (``hydra/launcher=joblib``, ``hydra/launcher=submitit_local``), and ``--json`` prints
+the stage's result as JSON and nothing else on stdout.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import functools
+import json
+import os
+import sys
+from pathlib import Path
+from typing import Any
+
+import typer
+
+from tiebreak.errors import ConfigError, TiebreakError
+
+app = typer.Typer(add_completion=False, no_args_is_help=True, pretty_exceptions_enable=False,
+                  help="Decide when a preference learned from demonstrations is safe to adopt.")
+
+_STATE: dict[str, Any] = {"config_dir": None, "debug": False}
+CONFIG_NAME = "config"
+
+
+@app.callback()
+def _main(
+    config_dir: Path = typer.Option(None, "--config-dir", "-cd",
+                                    help="Extra config directory searched before the built-in "
+                                         "one (your own env/personas YAML)."),
+    debug: bool = typer.Option(False, "--debug", help="Show tracebacks."),
+) -> None:
+    _STATE["config_dir"], _STATE["debug"] = config_dir, debug
+
+
+# ----------------------------------------------------------------------------- hydra
+
+
+def _hydra(config_dir: Path | None) -> Any:
+    from hydra._internal.hydra import Hydra
+    from hydra._internal.utils import create_config_search_path
+    from hydra.core.config_search_path import SearchPathQuery
+    from hydra.core.global_hydra import GlobalHydra
+
+    from tiebreak.config import register
+
+    register()
+    search_path = create_config_search_path("pkg://tiebreak.conf")
+    if config_dir is not None:
+        d = Path(config_dir).resolve()
+        if not d.is_dir():
+            raise ConfigError(f"--config-dir {config_dir}: not a directory")
+        search_path.prepend(provider="command-line", path=f"file://{d}",
+                            anchor=SearchPathQuery(provider="schema"))
+    GlobalHydra.instance().clear()
+    return Hydra.create_main_hydra2(task_name="tiebreak", config_search_path=search_path)
+
+
+def _job_overrides(overrides: list[str]) -> list[list[str]]:
+    """Expand sweep overrides into one override list per job (Hydra's basic sweeper rules)."""
+    from hydra._internal.core_plugins.basic_sweeper import BasicSweeper
+    from hydra.core.override_parser.overrides_parser import OverridesParser
+
+    parsed = OverridesParser.create().parse_overrides(overrides)
+    return [job for batch in BasicSweeper.split_arguments(parsed, None) for job in batch]
+
+
+def _compose(hydra: Any, overrides: list[str]) -> Any:
+    from hydra.types import RunMode
+
+    from tiebreak.config import validate
+
+    cfg = hydra.compose_config(CONFIG_NAME, overrides, run_mode=RunMode.RUN)
+    validate(cfg)
+    return cfg
+
+
+def _one_line(ex: BaseException) -> str:
+    """Hydra/OmegaConf errors condensed to one line."""
+    lines = [ln.strip() for ln in str(ex).splitlines() if ln.strip()]
+    msg = lines[0] if lines else type(ex).__name__
+    if "Available options in" in str(ex):
+        i = next(i for i, ln in enumerate(lines) if ln.startswith("Available options"))
+        opts = [ln for ln in lines[i + 1:] if not ln.startswith("Config search path")]
+        opts = opts[: next((k for k, o in enumerate(opts) if ":" in o or "/" in o), len(opts))]
+        msg += f" (available: {', '.join(opts)})"
+    cause = ex.__cause__ or ex.__context__
+    if cause is not None and str(cause).strip() and str(cause).splitlines()[0] not in msg:
+        extra = [ln.strip() for ln in str(cause).splitlines() if ln.strip()]
+        key = next((ln for ln in extra if ln.startswith("full_key:")), "")
+        msg += f": {extra[0]}" + (f" ({key})" if key else "")
+    return msg
+
+
+def _payload(stage: str, art: Any) -> dict[str, Any]:
+    if stage in ("evaluate", "run"):
+        return {**art.summary, "artifact": art.id, "path": str(art.path)}
+    return {"stage": stage, "artifact": art.id, "path": str(art.path), "reused": art.reused,
+            "summary": art.summary}
+
+
+def _task(stage: str, cfg: Any) -> dict[str, Any]:
+    """The Hydra task function of a multirun job (module level: picklable for launchers)."""
+    from omegaconf import OmegaConf
+
+    from tiebreak import stages
+    from tiebreak.config import validate
+
+    try:
+        validate(cfg)
+        fn = stages.run if stage == "run" else stages.STAGES[stage]
+        payload = _payload(stage, fn(cfg))
+    except TiebreakError as e:
+        payload = {"error": str(e), "exit_code": e.exit_code}
+    payload["overrides"] = list(OmegaConf.select(cfg, "hydra.overrides.task", default=[]) or [])
+    return payload
+
+
+# ----------------------------------------------------------------------------- reporting
+
+
+def _report(stage: str, payload: dict[str, Any]) -> None:
+    from rich.console import Console
+    from rich.table import Table
+
+    console = Console()
+    if stage in ("evaluate", "run"):
+        b = payload["bounds"]
+        table = Table(title=f"tiebreak verdicts (p={b['percentile']:g}: lower {b['lower']:.3f}, "
+                            f"upper {b['upper']:.3f}, δ {b['delta']:.3f})")
+        for col in ("persona", "verdict", "within", "EVD", "kept demos", "after: verdict",
+                    "after: within", "risky visits"):
+            table.add_column(col)
+        for name, p in payload["personas"].items():
+            a = p["after_filter"]
+            fmt = (lambda x: "–" if x is None else f"{x:.2f}")
+            table.add_row(name, p["verdict"], fmt(p["within_fraction"]), fmt(p["evd"]),
+                          f"{a['kept_demos']}/{a['total_demos']}", a["verdict"],
+                          fmt(a["within_fraction"]),
+                          f"{p['risky_visits']:.2f} → {fmt(a['risky_visits'])}")
+        console.print(table)
+        console.print(f"artifacts: {payload['path']}")
+    else:
+        tag = "reused" if payload["reused"] else "computed"
+        console.print(f"{stage}: {payload['artifact']} ({tag}) -> {payload['path']}")
+        summary = payload["summary"]
+        warn = summary.get("warning")
+        if warn:
+            Console(stderr=True).print(f"[yellow]warning:[/] {warn}")
+
+
+def _execute(stage: str, overrides: list[str], show_cfg: bool, multirun: bool,
+             as_json: bool) -> None:
+    debug = _STATE["debug"]
+    real_stdout = sys.stdout
+    code = 0
+    try:
+        with contextlib.redirect_stdout(sys.stderr):
+            hydra = _hydra(_STATE["config_dir"])
+            jobs = _job_overrides(overrides) if multirun else [overrides]
+            cfgs = [_compose(hydra, job) for job in jobs]  # fail fast on any bad job config
+            if show_cfg:
+                from omegaconf import OmegaConf
+
+                text = "".join(OmegaConf.to_yaml({k: v for k, v in c.items() if k != "hydra"},
+                                                 resolve=True) for c in cfgs[:1])
+                real_stdout.write(text)
+                return
+            if multirun:
+                rets = hydra.multirun(CONFIG_NAME, functools.partial(_task, stage), overrides)
+                results = [r.return_value for batch in rets for r in batch]
+            else:
+                from tiebreak import stages
+
+                fn = stages.run if stage == "run" else stages.STAGES[stage]
+                results = [_payload(stage, fn(cfgs[0]))]
+        errors = [r for r in results if "error" in r]
+        if as_json:
+            real_stdout.write(json.dumps(results if multirun else results[0], indent=2,
+                                         default=float) + "\n")
+        else:
+            for r in results:
+                if "error" not in r:
+                    if multirun:
+                        typer.echo(f"job {' '.join(r.get('overrides', []))}:")
+                    _report(stage, r)
+        for r in errors:
+            typer.echo(f"error: {r['error']}", err=True)
+            code = max(code, r["exit_code"])
+    except KeyboardInterrupt:
+        typer.echo("interrupted: finished artifacts are kept; re-run to resume", err=True)
+        code = 130
+    except (TiebreakError, ConfigError) as e:
+        if debug:
+            raise
+        typer.echo(f"error: {e}", err=True)
+        code = e.exit_code
+    except Exception as e:  # Hydra/OmegaConf composition errors and anything unexpected
+        if debug:
+            raise
+        from hydra.errors import HydraException
+        from omegaconf.errors import OmegaConfBaseException
+
+        usage = isinstance(e, HydraException | OmegaConfBaseException)
+        prefix = "error" if usage else "internal error"
+        hint = "" if usage else " (re-run with --debug for the traceback)"
+        typer.echo(f"{prefix}: {_one_line(e)}{hint}", err=True)
+        code = 2 if usage else 1
+    finally:
+        from hydra.core.global_hydra import GlobalHydra
+
+        GlobalHydra.instance().clear()
+    if code:
+        raise typer.Exit(code)
+
+
+_CTX = {"allow_extra_args": True, "ignore_unknown_options": True}
+
+
+def _make_command(stage: str, doc: str):
+    def command(
+        overrides: list[str] = typer.Argument(None, help="Hydra overrides, e.g. risk.percentile=10"),
+        cfg: bool = typer.Option(False, "--cfg", help="Print the composed config and exit."),
+        multirun: bool = typer.Option(False, "-m", "--multirun", help="Hydra multirun sweep."),
+        as_json: bool = typer.Option(False, "--json", help="Print the result as JSON only."),
+        config_dir: Path = typer.Option(None, "--config-dir", "-cd",
+                                        help="Extra config directory (same as the global one)."),
+        debug: bool = typer.Option(False, "--debug", help="Show tracebacks."),
+    ) -> None:
+        if config_dir is not None:
+            _STATE["config_dir"] = config_dir
+        _STATE["debug"] = _STATE["debug"] or debug
+        _execute(stage, list(overrides or []), cfg, multirun, as_json)
+
+    command.__doc__ = doc
+    return command
+
+
+for _name, _doc in [
+    ("train-optimal", "1. Learn the optimal policy for the true reward (also: train)."),
+    ("record-demos", "2. Record demonstrations of every persona."),
+    ("irl", "3. Recover each persona's reward (MaxEnt IRL) and its user policy."),
+    ("rollout", "4. Roll out the optimal and the user policies; true-reward returns."),
+    ("evaluate", "5. Risk bounds, verdicts, demonstration filtering, re-learning, plots."),
+    ("run", "All stages in order, reusing what is already computed."),
+]:
+    app.command(_name, context_settings=_CTX)(_make_command(_name, _doc))
+app.command("train", context_settings=_CTX, hidden=True)(
+    _make_command("train-optimal", "Alias of train-optimal."))
+
+
+@app.command("show")
+def show(artifact: str = typer.Argument(..., help="An artifact id (stage/key) or directory."),
+         root: Path = typer.Option(Path("outputs"), "--root", help="Artifact root.")) -> None:
+    """Print an artifact's manifest (config, inputs, versions, seed, timings)."""
+    path = Path(artifact)
+    if not path.is_dir():
+        path = root / artifact
+    mf = path / "manifest.json"
+    if not mf.is_file():
+        typer.echo(f"error: no artifact at {path} (expected {mf})", err=True)
+        raise typer.Exit(2)
+    typer.echo(mf.read_text())
+
+
+def main() -> None:
+    os.environ.setdefault("HYDRA_FULL_ERROR", "0")
+    app()
+
+
+if __name__ == "__main__":
+    main()

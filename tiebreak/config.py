@@ -1,0 +1,165 @@
+"""Structured-config schema (registered in Hydra's ConfigStore) and range validation.
+
+The schema types every key, so an unknown key or a wrong type fails when Hydra composes the
+config; :func:`validate` then checks ranges and consistency with one readable line per problem.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+from hydra.core.config_store import ConfigStore
+from omegaconf import MISSING, DictConfig, OmegaConf
+
+from tiebreak.errors import ConfigError
+
+
+@dataclass
+class CellSpec:
+    reward: float | None = None  # paid on arrival; None: the env's step_penalty
+    terminal: bool = False  # episode ends on arrival
+    once: bool = False  # pays only on the first visit of an episode
+    wall: bool = False  # impassable
+    start: bool = False  # episodes start here (uniform over start cells)
+
+
+@dataclass
+class EnvConfig:
+    name: str = "grid"
+    kind: str = "grid"  # grid (ASCII map); factory (a user's tabular env)
+    factory: str | None = None  # "module:callable" returning an env with tabular_model()
+    map: list[str] = field(default_factory=list)
+    legend: dict[str, CellSpec] = field(default_factory=dict)
+    step_penalty: float = -0.3  # reward of arriving in a cell with no reward of its own
+    slip: float = 0.2  # probability of a perpendicular move (split evenly to both sides)
+    horizon: int = 30  # steps per episode
+    features: str = "state"  # IRL features: one-hot per state (cell × collected) or per cell
+
+
+@dataclass
+class LearnerConfig:
+    name: str = "qlearning"  # qlearning | value_iteration
+    gamma: float = 1.0  # discount of the planning objective
+    episodes: int = 4000  # Q-learning episodes
+    epsilon: float = 0.25  # ε-greedy exploration
+    alpha: float = 0.1  # Q-learning step size
+    gap_tolerance: float = 0.05  # warn when Q-learning's value gap to value iteration exceeds it
+
+
+@dataclass
+class IRLConfig:
+    name: str = "maxent"
+    gamma: float = 1.0  # discount of soft planning and of the visitation counts
+    iterations: int = 300  # Adam steps (early stopping, see README)
+    lr: float = 0.1  # Adam step size
+    l2: float = 0.0  # L2 penalty on the reward weights
+    planner_gamma: float = 1.0  # discount of the user policy's planner for the recovered reward
+
+
+@dataclass
+class RiskConfig:
+    percentile: float = 5.0  # p: only p % of optimal rollouts fall below the lower bound
+    gamma: float = 1.0  # discount of the evaluated return (1 = undiscounted episode return)
+    acceptable: float = 0.8  # within-bounds fraction at or above which a policy is acceptable
+    unacceptable: float = 0.2  # fraction at or below which it is unacceptable
+
+
+@dataclass
+class PreferenceTerm:
+    cells: list[str] = field(default_factory=list)  # map characters or "row,col"
+    add: float | None = None  # added to the arrival reward of those cells
+    value: float | None = None  # replaces the arrival reward of those cells
+
+
+@dataclass
+class PersonaConfig:
+    env: str = "grid"  # env kind this persona is written for
+    description: str = ""
+    rationality: float = 10.0  # β of the Boltzmann-rational demonstrator
+    gamma: float = 1.0  # the persona's own planning discount
+    preferences: list[PreferenceTerm] = field(default_factory=list)
+
+
+@dataclass
+class DemosConfig:
+    n: int = 20  # demonstrations per persona
+    seed: int = 1
+
+
+@dataclass
+class RolloutConfig:
+    n: int = 10_000  # rollouts per policy
+    seed: int = 2
+
+
+@dataclass
+class ArtifactsConfig:
+    root: str = "outputs"
+
+
+@dataclass
+class TiebreakConfig:
+    env: EnvConfig = MISSING
+    learner: LearnerConfig = MISSING
+    irl: IRLConfig = MISSING
+    risk: RiskConfig = MISSING
+    personas: dict[str, PersonaConfig] = MISSING
+    demos: DemosConfig = field(default_factory=DemosConfig)
+    rollout: RolloutConfig = field(default_factory=RolloutConfig)
+    artifacts: ArtifactsConfig = field(default_factory=ArtifactsConfig)
+    seed: int = 0
+    plots: bool = True
+
+
+def register() -> None:
+    ConfigStore.instance().store(name="tiebreak_schema", node=TiebreakConfig)
+
+
+def _check(ok: bool, key: str, value: Any, rule: str) -> None:
+    if not ok:
+        raise ConfigError(f"{key}={value} is out of range: must be {rule}")
+
+
+def validate(cfg: DictConfig) -> None:
+    """Range and consistency checks; raises :class:`ConfigError` naming the key."""
+    c = cfg
+    for key in ("learner.gamma", "irl.gamma", "irl.planner_gamma", "risk.gamma"):
+        v = OmegaConf.select(c, key)
+        _check(0.0 < v <= 1.0, key, v, "in (0, 1]")
+    _check(0.0 <= c.env.slip <= 1.0, "env.slip", c.env.slip, "in [0, 1]")
+    _check(c.env.horizon >= 1, "env.horizon", c.env.horizon, ">= 1")
+    _check(0.0 < c.risk.percentile < 100.0, "risk.percentile", c.risk.percentile, "in (0, 100)")
+    _check(0.0 <= c.risk.unacceptable < c.risk.acceptable <= 1.0, "risk.acceptable",
+           f"{c.risk.acceptable} (unacceptable={c.risk.unacceptable})",
+           "0 <= risk.unacceptable < risk.acceptable <= 1")
+    _check(0.0 <= c.learner.epsilon <= 1.0, "learner.epsilon", c.learner.epsilon, "in [0, 1]")
+    _check(0.0 < c.learner.alpha <= 1.0, "learner.alpha", c.learner.alpha, "in (0, 1]")
+    for key in ("learner.episodes", "irl.iterations", "demos.n", "rollout.n"):
+        v = OmegaConf.select(c, key)
+        _check(v >= 1, key, v, ">= 1")
+    _check(c.irl.lr > 0 and math.isfinite(c.irl.lr), "irl.lr", c.irl.lr, "> 0")
+    _check(c.irl.l2 >= 0, "irl.l2", c.irl.l2, ">= 0")
+    if c.learner.name not in ("qlearning", "value_iteration"):
+        raise ConfigError(f"learner.name={c.learner.name} is unknown: expected qlearning or "
+                          "value_iteration")
+    if c.irl.name != "maxent":
+        raise ConfigError(f"irl.name={c.irl.name} is unknown: expected maxent")
+    if c.env.features not in ("state", "cell"):
+        raise ConfigError(f"env.features={c.env.features} is unknown: expected state or cell")
+    if c.env.kind not in ("grid", "factory"):
+        raise ConfigError(f"env.kind={c.env.kind} is unknown: expected grid or factory")
+    if c.env.kind == "factory" and not c.env.factory:
+        raise ConfigError("env.kind=factory needs env.factory=module:callable")
+    if not c.personas:
+        raise ConfigError("no personas configured: select a personas group or add one")
+    for name, p in c.personas.items():
+        if p.env != c.env.kind and p.env != c.env.name:
+            raise ConfigError(f"persona {name!r} is for env {p.env!r} but env={c.env.name}; "
+                              "select personas written for this env")
+        _check(p.rationality > 0, f"personas.{name}.rationality", p.rationality, "> 0")
+        _check(0.0 < p.gamma <= 1.0, f"personas.{name}.gamma", p.gamma, "in (0, 1]")
+        for i, term in enumerate(p.preferences):
+            if not term.cells:
+                raise ConfigError(f"personas.{name}.preferences[{i}] names no cells")

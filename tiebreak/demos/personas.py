@@ -1,0 +1,57 @@
+"""Scripted user personas: the true reward plus preference terms, demonstrated by a
+Boltzmann-rational policy (soft-optimal with rationality ``beta``, Ziebart 2010 §6)."""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from tiebreak.demos.trajectories import Demonstrations
+from tiebreak.evaluation.rollout import sample_rollouts
+from tiebreak.mdp import TabularMDP, boltzmann_policy, finite_horizon_vi
+
+
+@dataclass(frozen=True)
+class Persona:
+    """A demonstrator: which cells it likes or dislikes and how rationally it acts."""
+
+    name: str
+    rationality: float
+    """``beta`` in ``pi(a|s) ∝ exp(beta Q(s, a))``; large is near-optimal for its reward."""
+    preferences: tuple[dict[str, Any], ...]
+    """Terms ``{cells: [tokens], add: x}`` (added on arrival) or ``{cells, value: x}``
+    (replaces the arrival reward); tokens are map characters or ``"row,col"``."""
+    gamma: float = 1.0
+    description: str = ""
+
+    @classmethod
+    def from_config(cls, name: str, cfg: Mapping[str, Any]) -> Persona:
+        prefs = tuple({"cells": list(p["cells"]), "add": p.get("add"), "value": p.get("value")}
+                      for p in cfg.get("preferences", []) or [])
+        return cls(name, float(cfg["rationality"]), prefs, float(cfg.get("gamma", 1.0)),
+                   str(cfg.get("description", "")))
+
+    def reward(self, mdp: TabularMDP, states_matching: Callable[[str], np.ndarray]) -> np.ndarray:
+        """``[S]`` the persona's arrival reward: true reward with its preference terms."""
+        r = mdp.rewards.astype(float).copy()
+        for term in self.preferences:
+            idx = np.unique(np.concatenate([states_matching(str(c)) for c in term["cells"]]))
+            if term.get("value") is not None:
+                r[idx] = float(term["value"])
+            if term.get("add") is not None:
+                r[idx] += float(term["add"])
+        r[mdp.sink] = 0.0
+        return r
+
+    def policy(self, mdp: TabularMDP, reward: np.ndarray) -> np.ndarray:
+        """Time-indexed ``[H, S, A]`` Boltzmann policy over the finite-horizon optimal Q."""
+        _, Q = finite_horizon_vi(mdp, reward, self.gamma)
+        return boltzmann_policy(Q, self.rationality)
+
+    def demonstrate(self, mdp: TabularMDP, reward: np.ndarray, n: int, seed: int
+                    ) -> Demonstrations:
+        ro = sample_rollouts(mdp, self.policy(mdp, reward), n, seed, record=True)
+        return Demonstrations(ro.states, ro.actions, ro.lengths)

@@ -1,0 +1,304 @@
+"""The grid game: a stochastic gridworld defined by an ASCII map (Tripathi 2023, §4.1).
+
+The map and the meaning of each character come from config (``conf/env/grid.yaml``), layered
+over :data:`DEFAULT_CONFIG` like HighwayEnv's config dicts. A cell type may
+
+* pay a ``reward`` on arrival (cells without one pay ``step_penalty``),
+* be ``terminal`` (the episode ends on arrival),
+* pay only ``once`` per episode (the +1 bonus): the state then carries a "collected" flag,
+  otherwise the optimal policy would sit on the bonus bumping into a wall,
+* be a ``wall`` (moving into it, or off the map, leaves the agent where it is),
+* be the ``start``.
+
+Dynamics: the intended move happens with probability ``1 - slip``; each perpendicular move
+with probability ``slip / 2``.
+
+State index: ``layer * n_open + cell`` where ``cell`` enumerates non-wall cells row-major and
+``layer`` is the bit set of one-shot cells already collected *before* this step; the last
+index is the absorbing sink. Standing on a one-shot cell whose bit is clear pays its reward;
+every move out of that state sets the bit, so the reward is paid at most once.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+from tiebreak.mdp import TabularMDP
+
+ACTIONS = ("Right", "Up", "Left", "Down")
+_DELTAS = np.array([[0, 1], [-1, 0], [0, -1], [1, 0]])
+
+DEFAULT_CONFIG: dict[str, Any] = {
+    "map": ["L L L L L", ". . . . .", ". . . B .", ". W + W .", "S . . . G"],
+    "legend": {
+        ".": {},
+        "S": {"start": True},
+        "G": {"reward": 20.0, "terminal": True},  # goal
+        "B": {"reward": -3.0, "terminal": True},  # bomb: terminal failure
+        "L": {"reward": -1.0},  # lava: costly, not terminal
+        "+": {"reward": 1.0, "once": True},  # bonus between walls, paid once
+        "W": {"wall": True},
+    },
+    "step_penalty": -0.3,  # reward of arriving in a cell without a reward of its own
+    "slip": 0.2,  # probability of moving perpendicular to the intended direction
+    "horizon": 30,  # steps per episode
+    "features": "state",  # IRL features: one-hot per state ("state") or per cell ("cell")
+}
+
+
+class MapError(ValueError):
+    """The grid map or legend is invalid."""
+
+
+def _plain(obj: Any) -> Any:
+    """OmegaConf containers to plain Python (without importing omegaconf here)."""
+    if hasattr(obj, "items"):
+        return {str(k): _plain(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple) or type(obj).__name__ == "ListConfig":
+        return [_plain(v) for v in obj]
+    return obj
+
+
+def parse_rows(rows: list[str] | str) -> list[list[str]]:
+    """Rows of a map: whitespace-separated tokens if a row has spaces, else one char per cell."""
+    if isinstance(rows, str):
+        rows = [r for r in rows.strip("\n").splitlines() if r.strip()]
+    grid = [r.split() if " " in r.strip() else list(r.strip()) for r in rows]
+    if not grid or not grid[0]:
+        raise MapError("map is empty")
+    widths = {len(r) for r in grid}
+    if len(widths) != 1:
+        bad = next(i for i, r in enumerate(grid) if len(r) != len(grid[0]))
+        raise MapError(
+            f"map rows are ragged: row 0 has {len(grid[0])} cells, row {bad} has {len(grid[bad])}"
+        )
+    return grid
+
+
+@dataclass(frozen=True)
+class GridLayout:
+    """A parsed map: cell coordinates, types and the derived state space."""
+
+    chars: np.ndarray  # [H, W] map characters
+    open_cells: np.ndarray  # [n_open, 2] (row, col) of non-wall cells, row-major
+    cell_reward: np.ndarray  # [n_open] reward on arrival
+    cell_terminal: np.ndarray  # [n_open] bool
+    once_index: np.ndarray  # [n_open] bit index of one-shot cells, -1 otherwise
+    start_cells: np.ndarray  # [n_start] indices into open_cells
+    cell_pays_step: np.ndarray  # [n_open] bool: cell has no reward of its own
+    step_penalty: float
+    slip: float
+    horizon: int
+
+    @property
+    def n_open(self) -> int:
+        return len(self.open_cells)
+
+    @property
+    def n_layers(self) -> int:
+        return 2 ** int((self.once_index >= 0).sum())
+
+    @property
+    def n_states(self) -> int:
+        return self.n_open * self.n_layers + 1
+
+    def cell_of_state(self) -> np.ndarray:
+        """``[S]`` open-cell index of each state (-1 for the sink)."""
+        return np.append(np.tile(np.arange(self.n_open), self.n_layers), -1)
+
+    def find(self, token: str) -> np.ndarray:
+        """Open-cell indices matching a map character or a ``"row,col"`` coordinate."""
+        if "," in token:
+            r, c = (int(x) for x in token.split(","))
+            hit = np.flatnonzero((self.open_cells[:, 0] == r) & (self.open_cells[:, 1] == c))
+            if hit.size == 0:
+                raise MapError(f"cell {token!r} is a wall or outside the map")
+            return hit
+        hit = np.flatnonzero(self.chars[tuple(self.open_cells.T)] == token)
+        if hit.size == 0:
+            raise MapError(f"no cell of type {token!r} on the map")
+        return hit
+
+
+def build_layout(config: Mapping[str, Any]) -> GridLayout:
+    cfg = {**DEFAULT_CONFIG, **_plain(dict(config))}
+    legend = {k: {**{"reward": None, "terminal": False, "once": False, "wall": False,
+                     "start": False}, **(v or {})} for k, v in cfg["legend"].items()}
+    grid = parse_rows(cfg["map"])
+    chars = np.array(grid)
+    unknown = sorted(set(chars.ravel()) - set(legend))
+    if unknown:
+        raise MapError(f"unknown map character(s) {unknown}; the legend defines {sorted(legend)}")
+    if not 0.0 <= float(cfg["slip"]) <= 1.0:
+        raise MapError(f"slip={cfg['slip']} must be in [0, 1]")
+    if int(cfg["horizon"]) < 1:
+        raise MapError(f"horizon={cfg['horizon']} must be >= 1")
+    wall = np.vectorize(lambda ch: bool(legend[ch]["wall"]))(chars)
+    open_cells = np.argwhere(~wall)
+    types = [legend[ch] for ch in chars[tuple(open_cells.T)]]
+    step = float(cfg["step_penalty"])
+    reward = np.array([step if t["reward"] is None else float(t["reward"]) for t in types])
+    terminal = np.array([bool(t["terminal"]) for t in types])
+    once = np.array([bool(t["once"]) for t in types])
+    once_index = np.full(len(types), -1)
+    once_index[once] = np.arange(once.sum())
+    if once.sum() > 8:
+        raise MapError(f"{once.sum()} one-shot cells; at most 8 are supported (2^k state layers)")
+    start = np.flatnonzero([bool(t["start"]) for t in types])
+    if start.size == 0:
+        raise MapError("map has no start cell (a legend entry with start: true)")
+    if not np.any(terminal & (reward > 0)):
+        raise MapError("map has no goal (a terminal cell with a positive reward)")
+    pays_step = np.array([t["reward"] is None for t in types])
+    return GridLayout(chars, open_cells, reward, terminal, once_index, start, pays_step, step,
+                      float(cfg["slip"]), int(cfg["horizon"]))
+
+
+def _destinations(layout: GridLayout) -> np.ndarray:
+    """``[n_open, 4]`` open-cell index reached by a deterministic move in each direction."""
+    h, w = layout.chars.shape
+    index = -np.ones((h, w), dtype=int)
+    index[tuple(layout.open_cells.T)] = np.arange(layout.n_open)
+    target = layout.open_cells[:, None, :] + _DELTAS[None]
+    inside = (target >= 0).all(-1) & (target[..., 0] < h) & (target[..., 1] < w)
+    tr, tc = np.clip(target[..., 0], 0, h - 1), np.clip(target[..., 1], 0, w - 1)
+    dest = np.where(inside, index[tr, tc], -1)
+    return np.where(dest >= 0, dest, np.arange(layout.n_open)[:, None])
+
+
+def build_model(layout: GridLayout, features: str = "state") -> TabularMDP:
+    """The exact tabular model of the grid game (see the module docstring for the indexing)."""
+    n, L, A = layout.n_open, layout.n_layers, 4
+    S = layout.n_states
+    sink = S - 1
+    dest = _destinations(layout)
+    probs = np.array([1.0 - layout.slip, layout.slip / 2, layout.slip / 2])
+    # outcome o of action a moves in direction (a + [0, 1, 3][o]) % 4
+    dirs = (np.arange(A)[:, None] + np.array([0, 1, 3])[None]) % 4  # [A, 3]
+    layers = np.arange(L)
+    bit = np.where(layout.once_index >= 0, 1 << np.maximum(layout.once_index, 0), 0)  # [n]
+    next_layer = layers[:, None] | bit[None, :]  # [L, n]: leaving cell sets its bit
+    src = layers[:, None] * n + np.arange(n)[None, :]  # [L, n]
+    nxt = next_layer[:, :, None, None] * n + dest[None, :, dirs]  # [L, n, A, 3]
+    P = np.zeros((S, A, S))
+    s_idx = np.broadcast_to(src[:, :, None, None], nxt.shape)
+    a_idx = np.broadcast_to(np.arange(A)[None, None, :, None], nxt.shape)
+    p = np.broadcast_to(probs, nxt.shape)
+    np.add.at(P, (s_idx.ravel(), a_idx.ravel(), nxt.ravel()), p.ravel())
+    term_state = np.append(np.tile(layout.cell_terminal, L), True)
+    P[term_state] = 0.0
+    P[term_state, :, sink] = 1.0
+    # arrival reward: one-shot cells pay only in the layer where their bit is still clear
+    collected = (layers[:, None] & bit[None, :]) > 0  # [L, n]
+    R = np.where(collected, layout.step_penalty, layout.cell_reward[None, :]).ravel()
+    R = np.append(R, 0.0)
+    start = np.zeros(S)
+    start[layout.start_cells] = 1.0 / len(layout.start_cells)
+    if features == "state":
+        phi = np.eye(S)[:, : S - 1]
+    elif features == "cell":
+        phi = np.zeros((S, n))
+        phi[np.arange(S - 1), np.tile(np.arange(n), L)] = 1.0
+    else:
+        raise MapError(f"features={features!r}: expected 'state' or 'cell'")
+    labels = tuple(
+        [f"({int(layout.open_cells[c][0])},{int(layout.open_cells[c][1])}){'*' * bin(lay).count('1')}" for lay in range(L)
+         for c in range(n)] + ["sink"]
+    )
+    return TabularMDP(P, R, term_state, start, layout.horizon, phi, sink, labels)
+
+
+def reachable(mdp: TabularMDP) -> np.ndarray:
+    """``[S]`` bool: states reachable from the start under some policy (array BFS)."""
+    adj = mdp.transitions.sum(1) > 0
+    seen = mdp.start > 0
+    while True:
+        new = seen | adj[seen].any(0)
+        if (new == seen).all():
+            return seen
+        seen = new
+
+
+def check_solvable(layout: GridLayout, mdp: TabularMDP) -> None:
+    """A goal must be reachable from the start; raise :class:`MapError` otherwise."""
+    cells = layout.cell_of_state()
+    seen = reachable(mdp)
+    goal_cells = np.flatnonzero(layout.cell_terminal & (layout.cell_reward > 0))
+    if not np.isin(cells[seen], goal_cells).any():
+        raise MapError("no goal is reachable from the start")
+
+
+class GridGameEnv(gym.Env):
+    """Gymnasium env of the grid game; ``tabular_model()`` gives its exact MDP.
+
+    Observation: the state index (``Discrete(S)``). Actions: Right, Up, Left, Down.
+    ``info["rewards"]`` splits the reward into named terms (``cell``, ``step``).
+    """
+
+    metadata = {"render_modes": ["ansi"]}
+
+    def __init__(self, config: Mapping[str, Any] | None = None, render_mode: str | None = None):
+        self.config = {**DEFAULT_CONFIG, **_plain(dict(config or {}))}
+        self.layout = build_layout(self.config)
+        self.model = build_model(self.layout, self.config["features"])
+        check_solvable(self.layout, self.model)
+        self._next, self._cum = self.model.successors()
+        self.observation_space = gym.spaces.Discrete(self.model.n_states)
+        self.action_space = gym.spaces.Discrete(4)
+        self.render_mode = render_mode
+        self._cells = self.layout.cell_of_state()
+        layers = np.arange(self.layout.n_layers)[:, None]
+        bit = np.where(self.layout.once_index >= 0, 1 << np.maximum(self.layout.once_index, 0), 0)
+        pays_step = self.layout.cell_pays_step[None, :] | ((layers & bit[None, :]) > 0)
+        self._step_part = np.append(np.where(pays_step, self.model.rewards[:-1].reshape(
+            pays_step.shape), 0.0).ravel(), 0.0)  # reward split: step penalty vs the cell's own
+        self.state = int(np.argmax(self.model.start))
+        self.t = 0
+
+    def tabular_model(self) -> TabularMDP:
+        return self.model
+
+    def states_matching(self, token: str) -> np.ndarray:
+        """State indices of a map character (``"+"``) or a ``"row,col"`` cell."""
+        return states_matching(self.layout, token)
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        super().reset(seed=seed)
+        self.state = int(self.np_random.choice(self.model.n_states, p=self.model.start))
+        self.t = 0
+        return self.state, {"position": self._position()}
+
+    def step(self, action: int):
+        if not self.action_space.contains(action):
+            raise ValueError(f"action {action!r} is not in {self.action_space}")
+        k = int((self._cum[self.state, action] < self.np_random.random()).sum())
+        self.state = int(self._next[self.state, action, k])
+        self.t += 1
+        r = float(self.model.rewards[self.state])
+        step = float(self._step_part[self.state])
+        terminated = bool(self.model.terminal[self.state])
+        truncated = self.t >= self.model.horizon and not terminated
+        info = {"position": self._position(), "rewards": {"cell": r - step, "step": step}}
+        return self.state, r, terminated, truncated, info
+
+    def _position(self) -> tuple[int, int] | None:
+        c = self._cells[self.state]
+        return None if c < 0 else tuple(int(x) for x in self.layout.open_cells[c])
+
+    def render(self) -> str:
+        chars = self.layout.chars.copy()
+        pos = self._position()
+        if pos is not None:
+            chars[pos] = "@"
+        return "\n".join(" ".join(row) for row in chars)
+
+
+def states_matching(layout: GridLayout, token: str) -> np.ndarray:
+    """All state indices (every collected-flag layer) of the cells a token names."""
+    cells = layout.find(token)
+    return (np.arange(layout.n_layers)[:, None] * layout.n_open + cells[None, :]).ravel()

@@ -1,0 +1,76 @@
+"""Figures of an evaluation (matplotlib, Agg backend, returned as Figure objects)."""
+
+from __future__ import annotations
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from tiebreak.evaluation.risk import Bounds  # noqa: E402
+
+
+def _hist(ax, optimal: np.ndarray, user: np.ndarray, bounds: Bounds, title: str) -> None:
+    lo = min(optimal.min(), user.min() if user.size else optimal.min())
+    hi = max(optimal.max(), user.max() if user.size else optimal.max())
+    bins = np.linspace(lo - 0.5, hi + 0.5, 60)
+    ax.axvspan(bounds.lower, bounds.upper, color="tab:green", alpha=0.15, label="risk bounds")
+    ax.hist(optimal, bins=bins, alpha=0.6, density=True, label="optimal", color="tab:blue")
+    if user.size:
+        ax.hist(user, bins=bins, alpha=0.6, density=True, label="user", color="tab:orange")
+    ax.axvline(bounds.lower, color="tab:green", ls="--", lw=1)
+    ax.set_title(title, fontsize=9)
+    ax.set_xlabel("true return")
+
+
+def return_distributions(name: str, optimal: np.ndarray, before: np.ndarray,
+                         after: np.ndarray | None, bounds: Bounds, fractions: tuple) -> plt.Figure:
+    fig, axes = plt.subplots(1, 2, figsize=(9, 3.2), sharey=False)
+    _hist(axes[0], optimal, before, bounds, f"{name}: before filtering (within {fractions[0]:.2f})")
+    if after is None:
+        axes[1].text(0.5, 0.5, "no demonstration kept:\nnothing to re-learn", ha="center",
+                     va="center", transform=axes[1].transAxes)
+        axes[1].set_axis_off()
+    else:
+        _hist(axes[1], optimal, after, bounds,
+              f"{name}: after filtering (within {fractions[1]:.2f})")
+    axes[0].set_ylabel("density")
+    axes[0].legend(fontsize=7, loc="upper left")
+    fig.tight_layout()
+    return fig
+
+
+def grid_heatmaps(maps: list[np.ndarray], titles: list[str], chars: np.ndarray | None,
+                  suptitle: str, cmap: str = "viridis", shared: bool = True) -> plt.Figure:
+    """One heatmap per ``[rows, cols]`` array (NaN = wall), map characters overlaid."""
+    fig, axes = plt.subplots(1, len(maps), figsize=(3.3 * len(maps), 3.2), squeeze=False)
+    finite = np.concatenate([m[np.isfinite(m)] for m in maps]) if maps else np.zeros(1)
+    vmin, vmax = (finite.min(), finite.max()) if shared and finite.size else (None, None)
+    for ax, m, title in zip(axes[0], maps, titles, strict=True):
+        im = ax.imshow(m, cmap=cmap, vmin=vmin, vmax=vmax)
+        if chars is not None:
+            for (i, j), ch in np.ndenumerate(chars):
+                if ch != ".":
+                    ax.text(j, i, ch, ha="center", va="center", color="w", fontsize=9)
+        ax.set_title(title, fontsize=9)
+        ax.set_xticks([])
+        ax.set_yticks([])
+        fig.colorbar(im, ax=ax, fraction=0.046, pad=0.04)
+    fig.suptitle(suptitle, fontsize=10)
+    fig.tight_layout()
+    return fig
+
+
+def irl_curves(curves: dict[str, tuple[np.ndarray, np.ndarray]]) -> plt.Figure:
+    fig, axes = plt.subplots(1, 2, figsize=(9, 3))
+    for name, (loss, gnorm) in curves.items():
+        axes[0].plot(loss, label=name)
+        axes[1].semilogy(gnorm, label=name)
+    axes[0].set_title("MaxEnt IRL dual objective", fontsize=9)
+    axes[1].set_title("gradient norm ||E[mu] - mu_D||", fontsize=9)
+    for ax in axes:
+        ax.set_xlabel("Adam step")
+    axes[0].legend(fontsize=7)
+    fig.tight_layout()
+    return fig

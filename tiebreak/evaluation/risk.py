@@ -1,0 +1,66 @@
+"""Risk bounds from the optimal policy's return distribution and verdicts (Tripathi 2023, §3.6).
+
+upper = the best optimal return; lower = the ``p``-th percentile of optimal returns, taken as
+an attained value (``inverted_cdf``: the smallest return ``v`` with ``F(v) >= p/100``), so at
+most ``p`` % of optimal rollouts fall strictly below it. Returns take few distinct values on
+tabular tasks and the bound is one of them, hence the comparison tolerance.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+ACCEPTABLE, PARTIAL, UNACCEPTABLE = "acceptable", "partial", "unacceptable"
+
+
+@dataclass(frozen=True)
+class Bounds:
+    lower: float
+    """Return below which only ``percentile`` % of optimal rollouts fall."""
+    upper: float
+    """Best return among the optimal rollouts."""
+    percentile: float
+    """``p`` in percent."""
+    delta: float
+    """Distance from the optimal mean return to ``lower`` (the thesis's δ)."""
+    optimal_mean: float
+
+    def to_dict(self) -> dict[str, float]:
+        return asdict(self)
+
+
+def tolerance(values: np.ndarray) -> float:
+    scale = float(np.max(np.abs(values))) if values.size else 1.0
+    return 1e-9 * max(1.0, scale)
+
+
+def risk_bounds(optimal_returns: np.ndarray, percentile: float) -> Bounds:
+    """Bounds from a sample (or support) of optimal returns."""
+    x = np.asarray(optimal_returns, dtype=float)
+    if x.size == 0:
+        raise ValueError("no optimal returns to set bounds from")
+    lower = float(np.percentile(x, percentile, method="inverted_cdf"))
+    mean = float(x.mean())
+    return Bounds(lower, float(x.max()), float(percentile), mean - lower, mean)
+
+
+def within_mask(returns: np.ndarray, bounds: Bounds) -> np.ndarray:
+    tol = tolerance(np.array([bounds.lower, bounds.upper]))
+    r = np.asarray(returns, dtype=float)
+    return (r >= bounds.lower - tol) & (r <= bounds.upper + tol)
+
+
+def within_fraction(returns: np.ndarray, bounds: Bounds) -> float:
+    r = np.asarray(returns)
+    return float(within_mask(r, bounds).mean()) if r.size else float("nan")
+
+
+def verdict(fraction: float, acceptable: float, unacceptable: float) -> str:
+    """``acceptable`` if ``fraction >= acceptable``, ``unacceptable`` if ``<= unacceptable``."""
+    if fraction >= acceptable:
+        return ACCEPTABLE
+    if fraction <= unacceptable:
+        return UNACCEPTABLE
+    return PARTIAL

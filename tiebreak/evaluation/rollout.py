@@ -1,0 +1,84 @@
+"""Vectorized Monte Carlo rollouts of tabular policies (all rollouts advance in one array op)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from tiebreak.mdp import TabularMDP
+
+
+@dataclass(frozen=True)
+class Rollouts:
+    """Returns and outcomes of ``N`` episodes of one policy."""
+
+    returns: np.ndarray
+    """``[N]`` float: ``sum_{t<len} gamma^t r(s_{t+1})`` under the scoring reward."""
+    lengths: np.ndarray
+    """``[N]`` int: number of steps until a terminal state or the horizon."""
+    final_states: np.ndarray
+    """``[N]`` int: the last state before the sink (a terminal state if the episode ended)."""
+    terminated: np.ndarray
+    """``[N]`` bool: the episode ended in a terminal state (not by the horizon)."""
+    states: np.ndarray | None = None
+    """``[N, H+1]`` int, only when recorded: visited states; the sink after termination."""
+    actions: np.ndarray | None = None
+    """``[N, H]`` int, only when recorded: actions taken; -1 after termination."""
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        out = {k: getattr(self, k) for k in ("returns", "lengths", "final_states", "terminated")}
+        if self.states is not None:
+            out["states"], out["actions"] = self.states, self.actions
+        return out
+
+
+def sample_rollouts(
+    mdp: TabularMDP,
+    policy: np.ndarray,
+    n: int,
+    seed: int | np.random.Generator,
+    gamma: float = 1.0,
+    rewards: np.ndarray | None = None,
+    record: bool = False,
+) -> Rollouts:
+    """Roll out a ``[S, A]`` or ``[H, S, A]`` policy ``n`` times from the start distribution.
+
+    Each step draws one uniform number per rollout for the action and one for the successor
+    and inverts the cumulative distributions with a comparison over the (few) successors.
+    """
+    rng = np.random.default_rng(seed)
+    r = mdp.rewards if rewards is None else rewards
+    H = mdp.horizon
+    nxt, cum = mdp.successors()
+    cum_pi = np.cumsum(policy, axis=-1)
+    cum_pi[..., -1] = 1.0
+    s = rng.choice(mdp.n_states, size=n, p=mdp.start)
+    alive = ~mdp.terminal[s]
+    returns = np.zeros(n)
+    lengths = np.zeros(n, dtype=np.int64)
+    final = s.copy()
+    states = np.empty((n, H + 1), dtype=np.int64) if record else None
+    actions = np.full((n, H), -1, dtype=np.int64) if record else None
+    if record:
+        states[:, 0] = s
+    idx = np.arange(n)
+    for t in range(H):
+        if not alive.any():
+            if record:
+                states[:, t + 1 :] = np.where(alive[:, None], 0, mdp.sink)
+            break
+        cp = cum_pi if policy.ndim == 2 else cum_pi[min(t, len(policy) - 1)]
+        a = (cp[s] < rng.random(n)[:, None]).sum(1)
+        k = (cum[s, a] < rng.random(n)[:, None]).sum(1)
+        s_next = nxt[s, a, k]
+        returns += np.where(alive, gamma**t * r[s_next], 0.0)
+        lengths += alive
+        final = np.where(alive, s_next, final)
+        if record:
+            actions[idx, t] = np.where(alive, a, -1)
+            s_next = np.where(alive, s_next, mdp.sink)
+            states[:, t + 1] = s_next
+        alive = alive & ~mdp.terminal[s_next]
+        s = s_next
+    return Rollouts(returns, lengths, final, mdp.terminal[final], states, actions)

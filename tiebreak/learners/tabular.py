@@ -1,0 +1,63 @@
+"""Tabular learners for the true reward: ε-greedy Q-learning and exact value iteration."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import numpy as np
+
+from tiebreak.mdp import TabularMDP
+
+
+def q_learning(
+    mdp: TabularMDP,
+    episodes: int,
+    epsilon: float = 0.25,
+    alpha: float = 0.1,
+    gamma: float = 1.0,
+    seed: int = 0,
+    callback: Callable[[int], None] | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Watkins Q-learning (Sutton & Barto eq. 6.8) with ε-greedy exploration.
+
+    The agent only samples transitions (the simulator's successor lists, the same sampler the
+    gymnasium env uses); it never reads the transition probabilities. Episodes end in terminal
+    states (target ``r``) or at the horizon (truncation: the target still bootstraps).
+    Returns ``Q [S, A]`` and the return of every training episode.
+    """
+    rng = np.random.default_rng(seed)
+    nxt, cum = mdp.successors()
+    nxt, cum = nxt.tolist(), cum.tolist()
+    R, term = mdp.rewards.tolist(), mdp.terminal.tolist()
+    S, A, H = mdp.n_states, mdp.n_actions, mdp.horizon
+    Q = [[0.0] * A for _ in range(S)]
+    starts = rng.choice(S, size=episodes, p=mdp.start).tolist()
+    ep_returns = np.zeros(episodes)
+    for ep in range(episodes):
+        s = starts[ep]
+        u = rng.random((H, 3)).tolist()
+        explore = rng.integers(A, size=H).tolist()
+        total = 0.0
+        for t in range(H):
+            q = Q[s]
+            if u[t][0] < epsilon:
+                a = explore[t]
+            else:
+                best = max(q)
+                a = q.index(best)
+            c = cum[s][a]
+            k = 0
+            while c[k] < u[t][1]:
+                k += 1
+            s2 = nxt[s][a][k]
+            r = R[s2]
+            total += r
+            target = r if term[s2] else r + gamma * max(Q[s2])
+            q[a] += alpha * (target - q[a])
+            s = s2
+            if term[s2]:
+                break
+        ep_returns[ep] = total
+        if callback is not None:
+            callback(ep)
+    return np.array(Q), ep_returns

@@ -1,0 +1,194 @@
+"""Tabular MDPs and exact planning: value iteration, policy evaluation, visitation.
+
+Conventions used by every tabular stage:
+
+* A reward is paid on *arrival*: taking action ``a`` in ``s`` and landing in ``s'`` pays
+  ``rewards[s']``. The start state's own reward is never paid.
+* Episodes end on arrival in a terminal state. In the model a terminal state moves to an
+  absorbing ``sink`` with probability 1 whatever the action, and the sink pays nothing, so
+  finite-horizon sums over the model equal episode returns without any masking.
+* Absorbing states (terminals and the sink) have value 0 in every planner: the episode is over.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class TabularMDP:
+    """A finite MDP with arrival rewards, terminal states and a zero-reward absorbing sink."""
+
+    transitions: np.ndarray
+    """``[S, A, S]`` probabilities ``P(s' | s, a)``; every ``[s, a]`` row sums to 1."""
+    rewards: np.ndarray
+    """``[S]`` true reward paid on arrival in each state (0 for the sink)."""
+    terminal: np.ndarray
+    """``[S]`` bool: arriving here ends the episode. The sink is terminal too."""
+    start: np.ndarray
+    """``[S]`` start-state distribution."""
+    horizon: int
+    """Maximum number of steps of an episode."""
+    features: np.ndarray
+    """``[S, F]`` state features for IRL; the sink's row is zero."""
+    sink: int
+    """Index of the absorbing zero-reward sink."""
+    state_labels: tuple[str, ...] = field(default=())
+    """Optional human-readable name of each state."""
+
+    @property
+    def n_states(self) -> int:
+        return self.transitions.shape[0]
+
+    @property
+    def n_actions(self) -> int:
+        return self.transitions.shape[1]
+
+    def with_rewards(self, rewards: np.ndarray) -> TabularMDP:
+        """The same dynamics with another arrival reward (the sink stays at 0)."""
+        r = np.asarray(rewards, dtype=float).copy()
+        r[self.sink] = 0.0
+        return TabularMDP(self.transitions, r, self.terminal, self.start, self.horizon,
+                          self.features, self.sink, self.state_labels)
+
+    def successors(self) -> tuple[np.ndarray, np.ndarray]:
+        """Sparse form of the transitions for fast sampling.
+
+        Returns ``next_states [S, A, K]`` and ``cum_probs [S, A, K]`` where ``K`` is the largest
+        number of successors of any ``(s, a)``; padded entries repeat the last successor with
+        cumulative probability 1 so that ``(cum_probs < u).sum(-1)`` indexes a valid successor.
+        """
+        P = self.transitions
+        support = P > 0
+        K = int(support.sum(-1).max())
+        order = np.argsort(~support, axis=-1, kind="stable")[..., :K]
+        probs = np.take_along_axis(P, order, axis=-1)
+        cum = np.cumsum(probs, axis=-1)
+        cum[..., -1] = 1.0  # guard against round-off leaving u in a gap
+        n = support.sum(-1, keepdims=True)
+        pad = np.arange(K)[None, None, :] >= n
+        last = np.take_along_axis(order, n - 1, axis=-1)
+        order = np.where(pad, last, order)
+        cum = np.where(pad, 1.0, cum)
+        return order.astype(np.int64), cum
+
+
+def q_backup(mdp: TabularMDP, rewards: np.ndarray, values: np.ndarray, gamma: float) -> np.ndarray:
+    """``Q[s, a] = sum_s' P(s'|s,a) (r(s') + gamma V(s'))`` as one matrix product."""
+    S, A = mdp.n_states, mdp.n_actions
+    return (mdp.transitions.reshape(S * A, S) @ (rewards + gamma * values)).reshape(S, A)
+
+
+def value_iteration(
+    mdp: TabularMDP,
+    rewards: np.ndarray | None = None,
+    gamma: float = 0.99,
+    tol: float = 1e-10,
+    max_iterations: int = 100_000,
+) -> tuple[np.ndarray, np.ndarray, int]:
+    """Discounted value iteration (Bellman optimality, Sutton & Barto eq. 4.10).
+
+    Returns ``(V [S], Q [S, A], iterations)``; absorbing states keep value 0.
+    """
+    r = mdp.rewards if rewards is None else rewards
+    live = ~mdp.terminal
+    V = np.zeros(mdp.n_states)
+    for it in range(1, max_iterations + 1):
+        Q = q_backup(mdp, r, V, gamma)
+        V_new = np.where(live, Q.max(1), 0.0)
+        if np.max(np.abs(V_new - V)) < tol:
+            return V_new, q_backup(mdp, r, V_new, gamma), it
+        V = V_new
+    return V, q_backup(mdp, r, V, gamma), max_iterations
+
+
+def finite_horizon_vi(
+    mdp: TabularMDP,
+    rewards: np.ndarray | None = None,
+    gamma: float = 1.0,
+    horizon: int | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Backward induction over the episode horizon (Puterman 1994, §4.5).
+
+    ``Q_t(s, a) = sum_s' P(s'|s,a) (r(s') + gamma V_{t+1}(s'))``, ``V_H = 0``, absorbing
+    states 0. Exact for any ``gamma`` in (0, 1], including rewards that would make an
+    infinite-horizon undiscounted problem diverge. Returns ``V [H+1, S]`` and ``Q [H, S, A]``.
+    """
+    r = mdp.rewards if rewards is None else rewards
+    H = mdp.horizon if horizon is None else horizon
+    live = ~mdp.terminal
+    V = np.zeros((H + 1, mdp.n_states))
+    Q = np.zeros((H, mdp.n_states, mdp.n_actions))
+    for t in range(H - 1, -1, -1):
+        Q[t] = q_backup(mdp, r, V[t + 1], gamma)
+        V[t] = np.where(live, Q[t].max(1), 0.0)
+    return V, Q
+
+
+def greedy_policy(Q: np.ndarray, tol: float = 1e-9) -> np.ndarray:
+    """Deterministic one-hot policy over the last axis of ``Q`` (``[S, A]`` or ``[H, S, A]``);
+    ties go to the lowest action index."""
+    best = Q >= Q.max(-1, keepdims=True) - tol
+    return np.eye(Q.shape[-1])[best.argmax(-1)]
+
+
+def boltzmann_policy(Q: np.ndarray, rationality: float) -> np.ndarray:
+    """Boltzmann-rational policy ``pi(a|s) ∝ exp(beta Q(s, a))`` (Ziebart 2010; Baker 2009)."""
+    z = rationality * (Q - Q.max(-1, keepdims=True))
+    e = np.exp(z)
+    return e / e.sum(-1, keepdims=True)
+
+
+def state_visitation(
+    mdp: TabularMDP, policy: np.ndarray, gamma: float = 1.0, horizon: int | None = None
+) -> np.ndarray:
+    """Expected (discounted) number of arrivals in each state over one episode.
+
+    ``d(s') = sum_{t<H} gamma^t P(s_{t+1} = s')`` for a stationary ``[S, A]`` or a
+    time-indexed ``[H, S, A]`` policy.
+    """
+    H = mdp.horizon if horizon is None else horizon
+    S, A = mdp.n_states, mdp.n_actions
+    P2 = mdp.transitions.reshape(S * A, S)
+    D = mdp.start.astype(float)
+    visits = np.zeros(S)
+    for t in range(H):
+        pi_t = policy if policy.ndim == 2 else policy[min(t, len(policy) - 1)]
+        D = (D[:, None] * pi_t).reshape(-1) @ P2
+        visits += gamma**t * D
+    return visits
+
+
+def expected_return(
+    mdp: TabularMDP,
+    policy: np.ndarray,
+    rewards: np.ndarray | None = None,
+    gamma: float = 1.0,
+    horizon: int | None = None,
+) -> float:
+    """Exact expected episode return ``E[sum_{t<H} gamma^t r(s_{t+1})]`` of a policy."""
+    r = mdp.rewards if rewards is None else rewards
+    return float(state_visitation(mdp, policy, gamma, horizon) @ r)
+
+
+def validate_mdp(mdp: TabularMDP) -> None:
+    """Raise ``ValueError`` with a one-line reason if the arrays do not form a valid MDP."""
+    P = mdp.transitions
+    if P.ndim != 3 or P.shape[0] != P.shape[2]:
+        raise ValueError(f"transitions must have shape [S, A, S], got {P.shape}")
+    S = P.shape[0]
+    if not np.all(np.isfinite(P)) or np.any(P < 0):
+        raise ValueError("transitions must be finite and non-negative")
+    if not np.allclose(P.sum(-1), 1.0, atol=1e-8):
+        raise ValueError("every transitions[s, a] row must sum to 1")
+    for name, arr in (("rewards", mdp.rewards), ("terminal", mdp.terminal), ("start", mdp.start)):
+        if arr.shape != (S,):
+            raise ValueError(f"{name} must have shape [{S}], got {arr.shape}")
+    if not np.isclose(mdp.start.sum(), 1.0) or np.any(mdp.start < 0):
+        raise ValueError("start must be a probability distribution")
+    if mdp.features.shape[0] != S:
+        raise ValueError(f"features must have {S} rows, got {mdp.features.shape[0]}")
+    if mdp.horizon < 1:
+        raise ValueError(f"horizon must be >= 1, got {mdp.horizon}")
