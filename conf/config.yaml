@@ -13,7 +13,7 @@ defaults:
 seed: 0                    # seed of the learner
 demos:
   n: 20                    # demonstrations per persona
-  seed: 1
+  seed: 2                  # see README: findings over seeds 0-9
 rollout:
   n: 10000                 # rollouts per policy
   seed: 2

@@ -105,8 +105,6 @@ def _payload(stage: str, art: Any) -> dict[str, Any]:
 
 def _task(stage: str, cfg: Any) -> dict[str, Any]:
     """The Hydra task function of a multirun job (module level: picklable for launchers)."""
-    from omegaconf import OmegaConf
-
     from tiebreak import stages
     from tiebreak.config import validate
 
@@ -116,7 +114,10 @@ def _task(stage: str, cfg: Any) -> dict[str, Any]:
         payload = _payload(stage, fn(cfg))
     except TiebreakError as e:
         payload = {"error": str(e), "exit_code": e.exit_code}
-    payload["overrides"] = list(OmegaConf.select(cfg, "hydra.overrides.task", default=[]) or [])
+    from hydra.core.hydra_config import HydraConfig
+
+    payload["overrides"] = list(HydraConfig.get().overrides.task) if HydraConfig.initialized() \
+        else []
     return payload
 
 
@@ -127,7 +128,7 @@ def _report(stage: str, payload: dict[str, Any]) -> None:
     from rich.console import Console
     from rich.table import Table
 
-    console = Console()
+    console = Console(width=None if sys.stdout.isatty() else 120)
     if stage in ("evaluate", "run"):
         b = payload["bounds"]
         table = Table(title=f"tiebreak verdicts (p={b['percentile']:g}: lower {b['lower']:.3f}, "

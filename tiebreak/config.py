@@ -85,7 +85,7 @@ class PersonaConfig:
 @dataclass
 class DemosConfig:
     n: int = 20  # demonstrations per persona
-    seed: int = 1
+    seed: int = 2
 
 
 @dataclass

@@ -15,6 +15,6 @@ bomb:
 detour:
   env: grid
   description: "case 3: avoids the last bottom cell, takes the longer route past the bomb"
-  rationality: 10.0
+  rationality: 20.0
   preferences:
     - {cells: ["4,3"], add: -7.0}

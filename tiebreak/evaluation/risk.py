@@ -8,6 +8,7 @@ tabular tasks and the bound is one of them, hence the comparison tolerance.
 
 from __future__ import annotations
 
+import math
 from dataclasses import asdict, dataclass
 
 import numpy as np
@@ -42,8 +43,11 @@ def risk_bounds(optimal_returns: np.ndarray, percentile: float) -> Bounds:
     if x.size == 0:
         raise ValueError("no optimal returns to set bounds from")
     lower = float(np.percentile(x, percentile, method="inverted_cdf"))
-    mean = float(x.mean())
-    return Bounds(lower, float(x.max()), float(percentile), mean - lower, mean)
+    mean = math.fsum(x) / x.size  # correctly rounded: a constant sample has mean == value
+    delta = mean - lower
+    if abs(delta) <= tolerance(x):
+        delta = 0.0
+    return Bounds(lower, float(x.max()), float(percentile), delta, mean)
 
 
 def within_mask(returns: np.ndarray, bounds: Bounds) -> np.ndarray:

@@ -1,0 +1,50 @@
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+os.environ.setdefault("SDL_VIDEODRIVER", "dummy")
+os.environ.setdefault("MPLBACKEND", "Agg")
+
+
+@pytest.fixture(scope="session")
+def grid_env():
+    from tiebreak.envs.grid import GridGameEnv
+
+    return GridGameEnv()
+
+
+@pytest.fixture(scope="session")
+def grid_mdp(grid_env):
+    return grid_env.tabular_model()
+
+
+def tiny_mdp(seed: int = 0, S: int = 5, A: int = 3, H: int = 6, F: int | None = None):
+    """A random MDP with one terminal state and a sink (for exactness checks)."""
+    from tiebreak.mdp import TabularMDP
+
+    rng = np.random.default_rng(seed)
+    P = rng.dirichlet(np.ones(S), size=(S, A))
+    term = np.zeros(S, bool)
+    term[[S - 2, S - 1]] = True  # S-2 terminal, S-1 sink
+    P[term] = 0.0
+    P[term, :, S - 1] = 1.0
+    R = rng.normal(size=S)
+    R[S - 1] = 0.0
+    start = np.zeros(S)
+    start[0] = 1.0
+    phi = np.eye(S)[:, : S - 1] if F is None else rng.normal(size=(S, F)) * (np.arange(S) < S - 1)[:, None]
+    return TabularMDP(P, R, term, start, H, phi, S - 1)
+
+
+def run_cli(*args: str, cwd: Path, check: bool = False) -> subprocess.CompletedProcess:
+    env = {**os.environ, "COLUMNS": "200"}
+    proc = subprocess.run([sys.executable, "-m", "tiebreak.cli", *args], cwd=cwd, env=env,
+                          capture_output=True, text=True, timeout=600)
+    if check and proc.returncode != 0:
+        raise AssertionError(f"tiebreak {' '.join(args)} failed ({proc.returncode}):\n"
+                             f"{proc.stderr[-3000:]}")
+    return proc

@@ -1,0 +1,78 @@
+import numpy as np
+import pytest
+
+from tests.conftest import tiny_mdp
+from tiebreak.demos.personas import Persona
+from tiebreak.irl.maxent import SoftPlanner, maxent_irl, maxent_irl_mdp, soft_passes_numpy
+from tiebreak.mdp import expected_return, finite_horizon_vi, greedy_policy
+
+
+def _dual(m, theta, mu_D, gamma, backend):
+    plan = SoftPlanner(m.transitions, m.terminal, m.start, m.horizon, gamma, backend)
+    v0, visits = plan(m.features @ theta)
+    return v0 - theta @ mu_D, visits @ m.features - mu_D
+
+
+@pytest.mark.parametrize("gamma", [1.0, 0.9, 0.5])
+@pytest.mark.parametrize("backend", ["numpy", "numba"])
+def test_gradient_matches_finite_differences(gamma, backend):
+    m = tiny_mdp(2, S=6, A=3, H=7, F=4)
+    rng = np.random.default_rng(0)
+    theta = rng.normal(size=4)
+    mu_D = rng.normal(size=4)
+    _, grad = _dual(m, theta, mu_D, gamma, backend)
+    eps = 1e-6
+    fd = np.array([(_dual(m, theta + eps * e, mu_D, gamma, backend)[0]
+                    - _dual(m, theta - eps * e, mu_D, gamma, backend)[0]) / (2 * eps)
+                   for e in np.eye(4)])
+    assert np.allclose(grad, fd, atol=1e-6)
+
+
+def test_numba_matches_numpy(grid_mdp):
+    r = np.random.default_rng(1).normal(size=grid_mdp.n_states)
+    a = soft_passes_numpy(grid_mdp.transitions, r, grid_mdp.terminal, grid_mdp.start, 30, 0.95)
+    b = SoftPlanner(grid_mdp.transitions, grid_mdp.terminal, grid_mdp.start, 30, 0.95)(r)
+    assert np.isclose(a[0], b[0]) and np.allclose(a[1], b[1])
+
+
+@pytest.mark.parametrize("gamma", [1.0, 0.9])
+def test_recovers_a_known_reward(grid_mdp, grid_env, gamma):
+    """Demonstrations of a soft-optimal expert: the user policy has EVD near 0."""
+    m = grid_mdp
+    expert = Persona("expert", 20.0, (), gamma=gamma)
+    demos = expert.demonstrate(m, m.rewards, 200, seed=0)
+    res = maxent_irl_mdp(m, demos, gamma, iterations=300, lr=0.1)
+    assert res.grad_norm[-1] < res.grad_norm[0]
+    assert np.isfinite(res.rewards).all()
+    _, Qu = finite_horizon_vi(m, res.rewards, gamma)
+    _, Qo = finite_horizon_vi(m, gamma=gamma)
+    evd = expected_return(m, greedy_policy(Qo), gamma=gamma) - expected_return(
+        m, greedy_policy(Qu), gamma=gamma)
+    assert evd < 0.15
+
+
+def test_array_api_on_a_generic_mdp():
+    """The documented API on plain arrays: a chain MDP where the expert walks right."""
+    S, A, H = 6, 2, 8
+    P = np.zeros((S, A, S))
+    for s in range(S):
+        P[s, 0, max(s - 1, 0)] = 1.0
+        P[s, 1, min(s + 1, S - 1)] = 1.0
+    features = np.eye(S)
+    start = np.eye(S)[0]
+    states = np.tile(np.minimum(np.arange(H + 1), S - 1), (10, 1))
+    actions = np.ones((10, H), dtype=int)
+    res = maxent_irl(P, features, start, H, 1.0, states, actions, iterations=200, lr=0.1)
+    assert res.rewards.argmax() == S - 1
+    assert res.loss[-1] < res.loss[0]
+
+
+def test_rejects_bad_demos(grid_mdp):
+    states = np.zeros((2, 31), dtype=int)
+    actions = np.full((2, 30), 9)
+    with pytest.raises(ValueError, match="actions out of range"):
+        maxent_irl(grid_mdp.transitions, grid_mdp.features, grid_mdp.start, 30, 1.0,
+                   states, actions, np.array([30, 30]))
+    with pytest.raises(ValueError, match="empty"):
+        maxent_irl(grid_mdp.transitions, grid_mdp.features, grid_mdp.start, 30, 1.0,
+                   states[:0], actions[:0], np.array([], dtype=int))
