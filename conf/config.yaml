@@ -6,9 +6,9 @@ defaults:
   - irl: maxent
   - risk: percentile
   - personas: grid
-  - scale: full
-  - override hydra/job_logging: disabled
   - _self_
+  - scale: full            # after _self_: a scale preset overrides the values here
+  - override hydra/job_logging: disabled
 
 seed: 0                    # seed of the learner
 demos:

@@ -136,9 +136,11 @@ def _report(stage: str, payload: dict[str, Any]) -> None:
         for col in ("persona", "verdict", "within", "EVD", "kept demos", "after: verdict",
                     "after: within", "risky visits"):
             table.add_column(col)
+        def fmt(x: float | None) -> str:
+            return "–" if x is None else f"{x:.2f}"
+
         for name, p in payload["personas"].items():
             a = p["after_filter"]
-            fmt = (lambda x: "–" if x is None else f"{x:.2f}")
             table.add_row(name, p["verdict"], fmt(p["within_fraction"]), fmt(p["evd"]),
                           f"{a['kept_demos']}/{a['total_demos']}", a["verdict"],
                           fmt(a["within_fraction"]),

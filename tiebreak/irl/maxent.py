@@ -104,11 +104,13 @@ if numba is not None:
                         m = q
                 z = 0.0
                 for a in range(A):
-                    z += np.exp(pi[t, s, a] - m)
-                v = m + np.log(z)
-                D[s] = v
+                    e = np.exp(pi[t, s, a] - m)
+                    pi[t, s, a] = e
+                    z += e
+                D[s] = m + np.log(z)
+                inv = 1.0 / z
                 for a in range(A):
-                    pi[t, s, a] = np.exp(pi[t, s, a] - v)
+                    pi[t, s, a] *= inv
             for s in range(S):
                 V[s] = D[s]
         v0 = 0.0

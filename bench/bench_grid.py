@@ -1,0 +1,90 @@
+"""Grid benchmarks, measured side by side in one run (targets from the grid issue, 2 cores).
+
+    make bench        # or: python bench/bench_grid.py
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import tempfile
+import time
+
+import numpy as np
+from rich.console import Console
+from rich.table import Table
+
+from tiebreak.demos.personas import Persona
+from tiebreak.envs.grid import GridGameEnv
+from tiebreak.evaluation.rollout import sample_rollouts
+from tiebreak.irl.maxent import maxent_irl_mdp
+from tiebreak.learners.tabular import q_learning
+from tiebreak.mdp import finite_horizon_vi, greedy_policy
+
+
+def best_of(fn, repeat: int = 5) -> float:
+    times = []
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t0)
+    return min(times)
+
+
+def pipeline_wall() -> tuple[float, float]:
+    with tempfile.TemporaryDirectory() as d:
+        cmd = [sys.executable, "-m", "tiebreak.cli", "run", "env=grid"]
+        t0 = time.perf_counter()
+        subprocess.run(cmd, cwd=d, check=True, capture_output=True)
+        cold = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        subprocess.run(cmd, cwd=d, check=True, capture_output=True)
+        return cold, time.perf_counter() - t0
+
+
+def python_loop_rollouts(env: GridGameEnv, pi: np.ndarray, n: int) -> None:
+    """Baseline: one gymnasium step at a time."""
+    for i in range(n):
+        s, _ = env.reset(seed=i)
+        for t in range(env.model.horizon):
+            s, r, term, trunc, _ = env.step(int(pi[t, s].argmax()))
+            if term or trunc:
+                break
+
+
+def main() -> None:
+    env = GridGameEnv()
+    m = env.tabular_model()
+    _, Q = finite_horizon_vi(m, gamma=1.0)
+    pi = greedy_policy(Q)
+    demos = Persona("expert", 10.0, ()).demonstrate(m, m.rewards, 20, seed=0)
+    maxent_irl_mdp(m, demos, 1.0, iterations=3)  # numba compile/cache load outside timings
+    iters = 1000
+    irl_numba = best_of(lambda: maxent_irl_mdp(m, demos, 1.0, iterations=iters)) / iters
+    irl_numpy = best_of(lambda: maxent_irl_mdp(m, demos, 1.0, iterations=200, backend="numpy"),
+                        3) / 200
+    ro_vec = best_of(lambda: sample_rollouts(m, pi, 10_000, 0), 10)
+    n_loop = 1000
+    ro_loop = best_of(lambda: python_loop_rollouts(env, pi, n_loop), 2) * 10_000 / n_loop
+    ql = best_of(lambda: q_learning(m, 4000, 0.25, 0.1, 1.0, 0), 2)
+    cold, warm = pipeline_wall()
+
+    t = Table(title=f"tiebreak grid benchmarks ({os.cpu_count()} cores)")
+    for col in ("measure", "value", "baseline (same run)", "ratio", "target"):
+        t.add_column(col)
+    t.add_row("tiebreak run env=grid, wall (cold)", f"{cold:.2f} s",
+              f"re-run, all reused: {warm:.2f} s", f"{cold / warm:.1f}x", "<= 10 s")
+    t.add_row("MaxEnt IRL per iteration (5x5, H=30)", f"{irl_numba * 1e3:.3f} ms",
+              f"numpy dense: {irl_numpy * 1e3:.3f} ms", f"{irl_numpy / irl_numba:.1f}x",
+              "<= 0.1 ms")
+    t.add_row("10,000 rollouts", f"{ro_vec:.4f} s",
+              f"gymnasium step loop: {ro_loop:.2f} s", f"{ro_loop / ro_vec:.0f}x", "<= 0.02 s")
+    t.add_row("rollouts per second", f"{10_000 / ro_vec:,.0f}", f"{10_000 / ro_loop:,.0f}", "",
+              ">= 500,000")
+    t.add_row("Q-learning, 4000 episodes", f"{ql:.2f} s", "", "", "")
+    Console(width=140).print(t)
+
+
+if __name__ == "__main__":
+    main()

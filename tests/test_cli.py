@@ -1,0 +1,186 @@
+"""End-to-end: the real CLI, the real composed config, shrunk with scale=smoke."""
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from tests.conftest import run_cli
+
+SMOKE = ["scale=smoke"]
+
+
+def _json(proc):
+    return json.loads(proc.stdout)
+
+
+@pytest.fixture(scope="module")
+def workdir(tmp_path_factory):
+    return tmp_path_factory.mktemp("cli")
+
+
+def test_run_grid_json_schema_and_findings(workdir):
+    """The default config end to end: the thesis's three cases emerge."""
+    proc = run_cli("run", "env=grid", "--json", cwd=workdir, check=True)
+    out = _json(proc)  # stdout is JSON and nothing else
+    b = out["bounds"]
+    assert set(b) >= {"lower", "upper", "percentile", "delta"}
+    assert b["percentile"] == 5.0 and b["lower"] < b["upper"]
+    p = out["personas"]
+    assert set(p) == {"goal_only", "bomb", "detour"}
+    for entry in p.values():
+        assert set(entry) >= {"verdict", "within_fraction", "evd", "after_filter"}
+        assert set(entry["after_filter"]) >= {"kept_demos", "total_demos", "verdict",
+                                              "within_fraction"}
+    assert p["goal_only"]["verdict"] == "acceptable"
+    assert p["bomb"]["verdict"] == "unacceptable"
+    assert p["bomb"]["after_filter"]["kept_demos"] == 0
+    assert p["bomb"]["after_filter"]["within_fraction"] is None
+    d = p["detour"]
+    assert d["verdict"] == "partial"
+    assert d["after_filter"]["within_fraction"] > d["within_fraction"]
+    assert d["after_filter"]["risky_visits"] < d["risky_visits"]
+    art = Path(workdir) / out["path"]
+    for name in ("goal_only", "bomb", "detour"):
+        for kind in ("returns", "reward", "visitation"):
+            assert (art / f"{kind}_{name}.png").stat().st_size > 1000
+    with np.load(art / "demos_detour.npz", allow_pickle=False) as z:
+        assert z["kept"].sum() == d["after_filter"]["kept_demos"]
+    # a second run recomputes nothing
+    again = _json(run_cli("run", "env=grid", "--json", cwd=workdir, check=True))
+    assert again == out
+    mtimes = {m: m.stat().st_mtime for m in Path(workdir, "outputs").glob("*/*/manifest.json")}
+    run_cli("run", "env=grid", cwd=workdir, check=True)
+    assert {m: m.stat().st_mtime for m in mtimes} == mtimes
+
+
+def test_stages_one_by_one_and_missing_inputs(tmp_path):
+    proc = run_cli("irl", *SMOKE, cwd=tmp_path)
+    assert proc.returncode == 1
+    assert "tiebreak record-demos" in proc.stderr and "Traceback" not in proc.stderr
+    train = _json(run_cli("train", *SMOKE, "--json", cwd=tmp_path, check=True))
+    assert train["stage"] == "train-optimal" and not train["reused"]
+    assert train["summary"]["value_gap"] < 0.5
+    for stage in ("record-demos", "irl", "rollout", "evaluate"):
+        run_cli(stage, *SMOKE, cwd=tmp_path, check=True)
+    again = _json(run_cli("train-optimal", *SMOKE, "--json", cwd=tmp_path, check=True))
+    assert again["reused"] and again["artifact"] == train["artifact"]
+    # changing an IRL value recomputes IRL and what follows, not train or demos
+    run_cli("run", *SMOKE, "irl.lr=0.05", cwd=tmp_path, check=True)
+    counts = {s: len(list((tmp_path / "outputs" / s).glob("*/manifest.json")))
+              for s in ("train", "demos", "irl", "rollout", "evaluate")}
+    assert counts == {"train": 1, "demos": 1, "irl": 2, "rollout": 2, "evaluate": 2}
+
+
+def test_value_iteration_learner(tmp_path):
+    out = _json(run_cli("train-optimal", "learner=value_iteration", "--json", cwd=tmp_path,
+                        check=True))
+    assert out["summary"]["value_gap"] == 0.0 and out["summary"]["learner"] == "value_iteration"
+
+
+def test_percentile_sweep_reuses_upstream(tmp_path):
+    run_cli("run", *SMOKE, cwd=tmp_path, check=True)
+    proc = run_cli("evaluate", "-m", "risk.percentile=2.5,10", *SMOKE, "--json", cwd=tmp_path,
+                   check=True)
+    jobs = _json(proc)
+    assert [j["bounds"]["percentile"] for j in jobs] == [2.5, 10.0]
+    assert jobs[0]["bounds"]["lower"] <= jobs[1]["bounds"]["lower"]
+    for s in ("train", "demos", "irl", "rollout"):
+        assert len(list((tmp_path / "outputs" / s).glob("*/manifest.json"))) == 1
+    assert len(list((tmp_path / "outputs" / "evaluate").glob("*/manifest.json"))) == 3
+
+
+@pytest.mark.parametrize("launcher", ["joblib", "submitit_local"])
+def test_parallel_launchers_share_upstream(tmp_path, launcher):
+    extra = ["hydra.launcher.n_jobs=2"] if launcher == "joblib" else [
+        "hydra.launcher.timeout_min=10"]
+    proc = run_cli("run", "-m", "risk.percentile=5,10", f"hydra/launcher={launcher}", *extra,
+                   *SMOKE, "plots=false", "--json", cwd=tmp_path, check=True)
+    jobs = _json(proc)
+    assert len(jobs) == 2 and all("bounds" in j for j in jobs)
+    for s in ("train", "demos", "irl", "rollout"):
+        assert len(list((tmp_path / "outputs" / s).glob("*/manifest.json"))) == 1
+    assert not list((tmp_path / "outputs").glob("*/.tmp-*"))
+
+
+@pytest.mark.parametrize("override, needle", [
+    ("risk.percentile=150", "risk.percentile=150"),
+    ("learner.episodes=-1", "learner.episodes=-1"),
+    ("learner.episodes=abc", "learner.episodes"),
+    ("env=nope", "env/nope"),
+    ("learner.nope=1", "nope"),
+    ("env.slip=1.5", "env.slip"),
+    ("irl.gamma=0", "irl.gamma"),
+])
+def test_bad_config_is_one_line_exit_2(tmp_path, override, needle):
+    proc = run_cli("run", override, cwd=tmp_path)
+    assert proc.returncode == 2, proc.stderr
+    lines = [ln for ln in proc.stderr.splitlines() if ln.strip()]
+    assert len(lines) == 1 and needle in lines[0], proc.stderr
+    assert proc.stdout == ""
+    assert not (tmp_path / "outputs").exists()
+
+
+def test_bad_map_is_one_line(tmp_path):
+    proc = run_cli("train", "env.map=[S.XG]", cwd=tmp_path)
+    assert proc.returncode == 2 and "unknown map character" in proc.stderr
+    assert len(proc.stderr.strip().splitlines()) == 1
+
+
+def test_cfg_prints_the_composed_config(tmp_path):
+    proc = run_cli("evaluate", "--cfg", "risk.percentile=10", cwd=tmp_path, check=True)
+    assert "percentile: 10.0" in proc.stdout and "legend:" in proc.stdout
+    assert not (tmp_path / "outputs").exists()
+
+
+USER_ENV = """\
+name: mygrid
+kind: grid
+map:
+  - "S . . G"
+  - ". W . ."
+  - ". . . B"
+legend:
+  ".": {}
+  S: {start: true}
+  G: {reward: 10.0, terminal: true}
+  B: {reward: -5.0, terminal: true}
+  W: {wall: true}
+step_penalty: -0.5
+slip: 0.1
+horizon: 15
+features: state
+"""
+
+USER_PERSONAS = """\
+careful:
+  env: grid
+  rationality: 10.0
+  preferences:
+    - {cells: ["0,1"], add: -2.0}
+reckless:
+  env: grid
+  rationality: 10.0
+  preferences:
+    - {cells: ["B"], value: 20.0}
+"""
+
+
+def test_user_config_dir(tmp_path):
+    conf = tmp_path / "myconf"
+    (conf / "env").mkdir(parents=True)
+    (conf / "personas").mkdir()
+    (conf / "env" / "mygrid.yaml").write_text(USER_ENV)
+    (conf / "personas" / "mine.yaml").write_text(USER_PERSONAS)
+    proc = run_cli("--config-dir", str(conf), "run", "env=mygrid", "personas=mine", *SMOKE,
+                   "--json", cwd=tmp_path, check=True)
+    out = _json(proc)
+    assert set(out["personas"]) == {"careful", "reckless"}
+    assert out["personas"]["reckless"]["verdict"] == "unacceptable"
+    # a persona written for another env is refused
+    (conf / "personas" / "other.yaml").write_text(USER_PERSONAS.replace("env: grid",
+                                                                         "env: highway"))
+    bad = run_cli("--config-dir", str(conf), "run", "env=mygrid", "personas=other",
+                  cwd=tmp_path)
+    assert bad.returncode == 2 and "highway" in bad.stderr
