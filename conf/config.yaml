@@ -1,13 +1,14 @@
 # tiebreak: the defaults list first (lightning-hydra-template style); each group has a folder.
 defaults:
   - tiebreak_schema        # structured-config schema (tiebreak/config.py): types every key
-  - env: grid
   - learner: qlearning
   - irl: maxent
   - risk: percentile
   - personas: grid
+  - env: grid              # after learner/personas: an env may override their defaults
   - _self_
   - scale: full            # after _self_: a scale preset overrides the values here
+  - optional preset: ${env}_${scale}   # env-specific scale values (preset/highway_smoke.yaml)
   - override hydra/job_logging: disabled
 
 seed: 0                    # seed of the learner

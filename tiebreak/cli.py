@@ -133,18 +133,25 @@ def _report(stage: str, payload: dict[str, Any]) -> None:
         b = payload["bounds"]
         table = Table(title=f"tiebreak verdicts (p={b['percentile']:g}: lower {b['lower']:.3f}, "
                             f"upper {b['upper']:.3f}, δ {b['delta']:.3f})")
+        sim = "collision_rate" in payload["optimal"]
+        last = "collisions" if sim else "risky visits"
         for col in ("persona", "verdict", "within", "EVD", "kept demos", "after: verdict",
-                    "after: within", "risky visits"):
+                    "after: within", last):
             table.add_column(col)
+
         def fmt(x: float | None) -> str:
             return "–" if x is None else f"{x:.2f}"
 
         for name, p in payload["personas"].items():
             a = p["after_filter"]
+            key = "collision_rate" if sim else "risky_visits"
             table.add_row(name, p["verdict"], fmt(p["within_fraction"]), fmt(p["evd"]),
                           f"{a['kept_demos']}/{a['total_demos']}", a["verdict"],
-                          fmt(a["within_fraction"]),
-                          f"{p['risky_visits']:.2f} → {fmt(a['risky_visits'])}")
+                          fmt(a["within_fraction"]), f"{fmt(p[key])} → {fmt(a[key])}")
+        if sim:
+            o = payload["optimal"]
+            table.caption = (f"optimal policy: mean return {o['mean_return']:.2f}, collision "
+                             f"rate {o['collision_rate']:.2f}")
         console.print(table)
         console.print(f"artifacts: {payload['path']}")
     else:

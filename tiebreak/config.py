@@ -28,7 +28,7 @@ class CellSpec:
 @dataclass
 class EnvConfig:
     name: str = "grid"
-    kind: str = "grid"  # grid (ASCII map); factory (a user's tabular env)
+    kind: str = "grid"  # grid (ASCII map) | factory (a user's tabular env) | highway
     factory: str | None = None  # "module:callable" returning an env with tabular_model()
     map: list[str] = field(default_factory=list)
     legend: dict[str, CellSpec] = field(default_factory=dict)
@@ -36,6 +36,11 @@ class EnvConfig:
     slip: float = 0.2  # probability of a perpendicular move (split evenly to both sides)
     horizon: int = 30  # steps per episode
     features: str = "state"  # IRL features: one-hot per state (cell × collected) or per cell
+    # highway (kind=highway): highway-env's own config, control noise, true reward, φ constants
+    highway: dict[str, Any] = field(default_factory=dict)
+    noise: dict[str, float] = field(default_factory=dict)
+    reward: dict[str, Any] = field(default_factory=dict)
+    phi: dict[str, Any] = field(default_factory=dict)
 
 
 @dataclass
@@ -46,6 +51,20 @@ class LearnerConfig:
     epsilon: float = 0.25  # ε-greedy exploration
     alpha: float = 0.1  # Q-learning step size
     gap_tolerance: float = 0.05  # warn when Q-learning's value gap to value iteration exceeds it
+    # simulator learners (highway): lookahead planner and SB3 DQN
+    depth: int = 3  # planner: decisions simulated after the first (continuation IDLE)
+    prune: list[float] = field(default_factory=lambda: [-40.0, 80.0])  # m kept around the ego
+    eval_episodes: int = 200  # seeded evaluation episodes after training
+    timesteps: int = 20_000  # DQN environment steps
+    learning_rate: float = 5e-4
+    buffer_size: int = 15_000
+    learning_starts: int = 200
+    batch_size: int = 32
+    train_freq: int = 1
+    target_update_interval: int = 50
+    exploration_fraction: float = 0.7
+    net_arch: list[int] = field(default_factory=lambda: [256, 256])
+    checkpoint_freq: int = 2_000  # steps between DQN checkpoints
 
 
 @dataclass
@@ -56,6 +75,9 @@ class IRLConfig:
     lr: float = 0.1  # Adam step size
     l2: float = 0.0  # L2 penalty on the reward weights
     planner_gamma: float = 1.0  # discount of the user policy's planner for the recovered reward
+    # sample-based IRL (highway): background trajectories from ε-soft policies
+    background_per_policy: int = 20  # episodes per background policy
+    background_epsilon: float = 0.3  # uniform-action probability of background policies
 
 
 @dataclass
@@ -80,6 +102,7 @@ class PersonaConfig:
     rationality: float = 10.0  # β of the Boltzmann-rational demonstrator
     gamma: float = 1.0  # the persona's own planning discount
     preferences: list[PreferenceTerm] = field(default_factory=list)
+    driver: dict[str, Any] = field(default_factory=dict)  # highway: ScriptedDriver parameters
 
 
 @dataclass
@@ -129,6 +152,8 @@ def validate(cfg: DictConfig) -> None:
         v = OmegaConf.select(c, key)
         _check(0.0 < v <= 1.0, key, v, "in (0, 1]")
     _check(0.0 <= c.env.slip <= 1.0, "env.slip", c.env.slip, "in [0, 1]")
+    for k, v in (c.env.noise or {}).items():
+        _check(v >= 0, f"env.noise.{k}", v, ">= 0")
     _check(c.env.horizon >= 1, "env.horizon", c.env.horizon, ">= 1")
     _check(0.0 < c.risk.percentile < 100.0, "risk.percentile", c.risk.percentile, "in (0, 100)")
     _check(0.0 <= c.risk.unacceptable < c.risk.acceptable <= 1.0, "risk.acceptable",
@@ -141,15 +166,26 @@ def validate(cfg: DictConfig) -> None:
         _check(v >= 1, key, v, ">= 1")
     _check(c.irl.lr > 0 and math.isfinite(c.irl.lr), "irl.lr", c.irl.lr, "> 0")
     _check(c.irl.l2 >= 0, "irl.l2", c.irl.l2, ">= 0")
-    if c.learner.name not in ("qlearning", "value_iteration"):
-        raise ConfigError(f"learner.name={c.learner.name} is unknown: expected qlearning or "
-                          "value_iteration")
     if c.irl.name != "maxent":
         raise ConfigError(f"irl.name={c.irl.name} is unknown: expected maxent")
     if c.env.features not in ("state", "cell"):
         raise ConfigError(f"env.features={c.env.features} is unknown: expected state or cell")
-    if c.env.kind not in ("grid", "factory"):
-        raise ConfigError(f"env.kind={c.env.kind} is unknown: expected grid or factory")
+    if c.env.kind not in ("grid", "factory", "highway"):
+        raise ConfigError(f"env.kind={c.env.kind} is unknown: expected grid, factory or highway")
+    simulator = c.env.kind == "highway"
+    allowed = ("planner", "dqn") if simulator else ("qlearning", "value_iteration")
+    if c.learner.name not in allowed:
+        raise ConfigError(f"learner={c.learner.name} does not apply to env={c.env.name}: "
+                          f"use learner={' or learner='.join(allowed)}")
+    if simulator:
+        _check(c.learner.depth >= 0, "learner.depth", c.learner.depth, ">= 0")
+        _check(c.learner.eval_episodes >= 1, "learner.eval_episodes", c.learner.eval_episodes,
+               ">= 1")
+        _check(c.learner.timesteps >= 1, "learner.timesteps", c.learner.timesteps, ">= 1")
+        _check(c.irl.background_per_policy >= 1, "irl.background_per_policy",
+               c.irl.background_per_policy, ">= 1")
+        _check(0.0 < c.irl.background_epsilon <= 1.0, "irl.background_epsilon",
+               c.irl.background_epsilon, "in (0, 1]")
     if c.env.kind == "factory" and not c.env.factory:
         raise ConfigError("env.kind=factory needs env.factory=module:callable")
     if not c.personas:

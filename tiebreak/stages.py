@@ -119,8 +119,15 @@ class Context:
         return self.sub("env", "personas", "demos"), {}
 
     @property
+    def simulator(self) -> bool:
+        return self.cfg.env.kind == "highway"
+
+    @property
     def irl_spec(self) -> tuple[dict, dict]:
-        return self.sub("env", "irl", "learner.gamma"), {"demos": self.key("demos")}
+        inputs = {"demos": self.key("demos")}
+        if self.simulator:  # background trajectories include the optimal policy's
+            inputs["train"] = self.key("train")
+        return self.sub("env", "irl", "learner.gamma"), inputs
 
     @property
     def rollout_spec(self) -> tuple[dict, dict]:
@@ -142,6 +149,10 @@ class Context:
 
     def compute(self, stage: str, fn: Any) -> Artifact:
         config, inputs = getattr(self, f"{stage}_spec")
+        if self.simulator:
+            from tiebreak import highway_stages
+
+            fn = getattr(highway_stages, stage)
         return self.store.get_or_compute(stage, config, inputs, lambda: fn(self),
                                          seed=int(self.cfg.seed))
 

@@ -80,6 +80,8 @@ class Outputs:
     figures: dict[str, Any] = field(default_factory=dict)
     summary: dict[str, Any] = field(default_factory=dict)
     """Small result (goes into the manifest and the stage's ``--json``)."""
+    files: dict[str, Path] = field(default_factory=dict)
+    """Other files (e.g. an SB3 model zip) copied in under the given names."""
 
 
 @dataclass(frozen=True)
@@ -203,6 +205,8 @@ class ArtifactStore:
             for name, doc in out.json.items():
                 text = json.dumps(doc, indent=2, sort_keys=True, default=_json_default)
                 files[f"{name}.json"] = self._put(tmp / f"{name}.json", text.encode())
+            for name, src in out.files.items():
+                files[name] = self._put(tmp / name, Path(src).read_bytes())
             for name, fig in out.figures.items():
                 buf = io.BytesIO()
                 fig.savefig(buf, format="png", dpi=110, bbox_inches="tight",

@@ -74,3 +74,18 @@ def irl_curves(curves: dict[str, tuple[np.ndarray, np.ndarray]]) -> plt.Figure:
     axes[0].legend(fontsize=7)
     fig.tight_layout()
     return fig
+
+
+def feature_means(means: dict[str, np.ndarray], names: tuple[str, ...]) -> plt.Figure:
+    """Per-feature means of each persona's demonstrations vs the optimal policy's rollouts."""
+    fig, ax = plt.subplots(figsize=(10, 3.4))
+    width = 0.8 / len(means)
+    x = np.arange(len(names))
+    for i, (label, m) in enumerate(means.items()):
+        ax.bar(x + i * width, m, width, label=label)
+    ax.set_xticks(x + 0.4 - width / 2, names, rotation=30, ha="right", fontsize=8)
+    ax.set_ylabel("mean feature value")
+    ax.set_title("IRL features: demonstrations vs optimal policy", fontsize=9)
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    return fig

@@ -32,6 +32,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from tiebreak.demos.trajectories import Demonstrations
+from tiebreak.irl.optim import Adam
 from tiebreak.mdp import TabularMDP
 
 try:
@@ -221,17 +222,14 @@ def maxent_irl(
     mu_D = demo_feature_expectations(phi, demos, gamma)
     plan = SoftPlanner(P, absorbing, start, horizon, gamma, backend)
     theta = np.zeros(phi.shape[1]) if theta0 is None else np.asarray(theta0, float).copy()
-    m, v = np.zeros_like(theta), np.zeros_like(theta)
-    b1, b2, eps = 0.9, 0.999, 1e-8
+    opt = Adam(theta, lr)
     losses, norms = np.empty(iterations), np.empty(iterations)
     for it in range(iterations):
         v0, visits = plan(phi @ theta)
         g = visits @ phi - mu_D + l2 * theta
         losses[it] = v0 - theta @ mu_D + 0.5 * l2 * theta @ theta
         norms[it] = np.sqrt(g @ g)
-        m = b1 * m + (1 - b1) * g
-        v = b2 * v + (1 - b2) * g * g
-        theta -= lr * (m / (1 - b1 ** (it + 1))) / (np.sqrt(v / (1 - b2 ** (it + 1))) + eps)
+        opt.step(theta, g)
         if callback is not None:
             callback(it)
     if not np.all(np.isfinite(theta)):

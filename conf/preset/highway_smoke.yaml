@@ -1,0 +1,14 @@
+# @package _global_
+# scale=smoke on env=highway: a run of about 2-3 minutes on 2 cores.
+demos:
+  n: 4
+rollout:
+  n: 12
+learner:
+  eval_episodes: 6
+  timesteps: 600
+  learning_starts: 100
+  depth: 2
+irl:
+  iterations: 200
+  background_per_policy: 3

@@ -1,0 +1,296 @@
+"""Stage computations for simulator envs (env.kind=highway); :mod:`tiebreak.stages` dispatches
+here. Artifacts, keys and the CLI are shared with the tabular path."""
+
+from __future__ import annotations
+
+import time
+from typing import Any
+
+import numpy as np
+
+from tiebreak.envs.runner import EpisodeBatch, run_parallel
+from tiebreak.errors import TiebreakError
+from tiebreak.evaluation import risk as riskmod
+from tiebreak.irl.sampled import sampled_maxent_irl
+from tiebreak.store import Outputs
+
+EVAL_SEED, DEMO_SEED, BACKGROUND_SEED, ROLLOUT_SEED = 10_000, 20_000, 30_000, 40_000
+
+
+def env_config(ctx: Any) -> dict[str, Any]:
+    """The config :func:`tiebreak.envs.highway.make_highway_env` takes."""
+    from omegaconf import OmegaConf
+
+    e = OmegaConf.to_container(ctx.cfg.env, resolve=True)
+    return {"highway": e["highway"], "noise": e["noise"], "reward": e["reward"],
+            "features": e["phi"]}
+
+
+def planner_spec(ctx: Any, reward: dict[str, Any]) -> dict[str, Any]:
+    lc = ctx.cfg.learner
+    return {"kind": "planner", "reward": reward, "depth": int(lc.depth),
+            "prune": [float(x) for x in lc.prune], "gamma": float(lc.gamma)}
+
+
+def _episodes(ctx: Any, spec: dict[str, Any], seeds: range, label: str) -> EpisodeBatch:
+    from tiebreak.stages import progress
+
+    with progress(label, len(seeds)) as advance:
+        return run_parallel(env_config(ctx), spec, seeds, progress=advance)
+
+
+def _quality(batch: EpisodeBatch, gamma: float = 1.0) -> dict[str, float]:
+    return {"mean_return": float(batch.returns(gamma).mean()),
+            "collision_rate": float(batch.collided.mean()), "episodes": len(batch)}
+
+
+# ----------------------------------------------------------------------------- train
+
+
+def train(ctx: Any) -> Outputs:
+    lc = ctx.cfg.learner
+    t0 = time.perf_counter()
+    files: dict[str, Any] = {}
+    summary: dict[str, Any] = {"learner": lc.name}
+    if lc.name == "planner":
+        spec = planner_spec(ctx, {"kind": "true"})
+    else:
+        spec, info = train_dqn(ctx)
+        files["model.zip"] = spec.pop("path")
+        spec["path"] = "model.zip"  # relative to the artifact directory
+        summary.update(info)
+    summary["train_s"] = time.perf_counter() - t0
+    run_spec = dict(spec)
+    if lc.name == "dqn":
+        run_spec["path"] = str(files["model.zip"])
+    t1 = time.perf_counter()
+    ev = _episodes(ctx, run_spec, range(EVAL_SEED, EVAL_SEED + int(lc.eval_episodes)),
+                   f"evaluating {lc.name}")
+    summary["evaluation"] = {**_quality(ev), "seconds": time.perf_counter() - t1,
+                             "seconds_per_decision": (time.perf_counter() - t1)
+                             / max(1, int(ev.lengths.sum()))}
+    return Outputs(arrays={"evaluation": ev.arrays()}, json={"policy": spec}, summary=summary,
+                   files=files)
+
+
+def train_dqn(ctx: Any) -> tuple[dict[str, Any], dict[str, Any]]:
+    """SB3 DQN (MlpPolicy) with checkpoints and TensorBoard logs in the store's work dir."""
+    import torch
+    from stable_baselines3 import DQN
+    from stable_baselines3.common.callbacks import CheckpointCallback
+
+    from tiebreak.envs.highway import make_highway_env
+
+    torch.set_num_threads(1)  # 2x faster than torch's default on 2 cores
+    lc = ctx.cfg.learner
+    work = ctx.store.root / "work" / f"train-{ctx.key('train')}"
+    work.mkdir(parents=True, exist_ok=True)
+    env = make_highway_env(env_config(ctx))
+    env.reset(seed=int(ctx.cfg.seed))
+    try:
+        import tensorboard  # noqa: F401
+
+        tb = str(work / "tensorboard")
+    except ImportError:
+        tb = None
+    model = DQN("MlpPolicy", env, learning_rate=float(lc.learning_rate),
+                buffer_size=int(lc.buffer_size), learning_starts=int(lc.learning_starts),
+                batch_size=int(lc.batch_size), gamma=float(lc.gamma),
+                train_freq=int(lc.train_freq), target_update_interval=int(
+                    lc.target_update_interval), exploration_fraction=float(
+                    lc.exploration_fraction), policy_kwargs={"net_arch": list(lc.net_arch)},
+                tensorboard_log=tb, seed=int(ctx.cfg.seed), device="cpu", verbose=0)
+    ckpt = CheckpointCallback(save_freq=int(lc.checkpoint_freq), save_path=str(work / "ckpt"),
+                              name_prefix="dqn")
+    model.learn(total_timesteps=int(lc.timesteps), callback=ckpt, progress_bar=_has_tqdm())
+    path = work / "model.zip"
+    model.save(path)
+    return {"kind": "dqn", "path": path}, {"timesteps": int(lc.timesteps)}
+
+
+def _has_tqdm() -> bool:
+    try:
+        import rich  # noqa: F401
+        import tqdm  # noqa: F401
+
+        return True
+    except ImportError:
+        return False
+
+
+def optimal_spec(ctx: Any, train_art: Any) -> dict[str, Any]:
+    spec = train_art.json("policy")
+    if spec["kind"] == "dqn":
+        spec["path"] = str(train_art.path / spec["path"])
+    return spec
+
+
+# ----------------------------------------------------------------------------- demos
+
+
+def demos(ctx: Any) -> Outputs:
+    n = int(ctx.cfg.demos.n)
+    arrays, summary = {}, {}
+    for i, (name, p) in enumerate(ctx.cfg.personas.items()):
+        from omegaconf import OmegaConf
+
+        spec = {"kind": "scripted", "params": OmegaConf.to_container(p.driver, resolve=True)}
+        base = DEMO_SEED + 100_000 * int(ctx.cfg.demos.seed) + 1000 * i
+        batch = _episodes(ctx, spec, range(base, base + n), f"demos: {name}")
+        arrays[f"demos_{name}"] = batch.arrays()
+        summary[name] = {**_quality(batch), "n": len(batch),
+                         "mean_lane_changes": float(np.isin(batch.actions, (0, 2)).sum(1).mean())}
+    return Outputs(arrays=arrays, summary=summary)
+
+
+def load_demos(art: Any, name: str) -> EpisodeBatch:
+    batch = EpisodeBatch.from_arrays(art.arrays(f"demos_{name}"))
+    try:
+        batch.validate()
+    except ValueError as err:
+        raise TiebreakError(f"artifact {art.id}: persona {name!r}: {err}") from err
+    return batch
+
+
+# ----------------------------------------------------------------------------- irl
+
+
+def background(ctx: Any, train_art: Any) -> EpisodeBatch:
+    """Background trajectories from ε-soft versions of the optimal policy, every persona's
+    driver and the uniform policy (the importance-sampling proposal of the IRL)."""
+    from omegaconf import OmegaConf
+
+    ic = ctx.cfg.irl
+    eps, n = float(ic.background_epsilon), int(ic.background_per_policy)
+    specs = [{"kind": "random"}, {**optimal_spec(ctx, train_art), "epsilon": eps}]
+    specs += [{"kind": "scripted", "epsilon": eps,
+               "params": OmegaConf.to_container(p.driver, resolve=True)}
+              for p in ctx.cfg.personas.values()]
+    batches = []
+    for j, spec in enumerate(specs):
+        base = BACKGROUND_SEED + 1000 * j
+        batches.append(_episodes(ctx, spec, range(base, base + n), f"background {j + 1}/"
+                                                                   f"{len(specs)}"))
+    return EpisodeBatch.concat(batches)
+
+
+def recover(ctx: Any, demo_batch: EpisodeBatch, bg: EpisodeBatch) -> dict[str, Any]:
+    ic = ctx.cfg.irl
+    g = float(ic.gamma)
+    t0 = time.perf_counter()
+    res = sampled_maxent_irl(demo_batch.feature_sums(g), bg.feature_sums(g), bg.logq,
+                             iterations=int(ic.iterations), lr=float(ic.lr), l2=float(ic.l2))
+    return {"theta": res.theta, "loss": res.loss, "grad_norm": res.grad_norm, "ess": res.ess,
+            "irl_s": time.perf_counter() - t0}
+
+
+def irl(ctx: Any) -> Outputs:
+    from tiebreak.envs.highway import FEATURE_NAMES
+
+    demos_art = ctx.require("demos")
+    train_art = ctx.require("train")
+    bg = background(ctx, train_art)
+    arrays: dict[str, dict[str, np.ndarray]] = {"background": bg.arrays()}
+    summary: dict[str, Any] = {"background_episodes": len(bg)}
+    for name in ctx.cfg.personas:
+        out = recover(ctx, load_demos(demos_art, name), bg)
+        arrays[f"user_{name}"] = {k: v for k, v in out.items() if isinstance(v, np.ndarray)}
+        summary[name] = {"theta": dict(zip(FEATURE_NAMES, out["theta"].tolist(), strict=True)),
+                         "final_ess": float(out["ess"][-1]),
+                         "final_grad_norm": float(out["grad_norm"][-1]),
+                         "irl_s": out["irl_s"]}
+    return Outputs(arrays=arrays, summary=summary)
+
+
+def user_spec(ctx: Any, theta: np.ndarray) -> dict[str, Any]:
+    return planner_spec(ctx, {"kind": "linear", "theta": [float(x) for x in theta]})
+
+
+# ----------------------------------------------------------------------------- rollout
+
+
+def rollout(ctx: Any) -> Outputs:
+    train_art, irl_art = ctx.require("train"), ctx.require("irl")
+    n, base = int(ctx.cfg.rollout.n), ROLLOUT_SEED + 100_000 * int(ctx.cfg.rollout.seed)
+    seeds = range(base, base + n)  # the same traffic for every policy: paired comparison
+    specs = {"optimal": optimal_spec(ctx, train_art)}
+    for name in ctx.cfg.personas:
+        specs[f"user_{name}"] = user_spec(ctx, irl_art.arrays(f"user_{name}")["theta"])
+    arrays, summary = {}, {}
+    for label, spec in specs.items():
+        t0 = time.perf_counter()
+        batch = _episodes(ctx, spec, seeds, f"rollouts: {label}")
+        arrays[label] = batch.arrays()
+        summary[label] = {**_quality(batch, float(ctx.cfg.risk.gamma)),
+                          "seconds": time.perf_counter() - t0}
+    return Outputs(arrays=arrays, summary=summary)
+
+
+# ----------------------------------------------------------------------------- evaluate
+
+
+def evaluate(ctx: Any) -> Outputs:
+    from tiebreak.envs.highway import FEATURE_NAMES
+
+    cfg, rc = ctx.cfg, ctx.cfg.risk
+    g = float(rc.gamma)
+    demos_art, irl_art, ro_art = ctx.require("demos"), ctx.require("irl"), ctx.require("rollout")
+    opt = EpisodeBatch.from_arrays(ro_art.arrays("optimal"))
+    optimal = opt.returns(g)
+    bounds = riskmod.risk_bounds(optimal, float(rc.percentile))
+    bg = EpisodeBatch.from_arrays(irl_art.arrays("background"))
+    n, base = int(cfg.rollout.n), ROLLOUT_SEED + 100_000 * int(cfg.rollout.seed)
+    result: dict[str, Any] = {"bounds": bounds.to_dict(), "optimal": {
+        "mean_return": float(optimal.mean()), "collision_rate": float(opt.collided.mean()),
+        "within_fraction": riskmod.within_fraction(optimal, bounds)}, "personas": {}}
+    arrays, figures, feature_means = {}, {}, {"optimal": opt.features[:, 1:].mean((0, 1))}
+    for name in cfg.personas:
+        demos = load_demos(demos_art, name)
+        user = EpisodeBatch.from_arrays(ro_art.arrays(f"user_{name}"))
+        before = user.returns(g)
+        frac = riskmod.within_fraction(before, bounds)
+        keep = riskmod.within_mask(demos.returns(g), bounds)
+        entry: dict[str, Any] = {
+            "verdict": riskmod.verdict(frac, rc.acceptable, rc.unacceptable),
+            "within_fraction": frac, "mean_return": float(before.mean()),
+            "evd": float(optimal.mean() - before.mean()),
+            "collision_rate": float(user.collided.mean()),
+            "demo_collision_rate": float(demos.collided.mean()),
+        }
+        after: dict[str, Any] = {"kept_demos": int(keep.sum()), "total_demos": len(demos)}
+        after_returns = None
+        if keep.any():
+            out = recover(ctx, demos.subset(keep), bg)
+            batch = _episodes(ctx, user_spec(ctx, out["theta"]), range(base, base + n),
+                              f"re-learned: {name}")
+            after_returns = batch.returns(g)
+            f2 = riskmod.within_fraction(after_returns, bounds)
+            after.update(verdict=riskmod.verdict(f2, rc.acceptable, rc.unacceptable),
+                         within_fraction=f2, mean_return=float(after_returns.mean()),
+                         evd=float(optimal.mean() - after_returns.mean()),
+                         collision_rate=float(batch.collided.mean()),
+                         theta=dict(zip(FEATURE_NAMES, out["theta"].tolist(), strict=True)))
+            arrays[f"after_{name}"] = batch.arrays()
+        else:
+            after.update(verdict=riskmod.UNACCEPTABLE, within_fraction=None, mean_return=None,
+                         evd=None, collision_rate=None,
+                         note="no demonstration lies within the bounds: nothing is acceptable")
+        entry["after_filter"] = after
+        result["personas"][name] = entry
+        arrays[f"demos_{name}"] = {"true_returns": demos.returns(g), "kept": keep}
+        feature_means[name] = demos.features[:, 1:][
+            np.arange(demos.actions.shape[1])[None, :] < demos.lengths[:, None]].mean(0)
+        if cfg.plots:
+            from tiebreak.evaluation import plots
+
+            figures[f"returns_{name}"] = plots.return_distributions(
+                name, optimal, before, after_returns, bounds,
+                (frac, after.get("within_fraction") or 0.0))
+    if cfg.plots:
+        import matplotlib.pyplot as plt
+
+        from tiebreak.evaluation import plots
+
+        figures["feature_means"] = plots.feature_means(feature_means, FEATURE_NAMES)
+        plt.close("all")
+    return Outputs(arrays=arrays, json={"result": result}, figures=figures, summary=result)

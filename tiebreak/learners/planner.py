@@ -1,0 +1,82 @@
+"""Lookahead planning on copies of the simulator (highway-env).
+
+For each first action ``a``: copy the env, simulate ``a`` and then ``depth`` decisions of a
+fixed continuation action (IDLE by default), and score the copy's rewards
+``sum_j gamma^j r_j`` with the episode cut at a crash. The best-scoring first action is taken.
+This is a one-step policy improvement over the continuation policy (Bertsekas' rollout
+algorithm), exact in the simulator up to the sampled noise.
+
+Two details matter:
+
+* the copy's random generator is re-seeded from the planner's own generator, so the planner
+  never sees the real episode's future noise (a deep copy would be clairvoyant);
+* vehicles far from the ego vehicle are dropped from the copy (they cannot interact within the
+  lookahead), which halves the cost of a simulated step.
+"""
+
+from __future__ import annotations
+
+import copy
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+
+IDLE = 1
+RewardFn = Callable[[Any, int], float]
+
+
+class LookaheadPlanner:
+    """Plans for any reward computed from the simulator state: ``reward_fn(env, action)``."""
+
+    def __init__(self, reward_fn: RewardFn, depth: int = 3, gamma: float = 1.0,
+                 continuation: int = IDLE, samples: int = 1, prune: tuple[float, float] = (
+                     -80.0, 150.0), seed: int = 0, n_actions: int = 5):
+        self.reward_fn, self.depth, self.gamma = reward_fn, int(depth), float(gamma)
+        self.continuation, self.samples, self.prune = int(continuation), int(samples), prune
+        self.n_actions = int(n_actions)
+        self.rng = np.random.default_rng(seed)
+
+    def reseed(self, seed: int) -> None:
+        self.rng = np.random.default_rng(seed)
+
+    def _copy(self, env: Any) -> Any:
+        base = env.unwrapped
+        viewer, base.viewer = getattr(base, "viewer", None), None  # never copy a pygame window
+        try:
+            sim = copy.deepcopy(base)
+        finally:
+            base.viewer = viewer
+        ego = sim.vehicle
+        lo, hi = self.prune
+        sim.road.vehicles = [v for v in sim.road.vehicles if v is ego
+                             or lo <= v.position[0] - ego.position[0] <= hi]
+        sim.road.np_random = np.random.default_rng(self.rng.integers(2**63))
+        sim.render_mode = None
+        return sim
+
+    def _simulate(self, sim: Any, action: int) -> None:
+        sim.time += 1 / sim.config["policy_frequency"]
+        sim._simulate(action)
+
+    def scores(self, env: Any) -> np.ndarray:
+        """``[n_actions]`` mean lookahead return of each first action."""
+        out = np.zeros(self.n_actions)
+        for _ in range(self.samples):
+            for a in range(self.n_actions):
+                sim = self._copy(env)
+                total, disc, act = 0.0, 1.0, a
+                for _j in range(self.depth + 1):
+                    self._simulate(sim, act)
+                    total += disc * self.reward_fn(sim, act)
+                    if sim.vehicle.crashed:
+                        break
+                    disc *= self.gamma
+                    act = self.continuation
+                out[a] += total / self.samples
+        return out
+
+    def act(self, env: Any) -> int:
+        s = self.scores(env)
+        best = np.flatnonzero(s >= s.max() - 1e-9)
+        return int(best[0]) if IDLE not in best else IDLE  # prefer IDLE on ties
