@@ -163,8 +163,17 @@ def _report(stage: str, payload: dict[str, Any]) -> None:
             Console(stderr=True).print(f"[yellow]warning:[/] {warn}")
 
 
+def _keyboard(cfg: Any) -> dict[str, Any]:
+    from tiebreak import highway_stages
+    from tiebreak.stages import Context
+
+    if cfg.env.kind != "highway":
+        raise ConfigError(f"--keyboard needs a simulator env (env=highway), not env={cfg.env.name}")
+    return highway_stages.record_keyboard(Context(cfg))
+
+
 def _execute(stage: str, overrides: list[str], show_cfg: bool, multirun: bool,
-             as_json: bool) -> None:
+             as_json: bool, keyboard: bool = False) -> None:
     debug = _STATE["debug"]
     real_stdout = sys.stdout
     code = 0
@@ -179,6 +188,15 @@ def _execute(stage: str, overrides: list[str], show_cfg: bool, multirun: bool,
                 text = "".join(OmegaConf.to_yaml({k: v for k, v in c.items() if k != "hydra"},
                                                  resolve=True) for c in cfgs[:1])
                 real_stdout.write(text)
+                return
+            if keyboard:
+                if multirun:
+                    raise ConfigError("--keyboard records one session; drop -m/--multirun")
+                res = _keyboard(cfgs[0])
+                text = json.dumps(res, indent=2) if as_json else (
+                    f"saved {res['n_saved']} episode(s) to {res['directory']}; use them with "
+                    f"\"{res['use_with']}\"")
+                real_stdout.write(text + "\n")
                 return
             if multirun:
                 rets = hydra.multirun(CONFIG_NAME, functools.partial(_task, stage), overrides)
@@ -240,11 +258,17 @@ def _make_command(stage: str, doc: str):
         config_dir: Path = typer.Option(None, "--config-dir", "-cd",
                                         help="Extra config directory (same as the global one)."),
         debug: bool = typer.Option(False, "--debug", help="Show tracebacks."),
+        keyboard: bool = typer.Option(False, "--keyboard",
+                                      help="record-demos: drive yourself with the arrow keys "
+                                           "(env=highway); each finished episode is saved."),
     ) -> None:
         if config_dir is not None:
             _STATE["config_dir"] = config_dir
         _STATE["debug"] = _STATE["debug"] or debug
-        _execute(stage, list(overrides or []), cfg, multirun, as_json)
+        if keyboard and stage != "record-demos":
+            typer.echo("error: --keyboard only applies to record-demos", err=True)
+            raise typer.Exit(2)
+        _execute(stage, list(overrides or []), cfg, multirun, as_json, keyboard)
 
     command.__doc__ = doc
     return command

@@ -53,7 +53,7 @@ class LearnerConfig:
     gap_tolerance: float = 0.05  # warn when Q-learning's value gap to value iteration exceeds it
     # simulator learners (highway): lookahead planner and SB3 DQN
     depth: int = 3  # planner: decisions simulated after the first (continuation IDLE)
-    prune: list[float] = field(default_factory=lambda: [-40.0, 80.0])  # m kept around the ego
+    prune: list[float] = field(default_factory=lambda: [-60.0, 100.0])  # m kept around the ego
     eval_episodes: int = 200  # seeded evaluation episodes after training
     timesteps: int = 20_000  # DQN environment steps
     learning_rate: float = 5e-4
@@ -103,12 +103,14 @@ class PersonaConfig:
     gamma: float = 1.0  # the persona's own planning discount
     preferences: list[PreferenceTerm] = field(default_factory=list)
     driver: dict[str, Any] = field(default_factory=dict)  # highway: ScriptedDriver parameters
+    recorded: str | None = None  # highway: directory of keyboard-recorded episodes (instead)
 
 
 @dataclass
 class DemosConfig:
     n: int = 20  # demonstrations per persona
     seed: int = 2
+    keyboard_persona: str = "human"  # record-demos --keyboard saves to <root>/keyboard/<name>
 
 
 @dataclass

@@ -3,7 +3,11 @@ here. Artifacts, keys and the CLI are shared with the tabular path."""
 
 from __future__ import annotations
 
+import hashlib
+import os
+import sys
 import time
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -14,7 +18,7 @@ from tiebreak.evaluation import risk as riskmod
 from tiebreak.irl.sampled import sampled_maxent_irl
 from tiebreak.store import Outputs
 
-EVAL_SEED, DEMO_SEED, BACKGROUND_SEED, ROLLOUT_SEED = 10_000, 20_000, 30_000, 40_000
+DEMO_SEED, BACKGROUND_SEED, ROLLOUT_SEED = 20_000, 30_000, 40_000
 
 
 def env_config(ctx: Any) -> dict[str, Any]:
@@ -64,7 +68,8 @@ def train(ctx: Any) -> Outputs:
     if lc.name == "dqn":
         run_spec["path"] = str(files["model.zip"])
     t1 = time.perf_counter()
-    ev = _episodes(ctx, run_spec, range(EVAL_SEED, EVAL_SEED + int(lc.eval_episodes)),
+    base = rollout_base(ctx)  # the first rollouts' traffic: the rollout stage reuses them
+    ev = _episodes(ctx, run_spec, range(base, base + int(lc.eval_episodes)),
                    f"evaluating {lc.name}")
     summary["evaluation"] = {**_quality(ev), "seconds": time.perf_counter() - t1,
                              "seconds_per_decision": (time.perf_counter() - t1)
@@ -129,14 +134,17 @@ def optimal_spec(ctx: Any, train_art: Any) -> dict[str, Any]:
 
 
 def demos(ctx: Any) -> Outputs:
+    from omegaconf import OmegaConf
+
     n = int(ctx.cfg.demos.n)
     arrays, summary = {}, {}
     for i, (name, p) in enumerate(ctx.cfg.personas.items()):
-        from omegaconf import OmegaConf
-
-        spec = {"kind": "scripted", "params": OmegaConf.to_container(p.driver, resolve=True)}
-        base = DEMO_SEED + 100_000 * int(ctx.cfg.demos.seed) + 1000 * i
-        batch = _episodes(ctx, spec, range(base, base + n), f"demos: {name}")
+        if p.recorded:
+            batch = load_recorded(p.recorded, name)
+        else:
+            spec = {"kind": "scripted", "params": OmegaConf.to_container(p.driver, resolve=True)}
+            base = DEMO_SEED + 100_000 * int(ctx.cfg.demos.seed) + 1000 * i
+            batch = _episodes(ctx, spec, range(base, base + n), f"demos: {name}")
         arrays[f"demos_{name}"] = batch.arrays()
         summary[name] = {**_quality(batch), "n": len(batch),
                          "mean_lane_changes": float(np.isin(batch.actions, (0, 2)).sum(1).mean())}
@@ -209,9 +217,13 @@ def user_spec(ctx: Any, theta: np.ndarray) -> dict[str, Any]:
 # ----------------------------------------------------------------------------- rollout
 
 
+def rollout_base(ctx: Any) -> int:
+    return ROLLOUT_SEED + 100_000 * int(ctx.cfg.rollout.seed)
+
+
 def rollout(ctx: Any) -> Outputs:
     train_art, irl_art = ctx.require("train"), ctx.require("irl")
-    n, base = int(ctx.cfg.rollout.n), ROLLOUT_SEED + 100_000 * int(ctx.cfg.rollout.seed)
+    n, base = int(ctx.cfg.rollout.n), rollout_base(ctx)
     seeds = range(base, base + n)  # the same traffic for every policy: paired comparison
     specs = {"optimal": optimal_spec(ctx, train_art)}
     for name in ctx.cfg.personas:
@@ -219,7 +231,16 @@ def rollout(ctx: Any) -> Outputs:
     arrays, summary = {}, {}
     for label, spec in specs.items():
         t0 = time.perf_counter()
-        batch = _episodes(ctx, spec, seeds, f"rollouts: {label}")
+        done = None
+        if label == "optimal":  # train's evaluation ran the same policy on the first seeds
+            done = EpisodeBatch.from_arrays(train_art.arrays("evaluation"))
+            done = done.subset(np.isin(done.seeds, seeds))
+        todo = [s for s in seeds if done is None or s not in set(done.seeds.tolist())]
+        parts = [done] if done is not None and len(done) else []
+        if todo:
+            parts.append(_episodes(ctx, spec, todo, f"rollouts: {label}"))
+        batch = EpisodeBatch.concat(parts)
+        batch = batch.subset(np.argsort(batch.seeds, kind="stable"))
         arrays[label] = batch.arrays()
         summary[label] = {**_quality(batch, float(ctx.cfg.risk.gamma)),
                           "seconds": time.perf_counter() - t0}
@@ -259,7 +280,14 @@ def evaluate(ctx: Any) -> Outputs:
         }
         after: dict[str, Any] = {"kept_demos": int(keep.sum()), "total_demos": len(demos)}
         after_returns = None
-        if keep.any():
+        if keep.all():  # nothing removed: the re-learned policy is the same policy
+            th = irl_art.arrays(f"user_{name}")["theta"]
+            after.update(verdict=entry["verdict"], within_fraction=frac,
+                         mean_return=entry["mean_return"], evd=entry["evd"],
+                         collision_rate=entry["collision_rate"],
+                         theta=dict(zip(FEATURE_NAMES, th.tolist(), strict=True)))
+            after_returns = before
+        elif keep.any():
             out = recover(ctx, demos.subset(keep), bg)
             batch = _episodes(ctx, user_spec(ctx, out["theta"]), range(base, base + n),
                               f"re-learned: {name}")
@@ -294,3 +322,87 @@ def evaluate(ctx: Any) -> Outputs:
         figures["feature_means"] = plots.feature_means(feature_means, FEATURE_NAMES)
         plt.close("all")
     return Outputs(arrays=arrays, json={"result": result}, figures=figures, summary=result)
+
+
+# ----------------------------------------------------------------------------- keyboard
+
+
+def keyboard_dir(ctx: Any) -> Path:
+    return Path(ctx.cfg.artifacts.root) / "keyboard" / str(ctx.cfg.demos.keyboard_persona)
+
+
+def _episode_files(directory: str | Path) -> list[Path]:
+    return sorted(Path(directory).glob("episode-*.npz"))
+
+
+def recorded_digest(directory: str | Path) -> str:
+    """Content hash of a directory of recorded episodes (part of the demos artifact key)."""
+    h = hashlib.sha256()
+    for f in _episode_files(directory):
+        h.update(f.name.encode())
+        h.update(hashlib.sha256(f.read_bytes()).digest())
+    return h.hexdigest()[:16]
+
+
+def load_recorded(directory: str | Path, name: str) -> EpisodeBatch:
+    """Keyboard episodes (``record-demos --keyboard``) as an :class:`EpisodeBatch`."""
+    from tiebreak.envs.highway import REWARD_TERMS
+
+    files = _episode_files(directory)
+    if not files:
+        raise TiebreakError(f"persona {name!r}: no recorded episodes in {directory}; record "
+                            "some with `tiebreak record-demos env=highway --keyboard`")
+    eps = []
+    for f in files:
+        try:
+            with np.load(f, allow_pickle=False) as z:
+                eps.append({k: z[k] for k in z.files})
+        except Exception as e:
+            raise TiebreakError(f"recorded episode {f} is unreadable ({e}); delete it") from e
+    T = max(len(e["actions"]) for e in eps)
+    F = eps[0]["infos_features"].shape[1]
+    N = len(eps)
+    out = {"actions": np.full((N, T), -1, np.int64), "features": np.zeros((N, T + 1, F)),
+           "rewards": np.zeros((N, T)), "terms": np.zeros((N, T, len(REWARD_TERMS))),
+           "lengths": np.zeros(N, np.int64), "collided": np.zeros(N, bool),
+           "logq": np.zeros(N), "seeds": np.zeros(N, np.int64)}
+    for i, e in enumerate(eps):
+        L = len(e["actions"])
+        out["actions"][i, :L], out["rewards"][i, :L] = e["actions"], e["rewards"]
+        out["features"][i, : L + 1] = e["infos_features"]
+        out["lengths"][i], out["collided"][i] = L, bool(e["collision"])
+        out["seeds"][i] = int(e["seed"])
+    return EpisodeBatch(**out)
+
+
+def record_keyboard(ctx: Any) -> dict[str, Any]:
+    """Drive with the arrow keys; every finished episode is saved at once (atomically)."""
+    from tiebreak.demos.keyboard import HELP_TEXT, KeyboardRecorder
+    from tiebreak.envs.highway import make_highway_env
+
+    directory = keyboard_dir(ctx)
+    directory.mkdir(parents=True, exist_ok=True)
+    env = make_highway_env(env_config(ctx), render_mode="human")
+    stamp = time.strftime("%Y%m%d-%H%M%S")
+    saved: list[str] = []
+
+    def save(episode: dict[str, np.ndarray]) -> None:
+        path = directory / f"episode-{stamp}-{len(saved):03d}.npz"
+        tmp = path.with_suffix(".tmp")
+        with open(tmp, "wb") as f:
+            np.savez_compressed(f, **episode)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+        saved.append(str(path))
+
+    print(HELP_TEXT, file=sys.stderr)
+    seed = DEMO_SEED + 100_000 * int(ctx.cfg.demos.seed) + 999 * 1000
+    try:
+        res = KeyboardRecorder(env).record(int(ctx.cfg.demos.n), seed, save)
+    finally:
+        env.close()
+    return {"stage": "record-demos", "keyboard": True, "directory": str(directory),
+            "saved": saved, "n_saved": len(saved), "quit_early": res.quit_early,
+            "use_with": "personas=highway_keyboard" if ctx.cfg.demos.keyboard_persona == "human"
+            else f"personas.{ctx.cfg.demos.keyboard_persona}.recorded={directory}"}

@@ -112,11 +112,18 @@ class Context:
 
     @property
     def train_spec(self) -> tuple[dict, dict]:
-        return self.sub("env", "learner", "seed"), {}
+        keys = ("env", "learner", "seed") + (("rollout.seed",) if self.simulator else ())
+        return self.sub(*keys), {}
 
     @property
     def demos_spec(self) -> tuple[dict, dict]:
-        return self.sub("env", "personas", "demos"), {}
+        config = self.sub("env", "personas", "demos.n", "demos.seed")
+        if self.simulator:  # recorded episodes are inputs: their content defines the artifact
+            from tiebreak import highway_stages
+
+            config["recorded"] = {n: highway_stages.recorded_digest(p.recorded)
+                                  for n, p in self.cfg.personas.items() if p.recorded}
+        return config, {}
 
     @property
     def simulator(self) -> bool:

@@ -2,5 +2,5 @@
 name: planner
 gamma: 1.0
 depth: 3
-prune: [-40.0, 80.0]     # m behind/ahead of the ego kept in the copies
+prune: [-60.0, 100.0]    # m behind/ahead of the ego kept in the copies
 eval_episodes: 200       # seeded evaluation episodes (mean return, collision rate)

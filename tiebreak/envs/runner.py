@@ -9,6 +9,9 @@ Policies travel to workers as small picklable *specs* (plain dicts) and are buil
   zips contain pickles; tiebreak loads them only from its own artifact store);
 * ``{"kind": "random"}``.
 
+A planner spec with ``"rationality": beta`` samples ``a ∝ exp(beta * score(a))`` instead of
+the best action (a Boltzmann-rational, soft-optimal driver).
+
 Any spec may add ``"epsilon"``: with that probability the action is uniform; the log-probability
 of every episode's actions under this ε-soft policy is recorded (``logq``), which is what the
 sample-based IRL needs for importance weights.
@@ -96,11 +99,18 @@ class _Policy:
         if self.kind == "planner":
             from tiebreak.learners.planner import LookaheadPlanner
 
+            bonus = 0.0
+            if spec["reward"]["kind"] == "true":  # surviving earns the completion bonus
+                from tiebreak.envs.highway import resolve_config
+
+                bonus = float(resolve_config(env_cfg)["reward"]["completion"])
             self.impl = LookaheadPlanner(reward_fn(spec["reward"], env_cfg),
                                          depth=int(spec.get("depth", 3)),
                                          gamma=float(spec.get("gamma", 1.0)),
                                          prune=tuple(spec.get("prune", (-40.0, 80.0))),
-                                         samples=int(spec.get("samples", 1)))
+                                         samples=int(spec.get("samples", 1)),
+                                         leaf_horizon=float(spec.get("leaf_horizon", 10.0)),
+                                         leaf_bonus=bonus)
         elif self.kind == "scripted":
             from tiebreak.demos.drivers import DriverParams, ScriptedDriver
 
@@ -134,6 +144,11 @@ class _Policy:
         return a, float(np.log(p))
 
     def _base(self, env: Any, obs: np.ndarray) -> int:
+        if self.kind == "planner" and "rationality" in self.spec:
+            # Boltzmann-rational over the lookahead scores (a soft-optimal driver)
+            z = float(self.spec["rationality"]) * self.impl.scores(env)
+            p = np.exp(z - z.max())
+            return int(self.rng.choice(N_ACTIONS, p=p / p.sum()))
         if self.kind == "dqn":
             return int(self.impl.predict(obs, deterministic=True)[0])
         return int(self.impl.act(env))

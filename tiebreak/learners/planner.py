@@ -2,7 +2,11 @@
 
 For each first action ``a``: copy the env, simulate ``a`` and then ``depth`` decisions of a
 fixed continuation action (IDLE by default), and score the copy's rewards
-``sum_j gamma^j r_j`` with the episode cut at a crash. The best-scoring first action is taken.
+``sum_j gamma^j r_j`` with the episode cut at a crash. A branch that survives the lookahead
+adds a leaf value, ``min(remaining decisions, leaf_horizon) * r_last + leaf_bonus`` (the last
+reward rate held for the rest of the episode, plus e.g. the completion bonus), so that a crash
+forfeits the rest of the episode instead of costing the same as reaching the lookahead's end.
+The best-scoring first action is taken.
 This is a one-step policy improvement over the continuation policy (Bertsekas' rollout
 algorithm), exact in the simulator up to the sampled noise.
 
@@ -22,7 +26,7 @@ from typing import Any
 
 import numpy as np
 
-IDLE = 1
+LANE_LEFT, IDLE, LANE_RIGHT = 0, 1, 2
 RewardFn = Callable[[Any, int], float]
 
 
@@ -31,8 +35,10 @@ class LookaheadPlanner:
 
     def __init__(self, reward_fn: RewardFn, depth: int = 3, gamma: float = 1.0,
                  continuation: int = IDLE, samples: int = 1, prune: tuple[float, float] = (
-                     -80.0, 150.0), seed: int = 0, n_actions: int = 5):
+                     -80.0, 150.0), seed: int = 0, n_actions: int = 5,
+                 leaf_horizon: float = 10.0, leaf_bonus: float = 0.0):
         self.reward_fn, self.depth, self.gamma = reward_fn, int(depth), float(gamma)
+        self.leaf_horizon, self.leaf_bonus = float(leaf_horizon), float(leaf_bonus)
         self.continuation, self.samples, self.prune = int(continuation), int(samples), prune
         self.n_actions = int(n_actions)
         self.rng = np.random.default_rng(seed)
@@ -62,19 +68,37 @@ class LookaheadPlanner:
     def scores(self, env: Any) -> np.ndarray:
         """``[n_actions]`` mean lookahead return of each first action."""
         out = np.zeros(self.n_actions)
+        skip = self._no_ops(env)
+        out[skip] = -np.inf  # equivalent to IDLE (and penalised as a lane change): not simulated
         for _ in range(self.samples):
             for a in range(self.n_actions):
+                if a in skip:
+                    continue
                 sim = self._copy(env)
-                total, disc, act = 0.0, 1.0, a
+                total, disc, act, r = 0.0, 1.0, a, 0.0
                 for _j in range(self.depth + 1):
                     self._simulate(sim, act)
-                    total += disc * self.reward_fn(sim, act)
+                    r = self.reward_fn(sim, act)
+                    total += disc * r
                     if sim.vehicle.crashed:
                         break
                     disc *= self.gamma
                     act = self.continuation
+                if not sim.vehicle.crashed:
+                    left = (sim.config["duration"] - sim.time) * sim.config["policy_frequency"]
+                    total += disc * (min(max(left, 0.0), self.leaf_horizon) * r + (
+                        self.leaf_bonus if left > 0 else 0.0))
                 out[a] += total / self.samples
         return out
+
+    @staticmethod
+    def _no_ops(env: Any) -> list[int]:
+        """Lane changes off the edge of the road (highway-env keeps the lane: same as IDLE)."""
+        base = env.unwrapped
+        ego = base.vehicle
+        _from, _to, lane = ego.target_lane_index
+        n = len(base.road.network.graph[_from][_to])
+        return [a for a, edge in ((LANE_LEFT, lane == 0), (LANE_RIGHT, lane == n - 1)) if edge]
 
     def act(self, env: Any) -> int:
         s = self.scores(env)

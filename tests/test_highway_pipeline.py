@@ -1,0 +1,91 @@
+"""The highway task end to end on scale=smoke (the issue's <= 3 min integration run)."""
+
+import json
+import os
+
+import numpy as np
+import pytest
+
+from tests.conftest import run_cli
+
+SMOKE = ["env=highway", "scale=smoke"]
+
+
+def test_run_highway_smoke_json(tmp_path):
+    proc = run_cli("run", *SMOKE, "--json", cwd=tmp_path, check=True)
+    out = json.loads(proc.stdout)
+    assert set(out["bounds"]) >= {"lower", "upper", "percentile", "delta"}
+    assert set(out["optimal"]) >= {"mean_return", "collision_rate"}
+    assert set(out["personas"]) == {"crasher", "aggressive", "cautious"}
+    for p in out["personas"].values():
+        assert set(p) >= {"verdict", "within_fraction", "evd", "collision_rate", "after_filter"}
+        assert set(p["after_filter"]) >= {"kept_demos", "total_demos", "verdict",
+                                          "within_fraction", "collision_rate"}
+    # the crasher's demonstrations crash; removed ones are outside the bounds
+    assert out["personas"]["crasher"]["demo_collision_rate"] > 0.5
+    art = tmp_path / out["path"]
+    assert (art / "feature_means.png").stat().st_size > 1000
+    assert (art / "returns_crasher.png").is_file()
+    # every stage is reused on a second run
+    again = json.loads(run_cli("run", *SMOKE, "--json", cwd=tmp_path, check=True).stdout)
+    assert again == out
+    train = json.loads(run_cli("train", *SMOKE, "--json", cwd=tmp_path, check=True).stdout)
+    ev = train["summary"]["evaluation"]
+    assert train["reused"] and 0.0 <= ev["collision_rate"] <= 1.0 and ev["episodes"] == 6
+
+
+def test_dqn_learner_trains_checkpoints_and_evaluates(tmp_path):
+    proc = run_cli("train-optimal", *SMOKE, "learner=dqn", "learner.timesteps=300",
+                   "learner.checkpoint_freq=100", "learner.eval_episodes=2", "--json",
+                   cwd=tmp_path, check=True)
+    out = json.loads(proc.stdout)
+    assert out["summary"]["learner"] == "dqn" and out["summary"]["timesteps"] == 300
+    art = tmp_path / out["path"]
+    assert (art / "model.zip").stat().st_size > 1000
+    assert list((tmp_path / "outputs" / "work").glob("train-*/ckpt/dqn_*_steps.zip"))
+
+
+def test_highway_config_errors(tmp_path):
+    bad = run_cli("run", "env=highway", "learner=qlearning", cwd=tmp_path)
+    assert bad.returncode == 2 and "does not apply to env=highway" in bad.stderr
+    bad = run_cli("run", "env=highway", "personas=grid", cwd=tmp_path)
+    assert bad.returncode == 2 and "persona" in bad.stderr
+    bad = run_cli("run", "env=highway", "env.noise.accel_std=-1", cwd=tmp_path)
+    assert bad.returncode == 2 and "env.noise.accel_std" in bad.stderr
+    bad = run_cli("irl", "--keyboard", cwd=tmp_path)
+    assert bad.returncode == 2 and "only applies to record-demos" in bad.stderr
+
+
+def test_keyboard_session_feeds_the_pipeline(tmp_path, monkeypatch):
+    """Record two keyboard episodes (synthetic key events), then use them as a persona."""
+    monkeypatch.setenv("SDL_VIDEODRIVER", "dummy")
+    import pygame
+
+    from tiebreak import highway_stages
+    from tiebreak.api import compose
+    from tiebreak.demos import keyboard
+    from tiebreak.stages import Context, record_demos
+
+    overrides = [*SMOKE, f"artifacts.root={tmp_path}", "demos.n=2",
+                 "env.highway.duration=4"]
+    cfg = compose(overrides)
+    original = keyboard.KeyboardRecorder.__init__
+
+    def fast(self, env, **kw):
+        def hook(episode, t):
+            pygame.event.post(pygame.event.Event(pygame.KEYDOWN, key=pygame.K_UP))
+            pygame.event.post(pygame.event.Event(pygame.KEYUP, key=pygame.K_UP))
+        original(self, env, decision_interval_s=0.0, step_hook=hook)
+
+    monkeypatch.setattr(keyboard.KeyboardRecorder, "__init__", fast)
+    res = highway_stages.record_keyboard(Context(cfg))
+    assert res["n_saved"] == 2 and not res["quit_early"]
+    directory = res["directory"]
+    assert res["use_with"] == "personas=highway_keyboard"
+    cfg2 = compose([*overrides, res["use_with"]])
+    assert cfg2.personas.human.recorded == directory
+    art = record_demos(cfg2)
+    a = art.arrays("demos_human")
+    step = np.arange(a["actions"].shape[1])[None, :] < a["lengths"][:, None]
+    assert (a["actions"][step] == 3).all()  # FASTER every decision
+    assert os.path.isdir(directory) and len(os.listdir(directory)) == 2
