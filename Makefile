@@ -5,7 +5,7 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 DEV_STAMP := $(VENV)/.installed-dev
 
-.PHONY: run test lint bench clean
+.PHONY: run test test-slow lint bench bench-highway clean
 
 $(STAMP): pyproject.toml
 	$(PY) -m venv $(VENV)
@@ -31,6 +31,9 @@ lint: $(DEV_STAMP)
 
 bench: $(STAMP)  ## speed figures, measured side by side in one run
 	$(BIN)/python bench/bench_grid.py
+
+bench-highway: $(STAMP)  ## the default highway pipeline end to end, timed per stage
+	$(BIN)/python bench/bench_highway.py
 
 clean:
 	rm -rf outputs .pytest_cache

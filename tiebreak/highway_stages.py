@@ -33,7 +33,8 @@ def env_config(ctx: Any) -> dict[str, Any]:
 def planner_spec(ctx: Any, reward: dict[str, Any]) -> dict[str, Any]:
     lc = ctx.cfg.learner
     return {"kind": "planner", "reward": reward, "depth": int(lc.depth),
-            "prune": [float(x) for x in lc.prune], "gamma": float(lc.gamma)}
+            "samples": int(lc.samples), "prune": [float(x) for x in lc.prune],
+            "gamma": float(lc.gamma)}
 
 
 def _episodes(ctx: Any, spec: dict[str, Any], seeds: range, label: str) -> EpisodeBatch:

@@ -36,3 +36,4 @@ rollout:
   n: 500
 irl:
   lr: 0.05
+  l2: 0.5          # keeps the importance-sampled objective bounded (few background samples)

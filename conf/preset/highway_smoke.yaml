@@ -9,6 +9,7 @@ learner:
   timesteps: 600
   learning_starts: 100
   depth: 2
+  samples: 1
 irl:
   iterations: 200
   background_per_policy: 3

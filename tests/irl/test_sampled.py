@@ -41,3 +41,30 @@ def test_rejects_bad_input():
         sampled_maxent_irl(np.array([[np.nan, 1.0]]), np.ones((3, 2)))
     with pytest.raises(ValueError, match="N, M >= 1"):
         sampled_maxent_irl(np.zeros((0, 2)), np.ones((3, 2)))
+
+
+def test_highway_recovers_a_scripted_soft_optimal_drivers_reward():
+    """Demos of a Boltzmann-rational planner for a known linear reward theta* · phi; the
+    sample-based IRL recovers the sign and the ranking of the main weight (speed)."""
+    from tiebreak.envs.highway import FEATURE_NAMES
+    from tiebreak.envs.runner import EpisodeBatch, run_episodes
+
+    cfg = {"highway": {"vehicles_count": 10, "duration": 10}}
+    theta_star = np.zeros(len(FEATURE_NAMES))
+    speed = FEATURE_NAMES.index("speed")
+    theta_star[speed] = 3.0
+    expert = {"kind": "planner", "reward": {"kind": "linear", "theta": theta_star.tolist()},
+              "depth": 1, "rationality": 3.0}
+    demos = run_episodes(cfg, expert, range(100, 108))
+    slow = {"target_speed": 20.0, "headway": 2.0, "min_gap": 12.0, "overtake_eagerness": 0.2}
+    background = EpisodeBatch.concat([
+        run_episodes(cfg, {"kind": "random"}, range(200, 215)),
+        run_episodes(cfg, {"kind": "scripted", "params": slow, "epsilon": 0.5},
+                     range(300, 315)),
+    ])
+    # the L2 penalty (the highway default) keeps theta finite: with few background samples
+    # the demonstrations are separable and the unpenalised weights grow without bound
+    res = sampled_maxent_irl(demos.feature_sums(), background.feature_sums(), background.logq,
+                             iterations=300, lr=0.05, l2=0.5)
+    assert res.theta[speed] > 0
+    assert np.argmax(np.abs(res.theta)) == speed

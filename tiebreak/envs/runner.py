@@ -135,23 +135,27 @@ class _Policy:
         """(action, log-probability of it under this ε-soft policy)."""
         if self.kind == "random":
             return int(self.rng.integers(N_ACTIONS)), -np.log(N_ACTIONS)
+        probs = self._probs(env, obs)  # the base policy's action distribution
         if self.epsilon > 0 and self.rng.random() < self.epsilon:
             a = int(self.rng.integers(N_ACTIONS))
-            base = self._base(env, obs)
         else:
-            a = base = self._base(env, obs)
-        p = self.epsilon / N_ACTIONS + (1 - self.epsilon) * (a == base)
-        return a, float(np.log(p))
+            a = int(self.rng.choice(N_ACTIONS, p=probs)) if probs.max() < 1 else int(
+                probs.argmax())
+        return a, float(np.log(self.epsilon / N_ACTIONS + (1 - self.epsilon) * probs[a]))
 
-    def _base(self, env: Any, obs: np.ndarray) -> int:
+    def _probs(self, env: Any, obs: np.ndarray) -> np.ndarray:
         if self.kind == "planner" and "rationality" in self.spec:
             # Boltzmann-rational over the lookahead scores (a soft-optimal driver)
-            z = float(self.spec["rationality"]) * self.impl.scores(env)
-            p = np.exp(z - z.max())
-            return int(self.rng.choice(N_ACTIONS, p=p / p.sum()))
+            scores = self.impl.scores(env)
+            ok = np.isfinite(scores)
+            z = np.where(ok, float(self.spec["rationality"]) * np.where(ok, scores, 0.0), -np.inf)
+            p = np.exp(z - z[ok].max())
+            return p / p.sum()
         if self.kind == "dqn":
-            return int(self.impl.predict(obs, deterministic=True)[0])
-        return int(self.impl.act(env))
+            a = int(self.impl.predict(obs, deterministic=True)[0])
+        else:
+            a = int(self.impl.act(env))
+        return np.eye(N_ACTIONS)[a]
 
 
 def reward_fn(spec: Mapping[str, Any], env_cfg: Mapping[str, Any]) -> Callable[[Any, int], float]:
