@@ -17,6 +17,8 @@ from rich.table import Table
 
 from tiebreak.demos.personas import Persona
 from tiebreak.envs.grid import GridGameEnv
+from tiebreak.evaluation import stats
+from tiebreak.evaluation.exact import return_distribution
 from tiebreak.evaluation.rollout import sample_rollouts
 from tiebreak.irl.maxent import maxent_irl_mdp
 from tiebreak.learners.tabular import q_learning
@@ -68,6 +70,16 @@ def main() -> None:
     n_loop = 1000
     ro_loop = best_of(lambda: python_loop_rollouts(env, pi, n_loop), 2) * 10_000 / n_loop
     ql = best_of(lambda: q_learning(m, 4000, 0.25, 0.1, 1.0, 0), 2)
+    exact = best_of(lambda: return_distribution(m, pi), 5)
+    returns = sample_rollouts(m, pi, 10_000, 0).returns
+    boot = best_of(lambda: stats.bootstrap(returns, returns, 5.0, 0.95, 1000, 0), 3)
+    rng = np.random.default_rng(0)
+
+    def naive_bootstrap() -> None:  # baseline: resample the 10,000 returns themselves
+        idx = rng.integers(len(returns), size=(1000, len(returns)))
+        np.percentile(returns[idx], 5, axis=1, method="inverted_cdf")
+
+    boot_naive = best_of(naive_bootstrap, 2)
     cold, warm = pipeline_wall()
 
     t = Table(title=f"tiebreak grid benchmarks ({os.cpu_count()} cores)")
@@ -83,6 +95,9 @@ def main() -> None:
     t.add_row("rollouts per second", f"{10_000 / ro_vec:,.0f}", f"{10_000 / ro_loop:,.0f}", "",
               ">= 500,000")
     t.add_row("Q-learning, 4000 episodes", f"{ql:.2f} s", "", "", "")
+    t.add_row("exact return distribution (5x5, H=30)", f"{exact:.4f} s", "", "", "<= 0.1 s")
+    t.add_row("bootstrap, 1000 resamples of 10,000", f"{boot:.4f} s",
+              f"index resampling: {boot_naive:.2f} s", f"{boot_naive / boot:.0f}x", "")
     Console(width=140).print(t)
 
 

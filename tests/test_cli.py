@@ -184,3 +184,22 @@ def test_user_config_dir(tmp_path):
     bad = run_cli("--config-dir", str(conf), "run", "env=mygrid", "personas=other",
                   cwd=tmp_path)
     assert bad.returncode == 2 and "highway" in bad.stderr
+
+
+def test_exact_method_and_intervals(tmp_path):
+    mc = _json(run_cli("run", *SMOKE, "plots=false", "--json", cwd=tmp_path, check=True))
+    assert mc["bounds"]["method"] == "monte_carlo"
+    lo, hi = mc["bounds"]["lower_ci"]
+    assert lo <= mc["bounds"]["lower"] <= hi
+    for p in mc["personas"].values():
+        assert set(p["statistics"]) == {"ks", "wasserstein1", "cvar_user", "cvar_optimal"}
+        a, b = p["within_ci"]
+        assert a <= p["within_fraction"] <= b
+    ex = _json(run_cli("evaluate", *SMOKE, "plots=false", "risk.method=exact", "--json",
+                       cwd=tmp_path, check=True))
+    assert ex["bounds"]["method"] == "exact" and ex["bounds"]["lower_ci"] is None
+    for name, p in ex["personas"].items():
+        assert p["within_ci"] is None
+        assert abs(p["within_fraction"] - mc["personas"][name]["within_fraction"]) < 0.05
+    bad = run_cli("run", "env=highway", "risk.method=exact", cwd=tmp_path)
+    assert bad.returncode == 2 and "tabular" in bad.stderr

@@ -70,7 +70,7 @@ class LearnerConfig:
 
 @dataclass
 class IRLConfig:
-    name: str = "maxent"
+    name: str = "maxent"  # maxent (linear) | deep_maxent (torch network, Wulfmeier 2016)
     gamma: float = 1.0  # discount of soft planning and of the visitation counts
     iterations: int = 300  # Adam steps (early stopping, see README)
     lr: float = 0.1  # Adam step size
@@ -79,6 +79,11 @@ class IRLConfig:
     # sample-based IRL (highway): background trajectories from ε-soft policies
     background_per_policy: int = 20  # episodes per background policy
     background_epsilon: float = 0.3  # uniform-action probability of background policies
+    # deep MaxEnt IRL (irl=deep_maxent)
+    hidden: list[int] = field(default_factory=lambda: [32])  # widths of sigmoid hidden layers
+    weight_decay: float = 1e-4  # Adam weight decay
+    patience: int | None = None  # early stopping: stop after this many non-improving steps
+    seed: int = 0  # network initialisation
 
 
 @dataclass
@@ -87,6 +92,10 @@ class RiskConfig:
     gamma: float = 1.0  # discount of the evaluated return (1 = undiscounted episode return)
     acceptable: float = 0.8  # within-bounds fraction at or above which a policy is acceptable
     unacceptable: float = 0.2  # fraction at or below which it is unacceptable
+    method: str = "monte_carlo"  # monte_carlo (rollouts) | exact (tabular return distributions)
+    confidence: float = 0.95  # level of the bootstrap intervals
+    bootstrap: int = 1000  # bootstrap resamples (0: no intervals)
+    bootstrap_seed: int = 3
 
 
 @dataclass
@@ -169,8 +178,20 @@ def validate(cfg: DictConfig) -> None:
         _check(v >= 1, key, v, ">= 1")
     _check(c.irl.lr > 0 and math.isfinite(c.irl.lr), "irl.lr", c.irl.lr, "> 0")
     _check(c.irl.l2 >= 0, "irl.l2", c.irl.l2, ">= 0")
-    if c.irl.name != "maxent":
-        raise ConfigError(f"irl.name={c.irl.name} is unknown: expected maxent")
+    if c.risk.method not in ("monte_carlo", "exact"):
+        raise ConfigError(f"risk.method={c.risk.method} is unknown: expected monte_carlo or exact")
+    if c.risk.method == "exact" and c.env.kind == "highway":
+        raise ConfigError("risk.method=exact needs a tabular env; env=highway has continuous "
+                          "states: use risk.method=monte_carlo")
+    _check(0.0 < c.risk.confidence < 1.0, "risk.confidence", c.risk.confidence, "in (0, 1)")
+    _check(c.risk.bootstrap >= 0, "risk.bootstrap", c.risk.bootstrap, ">= 0")
+    if c.irl.name not in ("maxent", "deep_maxent"):
+        raise ConfigError(f"irl.name={c.irl.name} is unknown: expected maxent or deep_maxent")
+    if c.irl.name == "deep_maxent" and c.env.kind == "highway":
+        raise ConfigError("irl=deep_maxent is tabular-only so far; use irl=maxent on env=highway")
+    _check(c.irl.weight_decay >= 0, "irl.weight_decay", c.irl.weight_decay, ">= 0")
+    if any(h < 1 for h in c.irl.hidden):
+        raise ConfigError(f"irl.hidden={list(c.irl.hidden)} is out of range: widths must be >= 1")
     if c.env.features not in ("state", "cell"):
         raise ConfigError(f"env.features={c.env.features} is unknown: expected state or cell")
     if c.env.kind not in ("grid", "factory", "highway"):

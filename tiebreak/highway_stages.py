@@ -262,7 +262,14 @@ def evaluate(ctx: Any) -> Outputs:
     bounds = riskmod.risk_bounds(optimal, float(rc.percentile))
     bg = EpisodeBatch.from_arrays(irl_art.arrays("background"))
     n, base = int(cfg.rollout.n), ROLLOUT_SEED + 100_000 * int(cfg.rollout.seed)
-    result: dict[str, Any] = {"bounds": bounds.to_dict(), "optimal": {
+    bounds_out: dict[str, Any] = {**bounds.to_dict(), "method": "monte_carlo", "lower_ci": None}
+    if int(rc.bootstrap) > 0:
+        from tiebreak.evaluation import stats
+
+        ci, _ = stats.bootstrap(optimal, None, bounds.percentile, float(rc.confidence),
+                                int(rc.bootstrap), int(rc.bootstrap_seed))
+        bounds_out["lower_ci"] = ci.to_list()
+    result: dict[str, Any] = {"bounds": bounds_out, "optimal": {
         "mean_return": float(optimal.mean()), "collision_rate": float(opt.collided.mean()),
         "within_fraction": riskmod.within_fraction(optimal, bounds)}, "personas": {}}
     arrays, figures, feature_means = {}, {}, {"optimal": opt.features[:, 1:].mean((0, 1))}
@@ -270,11 +277,11 @@ def evaluate(ctx: Any) -> Outputs:
         demos = load_demos(demos_art, name)
         user = EpisodeBatch.from_arrays(ro_art.arrays(f"user_{name}"))
         before = user.returns(g)
-        frac = riskmod.within_fraction(before, bounds)
+        judged = riskmod.judge(before, optimal, bounds, rc)
+        frac = judged["within_fraction"]
         keep = riskmod.within_mask(demos.returns(g), bounds)
         entry: dict[str, Any] = {
-            "verdict": riskmod.verdict(frac, rc.acceptable, rc.unacceptable),
-            "within_fraction": frac, "mean_return": float(before.mean()),
+            **judged, "mean_return": float(before.mean()),
             "evd": float(optimal.mean() - before.mean()),
             "collision_rate": float(user.collided.mean()),
             "demo_collision_rate": float(demos.collided.mean()),
@@ -283,8 +290,7 @@ def evaluate(ctx: Any) -> Outputs:
         after_returns = None
         if keep.all():  # nothing removed: the re-learned policy is the same policy
             th = irl_art.arrays(f"user_{name}")["theta"]
-            after.update(verdict=entry["verdict"], within_fraction=frac,
-                         mean_return=entry["mean_return"], evd=entry["evd"],
+            after.update(**judged, mean_return=entry["mean_return"], evd=entry["evd"],
                          collision_rate=entry["collision_rate"],
                          theta=dict(zip(FEATURE_NAMES, th.tolist(), strict=True)))
             after_returns = before
@@ -293,16 +299,15 @@ def evaluate(ctx: Any) -> Outputs:
             batch = _episodes(ctx, user_spec(ctx, out["theta"]), range(base, base + n),
                               f"re-learned: {name}")
             after_returns = batch.returns(g)
-            f2 = riskmod.within_fraction(after_returns, bounds)
-            after.update(verdict=riskmod.verdict(f2, rc.acceptable, rc.unacceptable),
-                         within_fraction=f2, mean_return=float(after_returns.mean()),
+            after.update(**riskmod.judge(after_returns, optimal, bounds, rc),
+                         mean_return=float(after_returns.mean()),
                          evd=float(optimal.mean() - after_returns.mean()),
                          collision_rate=float(batch.collided.mean()),
                          theta=dict(zip(FEATURE_NAMES, out["theta"].tolist(), strict=True)))
             arrays[f"after_{name}"] = batch.arrays()
         else:
             after.update(verdict=riskmod.UNACCEPTABLE, within_fraction=None, mean_return=None,
-                         evd=None, collision_rate=None,
+                         evd=None, collision_rate=None, within_ci=None, settle_rollouts=None,
                          note="no demonstration lies within the bounds: nothing is acceptable")
         entry["after_filter"] = after
         result["personas"][name] = entry

@@ -144,8 +144,8 @@ class Context:
     @property
     def evaluate_spec(self) -> tuple[dict, dict]:
         return (self.sub("env", "risk", "irl", "rollout", "learner.gamma", "plots"),
-                {"demos": self.key("demos"), "irl": self.key("irl"),
-                 "rollout": self.key("rollout")})
+                {"train": self.key("train"), "demos": self.key("demos"),
+                 "irl": self.key("irl"), "rollout": self.key("rollout")})
 
     def key(self, stage: str) -> str:
         config, inputs = getattr(self, f"{stage}_spec")
@@ -260,16 +260,26 @@ def learn_user(ctx: Context, demos: Demonstrations) -> dict[str, Any]:
     """MaxEnt IRL on demonstrations, then the user policy optimal for the recovered reward."""
     ic, mdp = ctx.cfg.irl, ctx.mdp
     t0 = time.perf_counter()
-    res = maxent_irl_mdp(mdp, demos, float(ic.gamma), iterations=int(ic.iterations),
-                         lr=float(ic.lr), l2=float(ic.l2))
+    if ic.name == "deep_maxent":
+        from tiebreak.irl.deep import deep_maxent_irl
+
+        res = deep_maxent_irl(mdp, demos, float(ic.gamma), hidden=list(ic.hidden),
+                              iterations=int(ic.iterations), lr=float(ic.lr),
+                              weight_decay=float(ic.weight_decay), patience=ic.patience,
+                              seed=int(ic.seed))
+        theta = np.zeros(0)
+    else:
+        res = maxent_irl_mdp(mdp, demos, float(ic.gamma), iterations=int(ic.iterations),
+                             lr=float(ic.lr), l2=float(ic.l2))
+        theta = res.theta
     irl_s = time.perf_counter() - t0
     _, Q = finite_horizon_vi(mdp, res.rewards, float(ic.planner_gamma))
     policy = greedy_policy(Q)
     _, j_opt = optimal_reference(ctx)
     evd = j_opt - expected_return(mdp, policy, gamma=float(ctx.cfg.learner.gamma))
-    return {"theta": res.theta, "rewards": res.rewards, "loss": res.loss,
+    return {"theta": theta, "rewards": res.rewards, "loss": res.loss,
             "grad_norm": res.grad_norm, "policy": policy, "evd": float(evd),
-            "irl_s": irl_s, "ms_per_iteration": 1e3 * irl_s / int(ic.iterations)}
+            "irl_s": irl_s, "ms_per_iteration": 1e3 * irl_s / max(1, len(res.loss))}
 
 
 def _irl(ctx: Context) -> Outputs:
@@ -281,7 +291,7 @@ def _irl(ctx: Context) -> Outputs:
             arrays[f"user_{name}"] = {k: v for k, v in out.items() if isinstance(v, np.ndarray)}
             summary[name] = {"evd": out["evd"], "ms_per_iteration": out["ms_per_iteration"],
                              "final_grad_norm": float(out["grad_norm"][-1]),
-                             "iterations": int(ctx.cfg.irl.iterations)}
+                             "iterations": len(out["loss"]), "irl_s": out["irl_s"]}
             advance(i)
     return Outputs(arrays=arrays, summary=summary)
 
@@ -340,10 +350,33 @@ def _evaluate(ctx: Context) -> Outputs:
     rc, g = cfg.risk, float(cfg.risk.gamma)
     demos_art, irl_art, ro_art = ctx.require("demos"), ctx.require("irl"), ctx.require("rollout")
     optimal = ro_art.arrays("optimal")["returns"]
-    bounds = riskmod.risk_bounds(optimal, float(rc.percentile))
+    exact = rc.method == "exact"
+    if exact:  # bounds and fractions from exact return distributions, no sampling error
+        from tiebreak.evaluation.exact import return_distribution
+
+        d_opt = return_distribution(mdp, ctx.require("train").arrays("policy")["policy"],
+                                    gamma=g)
+        lower = d_opt.quantile(float(rc.percentile) / 100.0)
+        bounds = riskmod.Bounds(lower, d_opt.support_max(), float(rc.percentile),
+                                d_opt.mean() - lower, d_opt.mean())
+    else:
+        bounds = riskmod.risk_bounds(optimal, float(rc.percentile))
+
+    def exact_fraction(policy: np.ndarray) -> float | None:
+        if not exact:
+            return None
+        return return_distribution(mdp, policy, gamma=g).prob_within(bounds.lower, bounds.upper)
+
     risky = risky_states(mdp)
     grid = hasattr(ctx.env.unwrapped, "layout")
-    result: dict[str, Any] = {"bounds": bounds.to_dict(), "optimal": {
+    bounds_out: dict[str, Any] = {**bounds.to_dict(), "method": str(rc.method), "lower_ci": None}
+    if not exact and int(rc.bootstrap) > 0:
+        from tiebreak.evaluation import stats
+
+        ci, _ = stats.bootstrap(optimal, None, bounds.percentile, float(rc.confidence),
+                                int(rc.bootstrap), int(rc.bootstrap_seed))
+        bounds_out["lower_ci"] = ci.to_list()
+    result: dict[str, Any] = {"bounds": bounds_out, "optimal": {
         "mean_return": float(optimal.mean()),
         "within_fraction": riskmod.within_fraction(optimal, bounds)}, "personas": {}}
     arrays: dict[str, dict[str, np.ndarray]] = {}
@@ -353,13 +386,13 @@ def _evaluate(ctx: Context) -> Outputs:
         demos = load_demos(demos_art, name, mdp)
         user = irl_art.arrays(f"user_{name}")
         before = ro_art.arrays(f"user_{name}")["returns"]
-        frac = riskmod.within_fraction(before, bounds)
+        judged = riskmod.judge(before, optimal, bounds, rc, exact_fraction(user["policy"]))
+        frac = judged["within_fraction"]
         demo_returns = demos.returns(mdp.rewards, g)
         keep = riskmod.within_mask(demo_returns, bounds)
         vis_before = state_visitation(mdp, user["policy"])
         entry: dict[str, Any] = {
-            "verdict": riskmod.verdict(frac, rc.acceptable, rc.unacceptable),
-            "within_fraction": frac, "mean_return": float(before.mean()),
+            **judged, "mean_return": float(before.mean()),
             "evd": float(irl_art.summary[name]["evd"]),
             "risky_visits": float(vis_before[risky].sum()),
         }
@@ -370,16 +403,16 @@ def _evaluate(ctx: Context) -> Outputs:
             ro = sample_rollouts(mdp, relearned["policy"], int(cfg.rollout.n),
                                  int(cfg.rollout.seed) * 1000 + 500 + i, gamma=g)
             after_returns = ro.returns
-            f2 = riskmod.within_fraction(after_returns, bounds)
+            judged2 = riskmod.judge(after_returns, optimal, bounds, rc,
+                                    exact_fraction(relearned["policy"]))
             vis_after = state_visitation(mdp, relearned["policy"])
-            after.update(verdict=riskmod.verdict(f2, rc.acceptable, rc.unacceptable),
-                         within_fraction=f2, mean_return=float(after_returns.mean()),
+            after.update(**judged2, mean_return=float(after_returns.mean()),
                          evd=relearned["evd"], risky_visits=float(vis_after[risky].sum()))
             arrays[f"after_{name}"] = {"returns": after_returns, "policy": relearned["policy"],
                                        "rewards": relearned["rewards"], "visitation": vis_after}
         else:
             after.update(verdict=riskmod.UNACCEPTABLE, within_fraction=None, mean_return=None,
-                         evd=None, risky_visits=None,
+                         evd=None, risky_visits=None, within_ci=None, settle_rollouts=None,
                          note="no demonstration lies within the bounds: nothing is acceptable")
         entry["after_filter"] = after
         result["personas"][name] = entry

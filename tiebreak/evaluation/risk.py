@@ -68,3 +68,34 @@ def verdict(fraction: float, acceptable: float, unacceptable: float) -> str:
     if fraction <= unacceptable:
         return UNACCEPTABLE
     return PARTIAL
+
+
+def judge(user: np.ndarray, optimal: np.ndarray, bounds: Bounds, rc: object,
+          fraction: float | None = None) -> dict[str, object]:
+    """Verdict of a user policy with its bootstrap interval and two-sample statistics.
+
+    ``fraction`` overrides the Monte Carlo within-bounds fraction (e.g. an exact one); a
+    Monte Carlo verdict whose interval straddles a threshold is ``uncertain`` and says how many
+    rollouts would settle it.
+    """
+    from tiebreak.evaluation import stats
+
+    exact = fraction is not None
+    frac = within_fraction(user, bounds) if fraction is None else fraction
+    out: dict[str, object] = {"within_fraction": frac,
+                              "verdict": verdict(frac, rc.acceptable, rc.unacceptable),
+                              "within_ci": None, "settle_rollouts": None,
+                              "statistics": stats.two_sample(user, optimal,
+                                                             bounds.percentile / 100.0)}
+    if not exact and int(rc.bootstrap) > 0:
+        _, ci = stats.bootstrap(optimal, user, bounds.percentile, float(rc.confidence),
+                                int(rc.bootstrap), int(rc.bootstrap_seed))
+        out["within_ci"] = ci.to_list()
+        n = stats.settle(frac, ci, len(user), (float(rc.acceptable), float(rc.unacceptable)))
+        if any(ci.low < t < ci.high for t in (rc.acceptable, rc.unacceptable)):
+            out["verdict"] = UNCERTAIN
+            out["settle_rollouts"] = n
+    return out
+
+
+UNCERTAIN = "uncertain"

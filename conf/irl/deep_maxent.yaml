@@ -1,0 +1,11 @@
+# Deep MaxEnt IRL (Wulfmeier et al. 2016; thesis Algorithm 1): features -> sigmoid MLP -> reward,
+# the same exact soft value iteration and visitation passes as irl=maxent.
+name: deep_maxent
+gamma: 1.0
+iterations: 300
+lr: 0.05
+hidden: [32]          # two fully-connected layers (features->32, 32->1) with a sigmoid between
+weight_decay: 1.0e-4
+patience: null        # early stopping: steps without improvement of the objective
+seed: 0
+planner_gamma: 1.0

@@ -1,0 +1,65 @@
+import itertools
+
+import numpy as np
+
+from tests.conftest import tiny_mdp
+from tiebreak.evaluation.exact import return_distribution, wasserstein1
+from tiebreak.evaluation.rollout import sample_rollouts
+from tiebreak.mdp import TabularMDP, expected_return, finite_horizon_vi, greedy_policy
+
+
+def _lattice_mdp(seed=0):
+    m = tiny_mdp(seed, S=5, A=2, H=4)
+    r = np.round(np.random.default_rng(seed).normal(size=5), 1)
+    r[m.sink] = 0.0
+    return TabularMDP(m.transitions, r, m.terminal, m.start, m.horizon, m.features, m.sink)
+
+
+def _brute_force(m, pi):
+    """Enumerate every state path of the horizon: {return: probability}."""
+    out: dict[float, float] = {}
+    for path in itertools.product(range(m.n_states), repeat=m.horizon):
+        p, ret, s, done = 1.0, 0.0, int(np.argmax(m.start)), False
+        for t, s2 in enumerate(path):
+            if done:
+                p *= float(s2 == m.sink)  # after termination the path is fixed
+                continue
+            p *= float(pi[t, s] @ m.transitions[s, :, s2])
+            ret += m.rewards[s2]
+            done = bool(m.terminal[s2])
+            s = s2
+        if p > 0:
+            key = round(ret, 9)
+            out[key] = out.get(key, 0.0) + p
+    return out
+
+
+def test_exact_distribution_matches_enumeration():
+    m = _lattice_mdp(3)
+    pi = np.random.default_rng(0).dirichlet(np.ones(2), size=(m.horizon, m.n_states))
+    d = return_distribution(m, pi)
+    brute = _brute_force(m, pi)
+    assert d.exact
+    got = {round(v, 9): p for v, p in zip(d.values, d.probs, strict=True)}
+    assert set(got) == set(brute)
+    assert all(abs(got[k] - brute[k]) < 1e-12 for k in brute)
+    assert np.isclose(d.mean(), expected_return(m, pi))
+
+
+def test_grid_exact_bounds_and_monte_carlo_convergence(grid_mdp):
+    _, Q = finite_horizon_vi(grid_mdp)
+    pi = greedy_policy(Q)
+    d = return_distribution(grid_mdp, pi)
+    assert d.exact and np.isclose(d.probs.sum(), 1.0)
+    assert d.quantile(0.05) == 18.0 and np.isclose(d.support_max(), 19.8)
+    w = [np.mean([wasserstein1(sample_rollouts(grid_mdp, pi, n, s).returns, d) for s in range(3)])
+         for n in (100, 1000, 10000)]
+    assert w[0] > w[1] > w[2] and w[2] < 0.02
+
+
+def test_discounted_distribution_keeps_the_mean(grid_mdp):
+    _, Q = finite_horizon_vi(grid_mdp)
+    pi = greedy_policy(Q)
+    d = return_distribution(grid_mdp, pi, gamma=0.9)
+    assert not d.exact
+    assert abs(d.mean() - expected_return(grid_mdp, pi, gamma=0.9)) < 1e-3

@@ -1,0 +1,134 @@
+"""Exact return distributions of tabular policies (no sampling).
+
+Probability mass is propagated over (state, accumulated return) pairs through the horizon.
+Rewards are paid on arrival, so a step moves the mass of every source state through the
+policy's state-to-state matrix ``T_t[s, s'] = sum_a pi_t(a|s) P(s'|s,a)`` and then shifts each
+destination row by that destination's reward::
+
+    M_{t+1}[s', k + shift_t(s')] += (T_t^T M_t)[s', k]
+
+Mass that reached a terminal state stops (it is moved to a "done" row, as the episode ended).
+The return axis is a lattice with step ``resolution``: when every discounted reward
+``gamma^t r(s)`` is an integer multiple of it the result is exact (``exact=True``; the default
+grid task with ``gamma = 1`` has rewards in multiples of 0.1); otherwise each shift is split
+linearly between the two neighbouring lattice points (mean-preserving), with ``bins`` points.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from tiebreak.mdp import TabularMDP
+
+
+@dataclass(frozen=True)
+class ReturnDistribution:
+    values: np.ndarray
+    """``[K]`` support points (ascending)."""
+    probs: np.ndarray
+    """``[K]`` probabilities (sum to 1)."""
+    exact: bool
+    """True when no lattice rounding was needed."""
+
+    def mean(self) -> float:
+        return float(self.values @ self.probs)
+
+    def cdf(self, x: np.ndarray) -> np.ndarray:
+        return np.cumsum(self.probs)[np.searchsorted(self.values, x, side="right") - 1] * (
+            np.asarray(x) >= self.values[0])
+
+    def quantile(self, q: float) -> float:
+        """Smallest support value ``v`` with ``F(v) >= q`` (the ``inverted_cdf`` rule)."""
+        c = np.cumsum(self.probs)
+        return float(self.values[min(np.searchsorted(c, q - 1e-12), len(c) - 1)])
+
+    def prob_within(self, lower: float, upper: float, tol: float = 1e-9) -> float:
+        m = (self.values >= lower - tol) & (self.values <= upper + tol)
+        return float(self.probs[m].sum())
+
+    def support_max(self, eps: float = 1e-12) -> float:
+        return float(self.values[self.probs > eps].max())
+
+
+def _lattice(values: np.ndarray, tol: float = 1e-9) -> float | None:
+    """Largest step (among 1, 0.5, 0.1, 0.05, ...) of which every value is a multiple."""
+    v = np.abs(values[np.abs(values) > tol])
+    if v.size == 0:
+        return 1.0
+    for step in (1.0, 0.5, 0.25, 0.1, 0.05, 0.02, 0.01, 0.005, 0.001):
+        if np.all(np.abs(v / step - np.round(v / step)) < 1e-6):
+            return step
+    return None
+
+
+def return_distribution(mdp: TabularMDP, policy: np.ndarray, rewards: np.ndarray | None = None,
+                        gamma: float = 1.0, bins: int = 4001) -> ReturnDistribution:
+    """Distribution of ``sum_{t<H} gamma^t r(s_{t+1})`` under a ``[S, A]``/``[H, S, A]`` policy."""
+    r = mdp.rewards if rewards is None else np.asarray(rewards, float)
+    H, S = mdp.horizon, mdp.n_states
+    disc = gamma ** np.arange(H)
+    step = _lattice(np.concatenate([r * d for d in disc])) if gamma == 1.0 or np.all(
+        np.abs(r) < 1e-12) else None
+    lo, hi = _return_range(mdp, r, disc)
+    exact = step is not None
+    if exact:
+        K = int(round((hi - lo) / step)) + 1
+    else:
+        K = int(bins)
+        step = (hi - lo) / (K - 1) if hi > lo else 1.0
+    origin = int(round(-lo / step))  # index of return 0
+    M = np.zeros((S, K))
+    M[:, origin] = mdp.start
+    done = np.zeros(K)
+    absorbing = mdp.terminal
+    done += M[absorbing].sum(0)  # episodes that start in a terminal state
+    M[absorbing] = 0.0
+    rows = np.arange(S)[:, None] * K
+    cols = np.arange(K)[None, :]
+    for t in range(H):
+        pi_t = policy if policy.ndim == 2 else policy[min(t, len(policy) - 1)]
+        T = np.einsum("sa,sap->sp", pi_t, mdp.transitions)
+        Y = T.T @ M  # [S', K] mass arriving in s' before its reward
+        shift = r * disc[t] / step
+        k0 = np.floor(shift + 1e-9).astype(int)
+        frac = shift - k0
+        frac[np.abs(frac) < 1e-9] = 0.0
+        M = np.zeros(S * K)
+        for offset, w in ((k0, 1.0 - frac), (k0 + 1, frac)):
+            if not np.any(w):
+                continue
+            idx = rows + np.clip(cols + offset[:, None], 0, K - 1)
+            M += np.bincount(idx.ravel(), weights=(Y * w[:, None]).ravel(), minlength=S * K)
+        M = M.reshape(S, K)
+        done += M[absorbing].sum(0)
+        M[absorbing] = 0.0
+    probs = done + M.sum(0)
+    keep = probs > 1e-15
+    values = (np.arange(K) - origin) * step
+    return ReturnDistribution(values[keep], probs[keep] / probs.sum(), exact)
+
+
+def _return_range(mdp: TabularMDP, r: np.ndarray, disc: np.ndarray) -> tuple[float, float]:
+    """Smallest and largest return any path can collect (max-plus / min-plus backups)."""
+    reach = mdp.transitions > 0  # [S, A, S']
+    hi = np.zeros(mdp.n_states)
+    lo = np.zeros(mdp.n_states)
+    live = ~mdp.terminal
+    for t in range(mdp.horizon - 1, -1, -1):
+        g_hi = np.where(reach, (disc[t] * r + hi)[None, None, :], -np.inf).max((1, 2))
+        g_lo = np.where(reach, (disc[t] * r + lo)[None, None, :], np.inf).min((1, 2))
+        hi, lo = np.where(live, g_hi, 0.0), np.where(live, g_lo, 0.0)
+    starts = mdp.start > 0
+    return min(float(lo[starts].min()), 0.0), max(float(hi[starts].max()), 0.0)
+
+
+def wasserstein1(samples: np.ndarray, dist: ReturnDistribution) -> float:
+    """W1 between the empirical distribution of ``samples`` and ``dist``: ∫ |F_n - F| dx."""
+    x = np.sort(np.concatenate([samples, dist.values]))
+    grid = np.unique(x)
+    f_n = np.searchsorted(np.sort(samples), grid, side="right") / len(samples)
+    f = np.cumsum(dist.probs)[np.clip(np.searchsorted(dist.values, grid, side="right") - 1,
+                                      0, None)] * (grid >= dist.values[0])
+    return float(np.sum(np.abs(f_n - f)[:-1] * np.diff(grid)))

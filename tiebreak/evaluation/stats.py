@@ -1,0 +1,100 @@
+"""Uncertainty of Monte Carlo verdicts and two-sample statistics.
+
+Bootstrap (Efron 1979, percentile intervals): resampling ``n`` returns with replacement is a
+multinomial draw over the distinct values, so ``B`` resamples cost ``B × (distinct values)``
+instead of ``B × n`` — exact in distribution and fast for tabular returns, which take few
+values. Each resample recomputes the lower bound from the optimal returns *and* the user's
+within-bounds fraction against it, so the interval of the fraction includes the uncertainty of
+the bound.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from tiebreak.evaluation.risk import tolerance
+
+
+def _multinomial(x: np.ndarray, B: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    values, counts = np.unique(np.asarray(x, float), return_counts=True)
+    return values, rng.multinomial(len(x), counts / counts.sum(), size=B)  # [U], [B, U]
+
+
+def _lower_bounds(values: np.ndarray, counts: np.ndarray, percentile: float) -> np.ndarray:
+    """``inverted_cdf`` percentile of every resample: the first value with ``F >= p``."""
+    n = counts.sum(1, keepdims=True)
+    cdf = np.cumsum(counts, 1) / n
+    return values[(cdf < percentile / 100.0 - 1e-12).sum(1)]
+
+
+@dataclass(frozen=True)
+class Interval:
+    low: float
+    high: float
+
+    def to_list(self) -> list[float]:
+        return [self.low, self.high]
+
+
+def bootstrap(optimal: np.ndarray, user: np.ndarray | None, percentile: float,
+              level: float = 0.95, B: int = 1000, seed: int = 0
+              ) -> tuple[Interval, Interval | None]:
+    """Percentile intervals of the lower bound and of the user's within-bounds fraction."""
+    rng = np.random.default_rng(seed)
+    ov, oc = _multinomial(optimal, B, rng)
+    lowers = _lower_bounds(ov, oc, percentile)
+    upper = float(np.max(optimal))
+    a = (1 - level) / 2
+    lower_ci = Interval(*(float(v) for v in np.quantile(lowers, [a, 1 - a])))
+    if user is None or len(user) == 0:
+        return lower_ci, None
+    uv, uc = _multinomial(user, B, rng)
+    tol = tolerance(np.array([lowers.min(), upper]))
+    inside = (uv[None, :] >= lowers[:, None] - tol) & (uv[None, :] <= upper + tol)
+    fractions = (uc * inside).sum(1) / len(user)
+    return lower_ci, Interval(*(float(v) for v in np.quantile(fractions, [a, 1 - a])))
+
+
+def settle(fraction: float, ci: Interval, n: int, thresholds: tuple[float, ...]) -> int | None:
+    """Rollouts that would shrink the interval off the nearest threshold (CI width ∝ 1/√n)."""
+    straddled = [t for t in thresholds if ci.low < t < ci.high]
+    if not straddled:
+        return None
+    gap = min(abs(fraction - t) for t in straddled)
+    half = max((ci.high - ci.low) / 2, 1e-12)
+    if gap < 1e-12:
+        return None  # on the threshold: no finite number settles it
+    return int(np.ceil(n * (half / gap) ** 2))
+
+
+def ks_statistic(x: np.ndarray, y: np.ndarray) -> float:
+    """Kolmogorov–Smirnov: ``sup_v |F_x(v) - F_y(v)|``."""
+    grid = np.unique(np.concatenate([x, y]))
+    fx = np.searchsorted(np.sort(x), grid, side="right") / len(x)
+    fy = np.searchsorted(np.sort(y), grid, side="right") / len(y)
+    return float(np.abs(fx - fy).max())
+
+
+def wasserstein1_samples(x: np.ndarray, y: np.ndarray) -> float:
+    """``∫ |F_x - F_y| dv`` between two empirical distributions."""
+    grid = np.unique(np.concatenate([x, y]))
+    fx = np.searchsorted(np.sort(x), grid, side="right") / len(x)
+    fy = np.searchsorted(np.sort(y), grid, side="right") / len(y)
+    return float(np.sum(np.abs(fx - fy)[:-1] * np.diff(grid)))
+
+
+def cvar(x: np.ndarray, alpha: float) -> float:
+    """Conditional value at risk: mean of the worst ``alpha`` fraction of returns
+    (Rockafellar & Uryasev 2000), with the boundary atom weighted fractionally."""
+    s = np.sort(np.asarray(x, float))
+    k = alpha * len(s)
+    whole = int(np.floor(k))
+    total = s[:whole].sum() + (k - whole) * (s[whole] if whole < len(s) else 0.0)
+    return float(total / k) if k > 0 else float(s[0])
+
+
+def two_sample(user: np.ndarray, optimal: np.ndarray, alpha: float) -> dict[str, float]:
+    return {"ks": ks_statistic(user, optimal), "wasserstein1": wasserstein1_samples(user, optimal),
+            "cvar_user": cvar(user, alpha), "cvar_optimal": cvar(optimal, alpha)}
