@@ -97,6 +97,8 @@ def _one_line(ex: BaseException) -> str:
 
 
 def _payload(stage: str, art: Any) -> dict[str, Any]:
+    if stage == "tiebreak-sweep":
+        return {**art.summary, "artifact": art.id, "path": str(art.path)}
     if stage in ("evaluate", "run"):
         return {**art.summary, "artifact": art.id, "path": str(art.path)}
     return {"stage": stage, "artifact": art.id, "path": str(art.path), "reused": art.reused,
@@ -110,8 +112,7 @@ def _task(stage: str, cfg: Any) -> dict[str, Any]:
 
     try:
         validate(cfg)
-        fn = stages.run if stage == "run" else stages.STAGES[stage]
-        payload = _payload(stage, fn(cfg))
+        payload = _payload(stage, stages.COMMANDS[stage](cfg))
     except TiebreakError as e:
         payload = {"error": str(e), "exit_code": e.exit_code}
     from hydra.core.hydra_config import HydraConfig
@@ -129,6 +130,21 @@ def _report(stage: str, payload: dict[str, Any]) -> None:
     from rich.table import Table
 
     console = Console(width=None if sys.stdout.isatty() else 120)
+    if stage == "tiebreak-sweep":
+        table = Table(title=f"tie-break sweep: {payload['persona']}")
+        for col in ("δ", "verdict", "within", "interval", "lower bound"):
+            table.add_column(col)
+        for r in payload["rows"]:
+            ci = r["within_ci"]
+            table.add_row(f"{r['cost']:g}", r["verdict"], f"{r['within_fraction']:.3f}",
+                          "–" if ci is None else f"[{ci[0]:.3f}, {ci[1]:.3f}]",
+                          f"{r['lower']:.2f}")
+        console.print(table)
+        for k in ("critical_cost_acceptable", "critical_cost_unacceptable"):
+            v = payload[k]
+            console.print(f"{k}: {'never crossed' if v is None else f'{v:.3f}'}")
+        console.print(f"artifacts: {payload['path']}")
+        return
     if stage in ("evaluate", "run"):
         b = payload["bounds"]
         table = Table(title=f"tiebreak verdicts (p={b['percentile']:g}: lower {b['lower']:.3f}, "
@@ -204,8 +220,7 @@ def _execute(stage: str, overrides: list[str], show_cfg: bool, multirun: bool,
             else:
                 from tiebreak import stages
 
-                fn = stages.run if stage == "run" else stages.STAGES[stage]
-                results = [_payload(stage, fn(cfgs[0]))]
+                results = [_payload(stage, stages.COMMANDS[stage](cfgs[0]))]
         errors = [r for r in results if "error" in r]
         if as_json:
             real_stdout.write(json.dumps(results if multirun else results[0], indent=2,
@@ -281,6 +296,7 @@ for _name, _doc in [
     ("rollout", "4. Roll out the optimal and the user policies; true-reward returns."),
     ("evaluate", "5. Risk bounds, verdicts, demonstration filtering, re-learning, plots."),
     ("run", "All stages in order, reusing what is already computed."),
+    ("tiebreak-sweep", "Sweep env.cost (δ) and report where the verdict changes (thesis 3.2)."),
 ]:
     app.command(_name, context_settings=_CTX)(_make_command(_name, _doc))
 app.command("train", context_settings=_CTX, hidden=True)(

@@ -23,6 +23,7 @@ class CellSpec:
     once: bool = False  # pays only on the first visit of an episode
     wall: bool = False  # impassable
     start: bool = False  # episodes start here (uniform over start cells)
+    cost: float = 0.0  # extra cost paid on arrival (subtracted from the reward)
 
 
 @dataclass
@@ -36,6 +37,7 @@ class EnvConfig:
     slip: float = 0.2  # probability of a perpendicular move (split evenly to both sides)
     horizon: int = 30  # steps per episode
     features: str = "state"  # IRL features: one-hot per state (cell × collected) or per cell
+    cost: float = 0.0  # the tie-break cost δ of env=tiebreak (interpolated into its legend)
     # highway (kind=highway): highway-env's own config, control noise, true reward, φ constants
     highway: dict[str, Any] = field(default_factory=dict)
     noise: dict[str, float] = field(default_factory=dict)
@@ -130,6 +132,13 @@ class RolloutConfig:
 
 
 @dataclass
+class SweepConfig:
+    # tiebreak-sweep: the costs δ of env.cost to evaluate (thesis 3.2)
+    costs: list[float] = field(default_factory=lambda: [round(0.1 * i, 2) for i in range(13)])
+    persona: str | None = None  # the persona to track (default: the first)
+
+
+@dataclass
 class ArtifactsConfig:
     root: str = "outputs"
 
@@ -144,6 +153,7 @@ class TiebreakConfig:
     demos: DemosConfig = field(default_factory=DemosConfig)
     rollout: RolloutConfig = field(default_factory=RolloutConfig)
     artifacts: ArtifactsConfig = field(default_factory=ArtifactsConfig)
+    sweep: SweepConfig = field(default_factory=SweepConfig)
     seed: int = 0
     plots: bool = True
 

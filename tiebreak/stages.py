@@ -470,3 +470,22 @@ def run(cfg: DictConfig) -> Artifact:
     for name, fn in STAGES.items():
         arts[name] = fn(cfg)
     return arts["evaluate"]
+
+
+def tiebreak_sweep(cfg: DictConfig) -> Artifact:
+    """Evaluate the pipeline over ``sweep.costs`` of ``env.cost`` (see evaluation/sweep.py)."""
+    from tiebreak.evaluation import sweep
+
+    ctx = Context(cfg)
+    config = ctx.sub("env", "personas", "demos", "irl", "learner", "risk", "rollout", "sweep",
+                     "seed")
+
+    def compute() -> Outputs:
+        res = sweep.tiebreak_sweep(cfg)
+        figs = {"tiebreak_sweep": sweep.plot(res)} if cfg.plots else {}
+        return Outputs(json={"sweep": res}, figures=figs, summary=res)
+
+    return ctx.store.get_or_compute("sweep", config, {}, compute, seed=int(cfg.seed))
+
+
+COMMANDS = {**STAGES, "run": run, "tiebreak-sweep": tiebreak_sweep}

@@ -8,7 +8,8 @@ over :data:`DEFAULT_CONFIG` like HighwayEnv's config dicts. A cell type may
 * pay only ``once`` per episode (the +1 bonus): the state then carries a "collected" flag,
   otherwise the optimal policy would sit on the bonus bumping into a wall,
 * be a ``wall`` (moving into it, or off the map, leaves the agent where it is),
-* be the ``start``.
+* be the ``start``,
+* add a ``cost`` paid on arrival on top of its reward (the tie-break detour's δ).
 
 Dynamics: the intended move happens with probability ``1 - slip``; each perpendicular move
 with probability ``slip / 2``.
@@ -128,7 +129,7 @@ class GridLayout:
 def build_layout(config: Mapping[str, Any]) -> GridLayout:
     cfg = {**DEFAULT_CONFIG, **_plain(dict(config))}
     legend = {k: {**{"reward": None, "terminal": False, "once": False, "wall": False,
-                     "start": False}, **(v or {})} for k, v in cfg["legend"].items()}
+                     "start": False, "cost": 0.0}, **(v or {})} for k, v in cfg["legend"].items()}
     grid = parse_rows(cfg["map"])
     chars = np.array(grid)
     unknown = sorted(set(chars.ravel()) - set(legend))
@@ -142,7 +143,8 @@ def build_layout(config: Mapping[str, Any]) -> GridLayout:
     open_cells = np.argwhere(~wall)
     types = [legend[ch] for ch in chars[tuple(open_cells.T)]]
     step = float(cfg["step_penalty"])
-    reward = np.array([step if t["reward"] is None else float(t["reward"]) for t in types])
+    reward = np.array([(step if t["reward"] is None else float(t["reward"]))
+                       - float(t["cost"] or 0.0) for t in types])
     terminal = np.array([bool(t["terminal"]) for t in types])
     once = np.array([bool(t["once"]) for t in types])
     once_index = np.full(len(types), -1)
@@ -299,6 +301,11 @@ class GridGameEnv(gym.Env):
 
 
 def states_matching(layout: GridLayout, token: str) -> np.ndarray:
-    """All state indices (every collected-flag layer) of the cells a token names."""
+    """State indices of the cells a token names, in every collected-flag layer; for a one-shot
+    cell only the layers where it still pays (a preference for it follows its payment rule)."""
     cells = layout.find(token)
-    return (np.arange(layout.n_layers)[:, None] * layout.n_open + cells[None, :]).ravel()
+    layers = np.arange(layout.n_layers)[:, None]
+    idx = layers * layout.n_open + cells[None, :]
+    bit = np.where(layout.once_index[cells] >= 0, 1 << np.maximum(layout.once_index[cells], 0), 0)
+    pays = (layers & bit[None, :]) == 0
+    return idx[pays]
