@@ -203,3 +203,34 @@ def test_exact_method_and_intervals(tmp_path):
         assert abs(p["within_fraction"] - mc["personas"][name]["within_fraction"]) < 0.05
     bad = run_cli("run", "env=highway", "risk.method=exact", cwd=tmp_path)
     assert bad.returncode == 2 and "tabular" in bad.stderr
+
+
+def test_html_report_has_every_persona_and_plot(tmp_path):
+    from html.parser import HTMLParser
+
+    run_cli("run", *SMOKE, cwd=tmp_path, check=True)
+    out = _json(run_cli("report", *SMOKE, "--json", cwd=tmp_path, check=True))
+    page = Path(tmp_path, out["report"]).read_text()
+
+    class Collect(HTMLParser):
+        def __init__(self):
+            super().__init__()
+            self.images, self.text = [], []
+
+        def handle_starttag(self, tag, attrs):
+            if tag == "img":
+                self.images.append(dict(attrs))
+
+        def handle_data(self, data):
+            self.text.append(data)
+
+    p = Collect()
+    p.feed(page)
+    text = " ".join(p.text)
+    for name in ("goal_only", "bomb", "detour"):
+        assert name in text
+    evaluate_dir = next((tmp_path / "outputs" / "evaluate").glob("*/"))
+    pngs = {f.stem for f in evaluate_dir.glob("*.png")}
+    assert {i["data-name"] for i in p.images} == pngs and len(pngs) >= 13
+    assert all(i["src"].startswith("data:image/png;base64,") for i in p.images)
+    assert "Provenance" in text and "train/" in text

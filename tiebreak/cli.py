@@ -99,6 +99,9 @@ def _one_line(ex: BaseException) -> str:
 def _payload(stage: str, art: Any) -> dict[str, Any]:
     if stage == "tiebreak-sweep":
         return {**art.summary, "artifact": art.id, "path": str(art.path)}
+    if stage == "report":
+        return {"stage": stage, "artifact": art.id, "report": str(art.path / "report.html"),
+                "reused": art.reused, "summary": art.summary}
     if stage in ("evaluate", "run"):
         return {**art.summary, "artifact": art.id, "path": str(art.path)}
     return {"stage": stage, "artifact": art.id, "path": str(art.path), "reused": art.reused,
@@ -130,6 +133,9 @@ def _report(stage: str, payload: dict[str, Any]) -> None:
     from rich.table import Table
 
     console = Console(width=None if sys.stdout.isatty() else 120)
+    if stage == "report":
+        console.print(f"report: {payload['report']}")
+        return
     if stage == "tiebreak-sweep":
         table = Table(title=f"tie-break sweep: {payload['persona']}")
         for col in ("δ", "verdict", "within", "interval", "lower bound"):
@@ -297,6 +303,7 @@ for _name, _doc in [
     ("evaluate", "5. Risk bounds, verdicts, demonstration filtering, re-learning, plots."),
     ("run", "All stages in order, reusing what is already computed."),
     ("tiebreak-sweep", "Sweep env.cost (δ) and report where the verdict changes (thesis 3.2)."),
+    ("report", "Write a self-contained HTML report of the evaluation (and sweep) of a config."),
 ]:
     app.command(_name, context_settings=_CTX)(_make_command(_name, _doc))
 app.command("train", context_settings=_CTX, hidden=True)(

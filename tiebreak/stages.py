@@ -345,6 +345,36 @@ def _cell_map(ctx: Context, values: np.ndarray, layer: int | None = None) -> np.
     return grid
 
 
+def _cell_out_of_bounds(ctx: Context, policy: np.ndarray, bounds: riskmod.Bounds, i: int
+                        ) -> tuple[np.ndarray, np.ndarray]:
+    """Per-cell ``P(out of bounds | visited)`` and visit probability from recorded rollouts
+    (the rollout stage's seeds, so the returns are the same episodes)."""
+    cfg, mdp = ctx.cfg, ctx.mdp
+    lay = ctx.env.unwrapped.layout
+    ro = sample_rollouts(mdp, policy, int(cfg.rollout.n), int(cfg.rollout.seed) * 1000 + i + 1,
+                         gamma=float(cfg.risk.gamma), record=True)
+    out = ~riskmod.within_mask(ro.returns, bounds)
+    return riskmod.state_risk(ro.states, out, lay.cell_of_state(), lay.n_open)
+
+
+def _state_risk(ctx: Context, policy: np.ndarray, opt_risk: np.ndarray, bounds: riskmod.Bounds,
+                i: int) -> tuple[list[dict[str, Any]], np.ndarray]:
+    """Excess out-of-bounds probability of the cells a user policy visits, over the optimal
+    policy's (its overall out-of-bounds rate where it never visits the cell)."""
+    lay = ctx.env.unwrapped.layout
+    user_risk, visit = _cell_out_of_bounds(ctx, policy, bounds, i)
+    base = np.where(np.isnan(opt_risk), np.nanmean(np.where(np.isnan(opt_risk), np.nan,
+                                                            opt_risk)), opt_risk)
+    excess = user_risk - base
+    order = np.argsort(-np.nan_to_num(excess * (visit > 0.01), nan=-np.inf))
+    top = [{"cell": [int(x) for x in lay.open_cells[c]], "excess": float(excess[c]),
+            "visit_probability": float(visit[c])} for c in order[:3]
+           if np.isfinite(excess[c]) and visit[c] > 0.01 and excess[c] > 0]
+    grid_map = np.full(lay.chars.shape, np.nan)
+    grid_map[tuple(lay.open_cells.T)] = excess
+    return top, grid_map
+
+
 def _evaluate(ctx: Context) -> Outputs:
     cfg, mdp = ctx.cfg, ctx.mdp
     rc, g = cfg.risk, float(cfg.risk.gamma)
@@ -382,6 +412,8 @@ def _evaluate(ctx: Context) -> Outputs:
     arrays: dict[str, dict[str, np.ndarray]] = {}
     figures: dict[str, Any] = {}
     curves = {}
+    opt_risk = _cell_out_of_bounds(ctx, ctx.require("train").arrays("policy")["policy"], bounds,
+                                   -1)[0] if grid else None
     for i, name in enumerate(ctx.personas):
         demos = load_demos(demos_art, name, mdp)
         user = irl_art.arrays(f"user_{name}")
@@ -415,6 +447,9 @@ def _evaluate(ctx: Context) -> Outputs:
                          evd=None, risky_visits=None, within_ci=None, settle_rollouts=None,
                          note="no demonstration lies within the bounds: nothing is acceptable")
         entry["after_filter"] = after
+        if grid:  # per-state risk (thesis §7.1): P(out of bounds | cell visited), user - optimal
+            entry["state_risk"], risk_map = _state_risk(ctx, user["policy"], opt_risk, bounds, i)
+            arrays[f"risk_{name}"] = {"excess_out_of_bounds": risk_map}
         result["personas"][name] = entry
         arrays[f"demos_{name}"] = {"true_returns": demo_returns, "kept": keep,
                                    "visitation_before": vis_before}
@@ -440,6 +475,10 @@ def _evaluate(ctx: Context) -> Outputs:
                     titles.append("re-learned, after filtering")
                 figures[f"visitation_{name}"] = plots.grid_heatmaps(
                     maps, titles, chars, f"{name}: expected visits per episode", cmap="magma")
+                figures[f"risk_{name}"] = plots.grid_heatmaps(
+                    [arrays[f"risk_{name}"]["excess_out_of_bounds"]],
+                    ["P(out of bounds | visited): user - optimal"], chars,
+                    f"{name}: per-state risk", cmap="RdBu_r", shared=False)
     if cfg.plots:
         from tiebreak.evaluation import plots
 
@@ -488,4 +527,24 @@ def tiebreak_sweep(cfg: DictConfig) -> Artifact:
     return ctx.store.get_or_compute("sweep", config, {}, compute, seed=int(cfg.seed))
 
 
-COMMANDS = {**STAGES, "run": run, "tiebreak-sweep": tiebreak_sweep}
+def report(cfg: DictConfig) -> Artifact:
+    """A self-contained HTML page of the evaluation of this config (and its sweep, if run)."""
+    from tiebreak.evaluation.report import render
+
+    ctx = Context(cfg)
+    upstream = {s: ctx.require(s) for s in ("train", "demos", "irl", "rollout", "evaluate")}
+    sweep_cfg = ctx.sub("env", "personas", "demos", "irl", "learner", "risk", "rollout", "sweep",
+                        "seed")
+    sweep = ctx.store.find("sweep", artifact_key("sweep", sweep_cfg, {}))
+    text = OmegaConf.to_yaml({k: v for k, v in cfg.items() if k != "hydra"}, resolve=True)
+    inputs = {"evaluate": upstream["evaluate"].id, "sweep": sweep.id if sweep else ""}
+
+    def compute() -> Outputs:
+        page = render(upstream["evaluate"], upstream, sweep, text)
+        return Outputs(files={"report.html": page.encode()},
+                       summary={"report": "report.html", "personas": list(ctx.cfg.personas)})
+
+    return ctx.store.get_or_compute("report", {"version": 1}, inputs, compute)
+
+
+COMMANDS = {**STAGES, "run": run, "tiebreak-sweep": tiebreak_sweep, "report": report}

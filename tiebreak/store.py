@@ -80,8 +80,8 @@ class Outputs:
     figures: dict[str, Any] = field(default_factory=dict)
     summary: dict[str, Any] = field(default_factory=dict)
     """Small result (goes into the manifest and the stage's ``--json``)."""
-    files: dict[str, Path] = field(default_factory=dict)
-    """Other files (e.g. an SB3 model zip) copied in under the given names."""
+    files: dict[str, Path | bytes] = field(default_factory=dict)
+    """Other files (e.g. an SB3 model zip, an HTML report): a path to copy or the bytes."""
 
 
 @dataclass(frozen=True)
@@ -193,6 +193,7 @@ class ArtifactStore:
         try:
             final.parent.mkdir(parents=True, exist_ok=True)
             tmp = Path(tempfile.mkdtemp(prefix=f".tmp-{key}-", dir=final.parent))
+            tmp.chmod(0o755)  # mkdtemp makes it private; artifacts are meant to be shared
         except OSError as e:
             raise TiebreakError(f"cannot write under {self.root} ({e.strerror}); "
                                 "set artifacts.root to a writable directory") from e
@@ -206,7 +207,8 @@ class ArtifactStore:
                 text = json.dumps(doc, indent=2, sort_keys=True, default=_json_default)
                 files[f"{name}.json"] = self._put(tmp / f"{name}.json", text.encode())
             for name, src in out.files.items():
-                files[name] = self._put(tmp / name, Path(src).read_bytes())
+                data = src if isinstance(src, bytes) else Path(src).read_bytes()
+                files[name] = self._put(tmp / name, data)
             for name, fig in out.figures.items():
                 buf = io.BytesIO()
                 fig.savefig(buf, format="png", dpi=110, bbox_inches="tight",

@@ -99,3 +99,19 @@ def judge(user: np.ndarray, optimal: np.ndarray, bounds: Bounds, rc: object,
 
 
 UNCERTAIN = "uncertain"
+
+
+def state_risk(states: np.ndarray, out_of_bounds: np.ndarray, groups: np.ndarray,
+               n_groups: int) -> tuple[np.ndarray, np.ndarray]:
+    """``P(return out of bounds | group g visited)`` per group (e.g. a grid cell) and the
+    visit probability, from recorded rollouts ``states [N, H+1]``; ``groups [S]`` maps states to
+    groups (-1: ignored, e.g. the sink). NaN where a group is never visited."""
+    g = groups[states]  # [N, H+1]
+    n = len(states)
+    visited = np.zeros((n, n_groups + 1), bool)
+    visited[np.repeat(np.arange(n), g.shape[1]), np.where(g >= 0, g, n_groups).ravel()] = True
+    visited = visited[:, :n_groups]
+    count = visited.sum(0)
+    bad = (visited & out_of_bounds[:, None]).sum(0)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(count > 0, bad / np.maximum(count, 1), np.nan), count / n

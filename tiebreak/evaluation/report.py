@@ -1,0 +1,89 @@
+"""A self-contained HTML page of a run: config, bounds, verdicts with intervals, every plot
+(embedded as base64 PNG), the tie-break sweep when present, and provenance."""
+
+from __future__ import annotations
+
+import base64
+import html
+import json
+from typing import Any
+
+
+def _table(headers: list[str], rows: list[list[Any]]) -> str:
+    head = "".join(f"<th>{html.escape(str(h))}</th>" for h in headers)
+    body = "".join("<tr>" + "".join(f"<td>{html.escape(_fmt(c))}</td>" for c in r) + "</tr>"
+                   for r in rows)
+    return f"<table><thead><tr>{head}</tr></thead><tbody>{body}</tbody></table>"
+
+
+def _fmt(x: Any) -> str:
+    if x is None:
+        return "–"
+    if isinstance(x, float):
+        return f"{x:.3f}"
+    if isinstance(x, list) and len(x) == 2 and all(isinstance(v, float) for v in x):
+        return f"[{x[0]:.3f}, {x[1]:.3f}]"
+    return str(x)
+
+
+def render(evaluate: Any, upstream: dict[str, Any], sweep: Any | None, config_yaml: str) -> str:
+    """``evaluate``/``sweep``: artifacts; ``upstream``: stage -> artifact (provenance)."""
+    res = evaluate.summary
+    b = res["bounds"]
+    parts = [
+        "<!doctype html><html><head><meta charset='utf-8'><title>tiebreak report</title>",
+        "<style>body{font-family:sans-serif;max-width:1100px;margin:2em auto;padding:0 1em}"
+        "table{border-collapse:collapse;margin:1em 0}td,th{border:1px solid #ccc;padding:4px 8px;"
+        "font-size:13px}th{background:#f3f3f3}img{max-width:100%;margin:0.5em 0}"
+        "pre{background:#f7f7f7;padding:1em;overflow:auto;font-size:12px}</style></head><body>",
+        "<h1>tiebreak report</h1>",
+        f"<p>Evaluation artifact <code>{html.escape(evaluate.id)}</code>.</p>",
+        "<h2>Risk bounds</h2>",
+        _table(["method", "percentile", "lower", "lower interval", "upper", "δ", "optimal mean"],
+               [[b.get("method"), b["percentile"], b["lower"], b.get("lower_ci"), b["upper"],
+                 b["delta"], b["optimal_mean"]]]),
+        "<h2>Verdicts</h2>",
+    ]
+    rows = []
+    for name, p in res["personas"].items():
+        a = p["after_filter"]
+        rows.append([name, p["verdict"], p["within_fraction"], p.get("within_ci"), p["evd"],
+                     p.get("collision_rate", p.get("risky_visits")),
+                     f"{a['kept_demos']}/{a['total_demos']}", a["verdict"],
+                     a["within_fraction"], a.get("within_ci")])
+    parts.append(_table(["persona", "verdict", "within", "interval", "EVD",
+                         "collisions / risky visits", "kept demos", "after: verdict",
+                         "after: within", "after: interval"], rows))
+    stat_rows = [[n, *(p["statistics"][k] for k in ("ks", "wasserstein1", "cvar_user",
+                                                     "cvar_optimal"))]
+                 for n, p in res["personas"].items() if "statistics" in p]
+    if stat_rows:
+        parts += ["<h3>User vs optimal return distributions</h3>",
+                  _table(["persona", "KS", "Wasserstein-1", f"CVaR{b['percentile']:g}% user",
+                          f"CVaR{b['percentile']:g}% optimal"], stat_rows)]
+    parts.append("<h2>Figures</h2>")
+    for png in sorted(evaluate.path.glob("*.png")):
+        data = base64.b64encode(png.read_bytes()).decode()
+        parts.append(f"<figure><img alt='{png.stem}' data-name='{png.stem}' "
+                     f"src='data:image/png;base64,{data}'><figcaption>{png.stem}</figcaption>"
+                     "</figure>")
+    if sweep is not None:
+        s = sweep.summary
+        parts += ["<h2>Tie-break sweep</h2>",
+                  f"<p>Persona <b>{html.escape(s['persona'])}</b>: critical cost (acceptable) "
+                  f"{_fmt(s['critical_cost_acceptable'])}, (unacceptable) "
+                  f"{_fmt(s['critical_cost_unacceptable'])}.</p>",
+                  _table(["δ", "verdict", "within", "interval"],
+                         [[r["cost"], r["verdict"], r["within_fraction"], r["within_ci"]]
+                          for r in s["rows"]])]
+        for png in sorted(sweep.path.glob("*.png")):
+            data = base64.b64encode(png.read_bytes()).decode()
+            parts.append(f"<figure><img alt='{png.stem}' data-name='{png.stem}' "
+                         f"src='data:image/png;base64,{data}'></figure>")
+    parts += ["<h2>Provenance</h2>",
+              _table(["stage", "artifact", "seed", "created", "versions"],
+                     [[stage, a.id, a.manifest.get("seed"), a.manifest.get("created"),
+                       json.dumps(a.manifest.get("versions", {}))]
+                      for stage, a in upstream.items()]),
+              "<h2>Config</h2>", f"<pre>{html.escape(config_yaml)}</pre>", "</body></html>"]
+    return "\n".join(parts)
