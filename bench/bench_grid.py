@@ -10,6 +10,7 @@ import subprocess
 import sys
 import tempfile
 import time
+from pathlib import Path
 
 import numpy as np
 from rich.console import Console
@@ -43,6 +44,31 @@ def pipeline_wall() -> tuple[float, float]:
         t0 = time.perf_counter()
         subprocess.run(cmd, cwd=d, check=True, capture_output=True)
         return cold, time.perf_counter() - t0
+
+
+def linear_vs_deep() -> Table:
+    """The three grid personas under irl=maxent and irl=deep_maxent, measured in one run."""
+    import json
+
+    t = Table(title="linear vs deep MaxEnt IRL on the grid (default personas, seeds)")
+    for col in ("IRL", "persona", "verdict", "within", "EVD", "after filter", "iterations",
+                "IRL time", "ms/iteration"):
+        t.add_column(col)
+    with tempfile.TemporaryDirectory() as d:
+        for irl in ("maxent", "deep_maxent"):
+            cmd = [sys.executable, "-m", "tiebreak.cli", "run", f"irl={irl}", "plots=false",
+                   "--json"]
+            out = json.loads(subprocess.run(cmd, cwd=d, check=True, capture_output=True,
+                                            text=True).stdout)
+            mf = next(p for p in Path(d, "outputs", "irl").glob("*/manifest.json")
+                      if json.loads(p.read_text())["config"]["irl"]["name"] == irl)
+            irl_summary = json.loads(mf.read_text())["summary"]
+            for name, p in out["personas"].items():
+                s = irl_summary[name]
+                t.add_row(irl, name, p["verdict"], f"{p['within_fraction']:.2f}",
+                          f"{p['evd']:.2f}", p["after_filter"]["verdict"], str(s["iterations"]),
+                          f"{s['irl_s'] * 1e3:.0f} ms", f"{s['ms_per_iteration']:.3f}")
+    return t
 
 
 def python_loop_rollouts(env: GridGameEnv, pi: np.ndarray, n: int) -> None:
@@ -98,7 +124,9 @@ def main() -> None:
     t.add_row("exact return distribution (5x5, H=30)", f"{exact:.4f} s", "", "", "<= 0.1 s")
     t.add_row("bootstrap, 1000 resamples of 10,000", f"{boot:.4f} s",
               f"index resampling: {boot_naive:.2f} s", f"{boot_naive / boot:.0f}x", "")
-    Console(width=140).print(t)
+    console = Console(width=140)
+    console.print(t)
+    console.print(linear_vs_deep())
 
 
 if __name__ == "__main__":

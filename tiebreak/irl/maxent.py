@@ -138,6 +138,46 @@ if numba is not None:
         return v0
 
 
+if numba is not None:
+
+    @numba.njit(cache=True)
+    def _adam_loop(nxt, prob, phi, mu_D, absorbing, p0, H, gamma, theta, iterations, lr, l2,
+                   losses, norms):
+        """The whole Adam optimisation in one compiled loop (same maths as the Python loop)."""
+        S, A, _ = nxt.shape
+        F = phi.shape[1]
+        pi = np.empty((H, S, A))
+        V, D, Dn, visits = np.empty(S), np.empty(S), np.empty(S), np.empty(S)
+        m, v = np.zeros(F), np.zeros(F)
+        r = np.empty(S)
+        g = np.empty(F)
+        b1, b2, eps = 0.9, 0.999, 1e-8
+        for it in range(iterations):
+            for s in range(S):
+                acc = 0.0
+                for f in range(F):
+                    acc += phi[s, f] * theta[f]
+                r[s] = acc
+            v0 = _soft_passes_sparse(nxt, prob, r, absorbing, p0, H, gamma, pi, V, D, Dn,
+                                     visits)
+            loss, gn = v0, 0.0
+            for f in range(F):
+                acc = 0.0
+                for s in range(S):
+                    acc += visits[s] * phi[s, f]
+                g[f] = acc - mu_D[f] + l2 * theta[f]
+                loss += -theta[f] * mu_D[f] + 0.5 * l2 * theta[f] * theta[f]
+                gn += g[f] * g[f]
+            losses[it] = loss
+            norms[it] = np.sqrt(gn)
+            c1 = 1.0 - b1 ** (it + 1)
+            c2 = 1.0 - b2 ** (it + 1)
+            for f in range(F):
+                m[f] = b1 * m[f] + (1 - b1) * g[f]
+                v[f] = b2 * v[f] + (1 - b2) * g[f] * g[f]
+                theta[f] -= lr * (m[f] / c1) / (np.sqrt(v[f] / c2) + eps)
+
+
 def _sparse(P: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Successor lists ``[S, A, K]`` with their probabilities (padding has probability 0)."""
     support = P > 0
@@ -222,8 +262,13 @@ def maxent_irl(
     mu_D = demo_feature_expectations(phi, demos, gamma)
     plan = SoftPlanner(P, absorbing, start, horizon, gamma, backend)
     theta = np.zeros(phi.shape[1]) if theta0 is None else np.asarray(theta0, float).copy()
-    opt = Adam(theta, lr)
     losses, norms = np.empty(iterations), np.empty(iterations)
+    if plan.backend == "numba" and callback is None:
+        _adam_loop(plan.nxt, plan.prob, np.ascontiguousarray(phi), mu_D, plan.absorbing,
+                   plan.p0, plan.H, plan.gamma, theta, int(iterations), float(lr), float(l2),
+                   losses, norms)
+        iterations = 0  # done
+    opt = Adam(theta, lr)
     for it in range(iterations):
         v0, visits = plan(phi @ theta)
         g = visits @ phi - mu_D + l2 * theta
