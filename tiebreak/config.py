@@ -197,8 +197,6 @@ def validate(cfg: DictConfig) -> None:
     _check(c.risk.bootstrap >= 0, "risk.bootstrap", c.risk.bootstrap, ">= 0")
     if c.irl.name not in ("maxent", "deep_maxent"):
         raise ConfigError(f"irl.name={c.irl.name} is unknown: expected maxent or deep_maxent")
-    if c.irl.name == "deep_maxent" and c.env.kind == "highway":
-        raise ConfigError("irl=deep_maxent is tabular-only so far; use irl=maxent on env=highway")
     _check(c.irl.weight_decay >= 0, "irl.weight_decay", c.irl.weight_decay, ">= 0")
     if any(h < 1 for h in c.irl.hidden):
         raise ConfigError(f"irl.hidden={list(c.irl.hidden)} is out of range: widths must be >= 1")

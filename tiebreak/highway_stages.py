@@ -7,6 +7,7 @@ import hashlib
 import os
 import sys
 import time
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
@@ -187,14 +188,39 @@ def recover(ctx: Any, demo_batch: EpisodeBatch, bg: EpisodeBatch) -> dict[str, A
     ic = ctx.cfg.irl
     g = float(ic.gamma)
     t0 = time.perf_counter()
+    if ic.name == "deep_maxent":
+        from tiebreak.irl.sampled import sampled_deep_maxent_irl
+
+        deep = sampled_deep_maxent_irl(demo_batch.features, demo_batch.lengths, bg.features,
+                                       bg.lengths, bg.logq, g, tuple(ic.hidden),
+                                       int(ic.iterations), float(ic.lr),
+                                       float(ic.weight_decay), int(ic.seed))
+        return {**{f"net_{k}": v for k, v in deep.weights.items()}, "loss": deep.loss,
+                "grad_norm": deep.grad_norm, "ess": deep.ess,
+                "irl_s": time.perf_counter() - t0}
     res = sampled_maxent_irl(demo_batch.feature_sums(g), bg.feature_sums(g), bg.logq,
                              iterations=int(ic.iterations), lr=float(ic.lr), l2=float(ic.l2))
     return {"theta": res.theta, "loss": res.loss, "grad_norm": res.grad_norm, "ess": res.ess,
             "irl_s": time.perf_counter() - t0}
 
 
-def irl(ctx: Any) -> Outputs:
+def reward_spec(out: Mapping[str, Any]) -> dict[str, Any]:
+    """The planner reward of a recovered user: linear weights or the network's."""
+    if "theta" in out:
+        return {"kind": "linear", "theta": [float(x) for x in out["theta"]]}
+    return {"kind": "network", "weights": {k[4:]: np.asarray(v).tolist()
+                                           for k, v in out.items() if k.startswith("net_")}}
+
+
+def _named_theta(out: Mapping[str, Any]) -> dict[str, float] | None:
     from tiebreak.envs.highway import FEATURE_NAMES
+
+    if "theta" not in out:
+        return None
+    return dict(zip(FEATURE_NAMES, np.asarray(out["theta"]).tolist(), strict=True))
+
+
+def irl(ctx: Any) -> Outputs:
 
     demos_art = ctx.require("demos")
     train_art = ctx.require("train")
@@ -204,15 +230,15 @@ def irl(ctx: Any) -> Outputs:
     for name in ctx.cfg.personas:
         out = recover(ctx, load_demos(demos_art, name), bg)
         arrays[f"user_{name}"] = {k: v for k, v in out.items() if isinstance(v, np.ndarray)}
-        summary[name] = {"theta": dict(zip(FEATURE_NAMES, out["theta"].tolist(), strict=True)),
+        summary[name] = {"theta": _named_theta(out),
                          "final_ess": float(out["ess"][-1]),
                          "final_grad_norm": float(out["grad_norm"][-1]),
                          "irl_s": out["irl_s"]}
     return Outputs(arrays=arrays, summary=summary)
 
 
-def user_spec(ctx: Any, theta: np.ndarray) -> dict[str, Any]:
-    return planner_spec(ctx, {"kind": "linear", "theta": [float(x) for x in theta]})
+def user_spec(ctx: Any, out: Mapping[str, Any]) -> dict[str, Any]:
+    return planner_spec(ctx, reward_spec(out))
 
 
 # ----------------------------------------------------------------------------- rollout
@@ -228,7 +254,7 @@ def rollout(ctx: Any) -> Outputs:
     seeds = range(base, base + n)  # the same traffic for every policy: paired comparison
     specs = {"optimal": optimal_spec(ctx, train_art)}
     for name in ctx.cfg.personas:
-        specs[f"user_{name}"] = user_spec(ctx, irl_art.arrays(f"user_{name}")["theta"])
+        specs[f"user_{name}"] = user_spec(ctx, irl_art.arrays(f"user_{name}"))
     arrays, summary = {}, {}
     for label, spec in specs.items():
         t0 = time.perf_counter()
@@ -289,21 +315,20 @@ def evaluate(ctx: Any) -> Outputs:
         after: dict[str, Any] = {"kept_demos": int(keep.sum()), "total_demos": len(demos)}
         after_returns = None
         if keep.all():  # nothing removed: the re-learned policy is the same policy
-            th = irl_art.arrays(f"user_{name}")["theta"]
+            th = _named_theta(irl_art.arrays(f"user_{name}"))
             after.update(**judged, mean_return=entry["mean_return"], evd=entry["evd"],
                          collision_rate=entry["collision_rate"],
-                         theta=dict(zip(FEATURE_NAMES, th.tolist(), strict=True)))
+                         theta=th)
             after_returns = before
         elif keep.any():
             out = recover(ctx, demos.subset(keep), bg)
-            batch = _episodes(ctx, user_spec(ctx, out["theta"]), range(base, base + n),
+            batch = _episodes(ctx, user_spec(ctx, out), range(base, base + n),
                               f"re-learned: {name}")
             after_returns = batch.returns(g)
             after.update(**riskmod.judge(after_returns, optimal, bounds, rc),
                          mean_return=float(after_returns.mean()),
                          evd=float(optimal.mean() - after_returns.mean()),
-                         collision_rate=float(batch.collided.mean()),
-                         theta=dict(zip(FEATURE_NAMES, out["theta"].tolist(), strict=True)))
+                         collision_rate=float(batch.collided.mean()), theta=_named_theta(out))
             arrays[f"after_{name}"] = batch.arrays()
         else:
             after.update(verdict=riskmod.UNACCEPTABLE, within_fraction=None, mean_return=None,

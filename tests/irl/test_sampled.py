@@ -68,3 +68,25 @@ def test_highway_recovers_a_scripted_soft_optimal_drivers_reward():
                              iterations=300, lr=0.05, l2=0.5)
     assert res.theta[speed] > 0
     assert np.argmax(np.abs(res.theta)) == speed
+
+
+def test_sampled_deep_irl_ranks_trajectories_like_the_true_reward():
+    pytest.importorskip("torch")
+    from tiebreak.irl.sampled import mlp_reward, sampled_deep_maxent_irl
+
+    rng = np.random.default_rng(2)
+    K, F = 300, 3
+    f = rng.uniform(size=(K, F))
+    theta_star = np.array([3.0, -2.0, 0.0])
+    p = np.exp(f @ theta_star)
+    p /= p.sum()
+    seq = lambda idx: np.stack([np.zeros((len(idx), F)), f[idx]], 1)  # noqa: E731  T = 1
+    demos = rng.choice(K, size=1500, p=p)
+    bg = rng.integers(K, size=2000)
+    res = sampled_deep_maxent_irl(seq(demos), np.ones(len(demos), int), seq(bg),
+                                  np.ones(len(bg), int), None, hidden=(16,), iterations=400,
+                                  lr=0.02, weight_decay=0.0)
+    learned = mlp_reward(res.weights, f)
+    rank = lambda x: np.argsort(np.argsort(x))  # noqa: E731
+    assert np.corrcoef(rank(learned), rank(f @ theta_star))[0, 1] > 0.9
+    assert res.loss[-1] < res.loss[0]

@@ -2,7 +2,8 @@
 
 Policies travel to workers as small picklable *specs* (plain dicts) and are built there:
 
-* ``{"kind": "planner", "reward": {"kind": "true"} | {"kind": "linear", "theta": [...]},
+* ``{"kind": "planner", "reward": {"kind": "true"} | {"kind": "linear", "theta": [...]}
+  | {"kind": "network", "weights": {...}},
   "depth": 3, "prune": [-40, 80]}`` — lookahead on simulator copies;
 * ``{"kind": "scripted", "params": {...}}`` — a :class:`~tiebreak.demos.drivers.ScriptedDriver`;
 * ``{"kind": "dqn", "path": "model.zip"}`` — a Stable-Baselines3 DQN (trusted files only: SB3
@@ -171,6 +172,15 @@ def reward_fn(spec: Mapping[str, Any], env_cfg: Mapping[str, Any]) -> Callable[[
             return float(sum(w[k] * raw[k] for k in REWARD_TERMS))
 
         return true
+    if spec["kind"] == "network":  # deep IRL reward: a small MLP on the features
+        from tiebreak.irl.sampled import mlp_reward
+
+        weights = {k: np.asarray(v, float) for k, v in spec["weights"].items()}
+
+        def network(env: Any, action: int) -> float:
+            return float(mlp_reward(weights, features(env, cfg["features"])[None, :])[0])
+
+        return network
     theta = np.asarray(spec["theta"], float)
 
     def linear(env: Any, action: int) -> float:

@@ -76,3 +76,72 @@ def sampled_maxent_irl(demo_features: np.ndarray, background_features: np.ndarra
         ess[it] = 1.0 / (w @ w)
         opt.step(theta, g)
     return SampledMaxEntResult(theta, losses, norms, ess, mu_D)
+
+
+@dataclass(frozen=True)
+class SampledDeepResult:
+    weights: dict[str, np.ndarray]
+    """Network parameters as arrays (``w0, b0, w1, b1, ...``; see :func:`mlp_reward`)."""
+    loss: np.ndarray
+    grad_norm: np.ndarray
+    ess: np.ndarray
+
+
+def mlp_reward(weights: dict[str, np.ndarray], phi: np.ndarray) -> np.ndarray:
+    """Numpy forward pass of the reward network: sigmoid hidden layers, linear output."""
+    x = np.asarray(phi, float)
+    n = len([k for k in weights if k.startswith("w")])
+    for i in range(n):
+        x = x @ weights[f"w{i}"].T + weights[f"b{i}"]
+        if i < n - 1:
+            x = 1.0 / (1.0 + np.exp(-x))
+    return x[..., 0]
+
+
+def sampled_deep_maxent_irl(demo_features: np.ndarray, demo_lengths: np.ndarray,
+                            background_features: np.ndarray, background_lengths: np.ndarray,
+                            background_logq: np.ndarray | None, gamma: float = 1.0,
+                            hidden: tuple[int, ...] = (32,), iterations: int = 300,
+                            lr: float = 0.01, weight_decay: float = 1e-4, seed: int = 0
+                            ) -> SampledDeepResult:
+    """Deep MaxEnt IRL (Wulfmeier et al. 2016) with the importance-sampled partition function
+    above: ``R_theta(tau) = sum_{t<len} gamma^t g_theta(phi(s_t+1))`` replaces ``theta · f``,
+    ``L = -mean_D R_theta + log mean_j exp(R_theta(tau_j)) / q(tau_j)``, minimised by Adam
+    through autograd. Features are ``[N, T+1, F]`` per-step arrays."""
+    import torch
+
+    from tiebreak.irl.deep import make_network
+
+    torch.set_num_threads(1)
+
+    def discounted_mask(lengths: np.ndarray, T: int) -> torch.Tensor:
+        w = (np.arange(T)[None, :] < lengths[:, None]) * gamma ** np.arange(T)[None, :]
+        return torch.as_tensor(w, dtype=torch.float64)
+
+    fD = torch.as_tensor(np.asarray(demo_features)[:, 1:], dtype=torch.float64)
+    fB = torch.as_tensor(np.asarray(background_features)[:, 1:], dtype=torch.float64)
+    wD = discounted_mask(np.asarray(demo_lengths), fD.shape[1])
+    wB = discounted_mask(np.asarray(background_lengths), fB.shape[1])
+    logq = torch.zeros(len(fB), dtype=torch.float64) if background_logq is None else \
+        torch.as_tensor(background_logq, dtype=torch.float64)
+    net = make_network(fD.shape[-1], hidden, seed)
+    opt = torch.optim.Adam(net.parameters(), lr=lr, weight_decay=weight_decay)
+    losses, norms, ess = (np.empty(iterations) for _ in range(3))
+    for it in range(iterations):
+        RD = (net(fD).squeeze(-1) * wD).sum(1)
+        RB = (net(fB).squeeze(-1) * wB).sum(1)
+        z = RB - logq
+        loss = -RD.mean() + torch.logsumexp(z, 0) - np.log(len(fB))
+        opt.zero_grad()
+        loss.backward()
+        norms[it] = float(torch.sqrt(sum((p.grad ** 2).sum() for p in net.parameters())))
+        losses[it] = float(loss)
+        w = torch.softmax(z.detach(), 0)
+        ess[it] = float(1.0 / (w @ w))
+        opt.step()
+    layers = [m for m in net if isinstance(m, torch.nn.Linear)]
+    weights = {}
+    for i, layer in enumerate(layers):
+        weights[f"w{i}"] = layer.weight.detach().numpy().copy()
+        weights[f"b{i}"] = layer.bias.detach().numpy().copy()
+    return SampledDeepResult(weights, losses, norms, ess)
