@@ -88,3 +88,28 @@ def test_keyboard_session_feeds_the_pipeline(tmp_path, monkeypatch):
     step = np.arange(a["actions"].shape[1])[None, :] < a["lengths"][:, None]
     assert (a["actions"][step] == 3).all()  # FASTER every decision
     assert os.path.isdir(directory) and len(os.listdir(directory)) == 2
+
+
+def test_interrupted_dqn_training_resumes_from_its_checkpoint(tmp_path):
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    args = ["train-optimal", *SMOKE, "learner=dqn", "learner.timesteps=700",
+            "learner.checkpoint_freq=200", "learner.eval_episodes=1", "--json"]
+    proc = subprocess.Popen([sys.executable, "-m", "tiebreak.cli", *args], cwd=tmp_path,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.time() + 180
+    ckpts = []
+    while not ckpts and time.time() < deadline and proc.poll() is None:
+        ckpts = list((tmp_path / "outputs" / "work").glob("train-*/ckpt/dqn_*_steps.zip"))
+        time.sleep(0.2)
+    time.sleep(0.5)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait(30)
+    assert ckpts, "no checkpoint was written before the kill"
+    assert not list((tmp_path / "outputs").glob("train/*/manifest.json"))
+    out = json.loads(run_cli(*args, cwd=tmp_path, check=True).stdout)
+    assert out["summary"]["resumed_from_step"] >= 200
+    assert out["summary"]["timesteps"] == 700

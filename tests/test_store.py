@@ -96,3 +96,47 @@ def test_unwritable_root(tmp_path):
             ArtifactStore(root / "x").get_or_compute("s", {}, {}, _outputs)
     finally:
         root.chmod(0o700)
+
+
+def test_npz_bytes_are_deterministic_and_safe(tmp_path):
+    from tiebreak.store import npz_bytes
+
+    arrays = {"a": np.arange(5.0), "b": np.eye(3, dtype=np.int64)}
+    first = npz_bytes(arrays)
+    time.sleep(1.1)  # zip timestamps have 2 s resolution; np.savez would differ across runs
+    assert npz_bytes(arrays) == first
+    path = tmp_path / "x.npz"
+    path.write_bytes(first)
+    with np.load(path, allow_pickle=False) as z:
+        assert np.array_equal(z["a"], arrays["a"]) and z["b"].dtype == np.int64
+
+
+def test_stale_temporary_directory_is_cleaned(tmp_path):
+    store = ArtifactStore(tmp_path)
+    key = artifact_key("s", {"p": 1}, {})
+    stale = tmp_path / "s" / f".tmp-{key}-killed"
+    stale.mkdir(parents=True)
+    (stale / "half.npz").write_bytes(b"partial")
+    art = store.get_or_compute("s", {"p": 1}, {}, _outputs)
+    assert not stale.exists() and (art.path / "manifest.json").is_file()
+
+
+def test_disk_full_leaves_nothing(tmp_path, monkeypatch):
+    import errno
+
+    store = ArtifactStore(tmp_path)
+
+    def full(path, data):
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    monkeypatch.setattr(ArtifactStore, "_put", staticmethod(full))
+    with pytest.raises(TiebreakError, match="No space left"):
+        store.get_or_compute("s", {"p": 1}, {}, _outputs)
+    assert [p.name for p in (tmp_path / "s").iterdir()] == []
+
+
+def test_artifact_root_that_is_a_file(tmp_path):
+    root = tmp_path / "not-a-dir"
+    root.write_text("x")
+    with pytest.raises(TiebreakError, match="not writable|cannot write"):
+        ArtifactStore(root).get_or_compute("s", {}, {}, _outputs)

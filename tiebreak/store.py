@@ -23,6 +23,7 @@ import shutil
 import sys
 import tempfile
 import time
+import zipfile
 from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass, field
 from importlib import metadata
@@ -47,6 +48,20 @@ def _json_default(o: Any) -> Any:
     if isinstance(o, np.ndarray):
         return o.tolist()
     raise TypeError(f"not JSON serialisable: {type(o).__name__}")
+
+
+def npz_bytes(arrays: Mapping[str, np.ndarray]) -> bytes:
+    """A compressed npz with fixed zip timestamps: same arrays, same bytes (``np.savez``
+    stamps the current time into every member). Loads with ``np.load(allow_pickle=False)``."""
+    buf = io.BytesIO()
+    with zipfile.ZipFile(buf, "w", compression=zipfile.ZIP_DEFLATED) as zf:
+        for key in arrays:
+            member = io.BytesIO()
+            np.lib.format.write_array(member, np.asanyarray(arrays[key]), allow_pickle=False)
+            info = zipfile.ZipInfo(f"{key}.npy", date_time=(1980, 1, 1, 0, 0, 0))
+            info.compress_type = zipfile.ZIP_DEFLATED
+            zf.writestr(info, member.getvalue())
+    return buf.getvalue()
 
 
 def artifact_key(stage: str, config: Mapping[str, Any], inputs: Mapping[str, str]) -> str:
@@ -182,6 +197,10 @@ class ArtifactStore:
             art = self.find(stage, key)  # another job may have finished it while we waited
             if art is not None:
                 return art
+            # a killed writer of this key may have left its temporary directory: we hold the
+            # key's lock, so nobody else is writing it
+            for stale in self.path(stage, key).parent.glob(f".tmp-{key}-*"):
+                shutil.rmtree(stale, ignore_errors=True)
             t0 = time.perf_counter()
             out = compute()
             elapsed = time.perf_counter() - t0
@@ -200,9 +219,7 @@ class ArtifactStore:
         try:
             files: dict[str, str] = {}
             for name, arrays in out.arrays.items():
-                buf = io.BytesIO()
-                np.savez_compressed(buf, **arrays)
-                files[f"{name}.npz"] = self._put(tmp / f"{name}.npz", buf.getvalue())
+                files[f"{name}.npz"] = self._put(tmp / f"{name}.npz", npz_bytes(arrays))
             for name, doc in out.json.items():
                 text = json.dumps(doc, indent=2, sort_keys=True, default=_json_default)
                 files[f"{name}.json"] = self._put(tmp / f"{name}.json", text.encode())

@@ -1,0 +1,35 @@
+"""SIGKILL in the middle of a stage: nothing half-written, and the same command finishes the
+work reusing every stage that completed."""
+
+import os
+import signal
+import subprocess
+import sys
+import time
+
+from tests.conftest import run_cli
+
+ARGS = ["run", "scale=smoke", "irl.iterations=30000", "plots=false"]
+
+
+def test_kill_mid_stage_then_resume(tmp_path):
+    env = {**os.environ, "COLUMNS": "200"}
+    proc = subprocess.Popen([sys.executable, "-m", "tiebreak.cli", *ARGS], cwd=tmp_path, env=env,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    demos = tmp_path / "outputs" / "demos"
+    deadline = time.time() + 120
+    while not list(demos.glob("*/manifest.json")) and time.time() < deadline:
+        time.sleep(0.05)
+    time.sleep(0.5)  # inside the IRL stage (about 2 s per persona)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait(30)
+    done = {p.parent.parent.name for p in (tmp_path / "outputs").glob("*/*/manifest.json")}
+    assert done == {"train", "demos"}
+    # no half-written artifact: every artifact directory has its manifest
+    for d in (tmp_path / "outputs").glob("[!.]*/[!.]*"):
+        assert (d / "manifest.json").is_file(), d
+    stamps = {p: p.stat().st_mtime for p in (tmp_path / "outputs").glob("*/*/manifest.json")}
+    run_cli(*ARGS, cwd=tmp_path, check=True)
+    assert all(p.stat().st_mtime == t for p, t in stamps.items())  # reused, not recomputed
+    stages = {p.parent.parent.name for p in (tmp_path / "outputs").glob("*/*/manifest.json")}
+    assert stages == {"train", "demos", "irl", "rollout", "evaluate"}

@@ -1,0 +1,35 @@
+"""Same config and seed: byte-identical tabular artifacts and identical verdicts."""
+
+import json
+
+from tests.conftest import run_cli
+
+
+def _files(root):
+    return {p.relative_to(root).as_posix(): p.read_bytes()
+            for p in sorted(root.glob("outputs/*/*/*")) if p.name != "manifest.json"}
+
+
+def test_two_runs_are_byte_identical(tmp_path):
+    a, b = tmp_path / "a", tmp_path / "b"
+    a.mkdir()
+    b.mkdir()
+    ra = json.loads(run_cli("run", "scale=smoke", "--json", cwd=a, check=True).stdout)
+    rb = json.loads(run_cli("run", "scale=smoke", "--json", cwd=b, check=True).stdout)
+    assert ra == rb
+    fa, fb = _files(a), _files(b)
+    assert fa.keys() == fb.keys() and len(fa) > 20
+    different = [k for k in fa if fa[k] != fb[k]]
+    assert different == []
+    # manifests agree except for timestamps and timings
+    for mf in a.glob("outputs/*/*/manifest.json"):
+        ma = json.loads(mf.read_text())
+        mb = json.loads((b / mf.relative_to(a)).read_text())
+        for m in (ma, mb):
+            m.pop("created"), m.pop("timings")
+            for v in m["summary"].values() if isinstance(m["summary"], dict) else []:
+                if isinstance(v, dict):
+                    for k in ("irl_s", "ms_per_iteration", "rollouts_per_s"):
+                        v.pop(k, None)
+            m["summary"].pop("train_s", None)
+        assert ma == mb, mf
