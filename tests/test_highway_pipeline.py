@@ -113,3 +113,17 @@ def test_interrupted_dqn_training_resumes_from_its_checkpoint(tmp_path):
     out = json.loads(run_cli(*args, cwd=tmp_path, check=True).stdout)
     assert out["summary"]["resumed_from_step"] >= 200
     assert out["summary"]["timesteps"] == 700
+
+
+def test_seeded_dqn_is_reproducible(tmp_path):
+    args = ["train-optimal", *SMOKE, "learner=dqn", "learner.timesteps=300",
+            "learner.eval_episodes=2", "--json"]
+    evals = []
+    for d in ("a", "b"):
+        (tmp_path / d).mkdir()
+        out = json.loads(run_cli(*args, cwd=tmp_path / d, check=True).stdout)
+        ev = out["summary"]["evaluation"]
+        evals.append((ev["mean_return"], ev["collision_rate"]))
+        with np.load(tmp_path / d / out["path"] / "evaluation.npz", allow_pickle=False) as z:
+            evals.append(z["actions"].tolist())
+    assert evals[0] == evals[2] and evals[1] == evals[3]
