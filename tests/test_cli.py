@@ -234,3 +234,13 @@ def test_html_report_has_every_persona_and_plot(tmp_path):
     assert {i["data-name"] for i in p.images} == pngs and len(pngs) >= 13
     assert all(i["src"].startswith("data:image/png;base64,") for i in p.images)
     assert "Provenance" in text and "train/" in text
+
+
+def test_show_prints_the_manifest(tmp_path):
+    out = _json(run_cli("train", *SMOKE, "--json", cwd=tmp_path, check=True))
+    shown = json.loads(run_cli("show", out["artifact"], cwd=tmp_path, check=True).stdout)
+    assert shown["id"] == out["artifact"] and shown["seed"] == 0
+    assert shown["composed_config"]["learner"]["episodes"] == 1500
+    assert set(shown) >= {"config", "inputs", "versions", "command", "files", "timings"}
+    bad = run_cli("show", "train/nope", cwd=tmp_path)
+    assert bad.returncode == 2 and "no artifact" in bad.stderr

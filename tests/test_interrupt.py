@@ -7,12 +7,15 @@ import subprocess
 import sys
 import time
 
+import pytest
+
 from tests.conftest import run_cli
 
 ARGS = ["run", "scale=smoke", "irl.iterations=30000", "plots=false"]
 
 
-def test_kill_mid_stage_then_resume(tmp_path):
+@pytest.mark.parametrize("sig", [signal.SIGKILL, signal.SIGINT])
+def test_kill_mid_stage_then_resume(tmp_path, sig):
     env = {**os.environ, "COLUMNS": "200"}
     proc = subprocess.Popen([sys.executable, "-m", "tiebreak.cli", *ARGS], cwd=tmp_path, env=env,
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
@@ -21,8 +24,10 @@ def test_kill_mid_stage_then_resume(tmp_path):
     while not list(demos.glob("*/manifest.json")) and time.time() < deadline:
         time.sleep(0.05)
     time.sleep(0.5)  # inside the IRL stage (about 2 s per persona)
-    proc.send_signal(signal.SIGKILL)
-    proc.wait(30)
+    proc.send_signal(sig)
+    rc = proc.wait(30)
+    if sig == signal.SIGINT:
+        assert rc == 130  # "interrupted: finished artifacts are kept; re-run to resume"
     done = {p.parent.parent.name for p in (tmp_path / "outputs").glob("*/*/manifest.json")}
     assert done == {"train", "demos"}
     # no half-written artifact: every artifact directory has its manifest

@@ -83,7 +83,7 @@ def test_evaluate_never_crashes_on_valid_input(store_root, cfg, percentile, add)
                  "rollout.n=300", "demos.n=4", "irl.iterations=20", "learner=value_iteration",
                  f"risk.percentile={percentile}", "personas.goal_only.preferences.0.cells=[S]",
                  "personas.bomb.preferences.0.cells=[G]",
-                 f"personas.detour.preferences.0.cells=[G]",
+                 "personas.detour.preferences.0.cells=[G]",
                  f"personas.detour.preferences.0.add={add}"]
     res = stages.run(compose(overrides)).summary
     assert res["bounds"]["lower"] <= res["bounds"]["upper"]

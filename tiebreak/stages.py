@@ -161,7 +161,12 @@ class Context:
 
             fn = getattr(highway_stages, stage)
         return self.store.get_or_compute(stage, config, inputs, lambda: fn(self),
-                                         seed=int(self.cfg.seed))
+                                         seed=int(self.cfg.seed), composed=self.composed)
+
+    @property
+    def composed(self) -> dict[str, Any]:
+        """The whole composed config (provenance in every manifest)."""
+        return {k: _plain(v) for k, v in self.cfg.items() if k != "hydra"}
 
 
 PRODUCERS = {"train": "train-optimal", "demos": "record-demos", "irl": "irl",

@@ -188,6 +188,7 @@ class ArtifactStore:
         inputs: Mapping[str, str],
         compute: Callable[[], Outputs],
         seed: int | None = None,
+        composed: Mapping[str, Any] | None = None,
     ) -> Artifact:
         key = artifact_key(stage, config, inputs)
         art = self.find(stage, key)
@@ -204,10 +205,11 @@ class ArtifactStore:
             t0 = time.perf_counter()
             out = compute()
             elapsed = time.perf_counter() - t0
-            return self._write(stage, key, config, inputs, out, seed, elapsed)
+            return self._write(stage, key, config, inputs, out, seed, elapsed, composed)
 
     def _write(self, stage: str, key: str, config: Mapping[str, Any], inputs: Mapping[str, str],
-               out: Outputs, seed: int | None, elapsed: float) -> Artifact:
+               out: Outputs, seed: int | None, elapsed: float,
+               composed: Mapping[str, Any] | None = None) -> Artifact:
         final = self.path(stage, key)
         try:
             final.parent.mkdir(parents=True, exist_ok=True)
@@ -233,7 +235,8 @@ class ArtifactStore:
                 files[f"{name}.png"] = self._put(tmp / f"{name}.png", buf.getvalue())
             manifest = {
                 "stage": stage, "key": key, "id": f"{stage}/{key}", "schema": SCHEMA_VERSION,
-                "config": config, "inputs": dict(inputs), "seed": seed,
+                "config": config, "composed_config": composed, "inputs": dict(inputs),
+                "seed": seed,
                 "summary": out.summary, "files": files,
                 "versions": package_versions(),
                 "command": " ".join(["tiebreak", *sys.argv[1:]]),
