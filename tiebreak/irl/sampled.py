@@ -135,7 +135,7 @@ def sampled_deep_maxent_irl(demo_features: np.ndarray, demo_lengths: np.ndarray,
         opt.zero_grad()
         loss.backward()
         norms[it] = float(torch.sqrt(sum((p.grad ** 2).sum() for p in net.parameters())))
-        losses[it] = float(loss)
+        losses[it] = float(loss.detach())
         w = torch.softmax(z.detach(), 0)
         ess[it] = float(1.0 / (w @ w))
         opt.step()
