@@ -112,7 +112,10 @@ def train_dqn(ctx: Any) -> tuple[dict[str, Any], dict[str, Any]]:
         buffer = latest.with_name(latest.name.replace("dqn_", "dqn_replay_buffer_").replace(
             ".zip", ".pkl"))
         if buffer.is_file():
-            model.load_replay_buffer(buffer)
+            try:
+                model.load_replay_buffer(buffer)
+            except Exception:  # cut by the kill: resume with an empty buffer
+                pass
         resumed = int(model.num_timesteps)
     else:
         model = DQN("MlpPolicy", env, learning_rate=float(lc.learning_rate),
