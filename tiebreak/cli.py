@@ -132,7 +132,7 @@ def _report(stage: str, payload: dict[str, Any]) -> None:
     from rich.console import Console
     from rich.table import Table
 
-    console = Console(width=None if sys.stdout.isatty() else 120)
+    console = Console(width=None if sys.stdout.isatty() else 140)
     if stage == "report":
         console.print(f"report: {payload['report']}")
         return
@@ -164,12 +164,16 @@ def _report(stage: str, payload: dict[str, Any]) -> None:
         def fmt(x: float | None) -> str:
             return "–" if x is None else f"{x:.2f}"
 
+        def ci(entry: dict[str, Any]) -> str:
+            iv = entry.get("within_ci")
+            return "" if not iv else f" [{iv[0]:.2f}, {iv[1]:.2f}]"
+
         for name, p in payload["personas"].items():
             a = p["after_filter"]
             key = "collision_rate" if sim else "risky_visits"
-            table.add_row(name, p["verdict"], fmt(p["within_fraction"]), fmt(p["evd"]),
+            table.add_row(name, p["verdict"], fmt(p["within_fraction"]) + ci(p), fmt(p["evd"]),
                           f"{a['kept_demos']}/{a['total_demos']}", a["verdict"],
-                          fmt(a["within_fraction"]), f"{fmt(p[key])} → {fmt(a[key])}")
+                          fmt(a["within_fraction"]) + ci(a), f"{fmt(p[key])} → {fmt(a[key])}")
         if sim:
             o = payload["optimal"]
             table.caption = (f"optimal policy: mean return {o['mean_return']:.2f}, collision "
