@@ -5,7 +5,7 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 DEV_STAMP := $(VENV)/.installed-dev
 
-.PHONY: run test test-slow lint bench bench-highway clean
+.PHONY: run test lint bench bench-highway clean
 
 $(STAMP): pyproject.toml
 	$(PY) -m venv $(VENV)
@@ -22,9 +22,6 @@ run: $(STAMP)  ## the whole pipeline on the embedded default (env=grid)
 
 test: $(DEV_STAMP)  ## the default test suite (slow checks: make test-slow)
 	$(BIN)/python -m pytest -q
-
-test-slow: $(DEV_STAMP)
-	$(BIN)/python -m pytest -q -m slow
 
 lint: $(DEV_STAMP)
 	$(BIN)/ruff check tiebreak tests bench
