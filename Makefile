@@ -20,7 +20,7 @@ $(DEV_STAMP): $(STAMP)
 run: $(STAMP)  ## the whole pipeline on the embedded default (env=grid)
 	$(BIN)/tiebreak run env=grid
 
-test: $(DEV_STAMP)  ## the default test suite (slow checks: make test-slow)
+test: $(DEV_STAMP)  ## the default test suite
 	$(BIN)/python -m pytest -q
 
 lint: $(DEV_STAMP)
