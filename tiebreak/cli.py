@@ -92,7 +92,7 @@ def _one_line(ex: BaseException) -> str:
     if cause is not None and str(cause).strip() and str(cause).splitlines()[0] not in msg:
         extra = [ln.strip() for ln in str(cause).splitlines() if ln.strip()]
         key = next((ln for ln in extra if ln.startswith("full_key:")), "")
-        msg += f": {extra[0]}" + (f" ({key})" if key else "")
+        msg = msg.rstrip(".") + f": {extra[0]}" + (f" ({key})" if key else "")
     return msg
 
 
