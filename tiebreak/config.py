@@ -219,6 +219,12 @@ def validate(cfg: DictConfig) -> None:
                c.irl.background_per_policy, ">= 1")
         _check(0.0 < c.irl.background_epsilon <= 1.0, "irl.background_epsilon",
                c.irl.background_epsilon, "in (0, 1]")
+        # seed streams are spaced 1000 apart per persona / background policy: keep them apart
+        _check(c.demos.n <= 1000, "demos.n", c.demos.n, "<= 1000 on simulator envs")
+        _check(c.irl.background_per_policy <= 1000, "irl.background_per_policy",
+               c.irl.background_per_policy, "<= 1000")
+        _check(len(c.personas) <= 10, "personas", f"{len(c.personas)} personas",
+               "at most 10 on simulator envs (their demo seeds would reach the rollout seeds)")
     if c.env.kind == "factory" and not c.env.factory:
         raise ConfigError("env.kind=factory needs env.factory=module:callable")
     if not c.personas:

@@ -94,7 +94,11 @@ def train_dqn(ctx: Any) -> tuple[dict[str, Any], dict[str, Any]]:
 
     torch.set_num_threads(1)  # 2x faster than torch's default on 2 cores
     lc = ctx.cfg.learner
-    work = ctx.store.root / "work" / f"train-{ctx.key('train')}"
+    # checkpoints belong to the training config alone (not to the evaluation seeds in the key)
+    from tiebreak.store import artifact_key
+
+    work_key = artifact_key("dqn", ctx.sub("env", "learner", "seed"), {})
+    work = ctx.store.root / "work" / f"train-{work_key}"
     work.mkdir(parents=True, exist_ok=True)
     env = make_highway_env(env_config(ctx))
     env.reset(seed=int(ctx.cfg.seed))

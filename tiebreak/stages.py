@@ -368,8 +368,9 @@ def _state_risk(ctx: Context, policy: np.ndarray, opt_risk: np.ndarray, bounds: 
     policy's (its overall out-of-bounds rate where it never visits the cell)."""
     lay = ctx.env.unwrapped.layout
     user_risk, visit = _cell_out_of_bounds(ctx, policy, bounds, i)
-    base = np.where(np.isnan(opt_risk), np.nanmean(np.where(np.isnan(opt_risk), np.nan,
-                                                            opt_risk)), opt_risk)
+    overall = 1.0 - riskmod.within_fraction(
+        ctx.require("rollout").arrays("optimal")["returns"], bounds)
+    base = np.where(np.isnan(opt_risk), overall, opt_risk)
     excess = user_risk - base
     order = np.argsort(-np.nan_to_num(excess * (visit > 0.01), nan=-np.inf))
     top = [{"cell": [int(x) for x in lay.open_cells[c]], "excess": float(excess[c]),
@@ -521,8 +522,7 @@ def tiebreak_sweep(cfg: DictConfig) -> Artifact:
     from tiebreak.evaluation import sweep
 
     ctx = Context(cfg)
-    config = ctx.sub("env", "personas", "demos", "irl", "learner", "risk", "rollout", "sweep",
-                     "seed")
+    config = sweep_config(ctx)
 
     def compute() -> Outputs:
         res = sweep.tiebreak_sweep(cfg)
@@ -538,9 +538,7 @@ def report(cfg: DictConfig) -> Artifact:
 
     ctx = Context(cfg)
     upstream = {s: ctx.require(s) for s in ("train", "demos", "irl", "rollout", "evaluate")}
-    sweep_cfg = ctx.sub("env", "personas", "demos", "irl", "learner", "risk", "rollout", "sweep",
-                        "seed")
-    sweep = ctx.store.find("sweep", artifact_key("sweep", sweep_cfg, {}))
+    sweep = ctx.store.find("sweep", artifact_key("sweep", sweep_config(ctx), {}))
     text = OmegaConf.to_yaml({k: v for k, v in cfg.items() if k != "hydra"}, resolve=True)
     inputs = {"evaluate": upstream["evaluate"].id, "sweep": sweep.id if sweep else ""}
 
@@ -549,7 +547,12 @@ def report(cfg: DictConfig) -> Artifact:
         return Outputs(files={"report.html": page.encode()},
                        summary={"report": "report.html", "personas": list(ctx.cfg.personas)})
 
-    return ctx.store.get_or_compute("report", {"version": 1}, inputs, compute)
+    return ctx.store.get_or_compute("report", {"config": ctx.composed}, inputs, compute)
+
+
+def sweep_config(ctx: Context) -> dict[str, Any]:
+    return ctx.sub("env", "personas", "demos", "irl", "learner", "risk", "rollout", "sweep",
+                   "seed", "plots")
 
 
 COMMANDS = {**STAGES, "run": run, "tiebreak-sweep": tiebreak_sweep, "report": report}

@@ -63,3 +63,26 @@ def test_discounted_distribution_keeps_the_mean(grid_mdp):
     d = return_distribution(grid_mdp, pi, gamma=0.9)
     assert not d.exact
     assert abs(d.mean() - expected_return(grid_mdp, pi, gamma=0.9)) < 1e-3
+
+
+def _chain(r1, r2, p_direct=0.0):
+    """0 -> 1 (reward r1, not terminal) -> 2 (reward r2, terminal); or 0 -> 2 directly."""
+    S = 4  # 3 is the sink
+    P = np.zeros((S, 1, S))
+    P[0, 0, 1], P[0, 0, 2] = 1 - p_direct, p_direct
+    P[1, 0, 2] = 1.0
+    P[2, 0, 3] = P[3, 0, 3] = 1.0
+    r = np.array([0.0, r1, r2, 0.0])
+    term = np.array([False, False, True, True])
+    return TabularMDP(P, r, term, np.eye(S)[0], 5, np.eye(S)[:, :3], 3)
+
+
+def test_running_totals_outside_the_final_range_are_kept():
+    m = _chain(2.0, -1.0)  # every return is 1.0, the running total peaks at 2.0
+    d = return_distribution(m, np.ones((4, 1)))
+    assert d.values.tolist() == [1.0] and d.exact
+    m2 = _chain(-0.3, 1.0, p_direct=0.5)  # a cost before a forced reward, discounted
+    pi = np.ones((4, 1))
+    d2 = return_distribution(m2, pi, gamma=0.9)
+    assert abs(d2.mean() - expected_return(m2, pi, gamma=0.9)) < 1e-9
+    assert d2.values.min() < 0.61 and d2.values.max() > 0.99

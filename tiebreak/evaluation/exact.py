@@ -73,12 +73,10 @@ def return_distribution(mdp: TabularMDP, policy: np.ndarray, rewards: np.ndarray
         np.abs(r) < 1e-12) else None
     lo, hi = _return_range(mdp, r, disc)
     exact = step is not None
-    if exact:
-        K = int(round((hi - lo) / step)) + 1
-    else:
-        K = int(bins)
-        step = (hi - lo) / (K - 1) if hi > lo else 1.0
-    origin = int(round(-lo / step))  # index of return 0
+    if not exact:
+        step = (hi - lo) / (int(bins) - 3) if hi > lo else 1.0
+    origin = int(np.ceil(-lo / step - 1e-9)) + 1  # index of return 0, one cell of margin
+    K = origin + int(np.ceil(hi / step - 1e-9)) + 2
     M = np.zeros((S, K))
     M[:, origin] = mdp.start
     done = np.zeros(K)
@@ -111,17 +109,22 @@ def return_distribution(mdp: TabularMDP, policy: np.ndarray, rewards: np.ndarray
 
 
 def _return_range(mdp: TabularMDP, r: np.ndarray, disc: np.ndarray) -> tuple[float, float]:
-    """Smallest and largest return any path can collect (max-plus / min-plus backups)."""
-    reach = mdp.transitions > 0  # [S, A, S']
-    hi = np.zeros(mdp.n_states)
-    lo = np.zeros(mdp.n_states)
+    """Smallest and largest *running* total any path can reach (forward max-plus / min-plus
+    over reachable transitions): the lattice must hold every partial sum, not only the final
+    returns, or mass would be clipped mid-episode."""
+    reach = (mdp.transitions > 0).any(1)  # [S, S']
     live = ~mdp.terminal
-    for t in range(mdp.horizon - 1, -1, -1):
-        g_hi = np.where(reach, (disc[t] * r + hi)[None, None, :], -np.inf).max((1, 2))
-        g_lo = np.where(reach, (disc[t] * r + lo)[None, None, :], np.inf).min((1, 2))
-        hi, lo = np.where(live, g_hi, 0.0), np.where(live, g_lo, 0.0)
-    starts = mdp.start > 0
-    return min(float(lo[starts].min()), 0.0), max(float(hi[starts].max()), 0.0)
+    src = reach & live[:, None]  # the episode continues only from live states
+    hi = np.where(mdp.start > 0, 0.0, -np.inf)
+    lo = np.where(mdp.start > 0, 0.0, np.inf)
+    top, bottom = 0.0, 0.0
+    for t in range(mdp.horizon):
+        hi = np.where(src, hi[:, None], -np.inf).max(0) + disc[t] * r
+        lo = np.where(src, lo[:, None], np.inf).min(0) + disc[t] * r
+        if np.isfinite(hi).any():
+            top = max(top, float(hi[np.isfinite(hi)].max()))
+            bottom = min(bottom, float(lo[np.isfinite(lo)].min()))
+    return bottom, top
 
 
 def wasserstein1(samples: np.ndarray, dist: ReturnDistribution) -> float:
