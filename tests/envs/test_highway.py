@@ -106,14 +106,46 @@ def test_ego_gets_noise_alone_on_the_road():
 
 
 def test_zero_noise_equals_plain_highway_fast():
-    hw = {k: v for k, v in DEFAULT_CONFIG["highway"].items() if k != "other_vehicles_type"}
+    hw = {k: v for k, v in DEFAULT_CONFIG["highway"].items()
+          if k not in ("other_vehicles_type", "fast_sim")}
     plain = gym.make("highway-fast-v0").unwrapped
     plain.configure({**hw, "vehicles_count": 5})
-    ours = _env(NO_NOISE)
+    ours = _env(NO_NOISE, fast_sim=False)  # highway-env's own code paths: bit-identical
     np.testing.assert_array_equal(_all_positions(plain, 3), _all_positions(ours, 3))
     obs_p, _ = plain.reset(seed=4)
     obs_o, _ = ours.reset(seed=4)
     np.testing.assert_array_equal(obs_p, obs_o)
+    fast = _env(NO_NOISE)  # fastsim: the same model up to rounding
+    np.testing.assert_allclose(_all_positions(fast, 3), _all_positions(plain, 3), atol=1e-9)
+
+
+def _episode(env, seed):
+    """Whole seeded episode (noise on, random actions): positions, speeds, obs, rewards."""
+    obs, _ = env.reset(seed=seed)
+    rng = np.random.default_rng(seed)
+    rows, done = [], False
+    while not done:
+        obs, r, term, trunc, info = env.step(int(rng.integers(5)))
+        u = env.unwrapped
+        rows.append(np.concatenate([np.ravel([v.position for v in u.road.vehicles]),
+                                    [v.speed for v in u.road.vehicles],
+                                    [v.crashed for v in u.road.vehicles],
+                                    obs.ravel(), info["features"], [r]]))
+        done = term or trunc
+    return np.array(rows)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2, 5])
+def test_fast_sim_matches_highway_env_code_paths(seed):
+    """tiebreak.envs.fastsim (float arithmetic, per-frame neighbour index, numpy observation)
+    reproduces highway-env's dynamics, collisions and observations on noisy 20-vehicle
+    episodes (crashes included) up to floating-point rounding."""
+    slow = make_highway_env({"highway": {"fast_sim": False}})
+    fast = make_highway_env({})
+    assert type(fast.unwrapped.road).__name__ == "FastRoad"
+    a, b = _episode(slow, seed), _episode(fast, seed)
+    assert a.shape == b.shape
+    np.testing.assert_allclose(b, a, atol=1e-7)
 
 
 # ----------------------------------------------------------------------------- config / API

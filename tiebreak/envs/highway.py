@@ -42,10 +42,19 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 from highway_env import utils
+from highway_env.envs.common.observation import KinematicObservation
 from highway_env.envs.highway_env import HighwayEnvFast
 from highway_env.road.lane import StraightLane
 from highway_env.vehicle.behavior import IDMVehicle
 from highway_env.vehicle.controller import ControlledVehicle, MDPVehicle
+
+from tiebreak.envs.fastsim import (
+    FastIDMMixin,
+    FastKinematicObservation,
+    FastRoad,
+    FastSteeringMixin,
+    speed_up,
+)
 
 __all__ = [
     "DEFAULT_CONFIG",
@@ -85,6 +94,7 @@ DEFAULT_CONFIG: dict[str, Any] = {
         "ego_spacing": 1.5,
         "initial_lane_id": None,  # None: random lane
         "other_vehicles_type": "tiebreak.envs.highway.NoisyIDMVehicle",
+        "fast_sim": True,  # tiebreak.envs.fastsim code paths (same model, ~2x faster)
     },
     # Gaussian control noise on all vehicles, redrawn every simulation frame
     "noise": {
@@ -165,25 +175,42 @@ def _add_noise(vehicle: ControlledVehicle) -> None:
     da, ds = vehicle.road.np_random.normal(size=2)
     action = dict(vehicle.action)
     action["acceleration"] = float(action["acceleration"]) + a_std * float(da)
-    action["steering"] = float(np.clip(float(action["steering"]) + s_std * float(ds),
-                                       -vehicle.MAX_STEERING_ANGLE, vehicle.MAX_STEERING_ANGLE))
+    steering = float(action["steering"]) + s_std * float(ds)
+    action["steering"] = min(max(steering, -vehicle.MAX_STEERING_ANGLE),
+                             vehicle.MAX_STEERING_ANGLE)
     vehicle.action = action
 
 
-class NoisyIDMVehicle(IDMVehicle):
+class NoisyIDMVehicle(FastIDMMixin, IDMVehicle):
     """IDM/MOBIL vehicle whose commanded acceleration and steering get Gaussian noise."""
 
     def act(self, action: dict | str | None = None) -> None:
-        super().act(action)
+        if isinstance(self.road, FastRoad):
+            self._idm_act()
+        else:
+            super().act(action)
         _add_noise(self)
 
+    def step(self, dt: float) -> None:
+        if isinstance(self.road, FastRoad):
+            self.timer += dt  # IDMVehicle.step
+            self._kinematic_step(dt)
+        else:
+            super().step(dt)
 
-class NoisyMDPVehicle(MDPVehicle):
+
+class NoisyMDPVehicle(FastSteeringMixin, MDPVehicle):
     """The ego vehicle (meta-action ``MDPVehicle``) with the same control noise."""
 
     def act(self, action: dict | str | None = None) -> None:
         super().act(action)
         _add_noise(self)
+
+    def step(self, dt: float) -> None:
+        if isinstance(self.road, FastRoad):
+            self._kinematic_step(dt)
+        else:
+            super().step(dt)
 
 
 class NoisyHighwayEnv(HighwayEnvFast):
@@ -201,11 +228,19 @@ class NoisyHighwayEnv(HighwayEnvFast):
         cfg["noise"] = dict(DEFAULT_CONFIG["noise"])
         return cfg
 
+    def define_spaces(self) -> None:
+        super().define_spaces()
+        if self.config.get("fast_sim", False) and type(self.observation_type) is \
+                KinematicObservation:
+            self.observation_type.__class__ = FastKinematicObservation
+
     def _create_road(self) -> None:
         super()._create_road()
         noise = self.config.get("noise") or {}
         self.road.noise_std = (float(noise.get("accel_std", 0.0)),
                                float(noise.get("steering_std", 0.0)))
+        if self.config.get("fast_sim", False):
+            speed_up(self.road)
 
     def _create_vehicles(self) -> None:
         super()._create_vehicles()

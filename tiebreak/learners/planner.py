@@ -48,15 +48,19 @@ class LookaheadPlanner:
 
     def _copy(self, env: Any) -> Any:
         base = env.unwrapped
+        ego, vehicles, lo, hi = base.vehicle, base.road.vehicles, *self.prune
+        x = ego.position[0]
         viewer, base.viewer = getattr(base, "viewer", None), None  # never copy a pygame window
+        # copy only the vehicles kept; the road network and the config are never mutated by a
+        # simulation step, so the copy shares them
+        base.road.vehicles = [v for v in vehicles if v is ego or lo <= v.position[0] - x <= hi]
+        net = base.road.network
+        memo = {id(o): o for o in (net, base.config, *(lane for to in net.graph.values()
+                                                        for ls in to.values() for lane in ls))}
         try:
-            sim = copy.deepcopy(base)
+            sim = copy.deepcopy(base, memo)
         finally:
-            base.viewer = viewer
-        ego = sim.vehicle
-        lo, hi = self.prune
-        sim.road.vehicles = [v for v in sim.road.vehicles if v is ego
-                             or lo <= v.position[0] - ego.position[0] <= hi]
+            base.viewer, base.road.vehicles = viewer, vehicles
         sim.road.np_random = np.random.default_rng(self.rng.integers(2**63))
         sim.render_mode = None
         return sim
