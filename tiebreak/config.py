@@ -54,8 +54,9 @@ class LearnerConfig:
     alpha: float = 0.1  # Q-learning step size
     gap_tolerance: float = 0.05  # warn when Q-learning's value gap to value iteration exceeds it
     # simulator learners (highway): lookahead planner and SB3 DQN
-    depth: int = 3  # planner: decisions simulated after the first (continuation IDLE)
-    samples: int = 2  # planner: noise samples averaged per first action
+    depth: int = 5  # planner: decisions simulated after the first (continuation IDLE)
+    samples: int = 2  # planner: noise samples averaged per first action (at most)
+    resample_top: int = 2  # planner: samples after the first go to this many best actions (0: all)
     prune: list[float] = field(default_factory=lambda: [-60.0, 100.0])  # m kept around the ego
     eval_episodes: int = 200  # seeded evaluation episodes after training
     timesteps: int = 20_000  # DQN environment steps
@@ -212,6 +213,8 @@ def validate(cfg: DictConfig) -> None:
     if simulator:
         _check(c.learner.depth >= 0, "learner.depth", c.learner.depth, ">= 0")
         _check(c.learner.samples >= 1, "learner.samples", c.learner.samples, ">= 1")
+        _check(c.learner.resample_top >= 0, "learner.resample_top", c.learner.resample_top,
+               ">= 0")
         _check(c.learner.eval_episodes >= 1, "learner.eval_episodes", c.learner.eval_episodes,
                ">= 1")
         _check(c.learner.timesteps >= 1, "learner.timesteps", c.learner.timesteps, ">= 1")

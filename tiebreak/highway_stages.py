@@ -35,7 +35,8 @@ def env_config(ctx: Any) -> dict[str, Any]:
 def planner_spec(ctx: Any, reward: dict[str, Any]) -> dict[str, Any]:
     lc = ctx.cfg.learner
     return {"kind": "planner", "reward": reward, "depth": int(lc.depth),
-            "samples": int(lc.samples), "prune": [float(x) for x in lc.prune],
+            "samples": int(lc.samples), "resample_top": int(lc.resample_top),
+            "prune": [float(x) for x in lc.prune],
             "gamma": float(lc.gamma)}
 
 

@@ -42,3 +42,33 @@ def test_planning_does_not_touch_the_real_episode():
     assert env.unwrapped.road.np_random.bit_generator.state == state
     assert all(np.array_equal(p, v.position) for p, v in zip(pos, env.unwrapped.road.vehicles,
                                                               strict=True))
+
+
+def test_extra_samples_go_to_the_best_actions_only():
+    env = make_highway_env(CFG)
+    env.reset(seed=1)
+    calls = []
+    for top, expected in ((0, 3 * 5), (2, 5 + 2 + 2)):
+        planner = LookaheadPlanner(reward_fn({"kind": "true"}, CFG), depth=1, samples=3,
+                                   resample_top=top)
+        planner._no_ops = lambda env: []  # noqa: ARG005 — every action simulated
+        inner = planner._lookahead
+        planner._lookahead = lambda env, a, inner=inner: calls.append(a) or inner(env, a)
+        calls.clear()
+        scores = planner.scores(env)
+        assert len(calls) == expected and np.isfinite(scores).all()
+        if top:
+            counts = np.bincount(calls, minlength=5)
+            assert sorted(counts.tolist()) == [1, 1, 1, 3, 3]
+
+
+def test_fast_sim_planner_scores_match_highway_env_code_paths():
+    scores = []
+    for fast in (False, True):
+        cfg = {"highway": {**CFG["highway"], "fast_sim": fast}}
+        env = make_highway_env(cfg)
+        env.reset(seed=2)
+        env.step(1)
+        planner = LookaheadPlanner(reward_fn({"kind": "true"}, cfg), depth=2, samples=2, seed=5)
+        scores.append(planner.scores(env))
+    np.testing.assert_allclose(scores[1], scores[0], atol=1e-7)

@@ -111,7 +111,8 @@ class _Policy:
                                          prune=tuple(spec.get("prune", (-40.0, 80.0))),
                                          samples=int(spec.get("samples", 1)),
                                          leaf_horizon=float(spec.get("leaf_horizon", 10.0)),
-                                         leaf_bonus=bonus)
+                                         leaf_bonus=bonus,
+                                         resample_top=int(spec.get("resample_top", 0)))
         elif self.kind == "scripted":
             from tiebreak.demos.drivers import DriverParams, ScriptedDriver
 

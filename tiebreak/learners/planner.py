@@ -36,11 +36,12 @@ class LookaheadPlanner:
     def __init__(self, reward_fn: RewardFn, depth: int = 3, gamma: float = 1.0,
                  continuation: int = IDLE, samples: int = 1, prune: tuple[float, float] = (
                      -80.0, 150.0), seed: int = 0, n_actions: int = 5,
-                 leaf_horizon: float = 10.0, leaf_bonus: float = 0.0):
+                 leaf_horizon: float = 10.0, leaf_bonus: float = 0.0,
+                 resample_top: int = 0):
         self.reward_fn, self.depth, self.gamma = reward_fn, int(depth), float(gamma)
         self.leaf_horizon, self.leaf_bonus = float(leaf_horizon), float(leaf_bonus)
         self.continuation, self.samples, self.prune = int(continuation), int(samples), prune
-        self.n_actions = int(n_actions)
+        self.n_actions, self.resample_top = int(n_actions), int(resample_top)
         self.rng = np.random.default_rng(seed)
 
     def reseed(self, seed: int) -> None:
@@ -69,30 +70,45 @@ class LookaheadPlanner:
         sim.time += 1 / sim.config["policy_frequency"]
         sim._simulate(action)
 
+    def _lookahead(self, env: Any, a: int) -> float:
+        """One noise sample of the lookahead return of first action ``a``."""
+        sim = self._copy(env)
+        total, disc, act, r = 0.0, 1.0, a, 0.0
+        for _j in range(self.depth + 1):
+            self._simulate(sim, act)
+            r = self.reward_fn(sim, act)
+            total += disc * r
+            if sim.vehicle.crashed:
+                return total
+            disc *= self.gamma
+            act = self.continuation
+        left = (sim.config["duration"] - sim.time) * sim.config["policy_frequency"]
+        return total + disc * (min(max(left, 0.0), self.leaf_horizon) * r + (
+            self.leaf_bonus if left > 0 else 0.0))
+
     def scores(self, env: Any) -> np.ndarray:
-        """``[n_actions]`` mean lookahead return of each first action."""
-        out = np.zeros(self.n_actions)
+        """``[n_actions]`` mean lookahead return of each first action.
+
+        Every action gets one noise sample; each further sample (up to ``samples``) goes only
+        to the ``resample_top`` actions with the best mean so far (a crash in one sample
+        removes an action from the top, so the extra samples check the candidates' safety).
+        """
+        total = np.zeros(self.n_actions)
+        count = np.zeros(self.n_actions)
         skip = self._no_ops(env)
-        out[skip] = -np.inf  # equivalent to IDLE (and penalised as a lane change): not simulated
-        for _ in range(self.samples):
-            for a in range(self.n_actions):
-                if a in skip:
-                    continue
-                sim = self._copy(env)
-                total, disc, act, r = 0.0, 1.0, a, 0.0
-                for _j in range(self.depth + 1):
-                    self._simulate(sim, act)
-                    r = self.reward_fn(sim, act)
-                    total += disc * r
-                    if sim.vehicle.crashed:
-                        break
-                    disc *= self.gamma
-                    act = self.continuation
-                if not sim.vehicle.crashed:
-                    left = (sim.config["duration"] - sim.time) * sim.config["policy_frequency"]
-                    total += disc * (min(max(left, 0.0), self.leaf_horizon) * r + (
-                        self.leaf_bonus if left > 0 else 0.0))
-                out[a] += total / self.samples
+        actions = [a for a in range(self.n_actions) if a not in skip]
+        for k in range(self.samples):
+            if k > 0 and self.resample_top:
+                mean = total[actions] / count[actions]
+                order = np.argsort(-mean, kind="stable")[: self.resample_top]
+                todo = [actions[i] for i in order]
+            else:
+                todo = actions
+            for a in todo:
+                total[a] += self._lookahead(env, a)
+                count[a] += 1
+        out = np.full(self.n_actions, -np.inf)  # no-ops: equivalent to IDLE, not simulated
+        out[actions] = total[actions] / count[actions]
         return out
 
     @staticmethod
