@@ -35,14 +35,14 @@ def _env_steps_per_s(fast: bool, episodes: int = 8) -> float:
     return n / (time.perf_counter() - t0)
 
 
-def _planner_s_per_decision(fast: bool, top: int, decisions: int = 40) -> float:
+def _planner_s_per_decision(fast: bool, top: int, decisions: int = 40, depth: int = 5) -> float:
     from tiebreak.envs.highway import make_highway_env
     from tiebreak.envs.runner import _Policy
 
     cfg = {"highway": {"fast_sim": fast}}
     env = make_highway_env(cfg)
     policy = _Policy({"kind": "planner", "reward": {"kind": "true"}, "samples": 2,
-                      "resample_top": top, "depth": 3, "prune": [-60.0, 100.0]}, cfg)
+                      "resample_top": top, "depth": depth, "prune": [-60.0, 100.0]}, cfg)
     n, t, seed = 0, 0.0, 0
     while n < decisions:
         obs, _ = env.reset(seed=seed)
@@ -68,10 +68,10 @@ def sim_speed() -> None:
     table.add_row("env steps/s (1 Hz decisions, 5 frames each)", f"{slow:.0f}", f"{fast:.0f}",
                   f"{fast / slow:.1f}x")
     p0, p1 = _planner_s_per_decision(False, 0), _planner_s_per_decision(True, 0)
-    table.add_row("planner s/decision, 2 samples to all actions", f"{p0:.3f}", f"{p1:.3f}",
+    table.add_row("planner (depth 5) s/decision, 2 samples to all actions", f"{p0:.3f}", f"{p1:.3f}",
                   f"{p0 / p1:.1f}x")
     p2 = _planner_s_per_decision(True, 2)
-    table.add_row("planner s/decision, 2nd sample to the top 2 (default)", "", f"{p2:.3f}",
+    table.add_row("planner (depth 5) s/decision, 2nd sample to the top 2 (default)", "", f"{p2:.3f}",
                   f"{p0 / p2:.1f}x vs stock, {p1 / p2:.1f}x vs all")
     Console(width=140).print(table)
 

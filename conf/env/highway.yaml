@@ -32,8 +32,6 @@ env:
     speed_decay: 10.0              # m/s
     max_heading: 0.2               # rad
 
-rollout:
-  n: 500
 irl:
   lr: 0.05
   l2: 0.5          # keeps the importance-sampled objective bounded (few background samples)
