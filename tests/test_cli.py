@@ -122,6 +122,15 @@ def test_bad_config_is_one_line_exit_2(tmp_path, override, needle):
     assert not (tmp_path / "outputs").exists()
 
 
+@pytest.mark.parametrize("override", ["learner.resample_top=-1", "learner.depth=-2"])
+def test_bad_planner_config_is_one_line_exit_2(tmp_path, override):
+    proc = run_cli("run", "env=highway", override, cwd=tmp_path)
+    assert proc.returncode == 2, proc.stderr
+    lines = [ln for ln in proc.stderr.splitlines() if ln.strip()]
+    assert len(lines) == 1 and override.split("=")[0] in lines[0], proc.stderr
+    assert not (tmp_path / "outputs").exists()
+
+
 def test_bad_map_is_one_line(tmp_path):
     proc = run_cli("train", "env.map=[S.XG]", cwd=tmp_path)
     assert proc.returncode == 2 and "unknown map character" in proc.stderr
