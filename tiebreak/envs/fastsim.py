@@ -1,4 +1,4 @@
-"""Faster code paths for highway-env's road and lanes, same model.
+"""Faster code paths for highway-env's road, lanes, vehicle control and observation; same model.
 
 Profiling ``highway-fast-v0`` (20 vehicles, 5 Hz) shows most of a step in pure-Python
 bookkeeping, not in the vehicle model: ``Road.neighbour_vehicles`` loops over every vehicle
@@ -11,9 +11,15 @@ arithmetic with numpy scalars for every vehicle after every frame.
 for the subclasses below, which compute the same quantities with Python floats and answer
 neighbour queries during ``Road.act`` from a per-frame, per-lane sorted index (positions do
 not change while vehicles decide; the index is dropped before ``Road.step`` moves them).
-Results equal highway-env's up to floating-point rounding (bit-identical for axis-aligned
-lanes, as on the highway); anything unusual (curved lanes, connected-lane search, road
-objects) falls back to highway-env's own code.
+The vehicle mixins (:class:`FastSteeringMixin`, :class:`FastIDMMixin`, used by
+``tiebreak.envs.highway``'s noisy vehicles) run lane keeping, IDM/MOBIL, the kinematic step and
+the separating-axis collision test on Python floats, and :class:`FastKinematicObservation`
+builds the Kinematics observation with numpy instead of pandas.
+
+Results equal highway-env's up to floating-point rounding (tests compare whole noisy episodes to
+1e-7; a 300-episode planner run takes the same decisions); anything unusual (curved lanes,
+connected-lane search, road objects, other observation settings) falls back to highway-env's
+own code.
 """
 
 from __future__ import annotations
