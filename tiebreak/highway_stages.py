@@ -262,7 +262,6 @@ def _named_theta(out: Mapping[str, Any]) -> dict[str, float] | None:
 
 
 def irl(ctx: Any) -> Outputs:
-
     demos_art = ctx.require("demos")
     train_art = ctx.require("train")
     bg = background(ctx, train_art)

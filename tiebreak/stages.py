@@ -362,15 +362,13 @@ def _cell_out_of_bounds(ctx: Context, policy: np.ndarray, bounds: riskmod.Bounds
     return riskmod.state_risk(ro.states, out, lay.cell_of_state(), lay.n_open)
 
 
-def _state_risk(ctx: Context, policy: np.ndarray, opt_risk: np.ndarray, bounds: riskmod.Bounds,
-                i: int) -> tuple[list[dict[str, Any]], np.ndarray]:
+def _state_risk(ctx: Context, policy: np.ndarray, opt_risk: np.ndarray, opt_out: float,
+                bounds: riskmod.Bounds, i: int) -> tuple[list[dict[str, Any]], np.ndarray]:
     """Excess out-of-bounds probability of the cells a user policy visits, over the optimal
     policy's (its overall out-of-bounds rate where it never visits the cell)."""
     lay = ctx.env.unwrapped.layout
     user_risk, visit = _cell_out_of_bounds(ctx, policy, bounds, i)
-    overall = 1.0 - riskmod.within_fraction(
-        ctx.require("rollout").arrays("optimal")["returns"], bounds)
-    base = np.where(np.isnan(opt_risk), overall, opt_risk)
+    base = np.where(np.isnan(opt_risk), opt_out, opt_risk)
     excess = user_risk - base
     order = np.argsort(-np.nan_to_num(excess * (visit > 0.01), nan=-np.inf))
     top = [{"cell": [int(x) for x in lay.open_cells[c]], "excess": float(excess[c]),
@@ -454,7 +452,9 @@ def _evaluate(ctx: Context) -> Outputs:
                          note="no demonstration lies within the bounds: nothing is acceptable")
         entry["after_filter"] = after
         if grid:  # per-state risk (thesis §7.1): P(out of bounds | cell visited), user - optimal
-            entry["state_risk"], risk_map = _state_risk(ctx, user["policy"], opt_risk, bounds, i)
+            entry["state_risk"], risk_map = _state_risk(
+                ctx, user["policy"], opt_risk, 1.0 - result["optimal"]["within_fraction"],
+                bounds, i)
             arrays[f"risk_{name}"] = {"excess_out_of_bounds": risk_map}
         result["personas"][name] = entry
         arrays[f"demos_{name}"] = {"true_returns": demo_returns, "kept": keep,

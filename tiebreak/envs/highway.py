@@ -94,7 +94,7 @@ DEFAULT_CONFIG: dict[str, Any] = {
         "ego_spacing": 1.5,
         "initial_lane_id": None,  # None: random lane
         "other_vehicles_type": "tiebreak.envs.highway.NoisyIDMVehicle",
-        "fast_sim": True,  # tiebreak.envs.fastsim code paths (same model, ~2x faster)
+        "fast_sim": True,  # tiebreak.envs.fastsim code paths (same model; README: 6x env steps)
     },
     # Gaussian control noise on all vehicles, redrawn every simulation frame
     "noise": {
