@@ -37,12 +37,13 @@ def _env_steps_per_s(fast: bool, episodes: int = 8) -> float:
 
 def _planner_s_per_decision(fast: bool, top: int, decisions: int = 40, depth: int = 5) -> float:
     from tiebreak.envs.highway import make_highway_env
-    from tiebreak.envs.runner import _Policy
+    from tiebreak.tasks.highway_runner import _Policy
 
     cfg = {"highway": {"fast_sim": fast}}
     env = make_highway_env(cfg)
     policy = _Policy({"kind": "planner", "reward": {"kind": "true"}, "samples": 2,
-                      "resample_top": top, "depth": depth, "prune": [-60.0, 100.0]}, cfg)
+                      "resample_top": top, "depth": depth, "prune": [-60.0, 100.0],
+                      "gamma": 1.0}, cfg)
     n, t, seed = 0, 0.0, 0
     while n < decisions:
         obs, _ = env.reset(seed=seed)

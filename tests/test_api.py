@@ -1,4 +1,4 @@
-from tiebreak import stages
+from tiebreak import pipeline as stages
 from tiebreak.api import compose
 
 

@@ -1,12 +1,11 @@
-"""Rows of docs/bad-input.md not covered next to their modules."""
+"""Rows of docs/robustness.md not covered next to their modules."""
 
 import numpy as np
 import pytest
 
 from tests.conftest import run_cli
-from tiebreak.demos.trajectories import Demonstrations
 from tiebreak.envs.grid import GridGameEnv, MapError
-from tiebreak.envs.runner import EpisodeBatch
+from tiebreak.trajectories import Episodes
 
 
 def test_map_whose_only_path_crosses_a_terminal():
@@ -18,7 +17,9 @@ def _demos(**kw):
     d = {"states": np.zeros((2, 4), np.int64), "actions": np.zeros((2, 3), np.int64),
          "lengths": np.array([3, 3])}
     d.update(kw)
-    return Demonstrations(d["states"], d["actions"], d["lengths"])
+    n = len(d["lengths"])
+    return Episodes(d["actions"], np.zeros(d["actions"].shape), d["lengths"], np.zeros(n, bool),
+                    d["states"])
 
 
 @pytest.mark.parametrize("kw, message", [
@@ -41,7 +42,9 @@ def _batch(**kw):
          "lengths": np.full(n, T), "collided": np.zeros(n, bool), "logq": np.zeros(n),
          "seeds": np.arange(n)}
     a.update(kw)
-    return EpisodeBatch(**a)
+    return Episodes(a["actions"], a["rewards"], a["lengths"], a["collided"],
+                    features=a["features"],
+                    extras={"terms": a["terms"], "logq": a["logq"], "seeds": a["seeds"]})
 
 
 @pytest.mark.parametrize("kw, message", [
@@ -51,7 +54,7 @@ def _batch(**kw):
 ])
 def test_bad_simulator_demonstrations(kw, message):
     with pytest.raises(ValueError, match=message):
-        _batch(**kw).validate()
+        _batch(**kw).validate(n_actions=5)
 
 
 def test_corrupted_artifact_is_refused_with_one_line(tmp_path):

@@ -41,11 +41,11 @@ def test_run_grid_json_schema_and_findings(workdir):
     assert d["verdict"] == "partial"
     assert d["after_filter"]["within_fraction"] > d["within_fraction"]
     assert d["after_filter"]["risky_visits"] < d["risky_visits"]
-    art = Path(workdir) / out["path"]
+    figures = Path(workdir) / out["plots"]
     for name in ("goal_only", "bomb", "detour"):
         for kind in ("returns", "reward", "visitation"):
-            assert (art / f"{kind}_{name}.png").stat().st_size > 1000
-    with np.load(art / "demos_detour.npz", allow_pickle=False) as z:
+            assert (figures / f"{kind}_{name}.png").stat().st_size > 1000
+    with np.load(Path(workdir) / out["path"] / "persona_detour.npz", allow_pickle=False) as z:
         assert z["kept"].sum() == d["after_filter"]["kept_demos"]
     # a second run recomputes nothing
     again = _json(run_cli("run", "env=grid", "--json", cwd=workdir, check=True))
@@ -238,7 +238,7 @@ def test_html_report_has_every_persona_and_plot(tmp_path):
     text = " ".join(p.text)
     for name in ("goal_only", "bomb", "detour"):
         assert name in text
-    evaluate_dir = next((tmp_path / "outputs" / "evaluate").glob("*/"))
+    evaluate_dir = next((tmp_path / "outputs" / "plots").glob("*/"))
     pngs = {f.stem for f in evaluate_dir.glob("*.png")}
     assert {i["data-name"] for i in p.images} == pngs and len(pngs) >= 13
     assert all(i["src"].startswith("data:image/png;base64,") for i in p.images)

@@ -21,8 +21,8 @@ def test_run_highway_smoke_json(tmp_path):
         assert set(p["after_filter"]) >= {"kept_demos", "total_demos", "verdict",
                                           "within_fraction", "collision_rate"}
     # the crasher's demonstrations crash; removed ones are outside the bounds
-    assert out["personas"]["crasher"]["demo_collision_rate"] > 0.5
-    art = tmp_path / out["path"]
+    assert out["personas"]["crasher"]["demos"]["collision_rate"] > 0.5
+    art = tmp_path / out["plots"]
     assert (art / "feature_means.png").stat().st_size > 1000
     assert (art / "returns_crasher.png").is_file()
     # every stage is reused on a second run
@@ -51,8 +51,10 @@ def test_highway_config_errors(tmp_path):
     assert bad.returncode == 2 and "persona" in bad.stderr
     bad = run_cli("run", "env=highway", "env.noise.accel_std=-1", cwd=tmp_path)
     assert bad.returncode == 2 and "env.noise.accel_std" in bad.stderr
+    bad = run_cli("record-keyboard", cwd=tmp_path)
+    assert bad.returncode == 2 and "no keyboard recorder" in bad.stderr
     bad = run_cli("irl", "--keyboard", cwd=tmp_path)
-    assert bad.returncode == 2 and "only applies to record-demos" in bad.stderr
+    assert bad.returncode == 2 and "No such option" in bad.stderr
 
 
 def test_keyboard_session_feeds_the_pipeline(tmp_path, monkeypatch):
@@ -60,10 +62,9 @@ def test_keyboard_session_feeds_the_pipeline(tmp_path, monkeypatch):
     monkeypatch.setenv("SDL_VIDEODRIVER", "dummy")
     import pygame
 
-    from tiebreak import highway_stages
     from tiebreak.api import compose
     from tiebreak.demos import keyboard
-    from tiebreak.stages import Context, record_demos
+    from tiebreak.pipeline.stages import record_demos, record_keyboard
 
     overrides = [*SMOKE, f"artifacts.root={tmp_path}", "demos.n=2",
                  "env.highway.duration=4"]
@@ -77,7 +78,7 @@ def test_keyboard_session_feeds_the_pipeline(tmp_path, monkeypatch):
         original(self, env, decision_interval_s=0.0, step_hook=hook)
 
     monkeypatch.setattr(keyboard.KeyboardRecorder, "__init__", fast)
-    res = highway_stages.record_keyboard(Context(cfg))
+    res = record_keyboard(cfg)
     assert res["n_saved"] == 2 and not res["quit_early"]
     directory = res["directory"]
     assert res["use_with"] == "personas=highway_keyboard"

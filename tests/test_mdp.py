@@ -3,7 +3,7 @@ import itertools
 import numpy as np
 
 from tests.conftest import tiny_mdp
-from tiebreak.evaluation.rollout import sample_rollouts
+from tiebreak.envs.rollout import sample_rollouts
 from tiebreak.learners.tabular import q_learning
 from tiebreak.mdp import expected_return, finite_horizon_vi, greedy_policy
 
@@ -45,7 +45,4 @@ def test_rollouts_are_seeded(grid_mdp):
     b = sample_rollouts(grid_mdp, pi, 100, 7, record=True)
     assert np.array_equal(a.states, b.states) and np.array_equal(a.returns, b.returns)
     # recorded trajectories are consistent with returns
-    from tiebreak.demos.trajectories import Demonstrations
-
-    d = Demonstrations(a.states, a.actions, a.lengths)
-    assert np.allclose(d.returns(grid_mdp.rewards), a.returns)
+    assert np.allclose(a.episodes().returns(), a.returns)

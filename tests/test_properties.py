@@ -73,7 +73,7 @@ def store_root(tmp_path_factory):
     HealthCheck.filter_too_much, HealthCheck.function_scoped_fixture])
 @given(grid_maps(), st.floats(0.5, 50), st.floats(-5, 5))
 def test_evaluate_never_crashes_on_valid_input(store_root, cfg, percentile, add):
-    from tiebreak import stages
+    from tiebreak import pipeline as stages
     from tiebreak.api import compose
 
     _env(cfg)

@@ -72,7 +72,7 @@ def _job_overrides(overrides: list[str]) -> list[list[str]]:
 def _compose(hydra: Any, overrides: list[str]) -> Any:
     from hydra.types import RunMode
 
-    from tiebreak.config import validate
+    from tiebreak.pipeline import validate
 
     cfg = hydra.compose_config(CONFIG_NAME, overrides, run_mode=RunMode.RUN)
     validate(cfg)
@@ -96,26 +96,35 @@ def _one_line(ex: BaseException) -> str:
     return msg
 
 
-def _payload(stage: str, art: Any) -> dict[str, Any]:
+def _payload(stage: str, art: Any, cfg: Any) -> dict[str, Any]:
     if stage == "tiebreak-sweep":
         return {**art.summary, "artifact": art.id, "path": str(art.path)}
     if stage == "report":
         return {"stage": stage, "artifact": art.id, "report": str(art.path / "report.html"),
                 "reused": art.reused, "summary": art.summary}
     if stage in ("evaluate", "run"):
-        return {**art.summary, "artifact": art.id, "path": str(art.path)}
+        return {**art.summary, "artifact": art.id, "path": str(art.path),
+                "plots": _plots_path(cfg)}
     return {"stage": stage, "artifact": art.id, "path": str(art.path), "reused": art.reused,
             "summary": art.summary}
 
 
+def _plots_path(cfg: Any) -> str | None:
+    """The figures drawn from this config's evaluation, if any."""
+    from tiebreak.pipeline import Context
+
+    ctx = Context(cfg)
+    art = ctx.store.find("plots", ctx.key("plots"))
+    return None if art is None else str(art.path)
+
+
 def _task(stage: str, cfg: Any) -> dict[str, Any]:
     """The Hydra task function of a multirun job (module level: picklable for launchers)."""
-    from tiebreak import stages
-    from tiebreak.config import validate
+    from tiebreak.pipeline import COMMANDS, validate
 
     try:
         validate(cfg)
-        payload = _payload(stage, stages.COMMANDS[stage](cfg))
+        payload = _payload(stage, COMMANDS[stage](cfg), cfg)
     except TiebreakError as e:
         payload = {"error": str(e), "exit_code": e.exit_code}
     from hydra.core.hydra_config import HydraConfig
@@ -155,10 +164,9 @@ def _report(stage: str, payload: dict[str, Any]) -> None:
         b = payload["bounds"]
         table = Table(title=f"tiebreak verdicts (p={b['percentile']:g}: lower {b['lower']:.3f}, "
                             f"upper {b['upper']:.3f}, δ {b['delta']:.3f})")
-        sim = "collision_rate" in payload["optimal"]
-        last = "collisions" if sim else "risky visits"
+        key, label = next(iter(payload["measures"].items()))  # the task's first measure
         for col in ("persona", "verdict", "within", "EVD", "kept demos", "after: verdict",
-                    "after: within", last):
+                    "after: within", label):
             table.add_column(col)
 
         def fmt(x: float | None) -> str:
@@ -170,16 +178,16 @@ def _report(stage: str, payload: dict[str, Any]) -> None:
 
         for name, p in payload["personas"].items():
             a = p["after_filter"]
-            key = "collision_rate" if sim else "risky_visits"
             table.add_row(name, p["verdict"], fmt(p["within_fraction"]) + ci(p), fmt(p["evd"]),
                           f"{a['kept_demos']}/{a['total_demos']}", a["verdict"],
                           fmt(a["within_fraction"]) + ci(a), f"{fmt(p[key])} → {fmt(a[key])}")
-        if sim:
-            o = payload["optimal"]
-            table.caption = (f"optimal policy: mean return {o['mean_return']:.2f}, collision "
-                             f"rate {o['collision_rate']:.2f}")
+        o = payload["optimal"]
+        table.caption = f"optimal policy: mean return {o['mean_return']:.2f}, " + ", ".join(
+            f"{lab} {fmt(o[k])}" for k, lab in payload["measures"].items())
         console.print(table)
         console.print(f"artifacts: {payload['path']}")
+        if payload.get("plots"):
+            console.print(f"figures: {payload['plots']}")
     else:
         tag = "reused" if payload["reused"] else "computed"
         console.print(f"{stage}: {payload['artifact']} ({tag}) -> {payload['path']}")
@@ -189,17 +197,8 @@ def _report(stage: str, payload: dict[str, Any]) -> None:
             Console(stderr=True).print(f"[yellow]warning:[/] {warn}")
 
 
-def _keyboard(cfg: Any) -> dict[str, Any]:
-    from tiebreak import highway_stages
-    from tiebreak.stages import Context
-
-    if cfg.env.kind != "highway":
-        raise ConfigError(f"--keyboard needs a simulator env (env=highway), not env={cfg.env.name}")
-    return highway_stages.record_keyboard(Context(cfg))
-
-
 def _execute(stage: str, overrides: list[str], show_cfg: bool, multirun: bool,
-             as_json: bool, keyboard: bool = False) -> None:
+             as_json: bool) -> None:
     debug = _STATE["debug"]
     real_stdout = sys.stdout
     code = 0
@@ -215,10 +214,12 @@ def _execute(stage: str, overrides: list[str], show_cfg: bool, multirun: bool,
                                                  resolve=True) for c in cfgs[:1])
                 real_stdout.write(text)
                 return
-            if keyboard:
+            if stage == "record-keyboard":
                 if multirun:
-                    raise ConfigError("--keyboard records one session; drop -m/--multirun")
-                res = _keyboard(cfgs[0])
+                    raise ConfigError("record-keyboard records one session; drop -m/--multirun")
+                from tiebreak.pipeline.stages import record_keyboard
+
+                res = record_keyboard(cfgs[0])
                 text = json.dumps(res, indent=2) if as_json else (
                     f"saved {res['n_saved']} episode(s) to {res['directory']}; use them with "
                     f"\"{res['use_with']}\"")
@@ -228,9 +229,9 @@ def _execute(stage: str, overrides: list[str], show_cfg: bool, multirun: bool,
                 rets = hydra.multirun(CONFIG_NAME, functools.partial(_task, stage), overrides)
                 results = [r.return_value for batch in rets for r in batch]
             else:
-                from tiebreak import stages
+                from tiebreak.pipeline import COMMANDS
 
-                results = [_payload(stage, stages.COMMANDS[stage](cfgs[0]))]
+                results = [_payload(stage, COMMANDS[stage](cfgs[0]), cfgs[0])]
         errors = [r for r in results if "error" in r]
         if as_json:
             real_stdout.write(json.dumps(results if multirun else results[0], indent=2,
@@ -272,6 +273,7 @@ def _execute(stage: str, overrides: list[str], show_cfg: bool, multirun: bool,
 
 
 _CTX = {"allow_extra_args": True, "ignore_unknown_options": True}
+_FLAGS = ("--cfg", "--multirun", "--json", "--config-dir", "--debug", "--help")
 
 
 def _make_command(stage: str, doc: str):
@@ -283,17 +285,20 @@ def _make_command(stage: str, doc: str):
         config_dir: Path = typer.Option(None, "--config-dir", "-cd",
                                         help="Extra config directory (same as the global one)."),
         debug: bool = typer.Option(False, "--debug", help="Show tracebacks."),
-        keyboard: bool = typer.Option(False, "--keyboard",
-                                      help="record-demos: drive yourself with the arrow keys "
-                                           "(env=highway); each finished episode is saved."),
     ) -> None:
+        flags = [o for o in overrides or [] if o.startswith("-")]
+        if flags:  # not a Hydra override: typer's usual error, with a suggestion
+            import difflib
+
+            flag = flags[0].split("=")[0]
+            near = difflib.get_close_matches(flag, _FLAGS, n=1)
+            hint = f" Did you mean {near[0]}?" if near else ""
+            typer.echo(f"error: No such option: {flag}.{hint}", err=True)
+            raise typer.Exit(2)
         if config_dir is not None:
             _STATE["config_dir"] = config_dir
         _STATE["debug"] = _STATE["debug"] or debug
-        if keyboard and stage != "record-demos":
-            typer.echo("error: --keyboard only applies to record-demos", err=True)
-            raise typer.Exit(2)
-        _execute(stage, list(overrides or []), cfg, multirun, as_json, keyboard)
+        _execute(stage, list(overrides or []), cfg, multirun, as_json)
 
     command.__doc__ = doc
     return command
@@ -308,6 +313,8 @@ for _name, _doc in [
     ("run", "All stages in order, reusing what is already computed."),
     ("tiebreak-sweep", "Sweep env.cost (δ) and report where the verdict changes (thesis 3.2)."),
     ("report", "Write a self-contained HTML report of the evaluation (and sweep) of a config."),
+    ("record-keyboard", "Drive yourself with the arrow keys (env=highway); each finished "
+                        "episode is saved for a persona's `recorded` directory."),
 ]:
     app.command(_name, context_settings=_CTX)(_make_command(_name, _doc))
 app.command("train", context_settings=_CTX, hidden=True)(

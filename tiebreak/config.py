@@ -36,13 +36,14 @@ class EnvConfig:
     step_penalty: float = -0.3  # reward of arriving in a cell with no reward of its own
     slip: float = 0.2  # probability of a perpendicular move (split evenly to both sides)
     horizon: int = 30  # steps per episode
-    features: str = "state"  # IRL features: one-hot per state (cell × collected) or per cell
+    # IRL features: tabular "state" (one-hot per state) or "cell" (per grid cell); highway: the
+    # normalisation constants of its 9 features phi (a dict, conf/env/highway.yaml)
+    features: Any = "state"
     cost: float = 0.0  # the tie-break cost δ of env=tiebreak (interpolated into its legend)
-    # highway (kind=highway): highway-env's own config, control noise, true reward, φ constants
+    # highway (kind=highway): highway-env's own config, control noise, true reward
     highway: dict[str, Any] = field(default_factory=dict)
     noise: dict[str, float] = field(default_factory=dict)
     reward: dict[str, Any] = field(default_factory=dict)
-    phi: dict[str, Any] = field(default_factory=dict)
 
 
 @dataclass
@@ -191,9 +192,6 @@ def validate(cfg: DictConfig) -> None:
     _check(c.irl.l2 >= 0, "irl.l2", c.irl.l2, ">= 0")
     if c.risk.method not in ("monte_carlo", "exact"):
         raise ConfigError(f"risk.method={c.risk.method} is unknown: expected monte_carlo or exact")
-    if c.risk.method == "exact" and c.env.kind == "highway":
-        raise ConfigError("risk.method=exact needs a tabular env; env=highway has continuous "
-                          "states: use risk.method=monte_carlo")
     _check(0.0 < c.risk.confidence < 1.0, "risk.confidence", c.risk.confidence, "in (0, 1)")
     _check(c.risk.bootstrap >= 0, "risk.bootstrap", c.risk.bootstrap, ">= 0")
     if c.irl.name not in ("maxent", "deep_maxent"):
@@ -201,35 +199,6 @@ def validate(cfg: DictConfig) -> None:
     _check(c.irl.weight_decay >= 0, "irl.weight_decay", c.irl.weight_decay, ">= 0")
     if any(h < 1 for h in c.irl.hidden):
         raise ConfigError(f"irl.hidden={list(c.irl.hidden)} is out of range: widths must be >= 1")
-    if c.env.features not in ("state", "cell"):
-        raise ConfigError(f"env.features={c.env.features} is unknown: expected state or cell")
-    if c.env.kind not in ("grid", "factory", "highway"):
-        raise ConfigError(f"env.kind={c.env.kind} is unknown: expected grid, factory or highway")
-    simulator = c.env.kind == "highway"
-    allowed = ("planner", "dqn") if simulator else ("qlearning", "value_iteration")
-    if c.learner.name not in allowed:
-        raise ConfigError(f"learner={c.learner.name} does not apply to env={c.env.name}: "
-                          f"use learner={' or learner='.join(allowed)}")
-    if simulator:
-        _check(c.learner.depth >= 0, "learner.depth", c.learner.depth, ">= 0")
-        _check(c.learner.samples >= 1, "learner.samples", c.learner.samples, ">= 1")
-        _check(c.learner.resample_top >= 0, "learner.resample_top", c.learner.resample_top,
-               ">= 0")
-        _check(c.learner.eval_episodes >= 1, "learner.eval_episodes", c.learner.eval_episodes,
-               ">= 1")
-        _check(c.learner.timesteps >= 1, "learner.timesteps", c.learner.timesteps, ">= 1")
-        _check(c.irl.background_per_policy >= 1, "irl.background_per_policy",
-               c.irl.background_per_policy, ">= 1")
-        _check(0.0 < c.irl.background_epsilon <= 1.0, "irl.background_epsilon",
-               c.irl.background_epsilon, "in (0, 1]")
-        # seed streams are spaced 1000 apart per persona / background policy: keep them apart
-        _check(c.demos.n <= 1000, "demos.n", c.demos.n, "<= 1000 on simulator envs")
-        _check(c.irl.background_per_policy <= 1000, "irl.background_per_policy",
-               c.irl.background_per_policy, "<= 1000")
-        _check(len(c.personas) <= 10, "personas", f"{len(c.personas)} personas",
-               "at most 10 on simulator envs (their demo seeds would reach the rollout seeds)")
-    if c.env.kind == "factory" and not c.env.factory:
-        raise ConfigError("env.kind=factory needs env.factory=module:callable")
     if not c.personas:
         raise ConfigError("no personas configured: select a personas group or add one")
     for name, p in c.personas.items():

@@ -2,8 +2,12 @@
 
 Conventions used by every tabular stage:
 
-* A reward is paid on *arrival*: taking action ``a`` in ``s`` and landing in ``s'`` pays
-  ``rewards[s']``. The start state's own reward is never paid.
+* A reward sits on a *transition*: taking action ``a`` in ``s`` and landing in ``s'`` pays
+  ``r(s, a, s')`` (``rewards`` of shape ``[S, A, S]``; gymnasium's toy-text tables, where
+  CliffWalking pays -100 for the step into the cliff). An *arrival* reward ``rewards[s']``
+  (shape ``[S]``, the grid's) is the special case that ignores ``s`` and ``a``; it is kept in
+  that compact form and every function here accepts either. The start state's own reward is
+  never paid.
 * Episodes end on arrival in a terminal state. In the model a terminal state moves to an
   absorbing ``sink`` with probability 1 whatever the action, and the sink pays nothing, so
   finite-horizon sums over the model equal episode returns without any masking.
@@ -19,12 +23,14 @@ import numpy as np
 
 @dataclass(frozen=True)
 class TabularMDP:
-    """A finite MDP with arrival rewards, terminal states and a zero-reward absorbing sink."""
+    """A finite MDP with transition (or arrival) rewards, terminal states and a zero-reward
+    absorbing sink."""
 
     transitions: np.ndarray
     """``[S, A, S]`` probabilities ``P(s' | s, a)``; every ``[s, a]`` row sums to 1."""
     rewards: np.ndarray
-    """``[S]`` true reward paid on arrival in each state (0 for the sink)."""
+    """True reward: ``[S, A, S]`` ``r(s, a, s')`` per transition, or ``[S]`` paid on arrival in
+    ``s'`` whatever ``s`` and ``a`` (0 for the sink either way)."""
     terminal: np.ndarray
     """``[S]`` bool: arriving here ends the episode. The sink is terminal too."""
     start: np.ndarray
@@ -37,6 +43,43 @@ class TabularMDP:
     """Index of the absorbing zero-reward sink."""
     state_labels: tuple[str, ...] = field(default=())
     """Optional human-readable name of each state."""
+    failure: np.ndarray | None = None
+    """Optional ``[S, A, S]`` bool: transitions that count as a failure (risky-state measure).
+    Default: arrival in a terminal state with a negative reward (the grid's bomb)."""
+
+    @property
+    def arrival(self) -> bool:
+        """The reward depends on the arrival state alone (``rewards`` has shape ``[S]``)."""
+        return self.rewards.ndim == 1
+
+    def transition_rewards(self, rewards: np.ndarray | None = None) -> np.ndarray:
+        """``[S, A, S]`` ``r(s, a, s')`` (a read-only broadcast view of an arrival reward)."""
+        r = self.rewards if rewards is None else np.asarray(rewards, float)
+        S, A = self.n_states, self.n_actions
+        return np.broadcast_to(r, (S, A, S)) if r.ndim == 1 else r
+
+    def expected_rewards(self, rewards: np.ndarray | None = None) -> np.ndarray:
+        """``[S, A]`` ``sum_s' P(s'|s,a) r(s, a, s')``."""
+        r = self.rewards if rewards is None else np.asarray(rewards, float)
+        S, A = self.n_states, self.n_actions
+        if r.ndim == 1:
+            return (self.transitions.reshape(S * A, S) @ r).reshape(S, A)
+        return np.einsum("sap,sap->sa", self.transitions, r)
+
+    def failures(self) -> np.ndarray:
+        """``[S, A, S]`` bool: failure transitions (see :attr:`failure`)."""
+        if self.failure is not None:
+            return np.asarray(self.failure, bool)
+        r = self.transition_rewards()
+        return (r < 0) & self.terminal[None, None, :] & (self.transitions > 0)
+
+    def successor_rewards(self, rewards: np.ndarray | None = None) -> np.ndarray:
+        """``[S, A, K]`` reward of each successor in :meth:`successors` order."""
+        nxt, _ = self.successors()
+        r = self.rewards if rewards is None else np.asarray(rewards, float)
+        if r.ndim == 1:
+            return r[nxt]
+        return np.take_along_axis(r, nxt, axis=-1)
 
     @property
     def n_states(self) -> int:
@@ -47,11 +90,15 @@ class TabularMDP:
         return self.transitions.shape[1]
 
     def with_rewards(self, rewards: np.ndarray) -> TabularMDP:
-        """The same dynamics with another arrival reward (the sink stays at 0)."""
+        """The same dynamics with another reward (``[S]`` or ``[S, A, S]``; the sink pays 0)."""
         r = np.asarray(rewards, dtype=float).copy()
-        r[self.sink] = 0.0
+        if r.ndim == 1:
+            r[self.sink] = 0.0
+        else:
+            r[self.sink] = 0.0
+            r[:, :, self.sink] = 0.0
         return TabularMDP(self.transitions, r, self.terminal, self.start, self.horizon,
-                          self.features, self.sink, self.state_labels)
+                          self.features, self.sink, self.state_labels, self.failure)
 
     def successors(self) -> tuple[np.ndarray, np.ndarray]:
         """Sparse form of the transitions for fast sampling.
@@ -75,10 +122,13 @@ class TabularMDP:
         return order.astype(np.int64), cum
 
 
-def q_backup(mdp: TabularMDP, rewards: np.ndarray, values: np.ndarray, gamma: float) -> np.ndarray:
-    """``Q[s, a] = sum_s' P(s'|s,a) (r(s') + gamma V(s'))`` as one matrix product."""
+def q_backup(mdp: TabularMDP, rewards: np.ndarray, values: np.ndarray, gamma: float,
+             expected: np.ndarray | None = None) -> np.ndarray:
+    """``Q[s, a] = sum_s' P(s'|s,a) (r(s, a, s') + gamma V(s'))`` as matrix products
+    (``expected``: ``[S, A]`` expected rewards, precomputed by the loops that call this)."""
     S, A = mdp.n_states, mdp.n_actions
-    return (mdp.transitions.reshape(S * A, S) @ (rewards + gamma * values)).reshape(S, A)
+    rbar = mdp.expected_rewards(rewards) if expected is None else expected
+    return rbar + gamma * (mdp.transitions.reshape(S * A, S) @ values).reshape(S, A)
 
 
 def value_iteration(
@@ -92,16 +142,16 @@ def value_iteration(
 
     Returns ``(V [S], Q [S, A], iterations)``; absorbing states keep value 0.
     """
-    r = mdp.rewards if rewards is None else rewards
+    rbar = mdp.expected_rewards(rewards)
     live = ~mdp.terminal
     V = np.zeros(mdp.n_states)
     for it in range(1, max_iterations + 1):
-        Q = q_backup(mdp, r, V, gamma)
+        Q = q_backup(mdp, None, V, gamma, rbar)
         V_new = np.where(live, Q.max(1), 0.0)
         if np.max(np.abs(V_new - V)) < tol:
-            return V_new, q_backup(mdp, r, V_new, gamma), it
+            return V_new, q_backup(mdp, None, V_new, gamma, rbar), it
         V = V_new
-    return V, q_backup(mdp, r, V, gamma), max_iterations
+    return V, q_backup(mdp, None, V, gamma, rbar), max_iterations
 
 
 def finite_horizon_vi(
@@ -112,17 +162,17 @@ def finite_horizon_vi(
 ) -> tuple[np.ndarray, np.ndarray]:
     """Backward induction over the episode horizon (Puterman 1994, §4.5).
 
-    ``Q_t(s, a) = sum_s' P(s'|s,a) (r(s') + gamma V_{t+1}(s'))``, ``V_H = 0``, absorbing
+    ``Q_t(s, a) = sum_s' P(s'|s,a) (r(s,a,s') + gamma V_{t+1}(s'))``, ``V_H = 0``, absorbing
     states 0. Exact for any ``gamma`` in (0, 1], including rewards that would make an
     infinite-horizon undiscounted problem diverge. Returns ``V [H+1, S]`` and ``Q [H, S, A]``.
     """
-    r = mdp.rewards if rewards is None else rewards
+    rbar = mdp.expected_rewards(rewards)
     H = mdp.horizon if horizon is None else horizon
     live = ~mdp.terminal
     V = np.zeros((H + 1, mdp.n_states))
     Q = np.zeros((H, mdp.n_states, mdp.n_actions))
     for t in range(H - 1, -1, -1):
-        Q[t] = q_backup(mdp, r, V[t + 1], gamma)
+        Q[t] = q_backup(mdp, None, V[t + 1], gamma, rbar)
         V[t] = np.where(live, Q[t].max(1), 0.0)
     return V, Q
 
@@ -168,9 +218,23 @@ def expected_return(
     gamma: float = 1.0,
     horizon: int | None = None,
 ) -> float:
-    """Exact expected episode return ``E[sum_{t<H} gamma^t r(s_{t+1})]`` of a policy."""
-    r = mdp.rewards if rewards is None else rewards
-    return float(state_visitation(mdp, policy, gamma, horizon) @ r)
+    """Exact expected episode return ``E[sum_{t<H} gamma^t r(s_t, a_t, s_{t+1})]``: the
+    discounted state-action occupancy ``sum_t gamma^t D_t(s) pi_t(a|s)`` times ``r̄(s, a)``."""
+    r = mdp.rewards if rewards is None else np.asarray(rewards, float)
+    if r.ndim == 1:
+        return float(state_visitation(mdp, policy, gamma, horizon) @ r)
+    H = mdp.horizon if horizon is None else horizon
+    S, A = mdp.n_states, mdp.n_actions
+    rbar = mdp.expected_rewards(r)
+    P2 = mdp.transitions.reshape(S * A, S)
+    D = mdp.start.astype(float)
+    total = 0.0
+    for t in range(H):
+        pi_t = policy if policy.ndim == 2 else policy[min(t, len(policy) - 1)]
+        occ = D[:, None] * pi_t * ~mdp.terminal[:, None]  # the episode is over in terminals
+        total += gamma**t * float((occ * rbar).sum())
+        D = occ.reshape(-1) @ P2
+    return total
 
 
 def validate_mdp(mdp: TabularMDP) -> None:
@@ -183,7 +247,12 @@ def validate_mdp(mdp: TabularMDP) -> None:
         raise ValueError("transitions must be finite and non-negative")
     if not np.allclose(P.sum(-1), 1.0, atol=1e-8):
         raise ValueError("every transitions[s, a] row must sum to 1")
-    for name, arr in (("rewards", mdp.rewards), ("terminal", mdp.terminal), ("start", mdp.start)):
+    if mdp.rewards.shape not in ((S,), P.shape):
+        raise ValueError(f"rewards must have shape [{S}] or {list(P.shape)}, got "
+                         f"{mdp.rewards.shape}")
+    if not np.all(np.isfinite(mdp.rewards)):
+        raise ValueError("rewards must be finite")
+    for name, arr in (("terminal", mdp.terminal), ("start", mdp.start)):
         if arr.shape != (S,):
             raise ValueError(f"{name} must have shape [{S}], got {arr.shape}")
     if not np.isclose(mdp.start.sum(), 1.0) or np.any(mdp.start < 0):

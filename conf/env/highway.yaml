@@ -26,7 +26,7 @@ env:
     speed_range: [20.0, 30.0]      # m/s
     safe_distance: 10.0            # m
     safe_time_gap: 1.5             # s
-  phi:                             # normalisation of the 9 IRL features
+  features:                        # normalisation of the 9 IRL features phi
     max_gap: 100.0                 # m
     speed_range: [25.0, 30.0]      # m/s
     speed_decay: 10.0              # m/s

@@ -1,6 +1,6 @@
 import numpy as np
 
-from tiebreak.envs.runner import run_episodes
+from tiebreak.tasks.highway_runner import run_episodes
 
 CFG = {"highway": {"duration": 15}}
 CRASHER = {"target_speed": 33.0, "headway": 0.3, "min_gap": 2.0, "overtake_eagerness": 0.9,
@@ -14,7 +14,7 @@ def test_scripted_drivers_are_reproducible_and_distinct():
     b = run_episodes(CFG, {"kind": "scripted", "params": CRASHER}, [1, 2, 3])
     assert np.array_equal(a.actions, b.actions) and np.array_equal(a.features, b.features)
     c = run_episodes(CFG, {"kind": "scripted", "params": CAUTIOUS}, [1, 2, 3])
-    assert a.collided.mean() > c.collided.mean()
+    assert a.terminated.mean() > c.terminated.mean()
     assert a.features[..., 6].sum() / a.lengths.sum() > c.features[..., 6].sum() / c.lengths.sum()
 
 
@@ -22,6 +22,6 @@ def test_epsilon_soft_log_probabilities():
     b = run_episodes(CFG, {"kind": "scripted", "params": CAUTIOUS, "epsilon": 0.5}, [4])
     T = int(b.lengths[0])
     # every step has probability in [0.1, 0.6]
-    assert T * np.log(0.1) - 1e-9 <= b.logq[0] <= T * np.log(0.6) + 1e-9
+    assert T * np.log(0.1) - 1e-9 <= b.extras["logq"][0] <= T * np.log(0.6) + 1e-9
     r = run_episodes(CFG, {"kind": "random"}, [4])
-    assert np.isclose(r.logq[0], -r.lengths[0] * np.log(5))
+    assert np.isclose(r.extras["logq"][0], -r.lengths[0] * np.log(5))

@@ -3,8 +3,8 @@ import itertools
 import numpy as np
 
 from tests.conftest import tiny_mdp
+from tiebreak.envs.rollout import sample_rollouts
 from tiebreak.evaluation.exact import return_distribution, wasserstein1
-from tiebreak.evaluation.rollout import sample_rollouts
 from tiebreak.mdp import TabularMDP, expected_return, finite_horizon_vi, greedy_policy
 
 

@@ -3,7 +3,8 @@ import numpy as np
 from tiebreak.api import compose
 from tiebreak.evaluation.exact import return_distribution
 from tiebreak.evaluation.sweep import crossing
-from tiebreak.stages import Context, tiebreak_sweep
+from tiebreak.pipeline import Context
+from tiebreak.pipeline.stages import tiebreak_sweep
 
 
 def test_crossing_interpolates():
@@ -22,7 +23,7 @@ def test_sweep_finds_the_planted_critical_cost(tmp_path):
     res = tiebreak_sweep(cfg).summary
     ctx = Context(cfg)
     pi = ctx.store.find("train", ctx.key("train")).arrays("policy")["policy"]
-    d = return_distribution(ctx.mdp, pi)
+    d = return_distribution(ctx.task.mdp, pi)
     lower = res["rows"][0]["lower"]
     planted = [float(d.probs[d.values >= lower + c - 1e-9].sum()) for c in costs]
     got = [r["within_fraction"] for r in res["rows"]]

@@ -47,24 +47,27 @@ def test_highway_recovers_a_scripted_soft_optimal_drivers_reward():
     """Demos of a Boltzmann-rational planner for a known linear reward theta* · phi; the
     sample-based IRL recovers the sign and the ranking of the main weight (speed)."""
     from tiebreak.envs.highway import FEATURE_NAMES
-    from tiebreak.envs.runner import EpisodeBatch, run_episodes
+    from tiebreak.tasks.highway_runner import run_episodes
+    from tiebreak.trajectories import Episodes
 
     cfg = {"highway": {"vehicles_count": 10, "duration": 10}}
     theta_star = np.zeros(len(FEATURE_NAMES))
     speed = FEATURE_NAMES.index("speed")
     theta_star[speed] = 3.0
     expert = {"kind": "planner", "reward": {"kind": "linear", "theta": theta_star.tolist()},
-              "depth": 1, "rationality": 3.0}
+              "depth": 1, "samples": 1, "resample_top": 0, "prune": [-60.0, 100.0],
+              "gamma": 1.0, "rationality": 3.0}
     demos = run_episodes(cfg, expert, range(100, 108))
     slow = {"target_speed": 20.0, "headway": 2.0, "min_gap": 12.0, "overtake_eagerness": 0.2}
-    background = EpisodeBatch.concat([
+    background = Episodes.concat([
         run_episodes(cfg, {"kind": "random"}, range(200, 215)),
         run_episodes(cfg, {"kind": "scripted", "params": slow, "epsilon": 0.5},
                      range(300, 315)),
     ])
     # the L2 penalty (the highway default) keeps theta finite: with few background samples
     # the demonstrations are separable and the unpenalised weights grow without bound
-    res = sampled_maxent_irl(demos.feature_sums(), background.feature_sums(), background.logq,
+    res = sampled_maxent_irl(demos.feature_sums(), background.feature_sums(),
+                             background.extras["logq"],
                              iterations=300, lr=0.05, l2=0.5)
     assert res.theta[speed] > 0
     assert np.argmax(np.abs(res.theta)) == speed

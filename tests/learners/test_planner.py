@@ -1,8 +1,8 @@
 import numpy as np
 
 from tiebreak.envs.highway import make_highway_env
-from tiebreak.envs.runner import reward_fn
 from tiebreak.learners.planner import LookaheadPlanner
+from tiebreak.tasks.highway_runner import reward_fn
 
 CFG = {"highway": {"vehicles_count": 8, "duration": 10}}
 

@@ -9,9 +9,9 @@ from typing import Any
 
 import numpy as np
 
-from tiebreak.demos.trajectories import Demonstrations
-from tiebreak.evaluation.rollout import sample_rollouts
+from tiebreak.envs.rollout import sample_rollouts
 from tiebreak.mdp import TabularMDP, boltzmann_policy, finite_horizon_vi
+from tiebreak.trajectories import Episodes
 
 
 @dataclass(frozen=True)
@@ -35,15 +35,18 @@ class Persona:
                    str(cfg.get("description", "")))
 
     def reward(self, mdp: TabularMDP, states_matching: Callable[[str], np.ndarray]) -> np.ndarray:
-        """``[S]`` the persona's arrival reward: true reward with its preference terms."""
+        """The persona's reward: the true reward with its preference terms on arrival in the
+        named states (``[S]`` for arrival rewards, ``[S, A, S]`` for transition rewards)."""
         r = mdp.rewards.astype(float).copy()
+        arrive = (lambda idx: idx) if r.ndim == 1 else (lambda idx: (slice(None), slice(None),
+                                                                     idx))
         for term in self.preferences:
             idx = np.unique(np.concatenate([states_matching(str(c)) for c in term["cells"]]))
             if term.get("value") is not None:
-                r[idx] = float(term["value"])
+                r[arrive(idx)] = float(term["value"])
             if term.get("add") is not None:
-                r[idx] += float(term["add"])
-        r[mdp.sink] = 0.0
+                r[arrive(idx)] += float(term["add"])
+        r[arrive(mdp.sink)] = 0.0
         return r
 
     def policy(self, mdp: TabularMDP, reward: np.ndarray) -> np.ndarray:
@@ -51,7 +54,9 @@ class Persona:
         _, Q = finite_horizon_vi(mdp, reward, self.gamma)
         return boltzmann_policy(Q, self.rationality)
 
-    def demonstrate(self, mdp: TabularMDP, reward: np.ndarray, n: int, seed: int
-                    ) -> Demonstrations:
-        ro = sample_rollouts(mdp, self.policy(mdp, reward), n, seed, record=True)
-        return Demonstrations(ro.states, ro.actions, ro.lengths)
+    def demonstrate(self, mdp: TabularMDP, reward: np.ndarray, n: int,
+                    seed: int | np.random.SeedSequence) -> Episodes:
+        """``n`` demonstrations; their ``rewards`` are the *true* reward of each step."""
+        ro = sample_rollouts(mdp, self.policy(mdp, reward), n, seed, rewards=mdp.rewards,
+                             record=True)
+        return ro.episodes()

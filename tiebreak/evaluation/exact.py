@@ -7,6 +7,10 @@ destination row by that destination's reward::
 
     M_{t+1}[s', k + shift_t(s')] += (T_t^T M_t)[s', k]
 
+With rewards on transitions ``r(s, a, s')`` the step is split by reward value instead: for each
+distinct value ``v`` the mass moves through ``T_{t,v}[s, s'] = sum_a pi_t(a|s) P(s'|s,a)
+1[r(s,a,s') = v]`` and is shifted by ``gamma^t v`` (toy-text tables have two or three values).
+
 Mass that reached a terminal state stops (it is moved to a "done" row, as the episode ended).
 The return axis is a lattice with step ``resolution``: when every discounted reward
 ``gamma^t r(s)`` is an integer multiple of it the result is exact (``exact=True``; the default
@@ -69,8 +73,10 @@ def return_distribution(mdp: TabularMDP, policy: np.ndarray, rewards: np.ndarray
     r = mdp.rewards if rewards is None else np.asarray(rewards, float)
     H, S = mdp.horizon, mdp.n_states
     disc = gamma ** np.arange(H)
-    step = _lattice(np.concatenate([r * d for d in disc])) if gamma == 1.0 or np.all(
-        np.abs(r) < 1e-12) else None
+    groups = None if r.ndim == 1 else _reward_groups(mdp, r)
+    paid = r if groups is None else groups[0]
+    step = _lattice(np.concatenate([paid * d for d in disc])) if gamma == 1.0 or np.all(
+        np.abs(paid) < 1e-12) else None
     lo, hi = _return_range(mdp, r, disc)
     exact = step is not None
     if not exact:
@@ -87,19 +93,15 @@ def return_distribution(mdp: TabularMDP, policy: np.ndarray, rewards: np.ndarray
     cols = np.arange(K)[None, :]
     for t in range(H):
         pi_t = policy if policy.ndim == 2 else policy[min(t, len(policy) - 1)]
-        T = np.einsum("sa,sap->sp", pi_t, mdp.transitions)
-        Y = T.T @ M  # [S', K] mass arriving in s' before its reward
-        shift = r * disc[t] / step
-        k0 = np.floor(shift + 1e-9).astype(int)
-        frac = shift - k0
-        frac[np.abs(frac) < 1e-9] = 0.0
-        M = np.zeros(S * K)
-        for offset, w in ((k0, 1.0 - frac), (k0 + 1, frac)):
-            if not np.any(w):
-                continue
-            idx = rows + np.clip(cols + offset[:, None], 0, K - 1)
-            M += np.bincount(idx.ravel(), weights=(Y * w[:, None]).ravel(), minlength=S * K)
-        M = M.reshape(S, K)
+        if groups is None:
+            T = np.einsum("sa,sap->sp", pi_t, mdp.transitions)
+            Y = T.T @ M  # [S', K] mass arriving in s' before its reward
+            M = _shifted(Y, r * disc[t] / step, rows, cols, K)
+        else:
+            values, masks = groups
+            M = sum(_shifted(np.einsum("sa,sap->sp", pi_t, mdp.transitions * m).T @ M,
+                             np.full(S, v * disc[t] / step), rows, cols, K)
+                    for v, m in zip(values, masks, strict=True))
         done += M[absorbing].sum(0)
         M[absorbing] = 0.0
     probs = done + M.sum(0)
@@ -108,19 +110,55 @@ def return_distribution(mdp: TabularMDP, policy: np.ndarray, rewards: np.ndarray
     return ReturnDistribution(values[keep], probs[keep] / probs.sum(), exact)
 
 
+def _shifted(Y: np.ndarray, shift: np.ndarray, rows: np.ndarray, cols: np.ndarray, K: int
+             ) -> np.ndarray:
+    """Row ``s`` of ``Y`` moved by ``shift[s]`` lattice steps (split between the two
+    neighbouring points when the shift is fractional)."""
+    S = len(Y)
+    k0 = np.floor(shift + 1e-9).astype(int)
+    frac = shift - k0
+    frac[np.abs(frac) < 1e-9] = 0.0
+    M = np.zeros(S * K)
+    for offset, w in ((k0, 1.0 - frac), (k0 + 1, frac)):
+        if not np.any(w):
+            continue
+        idx = rows + np.clip(cols + offset[:, None], 0, K - 1)
+        M += np.bincount(idx.ravel(), weights=(Y * w[:, None]).ravel(), minlength=S * K)
+    return M.reshape(S, K)
+
+
+def _reward_groups(mdp: TabularMDP, r: np.ndarray, most: int = 64
+                   ) -> tuple[np.ndarray, list[np.ndarray]]:
+    """Distinct transition-reward values (of possible transitions) and their ``[S, A, S]``
+    indicator masks."""
+    possible = mdp.transitions > 0
+    values = np.unique(np.round(r[possible], 12))
+    if len(values) > most:
+        raise ValueError(f"exact return distributions need at most {most} distinct transition "
+                         f"rewards, the model has {len(values)}: use risk.method=monte_carlo")
+    return values, [np.isclose(r, v, rtol=0, atol=1e-12) & possible for v in values]
+
+
 def _return_range(mdp: TabularMDP, r: np.ndarray, disc: np.ndarray) -> tuple[float, float]:
     """Smallest and largest *running* total any path can reach (forward max-plus / min-plus
     over reachable transitions): the lattice must hold every partial sum, not only the final
     returns, or mass would be clipped mid-episode."""
-    reach = (mdp.transitions > 0).any(1)  # [S, S']
     live = ~mdp.terminal
-    src = reach & live[:, None]  # the episode continues only from live states
     hi = np.where(mdp.start > 0, 0.0, -np.inf)
     lo = np.where(mdp.start > 0, 0.0, np.inf)
     top, bottom = 0.0, 0.0
+    if r.ndim == 1:
+        reach = (mdp.transitions > 0).any(1)  # [S, S']
+        src = reach & live[:, None]  # the episode continues only from live states
+    else:
+        src3 = (mdp.transitions > 0) & live[:, None, None]  # [S, A, S']
     for t in range(mdp.horizon):
-        hi = np.where(src, hi[:, None], -np.inf).max(0) + disc[t] * r
-        lo = np.where(src, lo[:, None], np.inf).min(0) + disc[t] * r
+        if r.ndim == 1:
+            hi = np.where(src, hi[:, None], -np.inf).max(0) + disc[t] * r
+            lo = np.where(src, lo[:, None], np.inf).min(0) + disc[t] * r
+        else:
+            hi = np.where(src3, hi[:, None, None] + disc[t] * r, -np.inf).max((0, 1))
+            lo = np.where(src3, lo[:, None, None] + disc[t] * r, np.inf).min((0, 1))
         if np.isfinite(hi).any():
             top = max(top, float(hi[np.isfinite(hi)].max()))
             bottom = min(bottom, float(lo[np.isfinite(lo)].min()))

@@ -26,8 +26,10 @@ def _fmt(x: Any) -> str:
     return str(x)
 
 
-def render(evaluate: Any, upstream: dict[str, Any], sweep: Any | None, config_yaml: str) -> str:
-    """``evaluate``/``sweep``: artifacts; ``upstream``: stage -> artifact (provenance)."""
+def render(evaluate: Any, upstream: dict[str, Any], figures: Any | None, sweep: Any | None,
+           config_yaml: str) -> str:
+    """``evaluate``/``figures``/``sweep``: artifacts (``figures``, ``sweep`` may be None);
+    ``upstream``: stage -> artifact (provenance)."""
     res = evaluate.summary
     b = res["bounds"]
     parts = [
@@ -45,15 +47,17 @@ def render(evaluate: Any, upstream: dict[str, Any], sweep: Any | None, config_ya
         "<h2>Verdicts</h2>",
     ]
     rows = []
+    measures = res.get("measures", {})
     for name, p in res["personas"].items():
         a = p["after_filter"]
         rows.append([name, p["verdict"], p["within_fraction"], p.get("within_ci"), p["evd"],
-                     p.get("collision_rate", p.get("risky_visits")),
+                     *(p.get(k) for k in measures),
                      f"{a['kept_demos']}/{a['total_demos']}", a["verdict"],
-                     a["within_fraction"], a.get("within_ci")])
-    parts.append(_table(["persona", "verdict", "within", "interval", "EVD",
-                         "collisions / risky visits", "kept demos", "after: verdict",
-                         "after: within", "after: interval"], rows))
+                     a["within_fraction"], a.get("within_ci"),
+                     *(a.get(k) for k in measures)])
+    parts.append(_table(["persona", "verdict", "within", "interval", "EVD", *measures.values(),
+                         "kept demos", "after: verdict", "after: within", "after: interval",
+                         *(f"after: {m}" for m in measures.values())], rows))
     stat_rows = [[n, *(p["statistics"][k] for k in ("ks", "wasserstein1", "cvar_user",
                                                      "cvar_optimal"))]
                  for n, p in res["personas"].items() if "statistics" in p]
@@ -62,7 +66,7 @@ def render(evaluate: Any, upstream: dict[str, Any], sweep: Any | None, config_ya
                   _table(["persona", "KS", "Wasserstein-1", f"CVaR{b['percentile']:g}% user",
                           f"CVaR{b['percentile']:g}% optimal"], stat_rows)]
     parts.append("<h2>Figures</h2>")
-    for png in sorted(evaluate.path.glob("*.png")):
+    for png in sorted(figures.path.glob("*.png")) if figures is not None else []:
         data = base64.b64encode(png.read_bytes()).decode()
         parts.append(f"<figure><img alt='{png.stem}' data-name='{png.stem}' "
                      f"src='data:image/png;base64,{data}'><figcaption>{png.stem}</figcaption>"

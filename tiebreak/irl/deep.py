@@ -21,9 +21,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from tiebreak.demos.trajectories import Demonstrations
 from tiebreak.irl.maxent import SoftPlanner
 from tiebreak.mdp import TabularMDP
+from tiebreak.trajectories import Episodes
 
 
 @dataclass(frozen=True)
@@ -40,7 +40,7 @@ class DeepMaxEntResult:
     """Network weights of that iterate."""
 
 
-def demo_visitation(n_states: int, demos: Demonstrations, gamma: float) -> np.ndarray:
+def demo_visitation(n_states: int, demos: Episodes, gamma: float) -> np.ndarray:
     """``D_demo(s) = mean_i sum_{t<len_i} gamma^t 1[s^i_{t+1} = s]``."""
     H = demos.actions.shape[1]
     w = (np.arange(H)[None, :] < demos.lengths[:, None]) * gamma ** np.arange(H)[None, :]
@@ -61,14 +61,14 @@ def make_network(n_features: int, hidden: Sequence[int], seed: int):
     return torch.nn.Sequential(*layers).double()
 
 
-def deep_maxent_irl(mdp: TabularMDP, demos: Demonstrations, gamma: float,
+def deep_maxent_irl(mdp: TabularMDP, demos: Episodes, gamma: float,
                     hidden: Sequence[int] = (32,), iterations: int = 300, lr: float = 0.01,
                     weight_decay: float = 1e-4, patience: int | None = None, seed: int = 0,
                     backend: str = "auto") -> DeepMaxEntResult:
     import torch
 
     torch.set_num_threads(1)
-    demos.validate(mdp.n_states, mdp.n_actions)
+    demos.validate(mdp.n_actions, mdp.n_states)
     D_demo = demo_visitation(mdp.n_states, demos, gamma)
     plan = SoftPlanner(mdp.transitions, mdp.terminal, mdp.start, mdp.horizon, gamma, backend)
     net = make_network(mdp.features.shape[1], hidden, seed)

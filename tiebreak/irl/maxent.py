@@ -31,9 +31,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from tiebreak.demos.trajectories import Demonstrations
 from tiebreak.irl.optim import Adam
 from tiebreak.mdp import TabularMDP
+from tiebreak.trajectories import Episodes
 
 try:
     import numba
@@ -210,7 +210,7 @@ class SoftPlanner:
         return float(v0), self.visits.copy()
 
 
-def demo_feature_expectations(features: np.ndarray, demos: Demonstrations,
+def demo_feature_expectations(features: np.ndarray, demos: Episodes,
                               gamma: float) -> np.ndarray:
     """``mu_D = mean_i sum_{t < len_i} gamma^t phi(s^i_{t+1})``."""
     H = demos.actions.shape[1]
@@ -255,8 +255,9 @@ def maxent_irl(
     if demo_lengths is None:
         demo_lengths = np.where((demo_actions < 0).any(1), (demo_actions < 0).argmax(1),
                                 demo_actions.shape[1])
-    demos = Demonstrations(np.asarray(demo_states), demo_actions, np.asarray(demo_lengths))
-    demos.validate(S, P.shape[1])
+    demos = Episodes(demo_actions, np.zeros(demo_actions.shape), np.asarray(demo_lengths),
+                     np.zeros(len(demo_actions), bool), np.asarray(demo_states))
+    demos.validate(P.shape[1], S)
     absorbing = np.zeros(S, bool) if terminal is None else np.asarray(terminal, bool)
     phi = np.asarray(features, float)
     mu_D = demo_feature_expectations(phi, demos, gamma)
@@ -282,7 +283,7 @@ def maxent_irl(
     return MaxEntResult(theta, phi @ theta, losses, norms, mu_D)
 
 
-def maxent_irl_mdp(mdp: TabularMDP, demos: Demonstrations, gamma: float, **kwargs
+def maxent_irl_mdp(mdp: TabularMDP, demos: Episodes, gamma: float, **kwargs
                    ) -> MaxEntResult:
     """:func:`maxent_irl` on a :class:`TabularMDP` (its terminals and sink are absorbing)."""
     res = maxent_irl(mdp.transitions, mdp.features, mdp.start, mdp.horizon, gamma,

@@ -27,8 +27,9 @@ def q_learning(
     """
     rng = np.random.default_rng(seed)
     nxt, cum = mdp.successors()
+    R = mdp.successor_rewards().tolist()  # r(s, a, s') of each sampled successor
     nxt, cum = nxt.tolist(), cum.tolist()
-    R, term = mdp.rewards.tolist(), mdp.terminal.tolist()
+    term = mdp.terminal.tolist()
     S, A, H = mdp.n_states, mdp.n_actions, mdp.horizon
     Q = [[0.0] * A for _ in range(S)]
     starts = rng.choice(S, size=episodes, p=mdp.start).tolist()
@@ -50,7 +51,7 @@ def q_learning(
             while c[k] < u[t][1]:
                 k += 1
             s2 = nxt[s][a][k]
-            r = R[s2]
+            r = R[s][a][k]
             total += r
             target = r if term[s2] else r + gamma * max(Q[s2])
             q[a] += alpha * (target - q[a])

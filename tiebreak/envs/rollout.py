@@ -7,6 +7,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from tiebreak.mdp import TabularMDP
+from tiebreak.trajectories import Episodes
 
 
 @dataclass(frozen=True)
@@ -25,6 +26,14 @@ class Rollouts:
     """``[N, H+1]`` int, only when recorded: visited states; the sink after termination."""
     actions: np.ndarray | None = None
     """``[N, H]`` int, only when recorded: actions taken; -1 after termination."""
+    rewards: np.ndarray | None = None
+    """``[N, H]`` float, only when recorded: the scoring reward of each step; 0 after the end."""
+
+    def episodes(self) -> Episodes:
+        """The recorded rollouts as the shared trajectory type."""
+        if self.states is None:
+            raise ValueError("episodes() needs rollouts sampled with record=True")
+        return Episodes(self.actions, self.rewards, self.lengths, self.terminated, self.states)
 
     def arrays(self) -> dict[str, np.ndarray]:
         out = {k: getattr(self, k) for k in ("returns", "lengths", "final_states", "terminated")}
@@ -48,9 +57,9 @@ def sample_rollouts(
     and inverts the cumulative distributions with a comparison over the (few) successors.
     """
     rng = np.random.default_rng(seed)
-    r = mdp.rewards if rewards is None else rewards
     H = mdp.horizon
     nxt, cum = mdp.successors()
+    rk = mdp.successor_rewards(rewards)  # [S, A, K]: r(s, a, s') of each successor
     cum_pi = np.cumsum(policy, axis=-1)
     cum_pi[..., -1] = 1.0
     s = rng.choice(mdp.n_states, size=n, p=mdp.start)
@@ -60,6 +69,7 @@ def sample_rollouts(
     final = s.copy()
     states = np.empty((n, H + 1), dtype=np.int64) if record else None
     actions = np.full((n, H), -1, dtype=np.int64) if record else None
+    step_rewards = np.zeros((n, H)) if record else None
     if record:
         states[:, 0] = s
     idx = np.arange(n)
@@ -72,13 +82,15 @@ def sample_rollouts(
         a = (cp[s] < rng.random(n)[:, None]).sum(1)
         k = (cum[s, a] < rng.random(n)[:, None]).sum(1)
         s_next = nxt[s, a, k]
-        returns += np.where(alive, gamma**t * r[s_next], 0.0)
+        r_t = np.where(alive, rk[s, a, k], 0.0)
+        returns += gamma**t * r_t
         lengths += alive
         final = np.where(alive, s_next, final)
         if record:
             actions[idx, t] = np.where(alive, a, -1)
+            step_rewards[:, t] = r_t
             s_next = np.where(alive, s_next, mdp.sink)
             states[:, t + 1] = s_next
         alive = alive & ~mdp.terminal[s_next]
         s = s_next
-    return Rollouts(returns, lengths, final, mdp.terminal[final], states, actions)
+    return Rollouts(returns, lengths, final, mdp.terminal[final], states, actions, step_rewards)

@@ -1,10 +1,12 @@
-"""Seeded episodes of simulator policies (highway-env), in parallel over worker processes.
+"""Seeded episodes of highway policies, in parallel over worker processes (the highway task's
+rollout engine; it sits above the envs, learners, demos and irl whose policies it runs).
 
 Policies travel to workers as small picklable *specs* (plain dicts) and are built there:
 
 * ``{"kind": "planner", "reward": {"kind": "true"} | {"kind": "linear", "theta": [...]}
   | {"kind": "network", "weights": {...}},
-  "depth": 3, "prune": [-40, 80]}`` — lookahead on simulator copies;
+  "depth": 5, "samples": 2, "resample_top": 2, "prune": [-60, 100], "gamma": 1}`` — lookahead on
+  simulator copies (every key required: the values live in ``conf/learner/planner.yaml``);
 * ``{"kind": "scripted", "params": {...}}`` — a :class:`~tiebreak.demos.drivers.ScriptedDriver`;
 * ``{"kind": "dqn", "path": "model.zip"}`` — a Stable-Baselines3 DQN (trusted files only: SB3
   zips contain pickles; tiebreak loads them only from its own artifact store);
@@ -23,73 +25,13 @@ from __future__ import annotations
 import multiprocessing as mp
 import os
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
+from tiebreak.trajectories import Episodes
+
 N_ACTIONS = 5
-
-
-@dataclass(frozen=True)
-class EpisodeBatch:
-    """``N`` episodes of at most ``T`` decisions."""
-
-    actions: np.ndarray
-    """``[N, T]`` int, -1 after the episode ended."""
-    features: np.ndarray
-    """``[N, T+1, F]`` φ(s_0..s_T); zeros after the end."""
-    rewards: np.ndarray
-    """``[N, T]`` true reward per step; 0 after the end."""
-    terms: np.ndarray
-    """``[N, T, K]`` weighted true-reward terms per step (``REWARD_TERMS`` order)."""
-    lengths: np.ndarray
-    """``[N]`` decisions taken."""
-    collided: np.ndarray
-    """``[N]`` bool: the episode ended in a collision."""
-    logq: np.ndarray
-    """``[N]`` log-probability of the actions under the (ε-soft) policy; -inf-free."""
-    seeds: np.ndarray
-    """``[N]`` reset seeds."""
-
-    def __len__(self) -> int:
-        return len(self.lengths)
-
-    def returns(self, gamma: float = 1.0) -> np.ndarray:
-        T = self.rewards.shape[1]
-        return (self.rewards * gamma ** np.arange(T)).sum(1)
-
-    def feature_sums(self, gamma: float = 1.0) -> np.ndarray:
-        """``[N, F]`` ``sum_{t<len} gamma^t phi(s_{t+1})``."""
-        T = self.actions.shape[1]
-        w = (np.arange(T)[None, :] < self.lengths[:, None]) * gamma ** np.arange(T)[None, :]
-        return np.einsum("nt,ntf->nf", w, self.features[:, 1:])
-
-    def subset(self, keep: np.ndarray) -> EpisodeBatch:
-        return EpisodeBatch(*(getattr(self, f)[keep] for f in self.__dataclass_fields__))
-
-    def arrays(self) -> dict[str, np.ndarray]:
-        return {f: getattr(self, f) for f in self.__dataclass_fields__}
-
-    @classmethod
-    def from_arrays(cls, a: Mapping[str, np.ndarray]) -> EpisodeBatch:
-        return cls(**{f: np.asarray(a[f]) for f in cls.__dataclass_fields__})
-
-    @classmethod
-    def concat(cls, batches: Sequence[EpisodeBatch]) -> EpisodeBatch:
-        return cls(*(np.concatenate([getattr(b, f) for b in batches])
-                     for f in cls.__dataclass_fields__))
-
-    def validate(self) -> None:
-        if len(self) == 0:
-            raise ValueError("the demonstration set is empty")
-        if not np.isfinite(self.features).all() or not np.isfinite(self.rewards).all():
-            raise ValueError("demonstrations contain NaN/inf features or rewards")
-        if np.any(self.lengths < 1) or np.any(self.lengths > self.actions.shape[1]):
-            raise ValueError("demonstration lengths out of range (zero-length episode?)")
-        step = np.arange(self.actions.shape[1])[None, :] < self.lengths[:, None]
-        if np.any((self.actions[step] < 0) | (self.actions[step] >= N_ACTIONS)):
-            raise ValueError(f"demonstration actions out of range 0..{N_ACTIONS - 1}")
 
 
 class _Policy:
@@ -106,13 +48,13 @@ class _Policy:
 
                 bonus = float(resolve_config(env_cfg)["reward"]["completion"])
             self.impl = LookaheadPlanner(reward_fn(spec["reward"], env_cfg),
-                                         depth=int(spec.get("depth", 3)),
-                                         gamma=float(spec.get("gamma", 1.0)),
-                                         prune=tuple(spec.get("prune", (-40.0, 80.0))),
-                                         samples=int(spec.get("samples", 1)),
+                                         depth=int(spec["depth"]),
+                                         gamma=float(spec["gamma"]),
+                                         prune=tuple(spec["prune"]),
+                                         samples=int(spec["samples"]),
                                          leaf_horizon=float(spec.get("leaf_horizon", 10.0)),
                                          leaf_bonus=bonus,
-                                         resample_top=int(spec.get("resample_top", 0)))
+                                         resample_top=int(spec["resample_top"]))
         elif self.kind == "scripted":
             from tiebreak.demos.drivers import DriverParams, ScriptedDriver
 
@@ -191,7 +133,7 @@ def reward_fn(spec: Mapping[str, Any], env_cfg: Mapping[str, Any]) -> Callable[[
 
 
 def run_episodes(env_cfg: Mapping[str, Any], spec: Mapping[str, Any], seeds: Sequence[int],
-                 progress: Callable[[int], None] | None = None) -> EpisodeBatch:
+                 progress: Callable[[int], None] | None = None) -> Episodes:
     """Run one episode per seed in this process."""
     from tiebreak.envs.highway import REWARD_TERMS, make_highway_env
 
@@ -225,17 +167,19 @@ def run_episodes(env_cfg: Mapping[str, Any], spec: Mapping[str, Any], seeds: Seq
         if progress is not None:
             progress(i)
     env.close()
-    return EpisodeBatch(**out)
+    return Episodes(out["actions"], out["rewards"], out["lengths"], out["collided"],
+                    features=out["features"],
+                    extras={"terms": out["terms"], "logq": out["logq"], "seeds": out["seeds"]})
 
 
-def _worker(args: tuple) -> EpisodeBatch:
+def _worker(args: tuple) -> Episodes:
     env_cfg, spec, seeds = args
     return run_episodes(env_cfg, spec, seeds)
 
 
 def run_parallel(env_cfg: Mapping[str, Any], spec: Mapping[str, Any], seeds: Sequence[int],
                  workers: int | None = None, chunk: int = 5,
-                 progress: Callable[[int], None] | None = None) -> EpisodeBatch:
+                 progress: Callable[[int], None] | None = None) -> Episodes:
     """:func:`run_episodes` split over ``workers`` processes (default: the CPU count)."""
     seeds = list(seeds)
     workers = min(workers or os.cpu_count() or 1, max(1, len(seeds) // chunk))
@@ -249,4 +193,4 @@ def run_parallel(env_cfg: Mapping[str, Any], spec: Mapping[str, Any], seeds: Seq
             done += len(b)
             if progress is not None:
                 progress(done - 1)
-    return EpisodeBatch.concat(batches)
+    return Episodes.concat(batches)

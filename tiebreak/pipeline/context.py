@@ -1,0 +1,133 @@
+"""What every stage derives from the composed config: the task, the store, artifact keys.
+
+A stage's artifact key hashes the config subtree that affects it, the task's extra key content
+and the keys of its inputs, so downstream stages find upstream artifacts without a registry and
+``tiebreak run`` reuses whatever is already computed.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from functools import cached_property
+from typing import Any
+
+import numpy as np
+from omegaconf import DictConfig, OmegaConf
+
+from tiebreak.errors import ConfigError, TiebreakError
+from tiebreak.seeds import stream
+from tiebreak.store import Artifact, ArtifactStore, Outputs, artifact_key
+from tiebreak.tasks import Task, task_class
+from tiebreak.tasks.base import plain
+from tiebreak.trajectories import Episodes
+
+PRODUCERS = {"train": "train-optimal", "demos": "record-demos", "irl": "irl",
+             "rollout": "rollout", "evaluate": "evaluate", "plots": "evaluate"}
+
+
+def validate(cfg: DictConfig) -> None:
+    """Generic checks (:func:`tiebreak.config.validate`), then the task kind's own."""
+    from tiebreak.config import validate as validate_generic
+
+    validate_generic(cfg)
+    cls = task_class(str(cfg.env.kind))
+    if cfg.learner.name not in cls.learners:
+        raise ConfigError(f"learner={cfg.learner.name} does not apply to env={cfg.env.name}: "
+                          f"use learner={' or learner='.join(cls.learners)}")
+    if cfg.risk.method == "exact" and not cls.exact:
+        raise ConfigError(f"risk.method=exact needs a tabular task; env={cfg.env.name} has "
+                          "continuous states: use risk.method=monte_carlo")
+    cls.check_config(cfg)
+
+
+@dataclass
+class Context:
+    """The composed config plus what every stage derives from it."""
+
+    cfg: DictConfig
+
+    @cached_property
+    def task(self) -> Task:
+        return task_class(str(self.cfg.env.kind))(self.cfg)
+
+    @cached_property
+    def store(self) -> ArtifactStore:
+        return ArtifactStore(self.cfg.artifacts.root)
+
+    @property
+    def personas(self) -> list[str]:
+        """Persona names in config order."""
+        return list(self.cfg.personas)
+
+    def persona(self, name: str) -> dict[str, Any]:
+        return plain(self.cfg.personas[name])
+
+    def seeds(self, stage: str, *names: str) -> np.random.SeedSequence:
+        """The seed stream of a stage (and persona): ``<stage>.seed`` spawned by names."""
+        return stream(int(OmegaConf.select(self.cfg, f"{stage}.seed")), stage, *names)
+
+    def sub(self, *keys: str) -> dict[str, Any]:
+        return {k: plain(OmegaConf.select(self.cfg, k)) for k in keys}
+
+    # ----------------------------------------------------------------- artifact specs
+
+    def spec(self, stage: str) -> tuple[dict[str, Any], dict[str, str]]:
+        """``(config, inputs)`` that define a stage's artifact."""
+        if stage == "train":
+            config, inputs = self.sub("env", "learner", "seed"), {}
+        elif stage == "demos":
+            config, inputs = self.sub("env", "personas", "demos.n", "demos.seed"), {}
+        elif stage == "irl":
+            config = self.sub("env", "irl", "learner.gamma")
+            inputs = {s: self.key(s) for s in self.task.irl_inputs}
+        elif stage == "rollout":
+            config = self.sub("env", "rollout")
+            inputs = {"train": self.key("train"), "irl": self.key("irl")}
+        elif stage == "evaluate":
+            config = self.sub("env", "risk", "irl", "rollout", "learner.gamma")
+            inputs = {s: self.key(s) for s in ("train", "demos", "irl", "rollout")}
+        elif stage == "plots":  # drawn from saved arrays: the evaluation alone defines them
+            config, inputs = {}, {"evaluate": self.key("evaluate")}
+        else:
+            raise KeyError(stage)
+        extra = self.task.key_config(stage)
+        if extra:
+            config = {**config, "task": extra}
+        return config, inputs
+
+    def key(self, stage: str) -> str:
+        return artifact_key(stage, *self.spec(stage))
+
+    def require(self, stage: str) -> Artifact:
+        return self.store.require(stage, self.key(stage), PRODUCERS[stage])
+
+    def compute(self, stage: str, fn: Callable[[Context], Outputs]) -> Artifact:
+        config, inputs = self.spec(stage)
+        return self.store.get_or_compute(stage, config, inputs, lambda: fn(self),
+                                         seed=self.stage_seed(stage), composed=self.composed)
+
+    def stage_seed(self, stage: str) -> int | None:
+        """The config seed of a stage (provenance in its manifest)."""
+        key = {"train": "seed", "demos": "demos.seed", "rollout": "rollout.seed",
+               "evaluate": "rollout.seed"}.get(stage)
+        return None if key is None else int(OmegaConf.select(self.cfg, key))
+
+    @property
+    def composed(self) -> dict[str, Any]:
+        """The whole composed config (provenance in every manifest)."""
+        return {k: plain(v) for k, v in self.cfg.items() if k != "hydra"}
+
+    # ----------------------------------------------------------------- loading
+
+    def load_episodes(self, art: Artifact, group: str, persona: str | None = None) -> Episodes:
+        eps = Episodes.from_arrays(art.arrays(group))
+        try:
+            eps.validate(self.task.n_actions, self.task.n_states)
+        except ValueError as err:
+            who = f"persona {persona!r}" if persona else group
+            raise TiebreakError(f"artifact {art.id}: {who}: {err}") from err
+        return eps
+
+    def load_demos(self, art: Artifact, name: str) -> Episodes:
+        return self.load_episodes(art, f"demos_{name}", name)

@@ -1,0 +1,168 @@
+"""The evaluate loop (Tripathi 2023, §3.6), once for every task: bounds from the optimal
+policy's returns -> verdict of each user policy -> demonstrations outside the bounds removed ->
+the user policy re-learned from the rest -> judged again on the same seeds.
+
+Every reported number has one definition here (docs/method.md, "One definition of every
+reported number"):
+
+* ``within_fraction``: share of a policy's rollouts whose true return lies in the bounds (the
+  exact probability with ``risk.method=exact``);
+* ``evd``: ``J(optimal) - J(user)`` under the true reward, ``J`` from :meth:`Task.value`
+  (exact on tabular tasks, the paired rollouts' mean on simulators: ``value_method``);
+* re-learned policies are rolled out on the rollout stage's seeds (paired with the user
+  policy they replace); when every demonstration is kept the user policy stands unchanged.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from tiebreak.evaluation import risk as riskmod
+from tiebreak.pipeline.context import Context
+from tiebreak.store import Outputs
+from tiebreak.tasks.base import rollout_seeds
+from tiebreak.trajectories import Episodes
+
+_NONE_KEPT = "no demonstration lies within the bounds: nothing is acceptable"
+_ALL_KEPT = "every demonstration lies within the bounds: the user policy stands"
+
+
+def _bounds(ctx: Context, optimal: np.ndarray, opt_policy: Any
+            ) -> tuple[riskmod.Bounds, dict[str, Any], Any]:
+    rc = ctx.cfg.risk
+    p = float(rc.percentile)
+    if rc.method == "exact":  # bounds and fractions from exact distributions, no sampling error
+        d = ctx.task.return_distribution(opt_policy, float(rc.gamma))
+        lower = d.quantile(p / 100.0)
+        bounds = riskmod.Bounds(lower, d.support_max(), p, d.mean() - lower, d.mean())
+    else:
+        bounds = riskmod.risk_bounds(optimal, p)
+    out: dict[str, Any] = {**bounds.to_dict(), "method": str(rc.method), "lower_ci": None}
+    if rc.method != "exact" and int(rc.bootstrap) > 0:
+        from tiebreak.evaluation import stats
+
+        ci, _ = stats.bootstrap(optimal, None, p, float(rc.confidence), int(rc.bootstrap),
+                                int(rc.bootstrap_seed))
+        out["lower_ci"] = ci.to_list()
+
+    def exact_fraction(policy: Any) -> float | None:
+        if rc.method != "exact":
+            return None
+        return ctx.task.return_distribution(policy, float(rc.gamma)).prob_within(
+            bounds.lower, bounds.upper)
+
+    return bounds, out, exact_fraction
+
+
+def _state_risk(groups: Any, states: np.ndarray, out: np.ndarray) -> tuple[np.ndarray,
+                                                                           np.ndarray]:
+    return riskmod.state_risk(states, out, groups.of_state, len(groups.labels))
+
+
+def evaluate_outputs(ctx: Context) -> Outputs:
+    task, cfg, rc = ctx.task, ctx.cfg, ctx.cfg.risk
+    g = float(rc.gamma)
+    train = ctx.require("train")
+    demos_art, irl_art, ro_art = ctx.require("demos"), ctx.require("irl"), ctx.require("rollout")
+    opt_eps = ctx.load_episodes(ro_art, "optimal")
+    opt_policy = task.optimal_policy(train)
+    optimal = opt_eps.returns(g)
+    bounds, bounds_out, exact_fraction = _bounds(ctx, optimal, opt_policy)
+    j_opt = task.optimal_value(opt_policy, opt_eps)
+    opt_within = riskmod.within_fraction(optimal, bounds)
+    result: dict[str, Any] = {
+        "bounds": bounds_out,
+        "optimal": {"mean_return": float(optimal.mean()), "within_fraction": opt_within,
+                    "value": j_opt, **task.measure(opt_policy, opt_eps)},
+        "measures": dict(task.measures), "value_method": task.value_method, "personas": {}}
+    groups = task.state_groups() if opt_eps.states is not None else None
+    if groups is not None:  # per-state risk (thesis §7.1) needs the optimal baseline per cell
+        opt_risk, _ = _state_risk(groups, opt_eps.states, ~riskmod.within_mask(optimal, bounds))
+        base = np.where(np.isnan(opt_risk), 1.0 - opt_within, opt_risk)
+    setup = irl_art.arrays("setup") if "setup.npz" in irl_art.manifest.get("files", {}) else {}
+    arrays: dict[str, dict[str, np.ndarray]] = {"optimal": {"returns": optimal}}
+    n, seeds = int(cfg.rollout.n), rollout_seeds(cfg)
+    for name in ctx.personas:
+        demos = ctx.load_demos(demos_art, name)
+        user_policy = task.user_policy(irl_art.arrays(f"user_{name}"))
+        user_eps = ctx.load_episodes(ro_art, f"user_{name}", name)
+        before = user_eps.returns(g)
+        judged = riskmod.judge(before, optimal, bounds, rc, exact_fraction(user_policy))
+        demo_returns = demos.returns(g)
+        keep = riskmod.within_mask(demo_returns, bounds)
+        measures = task.measure(user_policy, user_eps)
+        entry: dict[str, Any] = {
+            **judged, "mean_return": float(before.mean()),
+            "evd": j_opt - task.value(user_policy, user_eps), **measures,
+            "demos": {"n": len(demos), "mean_return": float(demo_returns.mean()),
+                      **task.measure(None, demos)}}
+        saved: dict[str, np.ndarray] = {
+            "true_returns": demo_returns, "kept": keep, "returns_before": before,
+            **{f"{k}_before": v for k, v in task.policy_arrays(user_policy).items()}}
+        after: dict[str, Any] = {"kept_demos": int(keep.sum()), "total_demos": len(demos)}
+        if keep.all():  # nothing removed: re-learning would return the same policy
+            after.update(**judged, mean_return=entry["mean_return"], evd=entry["evd"],
+                         **measures, note=_ALL_KEPT)
+        elif keep.any():
+            rec = task.recover(demos.subset(keep), setup)
+            policy = task.user_policy(rec.arrays)
+            eps: Episodes = task.rollout(policy, n, seeds, f"re-learned: {name}")
+            returns = eps.returns(g)
+            after.update(**riskmod.judge(returns, optimal, bounds, rc, exact_fraction(policy)),
+                         mean_return=float(returns.mean()),
+                         evd=j_opt - task.value(policy, eps), **task.measure(policy, eps),
+                         recovered=rec.summary)
+            arrays[f"after_{name}"] = eps.arrays()
+            arrays[f"relearned_{name}"] = rec.arrays
+            saved["returns_after"] = returns
+            saved.update({f"{k}_after": v for k, v in task.policy_arrays(policy).items()})
+        else:
+            after.update(verdict=riskmod.UNACCEPTABLE, within_fraction=None, mean_return=None,
+                         evd=None, within_ci=None, settle_rollouts=None, note=_NONE_KEPT,
+                         **dict.fromkeys(task.measures))
+        entry["after_filter"] = after
+        if groups is not None:  # excess P(out of bounds | cell visited) over the optimal's
+            risk, visit = _state_risk(groups, user_eps.states,
+                                      ~riskmod.within_mask(before, bounds))
+            excess = risk - base
+            order = np.argsort(-np.nan_to_num(excess * (visit > 0.01), nan=-np.inf))
+            entry["state_risk"] = [
+                {"cell": groups.labels[c], "excess": float(excess[c]),
+                 "visit_probability": float(visit[c])} for c in order[:3]
+                if np.isfinite(excess[c]) and visit[c] > 0.01 and excess[c] > 0]
+            saved["excess_out_of_bounds"] = excess
+        result["personas"][name] = entry
+        arrays[f"persona_{name}"] = saved
+    return Outputs(arrays=arrays, json={"result": result}, summary=result)
+
+
+def plot_outputs(ctx: Context) -> Outputs:
+    """Every figure of an evaluation from saved arrays: return distributions per persona, IRL
+    curves, and the task's own figures."""
+    import matplotlib.pyplot as plt
+
+    from tiebreak.evaluation import plots
+
+    arts = {s: ctx.require(s) for s in ("train", "demos", "irl", "rollout", "evaluate")}
+    ev = arts["evaluate"]
+    res = ev.summary
+    b = res["bounds"]
+    bounds = riskmod.Bounds(b["lower"], b["upper"], b["percentile"], b["delta"],
+                            b["optimal_mean"])
+    optimal = ev.arrays("optimal")["returns"]
+    figures: dict[str, Any] = {}
+    curves = {}
+    for name, p in res["personas"].items():
+        saved = ev.arrays(f"persona_{name}")
+        figures[f"returns_{name}"] = plots.return_distributions(
+            name, optimal, saved["returns_before"], saved.get("returns_after"), bounds,
+            (p["within_fraction"], p["after_filter"]["within_fraction"] or 0.0))
+        user = arts["irl"].arrays(f"user_{name}")
+        curves[name] = (user["loss"], user["grad_norm"])
+    figures["irl_curves"] = plots.irl_curves(curves)
+    figures.update(ctx.task.figures(arts, list(res["personas"])))
+    plt.close("all")
+    return Outputs(figures=figures, summary={"figures": sorted(figures),
+                                             "evaluate": ev.id})

@@ -1,0 +1,174 @@
+"""The pipeline stages, each a plain function ``stage(cfg) -> Artifact``, written once against
+the task protocol (:class:`tiebreak.tasks.Task`)."""
+
+from __future__ import annotations
+
+import time
+from typing import Any
+
+import numpy as np
+from omegaconf import DictConfig, OmegaConf
+
+from tiebreak.pipeline.context import Context
+from tiebreak.pipeline.evaluate import evaluate_outputs, plot_outputs
+from tiebreak.progress import progress
+from tiebreak.store import Artifact, Outputs, artifact_key
+from tiebreak.tasks.base import rollout_seeds
+from tiebreak.trajectories import Episodes
+
+# ----------------------------------------------------------------------------- 1. train
+
+
+def train_optimal(cfg: DictConfig) -> Artifact:
+    """Learn the optimal policy for the true reward (the task's learner)."""
+    return Context(cfg).compute("train", lambda ctx: ctx.task.train())
+
+
+# ----------------------------------------------------------------------------- 2. demos
+
+
+def episode_summary(ctx: Context, eps: Episodes, policy: Any = None) -> dict[str, Any]:
+    """What every stage reports of a set of episodes: size, mean true return and length, and
+    the task's measures."""
+    return {"n": len(eps), "mean_true_return": float(eps.returns().mean()),
+            "mean_length": float(eps.lengths.mean()), **ctx.task.measure(policy, eps)}
+
+
+def _demos(ctx: Context) -> Outputs:
+    n = int(ctx.cfg.demos.n)
+    arrays, summary = {}, {}
+    for name in ctx.personas:
+        eps = ctx.task.demonstrate(name, ctx.persona(name), n, ctx.seeds("demos", name))
+        arrays[f"demos_{name}"] = eps.arrays()
+        summary[name] = episode_summary(ctx, eps)
+    return Outputs(arrays=arrays, summary=summary)
+
+
+def record_demos(cfg: DictConfig) -> Artifact:
+    """Record ``demos.n`` demonstrations of every persona (seeded, reproducible)."""
+    return Context(cfg).compute("demos", _demos)
+
+
+# ----------------------------------------------------------------------------- 3. irl
+
+
+def _irl(ctx: Context) -> Outputs:
+    demos_art = ctx.require("demos")
+    setup = ctx.task.irl_setup({s: ctx.require(s) for s in ctx.task.irl_inputs})
+    arrays: dict[str, dict[str, np.ndarray]] = {"setup": setup} if setup else {}
+    summary: dict[str, Any] = {}
+    with progress("IRL", len(ctx.personas)) as advance:
+        for i, name in enumerate(ctx.personas):
+            rec = ctx.task.recover(ctx.load_demos(demos_art, name), setup)
+            arrays[f"user_{name}"] = rec.arrays
+            summary[name] = {**rec.summary, **rec.timings}
+            advance(i)
+    return Outputs(arrays=arrays, summary=summary)
+
+
+def irl(cfg: DictConfig) -> Artifact:
+    """Recover each persona's reward with MaxEnt IRL and learn its user policy."""
+    return Context(cfg).compute("irl", _irl)
+
+
+# ----------------------------------------------------------------------------- 4. rollout
+
+
+def _rollout(ctx: Context) -> Outputs:
+    task = ctx.task
+    train_art, irl_art = ctx.require("train"), ctx.require("irl")
+    n, seeds = int(ctx.cfg.rollout.n), rollout_seeds(ctx.cfg)
+    policies = {"optimal": task.optimal_policy(train_art)}
+    for name in ctx.personas:
+        policies[f"user_{name}"] = task.user_policy(irl_art.arrays(f"user_{name}"))
+    arrays, summary = {}, {}
+    for label, policy in policies.items():
+        t0 = time.perf_counter()
+        known = task.known_episodes(train_art) if label == "optimal" else None
+        eps = task.rollout(policy, n, seeds, label, known)
+        dt = time.perf_counter() - t0
+        arrays[label] = eps.arrays()
+        summary[label] = {**episode_summary(ctx, eps), "rollouts_per_s": n / max(dt, 1e-9)}
+    return Outputs(arrays=arrays, summary=summary)
+
+
+def rollout(cfg: DictConfig) -> Artifact:
+    """Roll out the optimal and every user policy on the same seeds; true-reward returns."""
+    return Context(cfg).compute("rollout", _rollout)
+
+
+# ----------------------------------------------------------------------------- 5. evaluate
+
+
+def evaluate(cfg: DictConfig) -> Artifact:
+    """Bounds, verdicts, demonstration filtering and re-learning; figures when ``plots``."""
+    ctx = Context(cfg)
+    art = ctx.compute("evaluate", evaluate_outputs)
+    if cfg.plots:
+        plots(cfg)
+    return art
+
+
+def plots(cfg: DictConfig) -> Artifact:
+    """Figures of an evaluation, drawn from its saved arrays (recomputes nothing)."""
+    return Context(cfg).compute("plots", plot_outputs)
+
+
+def run(cfg: DictConfig) -> Artifact:
+    """All stages in order; each one reuses its artifact when it already exists."""
+    for fn in (train_optimal, record_demos, irl, rollout):
+        fn(cfg)
+    return evaluate(cfg)
+
+
+# ----------------------------------------------------------------------------- extras
+
+
+def sweep_config(ctx: Context) -> dict[str, Any]:
+    return ctx.sub("env", "personas", "demos", "irl", "learner", "risk", "rollout", "sweep",
+                   "seed")
+
+
+def tiebreak_sweep(cfg: DictConfig) -> Artifact:
+    """Evaluate the pipeline over ``sweep.costs`` of ``env.cost`` (see pipeline/sweep.py)."""
+    from tiebreak.evaluation.sweep import plot
+    from tiebreak.pipeline.sweep import sweep
+
+    ctx = Context(cfg)
+
+    def compute() -> Outputs:
+        res = sweep(cfg, run)
+        figs = {"tiebreak_sweep": plot(res)} if cfg.plots else {}
+        return Outputs(json={"sweep": res}, figures=figs, summary=res)
+
+    return ctx.store.get_or_compute("sweep", sweep_config(ctx), {}, compute, seed=int(cfg.seed))
+
+
+def report(cfg: DictConfig) -> Artifact:
+    """A self-contained HTML page of the evaluation of this config (and its sweep, if run)."""
+    from tiebreak.evaluation.report import render
+
+    ctx = Context(cfg)
+    upstream = {s: ctx.require(s) for s in ("train", "demos", "irl", "rollout", "evaluate")}
+    figures = ctx.store.find("plots", ctx.key("plots"))
+    sweep = ctx.store.find("sweep", artifact_key("sweep", sweep_config(ctx), {}))
+    text = OmegaConf.to_yaml({k: v for k, v in cfg.items() if k != "hydra"}, resolve=True)
+    inputs = {"evaluate": upstream["evaluate"].id, "plots": figures.id if figures else "",
+              "sweep": sweep.id if sweep else ""}
+
+    def compute() -> Outputs:
+        page = render(upstream["evaluate"], upstream, figures, sweep, text)
+        return Outputs(files={"report.html": page.encode()},
+                       summary={"report": "report.html", "personas": ctx.personas})
+
+    return ctx.store.get_or_compute("report", {"config": ctx.composed}, inputs, compute)
+
+
+def record_keyboard(cfg: DictConfig) -> dict[str, Any]:
+    """A person at the keyboard (tasks that have a recorder)."""
+    return Context(cfg).task.record_keyboard()
+
+
+STAGES = {"train-optimal": train_optimal, "record-demos": record_demos, "irl": irl,
+          "rollout": rollout, "evaluate": evaluate}
+COMMANDS = {**STAGES, "run": run, "tiebreak-sweep": tiebreak_sweep, "report": report}

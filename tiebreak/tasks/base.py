@@ -1,0 +1,193 @@
+"""The task protocol: everything that differs between env kinds, and nothing else.
+
+The pipeline (:mod:`tiebreak.pipeline`) writes the stages, the artifact keys, the evaluate loop,
+the CLI and the report once, against :class:`Task`. A task kind implements how to train the
+optimal policy, make demonstrations, recover a user's reward and policy, roll a policy out into
+:class:`~tiebreak.trajectories.Episodes` (true reward per step), value a policy, and its own
+measures and figures. Policies are opaque to the pipeline: whatever :meth:`Task.optimal_policy`
+and :meth:`Task.user_policy` return is only ever handed back to the same task.
+
+Tasks are registered by ``env.kind`` (:mod:`tiebreak.tasks`); see docs/architecture.md for a
+walkthrough of adding one.
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from typing import Any, ClassVar
+
+import numpy as np
+from omegaconf import DictConfig, OmegaConf
+
+from tiebreak.errors import ConfigError
+from tiebreak.store import Artifact, Outputs
+from tiebreak.trajectories import Episodes
+
+
+def plain(node: Any) -> Any:
+    """An OmegaConf node as plain Python containers (anything else unchanged)."""
+    return OmegaConf.to_container(node, resolve=True) if OmegaConf.is_config(node) else node
+
+
+@dataclass(frozen=True)
+class Recovered:
+    """What IRL recovered for one demonstration set."""
+
+    arrays: dict[str, np.ndarray]
+    """Saved in the irl artifact (``user_<persona>``); :meth:`Task.user_policy` reads them back.
+    Always holds ``loss`` and ``grad_norm`` (one entry per optimiser step)."""
+    summary: dict[str, Any] = field(default_factory=dict)
+    """Small JSON-able, deterministic facts (iterations, final gradient norm, named weights)."""
+    timings: dict[str, float] = field(default_factory=dict)
+    """Wall-clock seconds and rates (reported by the irl stage, kept out of verdicts)."""
+
+
+@dataclass(frozen=True)
+class StateGroups:
+    """How states map to the cells of a picture (per-state risk, heatmaps)."""
+
+    of_state: np.ndarray
+    """``[S]`` group (cell) of every state; -1 for states outside the picture (the sink)."""
+    labels: list[list[int]]
+    """``[G]`` a JSON-able label of each group (grid: ``[row, col]``)."""
+    shape: tuple[int, int] | None = None
+    """The picture's ``(rows, cols)`` when groups are cells of a grid."""
+    cells: np.ndarray | None = None
+    """``[G, 2]`` ``(row, col)`` of each group in that picture."""
+    chars: np.ndarray | None = None
+    """``[rows, cols]`` map characters drawn over the heatmaps."""
+
+    def picture(self, values: np.ndarray) -> np.ndarray | None:
+        """``[G]`` group values as a ``rows x cols`` image (NaN off the groups)."""
+        if self.shape is None or self.cells is None:
+            return None
+        img = np.full(self.shape, np.nan)
+        img[tuple(self.cells.T)] = values
+        return img
+
+
+class Task(ABC):
+    """One env kind. Subclasses set the class attributes and implement the abstract methods."""
+
+    kind: ClassVar[str]
+    """The ``env.kind`` this task is registered under."""
+    learners: ClassVar[tuple[str, ...]]
+    """``learner.name`` values that apply (the first is the default)."""
+    measures: ClassVar[dict[str, str]]
+    """Task-specific measures of a policy's episodes: key -> column label. The first is shown
+    in the verdict table before and after filtering; all go to ``--json`` and the report."""
+    exact: ClassVar[bool] = False
+    """Whether :meth:`return_distribution` exists (``risk.method=exact``)."""
+    value_method: ClassVar[str] = "monte_carlo"
+    """How :meth:`value` computes ``J``: ``exact`` or ``monte_carlo`` (reported with EVD)."""
+
+    def __init__(self, cfg: DictConfig):
+        self.cfg = cfg
+
+    # ----------------------------------------------------------------- config and keys
+
+    @classmethod
+    def check_config(cls, cfg: DictConfig) -> None:
+        """Kind-specific range checks (raise :class:`ConfigError`); the learner check is
+        generic."""
+        return None
+
+    def key_config(self, stage: str) -> dict[str, Any]:
+        """Extra content that defines a stage's artifact (e.g. recorded files' digests)."""
+        return {}
+
+    irl_inputs: ClassVar[tuple[str, ...]] = ("demos",)
+    """Upstream stages the irl stage reads (a simulator's background needs ``train``)."""
+
+    @property
+    @abstractmethod
+    def n_actions(self) -> int:
+        """Number of discrete actions (demonstration validation)."""
+
+    @property
+    def n_states(self) -> int | None:
+        """Number of states for tabular tasks (demonstration validation), else None."""
+        return None
+
+    # ----------------------------------------------------------------- stages
+
+    @abstractmethod
+    def train(self) -> Outputs:
+        """Learn the optimal policy for the true reward (the train artifact's content)."""
+
+    @abstractmethod
+    def optimal_policy(self, train: Artifact) -> Any:
+        """The optimal policy stored in a train artifact."""
+
+    def known_episodes(self, train: Artifact) -> Episodes | None:
+        """Episodes of the optimal policy already run by :meth:`train` on the rollout seeds
+        (the rollout stage reuses those with matching ``extras["seeds"]``)."""
+        return None
+
+    @abstractmethod
+    def demonstrate(self, name: str, persona: Mapping[str, Any], n: int,
+                    seeds: np.random.SeedSequence) -> Episodes:
+        """``n`` demonstrations of one persona (its config node as plain containers)."""
+
+    def irl_setup(self, upstream: Mapping[str, Artifact]) -> dict[str, np.ndarray]:
+        """Arrays every IRL run of this config shares (a simulator's background samples);
+        saved in the irl artifact as ``setup``."""
+        return {}
+
+    @abstractmethod
+    def recover(self, demos: Episodes, setup: Mapping[str, np.ndarray]) -> Recovered:
+        """Recover a reward from demonstrations and learn the user policy optimal for it."""
+
+    @abstractmethod
+    def user_policy(self, recovered: Mapping[str, np.ndarray]) -> Any:
+        """The user policy of saved :attr:`Recovered.arrays`."""
+
+    @abstractmethod
+    def rollout(self, policy: Any, n: int, seeds: np.random.SeedSequence, label: str,
+                known: Episodes | None = None) -> Episodes:
+        """``n`` episodes of a policy. Every policy of a run gets the same ``seeds`` (a
+        paired comparison); ``known`` episodes may be reused where their seeds match."""
+
+    @abstractmethod
+    def value(self, policy: Any, episodes: Episodes) -> float:
+        """``J(policy)``: the expected true-reward return (exactly, or from ``episodes``)."""
+
+    def optimal_value(self, policy: Any, episodes: Episodes) -> float:
+        """``J`` of the optimum, the reference of EVD (default: :meth:`value`)."""
+        return self.value(policy, episodes)
+
+    @abstractmethod
+    def measure(self, policy: Any | None, episodes: Episodes) -> dict[str, float]:
+        """The :attr:`measures` of a policy (None for demonstrations) and its episodes."""
+
+    def return_distribution(self, policy: Any, gamma: float) -> Any:
+        """The exact return distribution (:class:`~tiebreak.evaluation.exact.ReturnDistribution`)
+        of a policy; only where :attr:`exact`."""
+        raise ConfigError(f"risk.method=exact needs a tabular task; env={self.cfg.env.name} "
+                          "has none: use risk.method=monte_carlo")
+
+    def state_groups(self) -> StateGroups | None:
+        """Cells for per-state risk and heatmaps (tabular tasks with a picture), else None."""
+        return None
+
+    def policy_arrays(self, policy: Any) -> dict[str, np.ndarray]:
+        """Arrays describing a policy that the figures use (e.g. expected visits per state)."""
+        return {}
+
+    def figures(self, artifacts: Mapping[str, Artifact], personas: list[str]) -> dict[str, Any]:
+        """Task-specific matplotlib figures, drawn from saved artifacts only."""
+        return {}
+
+    def record_keyboard(self) -> dict[str, Any]:
+        """Record a person at the keyboard (``tiebreak record-keyboard``)."""
+        raise ConfigError(f"env={self.cfg.env.name} has no keyboard recorder "
+                          "(env=highway has one)")
+
+
+def rollout_seeds(cfg: DictConfig) -> np.random.SeedSequence:
+    """The rollout stage's stream: every policy of a run is rolled out on it (paired)."""
+    from tiebreak.seeds import stream
+
+    return stream(int(cfg.rollout.seed), "rollout")

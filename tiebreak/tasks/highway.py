@@ -1,0 +1,403 @@
+"""The highway task (``env.kind=highway``; thesis §4.2): highway-env's highway-fast-v0 with
+control noise, a lookahead planner (or SB3 DQN) for the optimal policy, scripted or keyboard
+drivers as personas, sample-based MaxEnt IRL with an importance-sampled partition function, and
+seeded episodes run in parallel (:mod:`tiebreak.tasks.highway_runner`)."""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import sys
+import time
+import zipfile
+from collections.abc import Mapping
+from functools import cached_property
+from pathlib import Path
+from typing import Any, ClassVar
+
+import numpy as np
+from omegaconf import DictConfig, OmegaConf
+
+from tiebreak.errors import ConfigError, TiebreakError
+from tiebreak.progress import progress
+from tiebreak.seeds import episode_seeds, stream
+from tiebreak.store import Artifact, ArtifactStore, Outputs, artifact_key
+from tiebreak.tasks.base import Recovered, Task, plain, rollout_seeds
+from tiebreak.tasks.highway_runner import N_ACTIONS, run_parallel
+from tiebreak.trajectories import Episodes
+
+
+def _quality(eps: Episodes, gamma: float = 1.0) -> dict[str, float]:
+    return {"mean_return": float(eps.returns(gamma).mean()),
+            "collision_rate": float(eps.terminated.mean()), "episodes": len(eps)}
+
+
+class HighwayTask(Task):
+    """Continuous-state driving; policies are picklable specs run by the highway runner."""
+
+    kind = "highway"
+    learners: ClassVar[tuple[str, ...]] = ("planner", "dqn")
+    measures: ClassVar[dict[str, str]] = {"collision_rate": "collisions",
+                                          "lane_changes": "lane changes"}
+    irl_inputs: ClassVar[tuple[str, ...]] = ("demos", "train")
+
+    @classmethod
+    def check_config(cls, cfg: DictConfig) -> None:
+        def check(ok: bool, key: str, rule: str) -> None:
+            if not ok:
+                raise ConfigError(f"{key}={OmegaConf.select(cfg, key)} is out of range: must be "
+                                  f"{rule}")
+
+        lc, ic = cfg.learner, cfg.irl
+        check(lc.depth >= 0, "learner.depth", ">= 0")
+        check(lc.samples >= 1, "learner.samples", ">= 1")
+        check(lc.resample_top >= 0, "learner.resample_top", ">= 0")
+        check(lc.eval_episodes >= 1, "learner.eval_episodes", ">= 1")
+        check(lc.timesteps >= 1, "learner.timesteps", ">= 1")
+        check(ic.background_per_policy >= 1, "irl.background_per_policy", ">= 1")
+        check(0.0 < ic.background_epsilon <= 1.0, "irl.background_epsilon", "in (0, 1]")
+
+    def key_config(self, stage: str) -> dict[str, Any]:
+        if stage == "train":  # its evaluation episodes are the first rollout seeds
+            return {"rollout_seed": int(self.cfg.rollout.seed)}
+        if stage == "demos":  # recorded episodes are inputs: their content defines the artifact
+            return {"recorded": {n: recorded_digest(p.recorded)
+                                 for n, p in self.cfg.personas.items() if p.recorded}}
+        return {}
+
+    @property
+    def n_actions(self) -> int:
+        return N_ACTIONS
+
+    @cached_property
+    def env_config(self) -> dict[str, Any]:
+        """The config :func:`tiebreak.envs.highway.make_highway_env` takes."""
+        e = plain(self.cfg.env)
+        return {"highway": e["highway"], "noise": e["noise"], "reward": e["reward"],
+                "features": e["features"]}
+
+    def planner_spec(self, reward: dict[str, Any]) -> dict[str, Any]:
+        lc = self.cfg.learner
+        return {"kind": "planner", "reward": reward, "depth": int(lc.depth),
+                "samples": int(lc.samples), "resample_top": int(lc.resample_top),
+                "prune": [float(x) for x in lc.prune], "gamma": float(lc.gamma)}
+
+    def episodes(self, spec: Mapping[str, Any], seeds: Any, label: str) -> Episodes:
+        with progress(label, len(seeds)) as advance:
+            return run_parallel(self.env_config, spec, seeds, progress=advance)
+
+    def rollout_seed_list(self, n: int) -> np.ndarray:
+        return episode_seeds(rollout_seeds(self.cfg), n)
+
+    # ----------------------------------------------------------------- train
+
+    def train(self) -> Outputs:
+        lc = self.cfg.learner
+        t0 = time.perf_counter()
+        files: dict[str, Any] = {}
+        summary: dict[str, Any] = {"learner": lc.name}
+        if lc.name == "planner":
+            spec = self.planner_spec({"kind": "true"})
+        else:
+            spec, info = train_dqn(self.cfg, self.env_config)
+            files["model.zip"] = spec.pop("path")
+            spec["path"] = "model.zip"  # relative to the artifact directory
+            summary.update(info)
+        summary["train_s"] = time.perf_counter() - t0
+        run_spec = dict(spec)
+        if lc.name == "dqn":
+            run_spec["path"] = str(files["model.zip"])
+        t1 = time.perf_counter()
+        # the first rollout seeds' traffic: the rollout stage reuses these episodes
+        ev = self.episodes(run_spec, self.rollout_seed_list(int(lc.eval_episodes)).tolist(),
+                           f"evaluating {lc.name}")
+        spent = time.perf_counter() - t1
+        summary["evaluation"] = {**_quality(ev), "seconds": spent,
+                                 "seconds_per_decision": spent / max(1, int(ev.lengths.sum()))}
+        return Outputs(arrays={"evaluation": ev.arrays()}, json={"policy": spec},
+                       summary=summary, files=files)
+
+    def optimal_policy(self, train: Artifact) -> dict[str, Any]:
+        spec = train.json("policy")
+        if spec["kind"] == "dqn":
+            spec["path"] = str(train.path / spec["path"])
+        return spec
+
+    def known_episodes(self, train: Artifact) -> Episodes | None:
+        return Episodes.from_arrays(train.arrays("evaluation"))
+
+    # ----------------------------------------------------------------- demos and irl
+
+    def demonstrate(self, name: str, persona: Mapping[str, Any], n: int,
+                    seeds: np.random.SeedSequence) -> Episodes:
+        if persona.get("recorded"):
+            return load_recorded(persona["recorded"], name)
+        spec = {"kind": "scripted", "params": dict(persona.get("driver") or {})}
+        return self.episodes(spec, episode_seeds(seeds, n).tolist(), f"demos: {name}")
+
+    def irl_setup(self, upstream: Mapping[str, Artifact]) -> dict[str, np.ndarray]:
+        """Background trajectories from ε-soft versions of the optimal policy, every persona's
+        driver and the uniform policy (the importance-sampling proposal of the IRL)."""
+        ic = self.cfg.irl
+        eps, n = float(ic.background_epsilon), int(ic.background_per_policy)
+        specs = {"random": {"kind": "random"},
+                 "optimal": {**self.optimal_policy(upstream["train"]), "epsilon": eps}}
+        specs.update({f"driver_{name}": {"kind": "scripted", "epsilon": eps,
+                                         "params": plain(p.driver)}
+                      for name, p in self.cfg.personas.items()})
+        parts = [self.episodes(spec, episode_seeds(stream(int(ic.seed), "background", label),
+                                                   n).tolist(),
+                               f"background {j + 1}/{len(specs)}")
+                 for j, (label, spec) in enumerate(specs.items())]
+        return Episodes.concat(parts).arrays()
+
+    def recover(self, demos: Episodes, setup: Mapping[str, np.ndarray]) -> Recovered:
+        from tiebreak.envs.highway import FEATURE_NAMES
+
+        ic = self.cfg.irl
+        g = float(ic.gamma)
+        bg = Episodes.from_arrays(setup)
+        t0 = time.perf_counter()
+        if ic.name == "deep_maxent":
+            from tiebreak.irl.sampled import sampled_deep_maxent_irl
+
+            deep = sampled_deep_maxent_irl(demos.features, demos.lengths, bg.features,
+                                           bg.lengths, bg.extras["logq"], g, tuple(ic.hidden),
+                                           int(ic.iterations), float(ic.lr),
+                                           float(ic.weight_decay), int(ic.seed))
+            arrays = {**{f"net_{k}": v for k, v in deep.weights.items()}, "loss": deep.loss,
+                      "grad_norm": deep.grad_norm, "ess": deep.ess}
+            theta = None
+        else:
+            from tiebreak.irl.sampled import sampled_maxent_irl
+
+            res = sampled_maxent_irl(demos.feature_sums(g), bg.feature_sums(g),
+                                     bg.extras["logq"], iterations=int(ic.iterations),
+                                     lr=float(ic.lr), l2=float(ic.l2))
+            arrays = {"theta": res.theta, "loss": res.loss, "grad_norm": res.grad_norm,
+                      "ess": res.ess}
+            theta = dict(zip(FEATURE_NAMES, res.theta.tolist(), strict=True))
+        return Recovered(arrays, {"theta": theta, "iterations": len(arrays["loss"]),
+                                  "final_ess": float(arrays["ess"][-1]),
+                                  "final_grad_norm": float(arrays["grad_norm"][-1])},
+                         {"irl_s": time.perf_counter() - t0})
+
+    def user_policy(self, recovered: Mapping[str, np.ndarray]) -> dict[str, Any]:
+        return self.planner_spec(reward_spec(recovered))
+
+    # ----------------------------------------------------------------- rollouts and measures
+
+    def rollout(self, policy: Mapping[str, Any], n: int, seeds: np.random.SeedSequence,
+                label: str, known: Episodes | None = None) -> Episodes:
+        wanted = episode_seeds(seeds, n)
+        parts = []
+        if known is not None and "seeds" in known.extras:
+            hit = np.isin(known.extras["seeds"], wanted)
+            if hit.any():
+                parts.append(known.subset(hit))
+        done = set(parts[0].extras["seeds"].tolist()) if parts else set()
+        todo = [int(s) for s in wanted if int(s) not in done]
+        if todo:
+            parts.append(self.episodes(policy, todo, f"rollouts: {label}"))
+        eps = Episodes.concat(parts)
+        position = {int(s): i for i, s in enumerate(wanted)}  # episodes in seed-stream order
+        return eps.subset(np.argsort([position[int(s)] for s in eps.extras["seeds"]]))
+
+    def value(self, policy: Any, episodes: Episodes) -> float:
+        return float(episodes.returns(float(self.cfg.risk.gamma)).mean())
+
+    def measure(self, policy: Any | None, episodes: Episodes) -> dict[str, float]:
+        lane = np.isin(episodes.actions, (0, 2)) & episodes.step_mask()
+        return {"collision_rate": float(episodes.terminated.mean()),
+                "lane_changes": float(lane.sum(1).mean())}
+
+    def figures(self, artifacts: Mapping[str, Artifact], personas: list[str]) -> dict[str, Any]:
+        """Mean features per step of the optimal policy and of each persona's demonstrations."""
+        from tiebreak.envs.highway import FEATURE_NAMES
+        from tiebreak.evaluation import plots
+
+        def mean_features(eps: Episodes) -> np.ndarray:
+            return eps.features[:, 1:][eps.step_mask()].mean(0)
+
+        opt = Episodes.from_arrays(artifacts["rollout"].arrays("optimal"))
+        means = {"optimal": mean_features(opt)}
+        for name in personas:
+            means[name] = mean_features(Episodes.from_arrays(
+                artifacts["demos"].arrays(f"demos_{name}")))
+        return {"feature_means": plots.feature_means(means, FEATURE_NAMES)}
+
+    # ----------------------------------------------------------------- keyboard
+
+    def record_keyboard(self) -> dict[str, Any]:
+        """Drive with the arrow keys; every finished episode is saved at once (atomically)."""
+        from tiebreak.demos.keyboard import HELP_TEXT, KeyboardRecorder
+        from tiebreak.envs.highway import make_highway_env
+
+        persona = str(self.cfg.demos.keyboard_persona)
+        directory = Path(self.cfg.artifacts.root) / "keyboard" / persona
+        directory.mkdir(parents=True, exist_ok=True)
+        env = make_highway_env(self.env_config, render_mode="human")
+        stamp = time.strftime("%Y%m%d-%H%M%S")
+        saved: list[str] = []
+
+        def save(episode: dict[str, np.ndarray]) -> None:
+            path = directory / f"episode-{stamp}-{len(saved):03d}.npz"
+            tmp = path.with_suffix(".tmp")
+            with open(tmp, "wb") as f:
+                np.savez_compressed(f, **episode)
+                f.flush()
+                os.fsync(f.fileno())
+            os.replace(tmp, path)
+            saved.append(str(path))
+
+        print(HELP_TEXT, file=sys.stderr)
+        seed = int(episode_seeds(stream(int(self.cfg.demos.seed), "keyboard", persona), 1)[0])
+        try:
+            res = KeyboardRecorder(env).record(int(self.cfg.demos.n), seed, save)
+        finally:
+            env.close()
+        return {"stage": "record-keyboard", "directory": str(directory), "saved": saved,
+                "n_saved": len(saved), "quit_early": res.quit_early,
+                "use_with": "personas=highway_keyboard" if persona == "human"
+                else f"personas.{persona}.recorded={directory}"}
+
+
+def train_dqn(cfg: DictConfig, env_cfg: Mapping[str, Any]) -> tuple[dict[str, Any], dict[str, Any]]:
+    """SB3 DQN (MlpPolicy) with checkpoints and TensorBoard logs in the store's work dir; an
+    interrupted run of the same config resumes from its last checkpoint (model and replay
+    buffer) and says so in the manifest (``resumed_from_step``). SB3 zips contain pickles:
+    they are only ever loaded from this store's own work and artifact directories."""
+    import torch
+    from stable_baselines3 import DQN
+    from stable_baselines3.common.callbacks import CheckpointCallback
+
+    from tiebreak.envs.highway import make_highway_env
+
+    torch.set_num_threads(1)  # 2x faster than torch's default on 2 cores
+    lc = cfg.learner
+    # checkpoints belong to the training config alone (not to the evaluation seeds in the key)
+    work_key = artifact_key("dqn", {k: plain(OmegaConf.select(cfg, k))
+                                    for k in ("env", "learner", "seed")}, {})
+    work = ArtifactStore(cfg.artifacts.root).root / "work" / f"train-{work_key}"
+    work.mkdir(parents=True, exist_ok=True)
+    env = make_highway_env(env_cfg)
+    env.reset(seed=int(cfg.seed))
+    try:
+        import tensorboard  # noqa: F401
+
+        tb = str(work / "tensorboard")
+    except ImportError:
+        tb = None
+    ckpt_dir = work / "ckpt"
+    latest = _latest_checkpoint(ckpt_dir)
+    resumed = 0
+    if latest is not None:  # an interrupted run of this config: continue from its checkpoint
+        model = DQN.load(latest, env=env, device="cpu", tensorboard_log=tb)
+        buffer = latest.with_name(latest.name.replace("dqn_", "dqn_replay_buffer_").replace(
+            ".zip", ".pkl"))
+        if buffer.is_file():
+            try:
+                model.load_replay_buffer(buffer)
+            except Exception:  # cut by the kill: resume with an empty buffer
+                pass
+        resumed = int(model.num_timesteps)
+    else:
+        model = DQN("MlpPolicy", env, learning_rate=float(lc.learning_rate),
+                    buffer_size=int(lc.buffer_size), learning_starts=int(lc.learning_starts),
+                    batch_size=int(lc.batch_size), gamma=float(lc.gamma),
+                    train_freq=int(lc.train_freq), target_update_interval=int(
+                        lc.target_update_interval), exploration_fraction=float(
+                        lc.exploration_fraction), policy_kwargs={"net_arch": list(lc.net_arch)},
+                    tensorboard_log=tb, seed=int(cfg.seed), device="cpu", verbose=0)
+    ckpt = CheckpointCallback(save_freq=int(lc.checkpoint_freq), save_path=str(ckpt_dir),
+                              name_prefix="dqn", save_replay_buffer=True)
+    remaining = max(0, int(lc.timesteps) - resumed)
+    if remaining:
+        model.learn(total_timesteps=remaining, callback=ckpt, progress_bar=_has_tqdm(),
+                    reset_num_timesteps=resumed == 0)
+    path = work / "model.zip"
+    model.save(path)
+    return {"kind": "dqn", "path": path}, {"timesteps": int(lc.timesteps),
+                                           "resumed_from_step": resumed}
+
+
+def _latest_checkpoint(directory: Path) -> Path | None:
+    """The newest complete SB3 checkpoint (``dqn_<steps>_steps.zip``), if any."""
+    best, best_steps = None, -1
+    for p in directory.glob("dqn_*_steps.zip"):
+        try:
+            steps = int(p.stem.split("_")[1])
+            zipfile.ZipFile(p).testzip()  # a checkpoint cut by a kill is not a valid zip
+        except (ValueError, zipfile.BadZipFile, OSError):
+            continue
+        if steps > best_steps:
+            best, best_steps = p, steps
+    return best
+
+
+def _has_tqdm() -> bool:
+    try:
+        import rich  # noqa: F401
+        import tqdm  # noqa: F401
+
+        return True
+    except ImportError:
+        return False
+
+
+
+def reward_spec(out: Mapping[str, Any]) -> dict[str, Any]:
+    """The planner reward of a recovered user: linear weights or the network's."""
+    if "theta" in out:
+        return {"kind": "linear", "theta": [float(x) for x in out["theta"]]}
+    return {"kind": "network", "weights": {k[4:]: np.asarray(v).tolist()
+                                           for k, v in out.items() if k.startswith("net_")}}
+
+
+
+def _episode_files(directory: str | Path) -> list[Path]:
+    return sorted(Path(directory).glob("episode-*.npz"))
+
+
+def recorded_digest(directory: str | Path) -> str:
+    """Content hash of a directory of recorded episodes (part of the demos artifact key)."""
+    h = hashlib.sha256()
+    for f in _episode_files(directory):
+        h.update(f.name.encode())
+        h.update(hashlib.sha256(f.read_bytes()).digest())
+    return h.hexdigest()[:16]
+
+
+def load_recorded(directory: str | Path, name: str) -> Episodes:
+    """Keyboard episodes (``tiebreak record-keyboard``) as :class:`Episodes`."""
+    from tiebreak.envs.highway import REWARD_TERMS
+
+    files = _episode_files(directory)
+    if not files:
+        raise TiebreakError(f"persona {name!r}: no recorded episodes in {directory}; record "
+                            "some with `tiebreak record-keyboard env=highway`")
+    eps = []
+    for f in files:
+        try:
+            with np.load(f, allow_pickle=False) as z:
+                eps.append({k: z[k] for k in z.files})
+        except Exception as e:
+            raise TiebreakError(f"recorded episode {f} is unreadable ({e}); delete it") from e
+    T = max(len(e["actions"]) for e in eps)
+    F = eps[0]["infos_features"].shape[1]
+    N = len(eps)
+    out = {"actions": np.full((N, T), -1, np.int64), "features": np.zeros((N, T + 1, F)),
+           "rewards": np.zeros((N, T)), "terms": np.zeros((N, T, len(REWARD_TERMS))),
+           "lengths": np.zeros(N, np.int64), "collided": np.zeros(N, bool),
+           "logq": np.zeros(N), "seeds": np.zeros(N, np.int64)}
+    for i, e in enumerate(eps):
+        L = len(e["actions"])
+        out["actions"][i, :L], out["rewards"][i, :L] = e["actions"], e["rewards"]
+        out["features"][i, : L + 1] = e["infos_features"]
+        out["lengths"][i], out["collided"][i] = L, bool(e["collision"])
+        out["seeds"][i] = int(e["seed"])
+    return Episodes(out["actions"], out["rewards"], out["lengths"], out["collided"],
+                    features=out["features"],
+                    extras={"terms": out["terms"], "logq": out["logq"], "seeds": out["seeds"]})
+
+

@@ -1,0 +1,311 @@
+"""Tabular tasks: any env whose ``unwrapped`` exposes an exact :class:`~tiebreak.mdp.TabularMDP`
+(``tabular_model()``). ``env.kind=grid`` builds the grid game from its ASCII map;
+``env.kind=factory`` calls a user's ``module:callable``. Both share everything below: exact
+planning, Q-learning checked against value iteration, Boltzmann personas, exact MaxEnt IRL,
+vectorized rollouts, exact values and return distributions.
+"""
+
+from __future__ import annotations
+
+import importlib
+import time
+from collections.abc import Mapping
+from functools import cached_property
+from typing import Any, ClassVar
+
+import numpy as np
+
+from tiebreak.demos.personas import Persona
+from tiebreak.envs.rollout import sample_rollouts
+from tiebreak.errors import ConfigError
+from tiebreak.learners.tabular import q_learning
+from tiebreak.mdp import (
+    TabularMDP,
+    expected_return,
+    finite_horizon_vi,
+    greedy_policy,
+    state_visitation,
+    validate_mdp,
+)
+from tiebreak.progress import progress
+from tiebreak.store import Artifact, Outputs
+from tiebreak.tasks.base import Recovered, StateGroups, Task, plain
+from tiebreak.trajectories import Episodes
+
+
+def as_time_indexed(policy: np.ndarray, horizon: int) -> np.ndarray:
+    return np.ascontiguousarray(np.broadcast_to(policy, (horizon, *policy.shape[-2:])))
+
+
+class TabularTask(Task):
+    """Shared implementation; subclasses only say how the env is made (:meth:`make_env`)."""
+
+    learners: ClassVar[tuple[str, ...]] = ("qlearning", "value_iteration")
+    feature_kinds: ClassVar[tuple[str, ...]] = ("state", "cell")
+    measures: ClassVar[dict[str, str]] = {"risky_visits": "risky visits",
+                                          "failure_rate": "failures"}
+    exact: ClassVar[bool] = True
+    value_method: ClassVar[str] = "exact"
+
+    @classmethod
+    def check_config(cls, cfg: Any) -> None:
+        if cfg.env.features not in cls.feature_kinds:
+            raise ConfigError(f"env.features={cfg.env.features} is unknown: expected "
+                              f"{' or '.join(cls.feature_kinds)}")
+
+    # ----------------------------------------------------------------- model
+
+    def env_params(self) -> dict[str, Any]:
+        """``env`` config without the pipeline's own keys (what the env constructor takes)."""
+        return {k: v for k, v in plain(self.cfg.env).items()
+                if k not in ("name", "kind", "factory")}
+
+    def make_env(self) -> Any:
+        raise NotImplementedError
+
+    @cached_property
+    def env(self) -> Any:
+        env = self.make_env()
+        if not hasattr(env.unwrapped, "tabular_model"):
+            raise ConfigError(f"env={self.cfg.env.name}: the env has no tabular_model()")
+        return env
+
+    @cached_property
+    def mdp(self) -> TabularMDP:
+        mdp = self.env.unwrapped.tabular_model()
+        try:
+            validate_mdp(mdp)
+        except ValueError as err:
+            raise ConfigError(f"env={self.cfg.env.name}: invalid tabular model: {err}") from err
+        return mdp
+
+    @property
+    def n_actions(self) -> int:
+        return self.mdp.n_actions
+
+    @property
+    def n_states(self) -> int:
+        return self.mdp.n_states
+
+    def states_matching(self, token: str) -> np.ndarray:
+        try:
+            return np.asarray(self.env.unwrapped.states_matching(token))
+        except (ValueError, AttributeError) as err:
+            raise ConfigError(f"persona preference: {err}") from err
+
+    @cached_property
+    def optimum(self) -> tuple[np.ndarray, float]:
+        """Exact optimum for the true reward (finite-horizon VI) and its expected return under
+        the evaluated objective (``risk.gamma``)."""
+        g = float(self.cfg.risk.gamma)
+        _, Q = finite_horizon_vi(self.mdp, gamma=g)
+        pi = greedy_policy(Q)
+        return pi, expected_return(self.mdp, pi, gamma=g)
+
+    @cached_property
+    def risky(self) -> np.ndarray:
+        """``[S]`` live states from which some action can make a failure transition."""
+        mdp = self.mdp
+        return ~mdp.terminal & (mdp.transitions * mdp.failures()).sum(-1).max(1).astype(bool)
+
+    # ----------------------------------------------------------------- stages
+
+    def train(self) -> Outputs:
+        lc, mdp = self.cfg.learner, self.mdp
+        g = float(lc.gamma)
+        _, Q_vi = finite_horizon_vi(mdp, gamma=g)
+        pi_vi = greedy_policy(Q_vi)
+        j_vi = expected_return(mdp, pi_vi, gamma=g)
+        summary: dict[str, Any] = {"learner": lc.name, "optimal_value": j_vi}
+        arrays: dict[str, np.ndarray] = {}
+        if lc.name == "value_iteration":
+            policy = pi_vi
+            summary["value_gap"] = 0.0
+        else:
+            t0 = time.perf_counter()
+            with progress("Q-learning", int(lc.episodes)) as advance:
+                Q, ep_returns = q_learning(mdp, int(lc.episodes), float(lc.epsilon),
+                                           float(lc.alpha), g, int(self.cfg.seed),
+                                           callback=lambda i: advance(i) if i % 200 == 0
+                                           else None)
+            policy = as_time_indexed(greedy_policy(Q), mdp.horizon)
+            j_q = expected_return(mdp, policy, gamma=g)
+            summary.update(value_gap=j_vi - j_q, train_s=time.perf_counter() - t0,
+                           episodes=int(lc.episodes))
+            if j_vi - j_q > lc.gap_tolerance:
+                summary["warning"] = (f"Q-learning is {j_vi - j_q:.3f} below value iteration; "
+                                      "raise learner.episodes or use learner=value_iteration")
+            arrays.update(q=Q, episode_returns=ep_returns)
+        summary["policy_value"] = expected_return(mdp, policy, gamma=g)
+        arrays["policy"] = policy
+        return Outputs(arrays={"policy": arrays}, summary=summary)
+
+    def optimal_policy(self, train: Artifact) -> np.ndarray:
+        return train.arrays("policy")["policy"]
+
+    def demonstrate(self, name: str, persona: Mapping[str, Any], n: int,
+                    seeds: np.random.SeedSequence) -> Episodes:
+        p = Persona.from_config(name, persona)
+        return p.demonstrate(self.mdp, p.reward(self.mdp, self.states_matching), n, seeds)
+
+    def recover(self, demos: Episodes, setup: Mapping[str, np.ndarray]) -> Recovered:
+        """MaxEnt IRL (linear or deep) on the demonstrations, then the user policy: greedy for
+        the recovered reward under ``irl.planner_gamma``."""
+        ic, mdp = self.cfg.irl, self.mdp
+        t0 = time.perf_counter()
+        if ic.name == "deep_maxent":
+            from tiebreak.irl.deep import deep_maxent_irl
+
+            res = deep_maxent_irl(mdp, demos, float(ic.gamma), hidden=list(ic.hidden),
+                                  iterations=int(ic.iterations), lr=float(ic.lr),
+                                  weight_decay=float(ic.weight_decay), patience=ic.patience,
+                                  seed=int(ic.seed))
+            theta = np.zeros(0)
+        else:
+            from tiebreak.irl.maxent import maxent_irl_mdp
+
+            res = maxent_irl_mdp(mdp, demos, float(ic.gamma), iterations=int(ic.iterations),
+                                 lr=float(ic.lr), l2=float(ic.l2))
+            theta = res.theta
+        irl_s = time.perf_counter() - t0
+        _, Q = finite_horizon_vi(mdp, res.rewards, float(ic.planner_gamma))
+        arrays = {"theta": theta, "rewards": res.rewards, "loss": res.loss,
+                  "grad_norm": res.grad_norm, "policy": greedy_policy(Q)}
+        return Recovered(arrays, {"iterations": len(res.loss),
+                                  "final_grad_norm": float(res.grad_norm[-1])},
+                         {"irl_s": irl_s, "ms_per_iteration": 1e3 * irl_s / max(1, len(res.loss))})
+
+    def user_policy(self, recovered: Mapping[str, np.ndarray]) -> np.ndarray:
+        return recovered["policy"]
+
+    def rollout(self, policy: np.ndarray, n: int, seeds: np.random.SeedSequence, label: str,
+                known: Episodes | None = None) -> Episodes:
+        return sample_rollouts(self.mdp, policy, n, seeds, record=True).episodes()
+
+    def value(self, policy: np.ndarray, episodes: Episodes) -> float:
+        return expected_return(self.mdp, policy, gamma=float(self.cfg.risk.gamma))
+
+    def optimal_value(self, policy: np.ndarray, episodes: Episodes) -> float:
+        return self.optimum[1]  # value iteration's optimum, not the learned policy's value
+
+    def measure(self, policy: np.ndarray | None, episodes: Episodes) -> dict[str, float]:
+        """``risky_visits``: expected arrivals per episode in risky states (exact when the
+        policy is known); ``failure_rate``: share of episodes with a failure transition."""
+        step = episodes.step_mask()
+        s, s2 = episodes.states[:, :-1], episodes.states[:, 1:]
+        a = np.where(step, episodes.actions, 0)
+        failed = (self.mdp.failures()[s, a, s2] & step).any(1)
+        if policy is not None:
+            visits = float(state_visitation(self.mdp, policy)[self.risky].sum())
+        else:
+            visits = float((self.risky[s2] & step).sum(1).mean())
+        return {"risky_visits": visits, "failure_rate": float(failed.mean())}
+
+    def return_distribution(self, policy: np.ndarray, gamma: float) -> Any:
+        from tiebreak.evaluation.exact import return_distribution
+
+        try:
+            return return_distribution(self.mdp, policy, gamma=gamma)
+        except ValueError as err:
+            raise ConfigError(str(err)) from err
+
+    def state_groups(self) -> StateGroups | None:
+        """Every state its own group (a user's env without a picture); tasks with a map
+        override this."""
+        S = self.mdp.n_states
+        of_state = np.arange(S)
+        of_state[self.mdp.sink] = -1
+        return StateGroups(of_state, [[int(s)] for s in range(S)])
+
+    def policy_arrays(self, policy: np.ndarray) -> dict[str, np.ndarray]:
+        return {"visitation": state_visitation(self.mdp, policy)}
+
+    def figures(self, artifacts: Mapping[str, Artifact], personas: list[str]) -> dict[str, Any]:
+        """Heatmaps over the map: recovered reward (one panel per state layer, at most 4),
+        expected visits before/after filtering, per-state risk."""
+        groups = self.state_groups()
+        if groups is None or groups.shape is None:
+            return {}
+        from tiebreak.evaluation import plots
+
+        ev, irl = artifacts["evaluate"], artifacts["irl"]
+        G = len(groups.labels)
+        members = [np.flatnonzero(groups.of_state == g) for g in range(G)]
+        layers = min(4, max(len(m) for m in members))
+
+        def layer(values: np.ndarray, k: int) -> np.ndarray:
+            return groups.picture(np.array([values[m[k]] if len(m) > k else np.nan
+                                            for m in members]))
+
+        def summed(values: np.ndarray) -> np.ndarray:
+            keep = groups.of_state >= 0
+            return groups.picture(np.bincount(groups.of_state[keep], weights=values[keep],
+                                              minlength=G))
+
+        figs = {}
+        for name in personas:
+            user = irl.arrays(f"user_{name}")
+            rewards = user["rewards"]
+            figs[f"reward_{name}"] = plots.grid_heatmaps(
+                [layer(rewards, k) for k in range(layers)],
+                [f"state layer {k}" if layers > 1 else "recovered reward"
+                 for k in range(layers)], groups.chars,
+                f"{name}: recovered reward (MaxEnt IRL)", cmap="RdBu_r")
+            arr = ev.arrays(f"persona_{name}")
+            maps, titles = [summed(arr["visitation_before"])], ["user policy, before filtering"]
+            if "visitation_after" in arr:
+                maps.append(summed(arr["visitation_after"]))
+                titles.append("re-learned, after filtering")
+            figs[f"visitation_{name}"] = plots.grid_heatmaps(
+                maps, titles, groups.chars, f"{name}: expected visits per episode", cmap="magma")
+            if "excess_out_of_bounds" in arr:
+                figs[f"risk_{name}"] = plots.grid_heatmaps(
+                    [groups.picture(arr["excess_out_of_bounds"])],
+                    ["P(out of bounds | visited): user - optimal"], groups.chars,
+                    f"{name}: per-state risk", cmap="RdBu_r", shared=False)
+        return figs
+
+
+class GridTask(TabularTask):
+    """The grid game of an ASCII map (``conf/env/grid.yaml``; thesis §4.1)."""
+
+    kind = "grid"
+
+    def make_env(self) -> Any:
+        from tiebreak.envs.grid import GridGameEnv, MapError
+
+        try:
+            return GridGameEnv(self.env_params())
+        except MapError as err:
+            raise ConfigError(f"env={self.cfg.env.name}: {err}") from err
+
+    def state_groups(self) -> StateGroups:
+        lay = self.env.unwrapped.layout
+        cells = lay.open_cells
+        return StateGroups(lay.cell_of_state(), [[int(r), int(c)] for r, c in cells],
+                           tuple(lay.chars.shape), cells, lay.chars)
+
+
+class FactoryTask(TabularTask):
+    """A user's tabular env: ``env.factory=module:callable`` called with the env config."""
+
+    kind = "factory"
+
+    @classmethod
+    def check_config(cls, cfg: Any) -> None:
+        super().check_config(cfg)
+        if not cfg.env.factory:
+            raise ConfigError("env.kind=factory needs env.factory=module:callable")
+
+    def make_env(self) -> Any:
+        module, _, attr = str(self.cfg.env.factory).partition(":")
+        try:
+            factory = getattr(importlib.import_module(module), attr)
+        except (ImportError, AttributeError, ValueError) as err:
+            raise ConfigError(f"env.factory={self.cfg.env.factory}: cannot import ({err})"
+                              ) from err
+        env = factory(self.env_params())
+        if not hasattr(env.unwrapped, "tabular_model"):
+            raise ConfigError(f"env.factory={self.cfg.env.factory} returned an env without "
+                              "tabular_model()")
+        return env
