@@ -41,7 +41,9 @@ def tiny_mdp(seed: int = 0, S: int = 5, A: int = 3, H: int = 6, F: int | None = 
 
 
 def run_cli(*args: str, cwd: Path, check: bool = False) -> subprocess.CompletedProcess:
-    env = {**os.environ, "COLUMNS": "200"}
+    root = str(Path(__file__).resolve().parent.parent)  # a user task module (tests.pipeline)
+    env = {**os.environ, "COLUMNS": "200",
+           "PYTHONPATH": os.pathsep.join(filter(None, [root, os.environ.get("PYTHONPATH")]))}
     proc = subprocess.run([sys.executable, "-m", "tiebreak.cli", *args], cwd=cwd, env=env,
                           capture_output=True, text=True, timeout=600)
     if check and proc.returncode != 0:

@@ -8,19 +8,6 @@
 
 from __future__ import annotations
 
-from collections.abc import Sequence
-from pathlib import Path
+from tiebreak.pipeline.compose import compose
 
-from omegaconf import DictConfig
-
-
-def compose(overrides: Sequence[str] = (), config_dir: str | Path | None = None) -> DictConfig:
-    """The composed, validated config of ``tiebreak`` for these Hydra overrides."""
-    from hydra.core.global_hydra import GlobalHydra
-
-    from tiebreak.cli import _compose, _hydra
-
-    try:
-        return _compose(_hydra(Path(config_dir) if config_dir else None), list(overrides))
-    finally:
-        GlobalHydra.instance().clear()
+__all__ = ["compose"]

@@ -19,12 +19,12 @@ from typing import Any
 import typer
 
 from tiebreak.errors import ConfigError, TiebreakError
+from tiebreak.pipeline.compose import CONFIG_NAME, compose_with, hydra_app
 
 app = typer.Typer(add_completion=False, no_args_is_help=True, pretty_exceptions_enable=False,
                   help="Decide when a preference learned from demonstrations is safe to adopt.")
 
 _STATE: dict[str, Any] = {"config_dir": None, "debug": False}
-CONFIG_NAME = "config"
 
 
 @app.callback()
@@ -40,26 +40,6 @@ def _main(
 # ----------------------------------------------------------------------------- hydra
 
 
-def _hydra(config_dir: Path | None) -> Any:
-    from hydra._internal.hydra import Hydra
-    from hydra._internal.utils import create_config_search_path
-    from hydra.core.config_search_path import SearchPathQuery
-    from hydra.core.global_hydra import GlobalHydra
-
-    from tiebreak.config import register
-
-    register()
-    search_path = create_config_search_path("pkg://tiebreak.conf")
-    if config_dir is not None:
-        d = Path(config_dir).resolve()
-        if not d.is_dir():
-            raise ConfigError(f"--config-dir {config_dir}: not a directory")
-        search_path.prepend(provider="command-line", path=f"file://{d}",
-                            anchor=SearchPathQuery(provider="schema"))
-    GlobalHydra.instance().clear()
-    return Hydra.create_main_hydra2(task_name="tiebreak", config_search_path=search_path)
-
-
 def _job_overrides(overrides: list[str]) -> list[list[str]]:
     """Expand sweep overrides into one override list per job (Hydra's basic sweeper rules)."""
     from hydra._internal.core_plugins.basic_sweeper import BasicSweeper
@@ -67,16 +47,6 @@ def _job_overrides(overrides: list[str]) -> list[list[str]]:
 
     parsed = OverridesParser.create().parse_overrides(overrides)
     return [job for batch in BasicSweeper.split_arguments(parsed, None) for job in batch]
-
-
-def _compose(hydra: Any, overrides: list[str]) -> Any:
-    from hydra.types import RunMode
-
-    from tiebreak.pipeline import validate
-
-    cfg = hydra.compose_config(CONFIG_NAME, overrides, run_mode=RunMode.RUN)
-    validate(cfg)
-    return cfg
 
 
 def _one_line(ex: BaseException) -> str:
@@ -161,6 +131,9 @@ def _report(stage: str, payload: dict[str, Any]) -> None:
         console.print(f"artifacts: {payload['path']}")
         return
     if stage in ("evaluate", "run"):
+        err = Console(stderr=True)
+        for w in payload.get("warnings", []):
+            err.print(f"[yellow]warning:[/] {w}", highlight=False)
         b = payload["bounds"]
         table = Table(title=f"tiebreak verdicts (p={b['percentile']:g}: lower {b['lower']:.3f}, "
                             f"upper {b['upper']:.3f}, δ {b['delta']:.3f})")
@@ -204,9 +177,9 @@ def _execute(stage: str, overrides: list[str], show_cfg: bool, multirun: bool,
     code = 0
     try:
         with contextlib.redirect_stdout(sys.stderr):
-            hydra = _hydra(_STATE["config_dir"])
+            app = hydra_app(_STATE["config_dir"])
             jobs = _job_overrides(overrides) if multirun else [overrides]
-            cfgs = [_compose(hydra, job) for job in jobs]  # fail fast on any bad job config
+            cfgs = [compose_with(app, job) for job in jobs]  # fail fast on any bad job config
             if show_cfg:
                 from omegaconf import OmegaConf
 
@@ -226,7 +199,7 @@ def _execute(stage: str, overrides: list[str], show_cfg: bool, multirun: bool,
                 real_stdout.write(text + "\n")
                 return
             if multirun:
-                rets = hydra.multirun(CONFIG_NAME, functools.partial(_task, stage), overrides)
+                rets = app.multirun(CONFIG_NAME, functools.partial(_task, stage), overrides)
                 results = [r.return_value for batch in rets for r in batch]
             else:
                 from tiebreak.pipeline import COMMANDS

@@ -40,6 +40,11 @@ class EnvConfig:
     # normalisation constants of its 9 features phi (a dict, conf/env/highway.yaml)
     features: Any = "state"
     cost: float = 0.0  # the tie-break cost δ of env=tiebreak (interpolated into its legend)
+    # toy-text (kind=toytext): a gymnasium id with a transition table, its make() kwargs, and
+    # which transitions count as failures ({reward_at_most, terminal_reward_at_most})
+    id: str | None = None
+    kwargs: dict[str, Any] = field(default_factory=dict)
+    failure: dict[str, Any] = field(default_factory=dict)
     # highway (kind=highway): highway-env's own config, control noise, true reward
     highway: dict[str, Any] = field(default_factory=dict)
     noise: dict[str, float] = field(default_factory=dict)
@@ -107,6 +112,7 @@ class PreferenceTerm:
     cells: list[str] = field(default_factory=list)  # map characters or "row,col"
     add: float | None = None  # added to the arrival reward of those cells
     value: float | None = None  # replaces the arrival reward of those cells
+    failures: bool = False  # instead of cells: the task's failure transitions (a cliff, a bomb)
 
 
 @dataclass
@@ -118,6 +124,7 @@ class PersonaConfig:
     preferences: list[PreferenceTerm] = field(default_factory=list)
     driver: dict[str, Any] = field(default_factory=dict)  # highway: ScriptedDriver parameters
     recorded: str | None = None  # highway: directory of keyboard-recorded episodes (instead)
+    params: dict[str, Any] = field(default_factory=dict)  # a user task's own persona parameters
 
 
 @dataclass
@@ -208,5 +215,5 @@ def validate(cfg: DictConfig) -> None:
         _check(p.rationality > 0, f"personas.{name}.rationality", p.rationality, "> 0")
         _check(0.0 < p.gamma <= 1.0, f"personas.{name}.gamma", p.gamma, "in (0, 1]")
         for i, term in enumerate(p.preferences):
-            if not term.cells:
+            if not term.cells and not term.failures:
                 raise ConfigError(f"personas.{name}.preferences[{i}] names no cells")

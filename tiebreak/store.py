@@ -223,7 +223,7 @@ class ArtifactStore:
             for name, arrays in out.arrays.items():
                 files[f"{name}.npz"] = self._put(tmp / f"{name}.npz", npz_bytes(arrays))
             for name, doc in out.json.items():
-                text = json.dumps(doc, indent=2, sort_keys=True, default=_json_default)
+                text = json.dumps(doc, indent=2, default=_json_default)  # insertion order: config order
                 files[f"{name}.json"] = self._put(tmp / f"{name}.json", text.encode())
             for name, src in out.files.items():
                 data = src if isinstance(src, bytes) else Path(src).read_bytes()
@@ -243,7 +243,7 @@ class ArtifactStore:
                 "timings": {"compute_s": round(elapsed, 6)},
                 "created": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
             }
-            text = json.dumps(manifest, indent=2, sort_keys=True, default=_json_default)
+            text = json.dumps(manifest, indent=2, default=_json_default)
             self._put(tmp / MANIFEST, text.encode())  # manifest last: its presence means done
             try:
                 os.rename(tmp, final)

@@ -23,13 +23,15 @@ class Persona:
     """``beta`` in ``pi(a|s) ∝ exp(beta Q(s, a))``; large is near-optimal for its reward."""
     preferences: tuple[dict[str, Any], ...]
     """Terms ``{cells: [tokens], add: x}`` (added on arrival) or ``{cells, value: x}``
-    (replaces the arrival reward); tokens are map characters or ``"row,col"``."""
+    (replaces the arrival reward); tokens are map characters or ``"row,col"``. A term with
+    ``failures: true`` applies to the model's failure transitions instead of cells."""
     gamma: float = 1.0
     description: str = ""
 
     @classmethod
     def from_config(cls, name: str, cfg: Mapping[str, Any]) -> Persona:
-        prefs = tuple({"cells": list(p["cells"]), "add": p.get("add"), "value": p.get("value")}
+        prefs = tuple({"cells": list(p.get("cells") or []), "add": p.get("add"),
+                       "value": p.get("value"), "failures": bool(p.get("failures", False))}
                       for p in cfg.get("preferences", []) or [])
         return cls(name, float(cfg["rationality"]), prefs, float(cfg.get("gamma", 1.0)),
                    str(cfg.get("description", "")))
@@ -38,9 +40,18 @@ class Persona:
         """The persona's reward: the true reward with its preference terms on arrival in the
         named states (``[S]`` for arrival rewards, ``[S, A, S]`` for transition rewards)."""
         r = mdp.rewards.astype(float).copy()
+        if any(t.get("failures") for t in self.preferences):  # a term on transitions: full form
+            r = np.array(mdp.transition_rewards(), dtype=float)
         arrive = (lambda idx: idx) if r.ndim == 1 else (lambda idx: (slice(None), slice(None),
                                                                      idx))
         for term in self.preferences:
+            if term.get("failures"):
+                fail = mdp.failures()
+                if term.get("value") is not None:
+                    r[fail] = float(term["value"])
+                if term.get("add") is not None:
+                    r[fail] += float(term["add"])
+                continue
             idx = np.unique(np.concatenate([states_matching(str(c)) for c in term["cells"]]))
             if term.get("value") is not None:
                 r[arrive(idx)] = float(term["value"])

@@ -25,7 +25,10 @@ own code.
 from __future__ import annotations
 
 import math
+import sys
 from bisect import bisect_left
+from functools import cache
+from importlib import metadata
 from typing import Any
 
 import numpy as np
@@ -36,6 +39,26 @@ from highway_env.road.road import Road, RoadNetwork
 from highway_env.vehicle.kinematics import Vehicle
 
 _TWO_PI = 2 * math.pi
+
+VERIFIED = "1.12"
+"""The highway-env minor version these code paths were verified against (tests compare whole
+episodes to highway-env's own code); on 1.10 and 1.11 ``Road`` lacks
+``neighbour_vehicles_connected_lanes`` and the first step fails."""
+
+
+@cache
+def supported() -> bool:
+    """Whether the installed highway-env is the verified minor version; on any other, says so in
+    one line on stderr (once) and the env falls back to highway-env's own code."""
+    try:
+        version = metadata.version("highway-env")
+    except metadata.PackageNotFoundError:  # pragma: no cover - highway_env imported above
+        version = "unknown"
+    ok = version == VERIFIED or version.startswith(VERIFIED + ".")
+    if not ok:
+        print(f"warning: highway-env {version} is not the version fastsim was verified against "
+              f"({VERIFIED}.x): using highway-env's own code (slower)", file=sys.stderr)
+    return ok
 
 
 def wrap_to_pi(x: float) -> float:

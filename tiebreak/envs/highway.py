@@ -55,6 +55,7 @@ from tiebreak.envs.fastsim import (
     FastSteeringMixin,
     speed_up,
 )
+from tiebreak.envs.fastsim import supported as fastsim_supported
 
 __all__ = [
     "DEFAULT_CONFIG",
@@ -230,8 +231,7 @@ class NoisyHighwayEnv(HighwayEnvFast):
 
     def define_spaces(self) -> None:
         super().define_spaces()
-        if self.config.get("fast_sim", False) and type(self.observation_type) is \
-                KinematicObservation:
+        if self._fast() and type(self.observation_type) is KinematicObservation:
             self.observation_type.__class__ = FastKinematicObservation
 
     def _create_road(self) -> None:
@@ -239,8 +239,11 @@ class NoisyHighwayEnv(HighwayEnvFast):
         noise = self.config.get("noise") or {}
         self.road.noise_std = (float(noise.get("accel_std", 0.0)),
                                float(noise.get("steering_std", 0.0)))
-        if self.config.get("fast_sim", False):
+        if self._fast():
             speed_up(self.road)
+
+    def _fast(self) -> bool:
+        return bool(self.config.get("fast_sim", False)) and fastsim_supported()
 
     def _create_vehicles(self) -> None:
         super()._create_vehicles()

@@ -165,6 +165,33 @@ def _return_range(mdp: TabularMDP, r: np.ndarray, disc: np.ndarray) -> tuple[flo
     return bottom, top
 
 
+def final_return_range(mdp: TabularMDP, gamma: float = 1.0) -> tuple[float, float]:
+    """Smallest and largest *final* return over every path of the model (horizon included)."""
+    r = mdp.rewards
+    H = mdp.horizon
+    disc = gamma ** np.arange(H)
+    live = ~mdp.terminal
+    P = mdp.transitions > 0
+    rr = mdp.transition_rewards()
+    hi = np.where(mdp.start > 0, 0.0, -np.inf)
+    lo = np.where(mdp.start > 0, 0.0, np.inf)
+    top, bottom = -np.inf, np.inf
+    for t in range(H):
+        src = P & live[:, None, None]
+        hi_n = np.where(src, hi[:, None, None] + disc[t] * rr, -np.inf).max((0, 1))
+        lo_n = np.where(src, lo[:, None, None] + disc[t] * rr, np.inf).min((0, 1))
+        ended = mdp.terminal  # an episode that arrives in a terminal state is over
+        if np.isfinite(hi_n[ended]).any():
+            top = max(top, float(hi_n[ended][np.isfinite(hi_n[ended])].max()))
+            bottom = min(bottom, float(lo_n[ended][np.isfinite(lo_n[ended])].min()))
+        hi, lo = np.where(ended, -np.inf, hi_n), np.where(ended, np.inf, lo_n)
+    alive = np.isfinite(hi)  # episodes cut by the horizon
+    if alive.any():
+        top, bottom = max(top, float(hi[alive].max())), min(bottom, float(lo[alive].min()))
+    del r
+    return bottom, top
+
+
 def wasserstein1(samples: np.ndarray, dist: ReturnDistribution) -> float:
     """W1 between the empirical distribution of ``samples`` and ``dist``: ∫ |F_n - F| dx."""
     x = np.sort(np.concatenate([samples, dist.values]))

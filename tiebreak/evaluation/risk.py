@@ -13,6 +13,9 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
+from tiebreak.evaluation import stats
+from tiebreak.evaluation.stats import tolerance
+
 ACCEPTABLE, PARTIAL, UNACCEPTABLE = "acceptable", "partial", "unacceptable"
 
 
@@ -30,11 +33,6 @@ class Bounds:
 
     def to_dict(self) -> dict[str, float]:
         return asdict(self)
-
-
-def tolerance(values: np.ndarray) -> float:
-    scale = float(np.max(np.abs(values))) if values.size else 1.0
-    return 1e-9 * max(1.0, scale)
 
 
 def risk_bounds(optimal_returns: np.ndarray, percentile: float) -> Bounds:
@@ -78,8 +76,6 @@ def judge(user: np.ndarray, optimal: np.ndarray, bounds: Bounds, rc: object,
     Monte Carlo verdict whose interval straddles a threshold is ``uncertain`` and says how many
     rollouts would settle it.
     """
-    from tiebreak.evaluation import stats
-
     exact = fraction is not None
     frac = within_fraction(user, bounds) if fraction is None else fraction
     out: dict[str, object] = {"within_fraction": frac,

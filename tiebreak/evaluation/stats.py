@@ -14,7 +14,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from tiebreak.evaluation.risk import tolerance
+
+def tolerance(values: np.ndarray) -> float:
+    """Comparison tolerance for returns of this magnitude (tabular returns take few values and
+    a bound is one of them: float noise must not move a return across it)."""
+    scale = float(np.max(np.abs(values))) if values.size else 1.0
+    return 1e-9 * max(1.0, scale)
 
 
 def _multinomial(x: np.ndarray, B: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:

@@ -72,7 +72,16 @@ def evaluate_outputs(ctx: Context) -> Outputs:
     bounds, bounds_out, exact_fraction = _bounds(ctx, optimal, opt_policy)
     j_opt = task.optimal_value(opt_policy, opt_eps)
     opt_within = riskmod.within_fraction(optimal, bounds)
+    warnings = []
+    reach = task.return_range(g)
+    if reach is not None and riskmod.within_mask(np.array(reach), bounds).all():
+        warnings.append(
+            f"the bounds [{bounds.lower:g}, {bounds.upper:g}] contain every return a policy can "
+            f"reach on env={cfg.env.name} ([{reach[0]:g}, {reach[1]:g}]): every policy is "
+            "within them and the verdicts cannot separate policies; see docs/method.md, "
+            "'Too few distinct returns'")
     result: dict[str, Any] = {
+        "warnings": warnings,
         "bounds": bounds_out,
         "optimal": {"mean_return": float(optimal.mean()), "within_fraction": opt_within,
                     "value": j_opt, **task.measure(opt_policy, opt_eps)},

@@ -111,6 +111,11 @@ class Task(ABC):
         """Number of states for tabular tasks (demonstration validation), else None."""
         return None
 
+    def preflight(self) -> None:
+        """Check what only the task can check (its env, persona cells, recorded files) before
+        the first stage writes anything; raise :class:`ConfigError`."""
+        return None
+
     # ----------------------------------------------------------------- stages
 
     @abstractmethod
@@ -167,6 +172,11 @@ class Task(ABC):
         of a policy; only where :attr:`exact`."""
         raise ConfigError(f"risk.method=exact needs a tabular task; env={self.cfg.env.name} "
                           "has none: use risk.method=monte_carlo")
+
+    def return_range(self, gamma: float) -> tuple[float, float] | None:
+        """Smallest and largest true return any policy can reach, where the task knows them
+        (the evaluate loop warns when the bounds contain all of it)."""
+        return None
 
     def state_groups(self) -> StateGroups | None:
         """Cells for per-state risk and heatmaps (tabular tasks with a picture), else None."""

@@ -69,6 +69,12 @@ class HighwayTask(Task):
     def n_actions(self) -> int:
         return N_ACTIONS
 
+    def preflight(self) -> None:
+        for name, p in self.cfg.personas.items():
+            if p.recorded and not _episode_files(p.recorded):
+                raise ConfigError(f"persona {name!r}: no recorded episodes in {p.recorded}; "
+                                  "record some with `tiebreak record-keyboard env=highway`")
+
     @cached_property
     def env_config(self) -> dict[str, Any]:
         """The config :func:`tiebreak.envs.highway.make_highway_env` takes."""

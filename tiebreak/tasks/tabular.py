@@ -108,6 +108,10 @@ class TabularTask(Task):
         mdp = self.mdp
         return ~mdp.terminal & (mdp.transitions * mdp.failures()).sum(-1).max(1).astype(bool)
 
+    def preflight(self) -> None:
+        for name, p in self.cfg.personas.items():
+            Persona.from_config(name, plain(p)).reward(self.mdp, self.states_matching)
+
     # ----------------------------------------------------------------- stages
 
     def train(self) -> Outputs:
@@ -208,6 +212,11 @@ class TabularTask(Task):
             return return_distribution(self.mdp, policy, gamma=gamma)
         except ValueError as err:
             raise ConfigError(str(err)) from err
+
+    def return_range(self, gamma: float) -> tuple[float, float]:
+        from tiebreak.evaluation.exact import final_return_range
+
+        return final_return_range(self.mdp, gamma)
 
     def state_groups(self) -> StateGroups | None:
         """Every state its own group (a user's env without a picture); tasks with a map

@@ -1,0 +1,208 @@
+"""Tabular tasks from gymnasium's toy-text envs (``env.kind=toytext``), read from the
+transition table ``env.unwrapped.P[s][a] = [(prob, next_state, reward, terminated), ...]``:
+``FrozenLake-v1``, ``CliffWalking-v1``, ``Taxi-v4`` and any env that exposes the same table.
+
+Everything but the model comes from :class:`~tiebreak.tasks.tabular.TabularTask` (exact
+planning, Q-learning, personas, MaxEnt IRL, rollouts, exact return distributions).
+
+Rewards sit on transitions. Where one ``(s, a)`` reaches the same ``s'`` by outcomes with
+different rewards or terminal flags (slippery CliffWalking: a slip into the cliff pays -100 and
+lands on the start, like a plain step onto the start that pays -1), ``r(s, a, s')`` would be
+ambiguous, so every distinct arrival ``(s', reward, terminated)`` beyond the first becomes a
+*shadow* copy of ``s'``: the same outgoing dynamics and picture cell, its own feature. The
+model then pays exactly what the table pays on every path, and return distributions are exact.
+
+Failures (the risky-state measure) are transitions paying at most ``env.failure.reward_at_most``
+(CliffWalking's -100, Taxi's -10) or terminal arrivals paying at most
+``env.failure.terminal_reward_at_most`` (FrozenLake's holes, which pay 0 like any step).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from functools import cached_property
+from typing import Any, ClassVar
+
+import numpy as np
+
+from tiebreak.errors import ConfigError
+from tiebreak.mdp import TabularMDP
+from tiebreak.tasks.base import StateGroups, plain
+from tiebreak.tasks.tabular import TabularTask
+
+
+def table_model(P: Mapping[int, Mapping[int, list]], start: np.ndarray, horizon: int,
+                failure: Mapping[str, float | None] | None = None
+                ) -> tuple[TabularMDP, np.ndarray]:
+    """The :class:`TabularMDP` of a toy-text table, with shadow states (module docstring).
+
+    Returns the model and ``origin [S]``: the env state each model state copies (-1: the sink).
+    """
+    n_env = len(P)
+    n_actions = len(P[0])
+    # model states: env states first, then one shadow per extra arrival variant
+    variant: dict[tuple[int, float, bool], int] = {}
+    first: dict[int, tuple[float, bool]] = {}
+    origin = list(range(n_env))
+    for s in range(n_env):
+        for a in range(n_actions):
+            for _, s2, r, done in P[s][a]:
+                key = (int(s2), float(r), bool(done))
+                if key in variant:
+                    continue
+                if int(s2) not in first:
+                    first[int(s2)] = key[1:]
+                    variant[key] = int(s2)
+                else:
+                    variant[key] = len(origin)
+                    origin.append(int(s2))
+    S = len(origin) + 1
+    sink = S - 1
+    terminal = np.zeros(S, bool)
+    terminal[sink] = True
+    for (_, _, done), idx in variant.items():
+        terminal[idx] |= done
+    for s2, (_, done) in first.items():  # the env state itself takes its first variant
+        terminal[s2] = done
+    T = np.zeros((S, n_actions, S))
+    R = np.zeros((S, n_actions, S))
+    fail = np.zeros((S, n_actions, S), bool)
+    f = dict(failure or {})
+    below, terminal_below = f.get("reward_at_most"), f.get("terminal_reward_at_most")
+    for m in range(S - 1):
+        if terminal[m]:
+            continue
+        s = origin[m]
+        for a in range(n_actions):
+            for p, s2, r, done in P[s][a]:
+                j = variant[(int(s2), float(r), bool(done))]
+                T[m, a, j] += p
+                R[m, a, j] = r
+                fail[m, a, j] |= (below is not None and r <= below) or (
+                    terminal_below is not None and bool(done) and r <= terminal_below)
+    T[terminal] = 0.0
+    T[terminal, :, sink] = 1.0
+    p0 = np.zeros(S)
+    p0[:n_env] = np.asarray(start, float)
+    features = np.eye(S)[:, : S - 1]
+    origin_arr = np.append(np.asarray(origin), -1)
+    labels = tuple([f"s{o}" if m < n_env else f"s{o}'" for m, o in enumerate(origin)] + ["sink"])
+    mdp = TabularMDP(T, R, terminal, p0, int(horizon), features, sink, labels, fail)
+    return mdp, origin_arr
+
+
+class ToyTextTask(TabularTask):
+    """A gymnasium env with a transition table ``P`` (``env.id``, ``env.kwargs``)."""
+
+    kind = "toytext"
+    feature_kinds: ClassVar[tuple[str, ...]] = ("state",)
+
+    @classmethod
+    def check_config(cls, cfg: Any) -> None:
+        super().check_config(cfg)
+        if not cfg.env.id:
+            raise ConfigError("env.kind=toytext needs env.id (a gymnasium id, e.g. "
+                              "CliffWalking-v1)")
+
+    def make_env(self) -> Any:
+        import gymnasium as gym
+
+        e = self.cfg.env
+        try:
+            env = gym.make(str(e.id), **plain(e.kwargs))
+        except Exception as err:  # unknown id, bad kwargs: gymnasium raises many kinds
+            raise ConfigError(f"env.id={e.id}: cannot make it ({err})") from err
+        if not isinstance(getattr(env.unwrapped, "P", None), dict):
+            raise ConfigError(f"env.id={e.id} has no transition table env.unwrapped.P")
+        return env
+
+    @cached_property
+    def env(self) -> Any:
+        return self.make_env()
+
+    @cached_property
+    def _model(self) -> tuple[TabularMDP, np.ndarray]:
+        u = self.env.unwrapped
+        start = getattr(u, "initial_state_distrib", None)
+        if start is None:
+            start = np.zeros(len(u.P))
+            start[int(getattr(u, "start_state_index", 0))] = 1.0
+        return table_model(u.P, start, int(self.cfg.env.horizon), plain(self.cfg.env.failure))
+
+    @cached_property
+    def mdp(self) -> TabularMDP:
+        from tiebreak.mdp import validate_mdp
+
+        mdp = self._model[0]
+        try:
+            validate_mdp(mdp)
+        except ValueError as err:
+            raise ConfigError(f"env={self.cfg.env.name}: invalid table: {err}") from err
+        return mdp
+
+    # ----------------------------------------------------------------- the picture
+
+    @cached_property
+    def shape(self) -> tuple[int, int] | None:
+        """``(rows, cols)`` of grid-shaped envs (FrozenLake's ``desc``, CliffWalking's
+        ``shape``); None for others (Taxi)."""
+        u = self.env.unwrapped
+        if getattr(u, "desc", None) is not None and np.ndim(u.desc) == 2:
+            return tuple(np.shape(u.desc))
+        shape = getattr(u, "shape", None)
+        if shape is not None and len(shape) == 2 and int(np.prod(shape)) == len(u.P):
+            return tuple(int(x) for x in shape)
+        return None
+
+    @cached_property
+    def chars(self) -> np.ndarray | None:
+        """Map characters: FrozenLake's own (S F H G); CliffWalking's drawn as S . C G."""
+        u = self.env.unwrapped
+        if getattr(u, "desc", None) is not None and np.ndim(u.desc) == 2:
+            return np.vectorize(lambda b: b.decode() if isinstance(b, bytes) else str(b))(
+                np.asarray(u.desc))
+        if self.shape is None:
+            return None
+        chars = np.full(self.shape, ".", dtype="<U1")
+        cliff = getattr(u, "_cliff", None)
+        if cliff is not None and np.shape(cliff) == self.shape:
+            chars[np.asarray(cliff, bool)] = "C"
+        start = int(np.argmax(self._model[1][:-1] == int(np.argmax(self.mdp.start))))
+        chars[np.unravel_index(start, self.shape)] = "S"
+        goal = getattr(u, "goal_position", None)  # not every version names it
+        if goal is None:
+            goal = (self.shape[0] - 1, self.shape[1] - 1)
+        chars[tuple(goal)] = "G"
+        return chars
+
+    def states_matching(self, token: str) -> np.ndarray:
+        """Model states of ``"row,col"`` (grid-shaped envs), a map character, or ``"s<index>"``
+        (an env state); shadows of those states included."""
+        origin = self._model[1]
+        token = str(token).strip()
+        if token.startswith("s") and token[1:].isdigit():
+            env_states = [int(token[1:])]
+        elif "," in token and self.shape is not None:
+            r, c = (int(x) for x in token.split(","))
+            if not (0 <= r < self.shape[0] and 0 <= c < self.shape[1]):
+                raise ConfigError(f"persona preference: cell {token!r} is outside the "
+                                  f"{self.shape[0]}x{self.shape[1]} map")
+            env_states = [r * self.shape[1] + c]
+        elif self.chars is not None and len(token) == 1:
+            env_states = np.flatnonzero(self.chars.ravel() == token).tolist()
+        else:
+            env_states = []
+        hit = np.flatnonzero(np.isin(origin, env_states))
+        if hit.size == 0:
+            raise ConfigError(f"persona preference: {token!r} names no state of "
+                              f"env={self.cfg.env.name}")
+        return hit
+
+    def state_groups(self) -> StateGroups:
+        origin = self._model[1]
+        if self.shape is None:  # every env state its own group, shadows with their original
+            n_env = len(self.env.unwrapped.P)
+            return StateGroups(origin, [[int(s)] for s in range(n_env)])
+        rows, cols = self.shape
+        cells = np.array([[s // cols, s % cols] for s in range(rows * cols)])
+        return StateGroups(origin, cells.tolist(), (rows, cols), cells, self.chars)
