@@ -23,8 +23,9 @@ run: $(STAMP)  ## the whole pipeline on the embedded default (env=grid)
 test: $(DEV_STAMP)  ## the default test suite
 	$(BIN)/python -m pytest -q
 
-lint: $(DEV_STAMP)
+lint: $(DEV_STAMP)  ## ruff, and the layer contracts of docs/architecture.md (import-linter)
 	$(BIN)/ruff check tiebreak tests bench
+	$(BIN)/lint-imports
 
 bench: $(STAMP)  ## speed figures, measured side by side in one run
 	$(BIN)/python bench/bench_grid.py

@@ -286,7 +286,7 @@ for _name, _doc in [
     ("run", "All stages in order, reusing what is already computed."),
     ("tiebreak-sweep", "Sweep env.cost (δ) and report where the verdict changes (thesis 3.2)."),
     ("report", "Write a self-contained HTML report of the evaluation (and sweep) of a config."),
-    ("record-keyboard", "Drive yourself with the arrow keys (env=highway); each finished "
+    ("record-keyboard", "Drive yourself with the arrow keys (tasks with a recorder); each finished "
                         "episode is saved for a persona's `recorded` directory."),
 ]:
     app.command(_name, context_settings=_CTX)(_make_command(_name, _doc))

@@ -3,7 +3,6 @@ user's ``--config-dir``: stages, keys, the evaluate loop, plots and the CLI tabl
 
 import json
 
-import numpy as np
 import pytest
 
 from tests.conftest import run_cli

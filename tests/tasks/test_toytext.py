@@ -70,7 +70,7 @@ def test_exact_distribution_and_rollouts_agree_with_the_gym_env():
     env = gym.make("CliffWalking-v1", is_slippery=True)
     rng = np.random.default_rng(0)
     totals = []
-    for ep in range(2000):
+    for _ in range(2000):
         s, _ = env.reset(seed=int(rng.integers(1 << 30)))
         total = 0.0
         for t in range(40):
