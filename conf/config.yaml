@@ -9,18 +9,23 @@ defaults:
   - _self_
   - scale: full            # after _self_: a scale preset overrides the values here
   - optional preset: ${env}_${scale}   # env-specific scale values (preset/highway_smoke.yaml)
+  - optional learner_preset: ${learner}_${scale}   # learner-specific ones (qlearning_smoke)
   - override hydra/job_logging: disabled
 
 seed: 0                    # seed of the learner
 demos:
   n: 20                    # demonstrations per persona
-  seed: 2                  # see README: findings over seeds 0-9
+  seed: 2                  # docs/results.md: findings over seeds 0-9
+  keyboard_persona: human  # record-keyboard saves to <artifacts.root>/keyboard/<name>
 rollout:
   n: 10000                 # rollouts per policy
   seed: 2
 artifacts:
   root: outputs            # content-addressed artifact store (relative to the working dir)
-plots: true
+plots: true               # draw figures after evaluate (their own artifact: nothing recomputed)
+sweep:                     # tiebreak-sweep: the costs δ of env.cost (thesis 3.2)
+  costs: [0.0, 0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9, 1.0, 1.1, 1.2]
+  persona: null            # the persona to track (null: the first)
 
 hydra:
   output_subdir: null      # artifacts carry their own manifests; no .hydra/ per run

@@ -253,3 +253,15 @@ def test_show_prints_the_manifest(tmp_path):
     assert set(shown) >= {"config", "inputs", "versions", "command", "files", "timings"}
     bad = run_cli("show", "train/nope", cwd=tmp_path)
     assert bad.returncode == 2 and "no artifact" in bad.stderr
+
+
+def test_a_personas_result_does_not_depend_on_the_others(tmp_path):
+    """Seed streams are named by persona: dropping one persona changes nobody else's numbers."""
+    from tiebreak import pipeline
+    from tiebreak.api import compose
+
+    base = [*SMOKE, f"artifacts.root={tmp_path}", "plots=false"]
+    full = pipeline.run(compose(base)).summary["personas"]
+    alone = pipeline.run(compose([*base, "~personas.goal_only", "~personas.bomb"])).summary
+    assert list(alone["personas"]) == ["detour"]
+    assert alone["personas"]["detour"] == full["detour"]

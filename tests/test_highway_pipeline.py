@@ -28,6 +28,10 @@ def test_run_highway_smoke_json(tmp_path):
     # every stage is reused on a second run
     again = json.loads(run_cli("run", *SMOKE, "--json", cwd=tmp_path, check=True).stdout)
     assert again == out
+    # a persona's result does not depend on the other personas (its own background samples)
+    alone = json.loads(run_cli("run", *SMOKE, "~personas.aggressive", "~personas.cautious",
+                               "--json", cwd=tmp_path, check=True).stdout)
+    assert alone["personas"]["crasher"] == out["personas"]["crasher"]
     train = json.loads(run_cli("train", *SMOKE, "--json", cwd=tmp_path, check=True).stdout)
     ev = train["summary"]["evaluation"]
     assert train["reused"] and 0.0 <= ev["collision_rate"] <= 1.0 and ev["episodes"] == 6

@@ -74,7 +74,7 @@ def _payload(stage: str, art: Any, cfg: Any) -> dict[str, Any]:
                 "reused": art.reused, "summary": art.summary}
     if stage in ("evaluate", "run"):
         return {**art.summary, "artifact": art.id, "path": str(art.path),
-                "plots": _plots_path(cfg)}
+                "plots": _plots_path(cfg) if cfg.plots else None}
     return {"stage": stage, "artifact": art.id, "path": str(art.path), "reused": art.reused,
             "summary": art.summary}
 
@@ -97,6 +97,8 @@ def _task(stage: str, cfg: Any) -> dict[str, Any]:
         payload = _payload(stage, COMMANDS[stage](cfg), cfg)
     except TiebreakError as e:
         payload = {"error": str(e), "exit_code": e.exit_code}
+    except Exception as e:  # one failed job must not drop the finished jobs' results
+        payload = {"error": f"internal error: {_one_line(e)}", "exit_code": 1}
     from hydra.core.hydra_config import HydraConfig
 
     payload["overrides"] = list(HydraConfig.get().overrides.task) if HydraConfig.initialized() \

@@ -26,20 +26,25 @@ class CellSpec:
     cost: float = 0.0  # extra cost paid on arrival (subtracted from the reward)
 
 
+# Every value of the groups below lives in conf/ (one place); the schema only types the keys.
+# A key that only some options use is `None` where it does not apply.
+
+
 @dataclass
 class EnvConfig:
-    name: str = "grid"
-    kind: str = "grid"  # grid (ASCII map) | factory (a user's tabular env) | highway
-    factory: str | None = None  # "module:callable" returning an env with tabular_model()
-    map: list[str] = field(default_factory=list)
-    legend: dict[str, CellSpec] = field(default_factory=dict)
-    step_penalty: float = -0.3  # reward of arriving in a cell with no reward of its own
-    slip: float = 0.2  # probability of a perpendicular move (split evenly to both sides)
-    horizon: int = 30  # steps per episode
+    name: str = MISSING
+    kind: str = MISSING  # a registered task kind (grid, factory, toytext, highway) or module:Class
+    factory: str | None = None  # kind=factory: "module:callable" returning a tabular env
+    # tabular (grid, factory, toytext)
+    map: list[str] = field(default_factory=list)  # grid: rows of map characters
+    legend: dict[str, CellSpec] = field(default_factory=dict)  # grid: what each character is
+    step_penalty: float | None = None  # grid: reward of arriving in a cell without its own
+    slip: float | None = None  # grid: probability of a perpendicular move (half to each side)
+    horizon: int | None = None  # tabular: steps per episode
     # IRL features: tabular "state" (one-hot per state) or "cell" (per grid cell); highway: the
     # normalisation constants of its 9 features phi (a dict, conf/env/highway.yaml)
-    features: Any = "state"
-    cost: float = 0.0  # the tie-break cost δ of env=tiebreak (interpolated into its legend)
+    features: Any = None
+    cost: float | None = None  # the tie-break cost δ of env=tiebreak (interpolated in its legend)
     # toy-text (kind=toytext): a gymnasium id with a transition table, its make() kwargs, and
     # which transitions count as failures ({reward_at_most, terminal_reward_at_most})
     id: str | None = None
@@ -53,58 +58,60 @@ class EnvConfig:
 
 @dataclass
 class LearnerConfig:
-    name: str = "qlearning"  # qlearning | value_iteration
-    gamma: float = 1.0  # discount of the planning objective
-    episodes: int = 4000  # Q-learning episodes
-    epsilon: float = 0.25  # ε-greedy exploration
-    alpha: float = 0.1  # Q-learning step size
-    gap_tolerance: float = 0.05  # warn when Q-learning's value gap to value iteration exceeds it
-    # simulator learners (highway): lookahead planner and SB3 DQN
-    depth: int = 5  # planner: decisions simulated after the first (continuation IDLE)
-    samples: int = 2  # planner: noise samples averaged per first action (at most)
-    resample_top: int = 2  # planner: samples after the first go to this many best actions (0: all)
-    prune: list[float] = field(default_factory=lambda: [-60.0, 100.0])  # m kept around the ego
-    eval_episodes: int = 200  # seeded evaluation episodes after training
-    timesteps: int = 20_000  # DQN environment steps
-    learning_rate: float = 5e-4
-    buffer_size: int = 15_000
-    learning_starts: int = 200
-    batch_size: int = 32
-    train_freq: int = 1
-    target_update_interval: int = 50
-    exploration_fraction: float = 0.7
-    net_arch: list[int] = field(default_factory=lambda: [256, 256])
-    checkpoint_freq: int = 2_000  # steps between DQN checkpoints
+    name: str = MISSING  # qlearning | value_iteration (tabular); planner | dqn (highway)
+    gamma: float = MISSING  # discount of the planning objective
+    # qlearning
+    episodes: int | None = None  # training episodes
+    epsilon: float | None = None  # ε-greedy exploration
+    alpha: float | None = None  # step size
+    gap_tolerance: float | None = None  # warn above this value gap to value iteration
+    # planner (highway lookahead)
+    depth: int | None = None  # decisions simulated after the first (continuation IDLE)
+    samples: int | None = None  # noise samples averaged per first action (at most)
+    resample_top: int | None = None  # samples after the first go to this many best actions
+    prune: list[float] | None = None  # m kept behind/ahead of the ego in simulator copies
+    eval_episodes: int | None = None  # planner and dqn: seeded evaluation episodes
+    # dqn (Stable-Baselines3)
+    timesteps: int | None = None  # environment steps
+    learning_rate: float | None = None
+    buffer_size: int | None = None
+    learning_starts: int | None = None
+    batch_size: int | None = None
+    train_freq: int | None = None
+    target_update_interval: int | None = None
+    exploration_fraction: float | None = None
+    net_arch: list[int] | None = None
+    checkpoint_freq: int | None = None  # steps between checkpoints
 
 
 @dataclass
 class IRLConfig:
-    name: str = "maxent"  # maxent (linear) | deep_maxent (torch network, Wulfmeier 2016)
-    gamma: float = 1.0  # discount of soft planning and of the visitation counts
-    iterations: int = 300  # Adam steps (early stopping, see README)
-    lr: float = 0.1  # Adam step size
-    l2: float = 0.0  # L2 penalty on the reward weights
-    planner_gamma: float = 1.0  # discount of the user policy's planner for the recovered reward
+    name: str = MISSING  # maxent (linear) | deep_maxent (torch network, Wulfmeier 2016)
+    gamma: float = MISSING  # discount of soft planning and of the visitation counts
+    iterations: int = MISSING  # optimiser steps
+    lr: float = MISSING  # Adam step size
+    planner_gamma: float = MISSING  # discount of the user policy's planner
+    l2: float | None = None  # maxent: L2 penalty on the reward weights
+    # deep_maxent
+    hidden: list[int] | None = None  # widths of sigmoid hidden layers
+    weight_decay: float | None = None  # Adam weight decay
+    patience: int | None = None  # early stopping: steps without improvement (null: none)
+    seed: int = MISSING  # network initialisation and highway background samples
     # sample-based IRL (highway): background trajectories from ε-soft policies
-    background_per_policy: int = 20  # episodes per background policy
-    background_epsilon: float = 0.3  # uniform-action probability of background policies
-    # deep MaxEnt IRL (irl=deep_maxent)
-    hidden: list[int] = field(default_factory=lambda: [32])  # widths of sigmoid hidden layers
-    weight_decay: float = 1e-4  # Adam weight decay
-    patience: int | None = None  # early stopping: stop after this many non-improving steps
-    seed: int = 0  # network initialisation
+    background_per_policy: int | None = None  # episodes per background policy
+    background_epsilon: float | None = None  # uniform-action probability of those policies
 
 
 @dataclass
 class RiskConfig:
-    percentile: float = 5.0  # p: only p % of optimal rollouts fall below the lower bound
-    gamma: float = 1.0  # discount of the evaluated return (1 = undiscounted episode return)
-    acceptable: float = 0.8  # within-bounds fraction at or above which a policy is acceptable
-    unacceptable: float = 0.2  # fraction at or below which it is unacceptable
-    method: str = "monte_carlo"  # monte_carlo (rollouts) | exact (tabular return distributions)
-    confidence: float = 0.95  # level of the bootstrap intervals
-    bootstrap: int = 1000  # bootstrap resamples (0: no intervals)
-    bootstrap_seed: int = 3
+    percentile: float = MISSING  # p: only p % of optimal rollouts fall below the lower bound
+    gamma: float = MISSING  # discount of the evaluated return (1: the episode return)
+    acceptable: float = MISSING  # within-bounds fraction at or above which a policy is acceptable
+    unacceptable: float = MISSING  # fraction at or below which it is unacceptable
+    method: str = MISSING  # monte_carlo (rollouts) | exact (tabular return distributions)
+    confidence: float = MISSING  # level of the bootstrap intervals
+    bootstrap: int = MISSING  # bootstrap resamples (0: no intervals)
+    bootstrap_seed: int = MISSING
 
 
 @dataclass
@@ -117,7 +124,9 @@ class PreferenceTerm:
 
 @dataclass
 class PersonaConfig:
-    env: str = "grid"  # env kind this persona is written for
+    # A persona entry: absent keys mean "no such term" (no preferences, no driver, no file);
+    # rationality and gamma are the Boltzmann demonstrator's β and discount when not given.
+    env: str = MISSING  # the env name or kind this persona is written for
     description: str = ""
     rationality: float = 10.0  # β of the Boltzmann-rational demonstrator
     gamma: float = 1.0  # the persona's own planning discount
@@ -129,27 +138,26 @@ class PersonaConfig:
 
 @dataclass
 class DemosConfig:
-    n: int = 20  # demonstrations per persona
-    seed: int = 2
-    keyboard_persona: str = "human"  # record-demos --keyboard saves to <root>/keyboard/<name>
+    n: int = MISSING  # demonstrations per persona
+    seed: int = MISSING
+    keyboard_persona: str = MISSING  # record-keyboard saves to <root>/keyboard/<name>
 
 
 @dataclass
 class RolloutConfig:
-    n: int = 10_000  # rollouts per policy
-    seed: int = 2
+    n: int = MISSING  # rollouts per policy
+    seed: int = MISSING
 
 
 @dataclass
 class SweepConfig:
-    # tiebreak-sweep: the costs δ of env.cost to evaluate (thesis 3.2)
-    costs: list[float] = field(default_factory=lambda: [round(0.1 * i, 2) for i in range(13)])
+    costs: list[float] = MISSING  # tiebreak-sweep: the costs δ of env.cost (thesis 3.2)
     persona: str | None = None  # the persona to track (default: the first)
 
 
 @dataclass
 class ArtifactsConfig:
-    root: str = "outputs"
+    root: str = MISSING
 
 
 @dataclass
@@ -159,12 +167,12 @@ class TiebreakConfig:
     irl: IRLConfig = MISSING
     risk: RiskConfig = MISSING
     personas: dict[str, PersonaConfig] = MISSING
-    demos: DemosConfig = field(default_factory=DemosConfig)
-    rollout: RolloutConfig = field(default_factory=RolloutConfig)
-    artifacts: ArtifactsConfig = field(default_factory=ArtifactsConfig)
-    sweep: SweepConfig = field(default_factory=SweepConfig)
-    seed: int = 0
-    plots: bool = True
+    demos: DemosConfig = MISSING
+    rollout: RolloutConfig = MISSING
+    artifacts: ArtifactsConfig = MISSING
+    sweep: SweepConfig = MISSING
+    seed: int = MISSING
+    plots: bool = MISSING
 
 
 def register() -> None:
@@ -182,29 +190,36 @@ def validate(cfg: DictConfig) -> None:
     for key in ("learner.gamma", "irl.gamma", "irl.planner_gamma", "risk.gamma"):
         v = OmegaConf.select(c, key)
         _check(0.0 < v <= 1.0, key, v, "in (0, 1]")
-    _check(0.0 <= c.env.slip <= 1.0, "env.slip", c.env.slip, "in [0, 1]")
+    if c.env.slip is not None:
+        _check(0.0 <= c.env.slip <= 1.0, "env.slip", c.env.slip, "in [0, 1]")
     for k, v in (c.env.noise or {}).items():
         _check(v >= 0, f"env.noise.{k}", v, ">= 0")
-    _check(c.env.horizon >= 1, "env.horizon", c.env.horizon, ">= 1")
+    if c.env.horizon is not None:
+        _check(c.env.horizon >= 1, "env.horizon", c.env.horizon, ">= 1")
     _check(0.0 < c.risk.percentile < 100.0, "risk.percentile", c.risk.percentile, "in (0, 100)")
     _check(0.0 <= c.risk.unacceptable < c.risk.acceptable <= 1.0, "risk.acceptable",
            f"{c.risk.acceptable} (unacceptable={c.risk.unacceptable})",
            "0 <= risk.unacceptable < risk.acceptable <= 1")
-    _check(0.0 <= c.learner.epsilon <= 1.0, "learner.epsilon", c.learner.epsilon, "in [0, 1]")
-    _check(0.0 < c.learner.alpha <= 1.0, "learner.alpha", c.learner.alpha, "in (0, 1]")
+    if c.learner.epsilon is not None:
+        _check(0.0 <= c.learner.epsilon <= 1.0, "learner.epsilon", c.learner.epsilon, "in [0, 1]")
+    if c.learner.alpha is not None:
+        _check(0.0 < c.learner.alpha <= 1.0, "learner.alpha", c.learner.alpha, "in (0, 1]")
     for key in ("learner.episodes", "irl.iterations", "demos.n", "rollout.n"):
         v = OmegaConf.select(c, key)
-        _check(v >= 1, key, v, ">= 1")
+        if v is not None:
+            _check(v >= 1, key, v, ">= 1")
     _check(c.irl.lr > 0 and math.isfinite(c.irl.lr), "irl.lr", c.irl.lr, "> 0")
-    _check(c.irl.l2 >= 0, "irl.l2", c.irl.l2, ">= 0")
+    if c.irl.l2 is not None:
+        _check(c.irl.l2 >= 0, "irl.l2", c.irl.l2, ">= 0")
     if c.risk.method not in ("monte_carlo", "exact"):
         raise ConfigError(f"risk.method={c.risk.method} is unknown: expected monte_carlo or exact")
     _check(0.0 < c.risk.confidence < 1.0, "risk.confidence", c.risk.confidence, "in (0, 1)")
     _check(c.risk.bootstrap >= 0, "risk.bootstrap", c.risk.bootstrap, ">= 0")
     if c.irl.name not in ("maxent", "deep_maxent"):
         raise ConfigError(f"irl.name={c.irl.name} is unknown: expected maxent or deep_maxent")
-    _check(c.irl.weight_decay >= 0, "irl.weight_decay", c.irl.weight_decay, ">= 0")
-    if any(h < 1 for h in c.irl.hidden):
+    if c.irl.weight_decay is not None:
+        _check(c.irl.weight_decay >= 0, "irl.weight_decay", c.irl.weight_decay, ">= 0")
+    if any(h < 1 for h in c.irl.hidden or []):
         raise ConfigError(f"irl.hidden={list(c.irl.hidden)} is out of range: widths must be >= 1")
     if not c.personas:
         raise ConfigError("no personas configured: select a personas group or add one")
@@ -217,3 +232,6 @@ def validate(cfg: DictConfig) -> None:
         for i, term in enumerate(p.preferences):
             if not term.cells and not term.failures:
                 raise ConfigError(f"personas.{name}.preferences[{i}] names no cells")
+            if term.add is None and term.value is None:
+                raise ConfigError(f"personas.{name}.preferences[{i}] has neither add nor value: "
+                                  "it would change nothing")

@@ -35,3 +35,5 @@ env:
 irl:
   lr: 0.05
   l2: 0.5          # keeps the importance-sampled objective bounded (few background samples)
+  background_per_policy: 20   # sample-based IRL: episodes per background policy
+  background_epsilon: 0.3     # uniform-action probability of the background policies

@@ -5,3 +5,4 @@ iterations: 300     # Adam steps; early stopping (README: EVD and verdicts vs st
 lr: 0.1
 l2: 0.0
 planner_gamma: 1.0  # the user policy is optimal for the recovered reward under this discount
+seed: 0             # seeds highway's background samples

@@ -1,4 +1,4 @@
-# The scripted drivers plus the person recorded with `tiebreak record-demos env=highway --keyboard`.
+# The scripted drivers plus the person recorded with `tiebreak record-keyboard env=highway`.
 defaults:
   - highway
 human:

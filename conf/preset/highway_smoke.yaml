@@ -6,10 +6,6 @@ rollout:
   n: 12
 learner:
   eval_episodes: 6
-  timesteps: 600
-  learning_starts: 100
-  depth: 2
-  samples: 1
 irl:
   iterations: 200
   background_per_policy: 3

@@ -3,3 +3,7 @@ percentile: 5.0     # lower bound: only p % of optimal rollouts fall below it
 gamma: 1.0          # discount of the evaluated return
 acceptable: 0.8     # within-bounds fraction >= this: acceptable
 unacceptable: 0.2   # <= this: unacceptable; in between: partial
+method: monte_carlo # monte_carlo (rollouts) | exact (tabular return distributions)
+confidence: 0.95    # level of the bootstrap intervals
+bootstrap: 1000     # bootstrap resamples (0: no intervals)
+bootstrap_seed: 3

@@ -1,7 +1,5 @@
 # @package _global_
 # A small, fast configuration for tests and smoke runs.
-learner:
-  episodes: 1500
 demos:
   n: 10
 rollout:

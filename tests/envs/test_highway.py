@@ -148,6 +148,28 @@ def test_fast_sim_matches_highway_env_code_paths(seed):
     np.testing.assert_allclose(b, a, atol=1e-7)
 
 
+def test_fast_sim_falls_back_on_an_unverified_highway_env(monkeypatch, capsys):
+    """On another highway-env minor version fastsim says so in one line and the env runs on
+    highway-env's own code (on 1.10 and 1.11 fastsim would fail at the first step)."""
+    from importlib import metadata
+
+    from tiebreak.envs import fastsim
+
+    real = metadata.version
+    monkeypatch.setattr(metadata, "version",
+                        lambda name: "1.11.0" if name == "highway-env" else real(name))
+    fastsim.supported.cache_clear()
+    try:
+        env = make_highway_env({})
+        env.reset(seed=0)
+        env.step(1)
+        assert type(env.unwrapped.road).__name__ != "FastRoad"
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and "highway-env 1.11.0" in err[0] and "own code" in err[0]
+    finally:
+        fastsim.supported.cache_clear()
+
+
 # ----------------------------------------------------------------------------- config / API
 
 

@@ -112,10 +112,22 @@ def test_toytext_config_errors(tmp_path):
     (tmp_path / "conf" / "env").mkdir(parents=True)
     (tmp_path / "conf" / "env" / "cart.yaml").write_text(
         "# @package _global_\ndefaults:\n  - override /personas: cliff_walking\n"
-        "env: {name: cliff_walking, kind: toytext, id: CartPole-v1}\n")
+        "env: {name: cliff_walking, kind: toytext, id: CartPole-v1, horizon: 10, "
+        "features: state}\n")
     bad = run_cli("--config-dir", str(tmp_path / "conf"), "run", "env=cart", cwd=tmp_path)
     assert bad.returncode == 2 and "no transition table" in bad.stderr
     bad = run_cli("run", "env=cliff_walking", "personas.margin.preferences.0.cells=['9,9']",
                   cwd=tmp_path)
     assert bad.returncode == 2 and "outside the 4x12 map" in bad.stderr
     assert not (tmp_path / "outputs" / "train").exists()  # checked before any stage writes
+
+
+def test_a_start_state_reached_by_a_terminal_arrival_stays_live():
+    """Action 0 'quits' in place (terminated); the start state must not become terminal."""
+    P = {0: {0: [(1.0, 0, 0.0, True)], 1: [(1.0, 1, 1.0, False)]},
+         1: {0: [(1.0, 1, 0.0, True)], 1: [(1.0, 0, 0.0, False)]}}
+    mdp, origin = table_model(P, np.array([1.0, 0.0]), 5)
+    assert not mdp.terminal[0] and not mdp.terminal[1]
+    assert list(origin) == [0, 1, 0, 1, -1] and mdp.terminal[2] and mdp.terminal[3]
+    ro = sample_rollouts(mdp, np.tile([0.5, 0.5], (mdp.n_states, 1)), 100, 0)
+    assert (ro.lengths >= 1).all()

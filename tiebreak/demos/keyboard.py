@@ -1,6 +1,6 @@
 """Record human demonstrations by driving a highway-env car with the arrow keys.
 
-``record-demos --keyboard`` opens the environment's pygame window and lets a person choose
+``tiebreak record-keyboard`` opens the environment's pygame window and lets a person choose
 highway-env's discrete meta-actions with the keyboard; every decision is passed to
 ``env.step(action)`` and recorded.
 

@@ -75,6 +75,7 @@ def return_distribution(mdp: TabularMDP, policy: np.ndarray, rewards: np.ndarray
     disc = gamma ** np.arange(H)
     groups = None if r.ndim == 1 else _reward_groups(mdp, r)
     paid = r if groups is None else groups[0]
+    masked = [] if groups is None else [mdp.transitions * m for m in groups[1]]
     step = _lattice(np.concatenate([paid * d for d in disc])) if gamma == 1.0 or np.all(
         np.abs(paid) < 1e-12) else None
     lo, hi = _return_range(mdp, r, disc)
@@ -98,10 +99,9 @@ def return_distribution(mdp: TabularMDP, policy: np.ndarray, rewards: np.ndarray
             Y = T.T @ M  # [S', K] mass arriving in s' before its reward
             M = _shifted(Y, r * disc[t] / step, rows, cols, K)
         else:
-            values, masks = groups
-            M = sum(_shifted(np.einsum("sa,sap->sp", pi_t, mdp.transitions * m).T @ M,
+            M = sum(_shifted(np.einsum("sa,sap->sp", pi_t, Tv).T @ M,
                              np.full(S, v * disc[t] / step), rows, cols, K)
-                    for v, m in zip(values, masks, strict=True))
+                    for v, Tv in zip(groups[0], masked, strict=True))
         done += M[absorbing].sum(0)
         M[absorbing] = 0.0
     probs = done + M.sum(0)
@@ -143,52 +143,49 @@ def _return_range(mdp: TabularMDP, r: np.ndarray, disc: np.ndarray) -> tuple[flo
     """Smallest and largest *running* total any path can reach (forward max-plus / min-plus
     over reachable transitions): the lattice must hold every partial sum, not only the final
     returns, or mass would be clipped mid-episode."""
-    live = ~mdp.terminal
+    nxt, _ = mdp.successors()
+    rk = mdp.successor_rewards(r)
     hi = np.where(mdp.start > 0, 0.0, -np.inf)
     lo = np.where(mdp.start > 0, 0.0, np.inf)
     top, bottom = 0.0, 0.0
-    if r.ndim == 1:
-        reach = (mdp.transitions > 0).any(1)  # [S, S']
-        src = reach & live[:, None]  # the episode continues only from live states
-    else:
-        src3 = (mdp.transitions > 0) & live[:, None, None]  # [S, A, S']
     for t in range(mdp.horizon):
-        if r.ndim == 1:
-            hi = np.where(src, hi[:, None], -np.inf).max(0) + disc[t] * r
-            lo = np.where(src, lo[:, None], np.inf).min(0) + disc[t] * r
-        else:
-            hi = np.where(src3, hi[:, None, None] + disc[t] * r, -np.inf).max((0, 1))
-            lo = np.where(src3, lo[:, None, None] + disc[t] * r, np.inf).min((0, 1))
+        hi, lo = _step_range(mdp, hi, lo, float(disc[t]), nxt, rk)
         if np.isfinite(hi).any():
             top = max(top, float(hi[np.isfinite(hi)].max()))
             bottom = min(bottom, float(lo[np.isfinite(lo)].min()))
     return bottom, top
 
 
-def final_return_range(mdp: TabularMDP, gamma: float = 1.0) -> tuple[float, float]:
-    """Smallest and largest *final* return over every path of the model (horizon included)."""
-    r = mdp.rewards
-    H = mdp.horizon
-    disc = gamma ** np.arange(H)
+def _step_range(mdp: TabularMDP, hi: np.ndarray, lo: np.ndarray, scale: float,
+                nxt: np.ndarray, rk: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """One step of max-plus / min-plus over the sparse successors of live states."""
     live = ~mdp.terminal
-    P = mdp.transitions > 0
-    rr = mdp.transition_rewards()
+    src = np.broadcast_to(live[:, None, None], nxt.shape) & np.isfinite(hi)[:, None, None]
+    to = nxt[src]
+    hi_n = np.full(mdp.n_states, -np.inf)
+    lo_n = np.full(mdp.n_states, np.inf)
+    np.maximum.at(hi_n, to, (hi[:, None, None] + scale * rk)[src])
+    np.minimum.at(lo_n, to, (lo[:, None, None] + scale * rk)[src])
+    return hi_n, lo_n
+
+
+def final_return_range(mdp: TabularMDP, gamma: float = 1.0) -> tuple[float, float]:
+    """Smallest and largest *final* return over every path of the model (horizon included),
+    over the sparse successor lists (cost ``H x S x A x successors``)."""
+    nxt, _ = mdp.successors()
+    rk = mdp.successor_rewards()
     hi = np.where(mdp.start > 0, 0.0, -np.inf)
     lo = np.where(mdp.start > 0, 0.0, np.inf)
     top, bottom = -np.inf, np.inf
-    for t in range(H):
-        src = P & live[:, None, None]
-        hi_n = np.where(src, hi[:, None, None] + disc[t] * rr, -np.inf).max((0, 1))
-        lo_n = np.where(src, lo[:, None, None] + disc[t] * rr, np.inf).min((0, 1))
-        ended = mdp.terminal  # an episode that arrives in a terminal state is over
-        if np.isfinite(hi_n[ended]).any():
-            top = max(top, float(hi_n[ended][np.isfinite(hi_n[ended])].max()))
-            bottom = min(bottom, float(lo_n[ended][np.isfinite(lo_n[ended])].min()))
-        hi, lo = np.where(ended, -np.inf, hi_n), np.where(ended, np.inf, lo_n)
+    for t in range(mdp.horizon):
+        hi, lo = _step_range(mdp, hi, lo, gamma**t, nxt, rk)
+        ended = mdp.terminal & np.isfinite(hi)  # arrived in a terminal state: the episode ends
+        if ended.any():
+            top, bottom = max(top, float(hi[ended].max())), min(bottom, float(lo[ended].min()))
+        hi, lo = np.where(mdp.terminal, -np.inf, hi), np.where(mdp.terminal, np.inf, lo)
     alive = np.isfinite(hi)  # episodes cut by the horizon
     if alive.any():
         top, bottom = max(top, float(hi[alive].max())), min(bottom, float(lo[alive].min()))
-    del r
     return bottom, top
 
 

@@ -109,8 +109,8 @@ class Context:
 
     def stage_seed(self, stage: str) -> int | None:
         """The config seed of a stage (provenance in its manifest)."""
-        key = {"train": "seed", "demos": "demos.seed", "rollout": "rollout.seed",
-               "evaluate": "rollout.seed"}.get(stage)
+        key = {"train": "seed", "demos": "demos.seed", "irl": "irl.seed",
+               "rollout": "rollout.seed", "evaluate": "rollout.seed"}.get(stage)
         return None if key is None else int(OmegaConf.select(self.cfg, key))
 
     @property

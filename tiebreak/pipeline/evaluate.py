@@ -71,7 +71,8 @@ def evaluate_outputs(ctx: Context) -> Outputs:
     optimal = opt_eps.returns(g)
     bounds, bounds_out, exact_fraction = _bounds(ctx, optimal, opt_policy)
     j_opt = task.optimal_value(opt_policy, opt_eps)
-    opt_within = riskmod.within_fraction(optimal, bounds)
+    opt_exact = exact_fraction(opt_policy)  # None unless risk.method=exact
+    opt_within = riskmod.within_fraction(optimal, bounds) if opt_exact is None else opt_exact
     warnings = []
     reach = task.return_range(g)
     if reach is not None and riskmod.within_mask(np.array(reach), bounds).all():
@@ -90,11 +91,12 @@ def evaluate_outputs(ctx: Context) -> Outputs:
     if groups is not None:  # per-state risk (thesis §7.1) needs the optimal baseline per cell
         opt_risk, _ = _state_risk(groups, opt_eps.states, ~riskmod.within_mask(optimal, bounds))
         base = np.where(np.isnan(opt_risk), 1.0 - opt_within, opt_risk)
-    setup = irl_art.arrays("setup") if "setup.npz" in irl_art.manifest.get("files", {}) else {}
     arrays: dict[str, dict[str, np.ndarray]] = {"optimal": {"returns": optimal}}
     n, seeds = int(cfg.rollout.n), rollout_seeds(cfg)
     for name in ctx.personas:
         demos = ctx.load_demos(demos_art, name)
+        setup = irl_art.arrays(f"setup_{name}") if f"setup_{name}.npz" in irl_art.manifest.get(
+            "files", {}) else {}
         user_policy = task.user_policy(irl_art.arrays(f"user_{name}"))
         user_eps = ctx.load_episodes(ro_art, f"user_{name}", name)
         before = user_eps.returns(g)

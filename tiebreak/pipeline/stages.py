@@ -54,11 +54,14 @@ def record_demos(cfg: DictConfig) -> Artifact:
 
 def _irl(ctx: Context) -> Outputs:
     demos_art = ctx.require("demos")
-    setup = ctx.task.irl_setup({s: ctx.require(s) for s in ctx.task.irl_inputs})
-    arrays: dict[str, dict[str, np.ndarray]] = {"setup": setup} if setup else {}
+    upstream = {s: ctx.require(s) for s in ctx.task.irl_inputs}
+    arrays: dict[str, dict[str, np.ndarray]] = {}
     summary: dict[str, Any] = {}
     with progress("IRL", len(ctx.personas)) as advance:
         for i, name in enumerate(ctx.personas):
+            setup = ctx.task.irl_setup(upstream, name, ctx.persona(name))
+            if setup:
+                arrays[f"setup_{name}"] = setup
             rec = ctx.task.recover(ctx.load_demos(demos_art, name), setup)
             arrays[f"user_{name}"] = rec.arrays
             summary[name] = {**rec.summary, **rec.timings}
@@ -126,8 +129,9 @@ def run(cfg: DictConfig) -> Artifact:
 
 
 def sweep_config(ctx: Context) -> dict[str, Any]:
-    return ctx.sub("env", "personas", "demos", "irl", "learner", "risk", "rollout", "sweep",
-                   "seed")
+    tracked = ctx.cfg.sweep.persona or ctx.personas[0]  # the first in config order by default
+    return {**ctx.sub("env", "personas", "demos", "irl", "learner", "risk", "rollout", "sweep",
+                      "seed"), "tracked": tracked}
 
 
 def tiebreak_sweep(cfg: DictConfig) -> Artifact:
@@ -138,9 +142,8 @@ def tiebreak_sweep(cfg: DictConfig) -> Artifact:
     ctx = Context(cfg)
 
     def compute() -> Outputs:
-        res = sweep(cfg, run)
-        figs = {"tiebreak_sweep": plot(res)} if cfg.plots else {}
-        return Outputs(json={"sweep": res}, figures=figs, summary=res)
+        res = sweep(cfg, run)  # its one figure is cheap: always drawn, so `plots` is no key
+        return Outputs(json={"sweep": res}, figures={"tiebreak_sweep": plot(res)}, summary=res)
 
     return ctx.store.get_or_compute("sweep", sweep_config(ctx), {}, compute, seed=int(cfg.seed))
 

@@ -24,6 +24,16 @@ def sweep(cfg: DictConfig, run: Callable[[DictConfig], Any]) -> dict[str, Any]:
     if persona not in cfg.personas:
         raise ConfigError(f"sweep.persona={persona} is not a configured persona "
                           f"({', '.join(cfg.personas)})")
+    def env_at(c: float) -> Any:
+        job = OmegaConf.create(OmegaConf.to_container(cfg, resolve=False))
+        job.env.cost = c
+        env = OmegaConf.to_container(job.env, resolve=True)
+        env.pop("cost")
+        return env
+
+    if env_at(0.0) == env_at(1.0):
+        raise ConfigError(f"env={cfg.env.name} does not use env.cost (no legend entry "
+                          "interpolates ${env.cost}): sweep a task that does, e.g. env=tiebreak")
     rows = []
     with progress("tie-break sweep", len(costs)) as advance:
         for i, c in enumerate(costs):

@@ -136,9 +136,12 @@ class Task(ABC):
                     seeds: np.random.SeedSequence) -> Episodes:
         """``n`` demonstrations of one persona (its config node as plain containers)."""
 
-    def irl_setup(self, upstream: Mapping[str, Artifact]) -> dict[str, np.ndarray]:
-        """Arrays every IRL run of this config shares (a simulator's background samples);
-        saved in the irl artifact as ``setup``."""
+    def irl_setup(self, upstream: Mapping[str, Artifact], name: str,
+                  persona: Mapping[str, Any]) -> dict[str, np.ndarray]:
+        """Arrays one persona's IRL needs besides its demonstrations (a simulator's background
+        samples); saved in the irl artifact as ``setup_<persona>`` and handed to
+        :meth:`recover` again when the evaluate loop re-learns. Must not depend on the other
+        personas."""
         return {}
 
     @abstractmethod

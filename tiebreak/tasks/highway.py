@@ -49,11 +49,13 @@ class HighwayTask(Task):
                                   f"{rule}")
 
         lc, ic = cfg.learner, cfg.irl
-        check(lc.depth >= 0, "learner.depth", ">= 0")
-        check(lc.samples >= 1, "learner.samples", ">= 1")
-        check(lc.resample_top >= 0, "learner.resample_top", ">= 0")
+        if lc.name == "planner":
+            check(lc.depth >= 0, "learner.depth", ">= 0")
+            check(lc.samples >= 1, "learner.samples", ">= 1")
+            check(lc.resample_top >= 0, "learner.resample_top", ">= 0")
+        else:
+            check(lc.timesteps >= 1, "learner.timesteps", ">= 1")
         check(lc.eval_episodes >= 1, "learner.eval_episodes", ">= 1")
-        check(lc.timesteps >= 1, "learner.timesteps", ">= 1")
         check(ic.background_per_policy >= 1, "irl.background_per_policy", ">= 1")
         check(0.0 < ic.background_epsilon <= 1.0, "irl.background_epsilon", "in (0, 1]")
 
@@ -74,6 +76,10 @@ class HighwayTask(Task):
             if p.recorded and not _episode_files(p.recorded):
                 raise ConfigError(f"persona {name!r}: no recorded episodes in {p.recorded}; "
                                   "record some with `tiebreak record-keyboard env=highway`")
+
+    def __init__(self, cfg: DictConfig):
+        super().__init__(cfg)
+        self._backgrounds: dict[tuple[str, str], Episodes] = {}
 
     @cached_property
     def env_config(self) -> dict[str, Any]:
@@ -141,21 +147,29 @@ class HighwayTask(Task):
         spec = {"kind": "scripted", "params": dict(persona.get("driver") or {})}
         return self.episodes(spec, episode_seeds(seeds, n).tolist(), f"demos: {name}")
 
-    def irl_setup(self, upstream: Mapping[str, Artifact]) -> dict[str, np.ndarray]:
-        """Background trajectories from ε-soft versions of the optimal policy, every persona's
-        driver and the uniform policy (the importance-sampling proposal of the IRL)."""
+    def _background(self, label: str, spec: Mapping[str, Any]) -> Episodes:
         ic = self.cfg.irl
-        eps, n = float(ic.background_epsilon), int(ic.background_per_policy)
+        seeds = episode_seeds(stream(int(ic.seed), "background", label),
+                              int(ic.background_per_policy))
+        key = (label, repr(sorted(spec.items())))
+        if key not in self._backgrounds:  # shared by every persona of this run
+            self._backgrounds[key] = self.episodes(spec, seeds.tolist(), f"background: {label}")
+        return self._backgrounds[key]
+
+    def irl_setup(self, upstream: Mapping[str, Artifact], name: str,
+                  persona: Mapping[str, Any]) -> dict[str, np.ndarray]:
+        """Background trajectories (the importance-sampling proposal of the IRL) from the
+        uniform policy, an ε-soft optimal policy and, for a scripted persona, its own ε-soft
+        driver: nothing of the other personas, so a persona's result does not depend on who
+        else is in the run."""
+        eps = float(self.cfg.irl.background_epsilon)
         specs = {"random": {"kind": "random"},
                  "optimal": {**self.optimal_policy(upstream["train"]), "epsilon": eps}}
-        specs.update({f"driver_{name}": {"kind": "scripted", "epsilon": eps,
-                                         "params": plain(p.driver)}
-                      for name, p in self.cfg.personas.items()})
-        parts = [self.episodes(spec, episode_seeds(stream(int(ic.seed), "background", label),
-                                                   n).tolist(),
-                               f"background {j + 1}/{len(specs)}")
-                 for j, (label, spec) in enumerate(specs.items())]
-        return Episodes.concat(parts).arrays()
+        if not persona.get("recorded"):
+            specs[f"driver_{name}"] = {"kind": "scripted", "epsilon": eps,
+                                       "params": dict(persona.get("driver") or {})}
+        return Episodes.concat([self._background(label, spec)
+                                for label, spec in specs.items()]).arrays()
 
     def recover(self, demos: Episodes, setup: Mapping[str, np.ndarray]) -> Recovered:
         from tiebreak.envs.highway import FEATURE_NAMES
@@ -196,18 +210,16 @@ class HighwayTask(Task):
     def rollout(self, policy: Mapping[str, Any], n: int, seeds: np.random.SeedSequence,
                 label: str, known: Episodes | None = None) -> Episodes:
         wanted = episode_seeds(seeds, n)
-        parts = []
-        if known is not None and "seeds" in known.extras:
-            hit = np.isin(known.extras["seeds"], wanted)
-            if hit.any():
-                parts.append(known.subset(hit))
-        done = set(parts[0].extras["seeds"].tolist()) if parts else set()
-        todo = [int(s) for s in wanted if int(s) not in done]
-        if todo:
-            parts.append(self.episodes(policy, todo, f"rollouts: {label}"))
-        eps = Episodes.concat(parts)
-        position = {int(s): i for i, s in enumerate(wanted)}  # episodes in seed-stream order
-        return eps.subset(np.argsort([position[int(s)] for s in eps.extras["seeds"]]))
+        parts, k = [], 0
+        if known is not None and "seeds" in known.extras:  # a prefix of the same stream
+            k = min(len(known), n)
+            if not np.array_equal(known.extras["seeds"][:k], wanted[:k]):
+                k = 0
+            elif k:
+                parts.append(known.subset(np.arange(k)))
+        if k < n:
+            parts.append(self.episodes(policy, wanted[k:].tolist(), f"rollouts: {label}"))
+        return Episodes.concat(parts)
 
     def value(self, policy: Any, episodes: Episodes) -> float:
         return float(episodes.returns(float(self.cfg.risk.gamma)).mean())
@@ -257,9 +269,13 @@ class HighwayTask(Task):
             saved.append(str(path))
 
         print(HELP_TEXT, file=sys.stderr)
-        seed = int(episode_seeds(stream(int(self.cfg.demos.seed), "keyboard", persona), 1)[0])
+        # every session new traffic: the session's time stamp names its stream
+        seed = int(episode_seeds(stream(int(self.cfg.demos.seed), "keyboard", persona, stamp),
+                                 1)[0])
         try:
             res = KeyboardRecorder(env).record(int(self.cfg.demos.n), seed, save)
+        except (RuntimeError, ValueError) as err:  # no display, unexpected action space
+            raise ConfigError(f"record-keyboard: {err}") from err
         finally:
             env.close()
         return {"stage": "record-keyboard", "directory": str(directory), "saved": saved,

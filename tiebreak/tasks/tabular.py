@@ -49,6 +49,8 @@ class TabularTask(Task):
 
     @classmethod
     def check_config(cls, cfg: Any) -> None:
+        if cfg.env.horizon is None:
+            raise ConfigError(f"env={cfg.env.name} sets no env.horizon (steps per episode)")
         if cfg.env.features not in cls.feature_kinds:
             raise ConfigError(f"env.features={cfg.env.features} is unknown: expected "
                               f"{' or '.join(cls.feature_kinds)}")
@@ -58,7 +60,7 @@ class TabularTask(Task):
     def env_params(self) -> dict[str, Any]:
         """``env`` config without the pipeline's own keys (what the env constructor takes)."""
         return {k: v for k, v in plain(self.cfg.env).items()
-                if k not in ("name", "kind", "factory")}
+                if k not in ("name", "kind", "factory") and v is not None}
 
     def make_env(self) -> Any:
         raise NotImplementedError

@@ -40,30 +40,40 @@ def table_model(P: Mapping[int, Mapping[int, list]], start: np.ndarray, horizon:
     """
     n_env = len(P)
     n_actions = len(P[0])
-    # model states: env states first, then one shadow per extra arrival variant
-    variant: dict[tuple[int, float, bool], int] = {}
-    first: dict[int, tuple[float, bool]] = {}
-    origin = list(range(n_env))
+    start = np.asarray(start, float)
+    # every distinct arrival (s', reward, terminated), in table order
+    arrivals: dict[int, list[tuple[float, bool]]] = {}
     for s in range(n_env):
         for a in range(n_actions):
             for _, s2, r, done in P[s][a]:
-                key = (int(s2), float(r), bool(done))
-                if key in variant:
-                    continue
-                if int(s2) not in first:
-                    first[int(s2)] = key[1:]
-                    variant[key] = int(s2)
-                else:
-                    variant[key] = len(origin)
-                    origin.append(int(s2))
+                kinds = arrivals.setdefault(int(s2), [])
+                if (float(r), bool(done)) not in kinds:
+                    kinds.append((float(r), bool(done)))
+    # the env state itself takes its first non-terminal arrival (or, if it has none and is not
+    # a start state, its first); every other arrival kind becomes a shadow copy. A start state
+    # stays live, so no episode starts in a terminal state.
+    variant: dict[tuple[int, float, bool], int] = {}
+    origin = list(range(n_env))
+    env_terminal = np.zeros(n_env, bool)
+    for s2 in range(n_env):
+        kinds = arrivals.get(s2, [])
+        live = [k for k in kinds if not k[1]]
+        own = live[0] if live else (kinds[0] if kinds and start[s2] == 0 else None)
+        for k in kinds:
+            if k == own:
+                variant[(s2, *k)] = s2
+                env_terminal[s2] = k[1]
+            else:
+                variant[(s2, *k)] = len(origin)
+                origin.append(s2)
     S = len(origin) + 1
     sink = S - 1
     terminal = np.zeros(S, bool)
-    terminal[sink] = True
+    terminal[:n_env] = env_terminal
     for (_, _, done), idx in variant.items():
-        terminal[idx] |= done
-    for s2, (_, done) in first.items():  # the env state itself takes its first variant
-        terminal[s2] = done
+        if idx >= n_env:
+            terminal[idx] = done
+    terminal[sink] = True
     T = np.zeros((S, n_actions, S))
     R = np.zeros((S, n_actions, S))
     fail = np.zeros((S, n_actions, S), bool)
@@ -83,7 +93,7 @@ def table_model(P: Mapping[int, Mapping[int, list]], start: np.ndarray, horizon:
     T[terminal] = 0.0
     T[terminal, :, sink] = 1.0
     p0 = np.zeros(S)
-    p0[:n_env] = np.asarray(start, float)
+    p0[:n_env] = start
     features = np.eye(S)[:, : S - 1]
     origin_arr = np.append(np.asarray(origin), -1)
     labels = tuple([f"s{o}" if m < n_env else f"s{o}'" for m, o in enumerate(origin)] + ["sink"])

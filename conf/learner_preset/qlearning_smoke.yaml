@@ -1,0 +1,4 @@
+# @package _global_
+# scale=smoke with learner=qlearning.
+learner:
+  episodes: 1500
