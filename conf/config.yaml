@@ -22,6 +22,9 @@ rollout:
   seed: 2
 artifacts:
   root: outputs            # content-addressed artifact store (relative to the working dir)
+  lock_timeout: null       # s to wait for another run computing the same artifact (null: wait)
+limits:
+  memory_gb: null          # refuse a run estimated to need more memory (null: 80 % of the RAM)
 plots: true               # draw figures after evaluate (their own artifact: nothing recomputed)
 sweep:                     # tiebreak-sweep: the costs δ of env.cost (thesis 3.2)
   costs: [0.0, 0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9, 1.0, 1.1, 1.2]

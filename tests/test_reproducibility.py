@@ -26,7 +26,7 @@ def test_two_runs_are_byte_identical(tmp_path):
         ma = json.loads(mf.read_text())
         mb = json.loads((b / mf.relative_to(a)).read_text())
         for m in (ma, mb):
-            m.pop("created"), m.pop("timings")
+            m.pop("created"), m.pop("timings"), m.pop("manifest_sha256")
             for v in m["summary"].values() if isinstance(m["summary"], dict) else []:
                 if isinstance(v, dict):
                     for k in ("irl_s", "ms_per_iteration", "rollouts_per_s"):

@@ -11,6 +11,7 @@ from __future__ import annotations
 import contextlib
 import functools
 import json
+import math
 import os
 import sys
 from pathlib import Path
@@ -53,6 +54,8 @@ def _one_line(ex: BaseException) -> str:
     """Hydra/OmegaConf errors condensed to one line."""
     lines = [ln.strip() for ln in str(ex).splitlines() if ln.strip()]
     msg = lines[0] if lines else type(ex).__name__
+    if isinstance(ex, OSError) and ex.strerror:  # e.g. an override read as a config path
+        msg = f"{ex.strerror}: {Path(str(ex.filename)).name[:60]}"
     if "Available options in" in str(ex):
         i = next(i for i, ln in enumerate(lines) if ln.startswith("Available options"))
         opts = [ln for ln in lines[i + 1:] if not ln.startswith("Config search path")]
@@ -63,6 +66,8 @@ def _one_line(ex: BaseException) -> str:
         extra = [ln.strip() for ln in str(cause).splitlines() if ln.strip()]
         key = next((ln for ln in extra if ln.startswith("full_key:")), "")
         msg = msg.rstrip(".") + f": {extra[0]}" + (f" ({key})" if key else "")
+    if "token recognition error" in msg:
+        msg += " (quote a value with special characters: key='~/x')"
     return msg
 
 
@@ -88,8 +93,32 @@ def _plots_path(cfg: Any) -> str | None:
     return None if art is None else str(art.path)
 
 
+_PARENT: dict[str, int] = {}
+
+
+def _die_with_parent() -> None:
+    """A launcher's worker process (joblib, submitit_local) ends when the tiebreak process that
+    started it is gone, instead of writing on for minutes: a daemon thread watches the parent
+    pid."""
+    import threading
+    import time
+
+    if _PARENT or os.getpid() == _STATE.get("main_pid"):
+        return
+    _PARENT["pid"] = parent = os.getppid()
+
+    def watch() -> None:
+        while True:
+            time.sleep(0.5)
+            if os.getppid() != parent:
+                os._exit(1)
+
+    threading.Thread(target=watch, name="tiebreak-parent-watch", daemon=True).start()
+
+
 def _task(stage: str, cfg: Any) -> dict[str, Any]:
     """The Hydra task function of a multirun job (module level: picklable for launchers)."""
+    _die_with_parent()
     from tiebreak.pipeline import COMMANDS, validate
 
     try:
@@ -110,10 +139,30 @@ def _task(stage: str, cfg: Any) -> dict[str, Any]:
 
 
 def _report(stage: str, payload: dict[str, Any]) -> None:
-    from rich.console import Console
-    from rich.table import Table
+    import io
 
-    console = Console(width=None if sys.stdout.isatty() else 140)
+    from rich import box
+    from rich.console import Console
+    from rich.table import Table as RichTable
+
+    plain = _plain_output(sys.stdout)
+    tty = sys.stdout.isatty()
+
+    def Table(title: str = "") -> Any:  # noqa: N802  (rich's, with ASCII lines where needed)
+        return RichTable(title=title, box=box.ASCII if plain else box.HEAVY_HEAD)
+
+    buf = io.StringIO()  # rendered first, then written at once (ASCII-only locales, pipes)
+    console = Console(file=buf, width=Console().width if tty else 140, force_terminal=tty)
+    try:
+        _render(stage, payload, console, Table)
+    finally:
+        text = buf.getvalue()
+        sys.stdout.write(_ascii(text) if plain else text)
+
+
+def _render(stage: str, payload: dict[str, Any], console: Any, Table: Any) -> None:  # noqa: N803
+    from rich.console import Console
+
     if stage == "report":
         console.print(f"report: {payload['report']}")
         return
@@ -172,16 +221,74 @@ def _report(stage: str, payload: dict[str, Any]) -> None:
             Console(stderr=True).print(f"[yellow]warning:[/] {warn}")
 
 
+def _compose(app: Any, overrides: list[str]) -> Any:
+    """Every composition failure is a usage error: one line, exit 2 (Hydra can raise
+    OSError for an override that reads as a config path, grammar errors, ...)."""
+    try:
+        return compose_with(app, overrides)
+    except (TiebreakError, ConfigError):
+        raise
+    except Exception as e:
+        raise ConfigError(_one_line(e)) from e
+
+
+def _finite_json(obj: Any) -> Any:
+    """NaN and infinities as null: ``--json`` is strict JSON."""
+    if isinstance(obj, dict):
+        return {k: _finite_json(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [_finite_json(v) for v in obj]
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return None
+    return obj
+
+
+def _dumps(obj: Any) -> str:
+    return json.dumps(_finite_json(obj), indent=2, default=float, allow_nan=False)
+
+
+_SYMBOLS = {"δ": "d", "→": ">", "–": "-"}  # one character each: tables keep their widths
+
+
+def _plain_output(stream: Any) -> bool:
+    """The stream cannot encode tiebreak's symbols (an ASCII-only locale)."""
+    try:
+        "".join(_SYMBOLS).encode(getattr(stream, "encoding", None) or "ascii")
+        return False
+    except (UnicodeEncodeError, LookupError):
+        return True
+
+
+def _ascii(text: str) -> str:
+    for k, v in _SYMBOLS.items():
+        text = text.replace(k, v)
+    return text
+
+
+def _broken_pipe() -> None:
+    """Exit quietly when the reader went away (``| head -n1``), as Unix tools do."""
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    os.dup2(devnull, sys.stdout.fileno())
+    raise typer.Exit(141)
+
+
 def _execute(stage: str, overrides: list[str], show_cfg: bool, multirun: bool,
              as_json: bool) -> None:
     debug = _STATE["debug"]
+    if sys.stdout is None or sys.stdout.closed:
+        typer.echo("error: stdout is closed: redirect it to a file or /dev/null instead",
+                   err=True)
+        raise typer.Exit(2)
+    for stream in (sys.stdout, sys.stderr):  # an ASCII-only locale: never fail on a symbol
+        if _plain_output(stream) and hasattr(stream, "reconfigure"):
+            stream.reconfigure(errors="replace")
     real_stdout = sys.stdout
     code = 0
     try:
         with contextlib.redirect_stdout(sys.stderr):
             app = hydra_app(_STATE["config_dir"])
             jobs = _job_overrides(overrides) if multirun else [overrides]
-            cfgs = [compose_with(app, job) for job in jobs]  # fail fast on any bad job config
+            cfgs = [_compose(app, job) for job in jobs]  # fail fast on any bad job config
             if show_cfg:
                 from omegaconf import OmegaConf
 
@@ -189,13 +296,17 @@ def _execute(stage: str, overrides: list[str], show_cfg: bool, multirun: bool,
                                                  resolve=True) for c in cfgs[:1])
                 real_stdout.write(text)
                 return
+            from tiebreak.pipeline import Context
+
+            for c in cfgs:  # what only the task can check (cells, files), before any write
+                Context(c).task.preflight()
             if stage == "record-keyboard":
                 if multirun:
                     raise ConfigError("record-keyboard records one session; drop -m/--multirun")
                 from tiebreak.pipeline.stages import record_keyboard
 
                 res = record_keyboard(cfgs[0])
-                text = json.dumps(res, indent=2) if as_json else (
+                text = _dumps(res) if as_json else (
                     f"saved {res['n_saved']} episode(s) to {res['directory']}; use them with "
                     f"\"{res['use_with']}\"")
                 real_stdout.write(text + "\n")
@@ -209,17 +320,20 @@ def _execute(stage: str, overrides: list[str], show_cfg: bool, multirun: bool,
                 results = [_payload(stage, COMMANDS[stage](cfgs[0]), cfgs[0])]
         errors = [r for r in results if "error" in r]
         if as_json:
-            real_stdout.write(json.dumps(results if multirun else results[0], indent=2,
-                                         default=float) + "\n")
+            real_stdout.write(_dumps(results if multirun else results[0]) + "\n")
+            real_stdout.flush()
         else:
             for r in results:
                 if "error" not in r:
                     if multirun:
                         typer.echo(f"job {' '.join(r.get('overrides', []))}:")
                     _report(stage, r)
+            real_stdout.flush()
         for r in errors:
             typer.echo(f"error: {r['error']}", err=True)
             code = max(code, r["exit_code"])
+    except BrokenPipeError:
+        _broken_pipe()
     except KeyboardInterrupt:
         typer.echo("interrupted: finished artifacts are kept; re-run to resume", err=True)
         code = 130
@@ -307,11 +421,19 @@ def show(artifact: str = typer.Argument(..., help="An artifact id (stage/key) or
     if not mf.is_file():
         typer.echo(f"error: no artifact at {path} (expected {mf})", err=True)
         raise typer.Exit(2)
-    typer.echo(mf.read_text())
+    from tiebreak.store import read_manifest
+
+    try:
+        manifest = read_manifest(path)
+    except TiebreakError as e:
+        typer.echo(f"error: {e}", err=True)
+        raise typer.Exit(e.exit_code) from None
+    typer.echo(json.dumps(manifest, indent=2))
 
 
 def main() -> None:
     os.environ.setdefault("HYDRA_FULL_ERROR", "0")
+    _STATE["main_pid"] = os.getpid()
     app()
 
 

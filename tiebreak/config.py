@@ -7,6 +7,7 @@ config; :func:`validate` then checks ranges and consistency with one readable li
 from __future__ import annotations
 
 import math
+import re
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -158,6 +159,12 @@ class SweepConfig:
 @dataclass
 class ArtifactsConfig:
     root: str = MISSING
+    lock_timeout: float | None = None  # s to wait for another run's lock (null: no limit)
+
+
+@dataclass
+class LimitsConfig:
+    memory_gb: float | None = None  # refuse runs estimated to need more (null: 80 % of RAM)
 
 
 @dataclass
@@ -171,6 +178,7 @@ class TiebreakConfig:
     rollout: RolloutConfig = MISSING
     artifacts: ArtifactsConfig = MISSING
     sweep: SweepConfig = MISSING
+    limits: LimitsConfig = MISSING
     seed: int = MISSING
     plots: bool = MISSING
 
@@ -184,9 +192,51 @@ def _check(ok: bool, key: str, value: Any, rule: str) -> None:
         raise ConfigError(f"{key}={value} is out of range: must be {rule}")
 
 
+_NAME = re.compile(r"^[A-Za-z0-9_][A-Za-z0-9_.-]{0,63}$")
+LIMIT = 1e6  # |value| above which a reward, cost or rationality is surely a typo (overflows)
+
+
+def _finite(node: Any, path: str) -> None:
+    """Every float of the config is finite (NaN and inf would reach bounds and JSON)."""
+    if isinstance(node, dict):
+        for k, v in node.items():
+            _finite(v, f"{path}.{k}" if path else str(k))
+    elif isinstance(node, list):
+        for i, v in enumerate(node):
+            _finite(v, f"{path}[{i}]")
+    elif isinstance(node, float) and not math.isfinite(node):
+        raise ConfigError(f"{path}={node} is not a finite number")
+
+
 def validate(cfg: DictConfig) -> None:
     """Range and consistency checks; raises :class:`ConfigError` naming the key."""
     c = cfg
+    known = {f for f in TiebreakConfig.__dataclass_fields__} | {"hydra"}
+    extra = sorted(set(c.keys()) - known)
+    if extra:
+        raise ConfigError(f"{extra[0]} is not a tiebreak config key (top-level keys: "
+                          f"{', '.join(sorted(known - {'hydra'}))})")
+    _finite(OmegaConf.to_container(OmegaConf.masked_copy(c, [k for k in c if k != "hydra"]),
+                                   resolve=True), "")
+    for key in ("seed", "demos.seed", "rollout.seed", "risk.bootstrap_seed", "irl.seed"):
+        v = OmegaConf.select(c, key)
+        _check(v >= 0, key, v, ">= 0 (a seed)")
+    root = str(c.artifacts.root).strip()
+    if not root:
+        raise ConfigError("artifacts.root is empty: name the directory of the artifact store")
+    for key in ("env.step_penalty", "env.cost", "learner.gap_tolerance"):
+        v = OmegaConf.select(c, key)
+        if v is not None:
+            _check(abs(v) <= LIMIT, key, v, f"at most {LIMIT:g} in magnitude")
+    if c.learner.gap_tolerance is not None:
+        _check(c.learner.gap_tolerance >= 0, "learner.gap_tolerance", c.learner.gap_tolerance,
+               ">= 0")
+    for ch, spec in (c.env.legend or {}).items():
+        for k in ("reward", "cost"):
+            v = spec.get(k)
+            if isinstance(v, int | float):
+                _check(abs(v) <= LIMIT, f"env.legend.{ch}.{k}", v,
+                       f"at most {LIMIT:g} in magnitude")
     for key in ("learner.gamma", "irl.gamma", "irl.planner_gamma", "risk.gamma"):
         v = OmegaConf.select(c, key)
         _check(0.0 < v <= 1.0, key, v, "in (0, 1]")
@@ -224,6 +274,17 @@ def validate(cfg: DictConfig) -> None:
     if not c.personas:
         raise ConfigError("no personas configured: select a personas group or add one")
     for name, p in c.personas.items():
+        if not _NAME.match(str(name)):
+            raise ConfigError(f"persona name {str(name)[:40]!r} is not allowed: 1-64 letters, "
+                              "digits, '_', '-' or '.' (it names files)")
+        _check(p.rationality <= LIMIT, f"personas.{name}.rationality", p.rationality,
+               f"at most {LIMIT:g}")
+        for i, term in enumerate(p.preferences):
+            for k in ("add", "value"):
+                v = getattr(term, k)
+                if v is not None:
+                    _check(abs(v) <= LIMIT, f"personas.{name}.preferences[{i}].{k}", v,
+                           f"at most {LIMIT:g} in magnitude")
         if p.env != c.env.kind and p.env != c.env.name:
             raise ConfigError(f"persona {name!r} is for env {p.env!r} but env={c.env.name}; "
                               "select personas written for this env")

@@ -7,18 +7,29 @@ on it, and two configs never write to the same place.
 
 Writes are atomic: files go to a temporary sibling directory, the manifest is written last and
 the directory is renamed into place. A per-key file lock makes concurrent jobs of a sweep
-compute a shared upstream artifact once; the others wait and reuse it. Loading verifies every
-file's SHA-256 against the manifest, and npz files are read with ``allow_pickle=False``.
+compute a shared upstream artifact once; the others wait and reuse it (saying so on stderr after
+a second, with the pid that holds the lock; ``lock_timeout`` bounds the wait).
+
+Artifacts cannot lie: the manifest carries ``manifest_sha256``, the SHA-256 of its own canonical
+JSON without that field, and a reused artifact is accepted only if its manifest parses with the
+expected types, its self-hash matches, its stage and key are its directory's, its config and
+inputs hash to its directory name, and every listed file matches its SHA-256. ``Artifact.arrays``
+and ``Artifact.json`` read only listed files, verified again as they are read; npz files are
+read with ``allow_pickle=False``. A directory without a manifest at an artifact's final path (an
+incomplete or tampered artifact) is moved aside to ``.incomplete-<key>-<time>`` and recomputed.
+Every problem is one ``TiebreakError`` line naming the artifact and how to recompute it.
 """
 
 from __future__ import annotations
 
 import contextlib
+import errno
 import fcntl
 import hashlib
 import io
 import json
 import os
+import re
 import shutil
 import sys
 import tempfile
@@ -34,8 +45,14 @@ import numpy as np
 
 from tiebreak.errors import MissingArtifactError, TiebreakError
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2
+"""Part of every key. 2: manifests carry ``manifest_sha256`` (so version-1 artifacts, which
+would be refused for lacking it, are simply not found and get recomputed)."""
 MANIFEST = "manifest.json"
+SELF_HASH = "manifest_sha256"
+LOCK_NOTICE_S = 1.0
+"""After waiting this long for another process's lock, say so on stderr (once)."""
+_HEX64 = re.compile(r"[0-9a-f]{64}")
 
 
 def canonical_json(obj: Any) -> str:
@@ -67,7 +84,93 @@ def npz_bytes(arrays: Mapping[str, np.ndarray]) -> bytes:
 def artifact_key(stage: str, config: Mapping[str, Any], inputs: Mapping[str, str]) -> str:
     blob = canonical_json({"stage": stage, "config": config, "inputs": dict(inputs),
                            "schema": SCHEMA_VERSION})
+    # hash the JSON form: a manifest's config, read back, must give the same key (JSON turns
+    # int dict keys into strings, which sort differently); a no-op for string-keyed configs
+    blob = canonical_json(json.loads(blob))
     return hashlib.sha256(blob.encode()).hexdigest()[:16]
+
+
+def _one_line(text: str) -> str:
+    return " ".join(text.splitlines())
+
+
+def _damaged(art_id: str, path: Path, problem: str) -> TiebreakError:
+    return TiebreakError(_one_line(f"artifact {art_id}: {problem}; delete {path} and re-run"))
+
+
+def _holder(fd: int) -> str:
+    """Who holds a lock, from the pid its holder wrote into the lock file."""
+    with contextlib.suppress(OSError, ValueError):
+        return f"pid {int(os.pread(fd, 32, 0).decode().strip())}"
+    return "another process (pid unknown)"
+
+
+def _self_hash(manifest: Mapping[str, Any]) -> str:
+    body = {k: v for k, v in manifest.items() if k != SELF_HASH}
+    return hashlib.sha256(canonical_json(body).encode()).hexdigest()
+
+
+def _type_problem(m: Any) -> str | None:
+    """What is wrong with the shape of a parsed manifest, or None."""
+    if not isinstance(m, dict):
+        return f"manifest.json holds a JSON {type(m).__name__}, not an object"
+
+    def bad(field: str, want: str) -> str:
+        got = "missing" if field not in m else f"a {type(m[field]).__name__}"
+        return f"manifest.json field `{field}` is {got}, not {want}"
+
+    for name in ("stage", "key", SELF_HASH):
+        if not isinstance(m.get(name), str):
+            return bad(name, "a string")
+    if not isinstance(m.get("schema"), int) or isinstance(m["schema"], bool):
+        return bad("schema", "an integer")
+    for name in ("config", "summary"):
+        if not isinstance(m.get(name), dict):
+            return bad(name, "an object")
+    inputs = m.get("inputs")
+    if not (isinstance(inputs, dict) and all(isinstance(v, str) for v in inputs.values())):
+        return bad("inputs", "an object of artifact ids")
+    files = m.get("files")
+    if not (isinstance(files, dict) and all(isinstance(v, str) and _HEX64.fullmatch(v)
+                                            for v in files.values())):
+        return bad("files", "an object of file name to sha256 hex digest")
+    for name in files:
+        parts = Path(name).parts
+        if not name or Path(name).is_absolute() or ".." in parts or name == MANIFEST:
+            return f"manifest.json lists a file outside the artifact ({name!r})"
+    return None
+
+
+def read_manifest(path: str | os.PathLike[str]) -> dict[str, Any]:
+    """The manifest of an artifact (its directory or its manifest.json), parsed, type-checked
+    and checked against its own ``manifest_sha256``; any problem is one ``TiebreakError`` line.
+    Its files are not hashed here (``ArtifactStore.find`` does that)."""
+    path = Path(path)
+    mf = path if path.name == MANIFEST and not path.is_dir() else path / MANIFEST
+    art_dir = mf.parent
+    art_id = f"{art_dir.parent.name}/{art_dir.name}"
+    try:
+        raw = mf.read_bytes()
+    except FileNotFoundError as e:
+        raise _damaged(art_id, art_dir, f"no {MANIFEST} (an incomplete or tampered artifact)"
+                       ) from e
+    except OSError as e:
+        raise _damaged(art_id, art_dir, f"cannot read {MANIFEST} ({e.strerror or e})") from e
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as e:
+        raise _damaged(art_id, art_dir, f"{MANIFEST} is not UTF-8 text ({e})") from e
+    try:
+        manifest = json.loads(text)
+    except (json.JSONDecodeError, RecursionError) as e:
+        raise _damaged(art_id, art_dir, f"{MANIFEST} is not valid JSON ({e})") from e
+    problem = _type_problem(manifest)
+    if problem is not None:
+        raise _damaged(art_id, art_dir, problem)
+    if _self_hash(manifest) != manifest[SELF_HASH]:
+        raise _damaged(art_id, art_dir, f"{MANIFEST} does not match its {SELF_HASH} "
+                                        "(edited or corrupted)")
+    return manifest
 
 
 def _sha256(path: Path) -> str:
@@ -117,61 +220,156 @@ class Artifact:
     def summary(self) -> dict[str, Any]:
         return self.manifest.get("summary", {})
 
-    def arrays(self, name: str) -> dict[str, np.ndarray]:
+    def _listed_bytes(self, filename: str) -> bytes:
+        """A file of this artifact that its manifest lists, checked against its SHA-256."""
+        files = self.manifest.get("files")
+        digest = files.get(filename) if isinstance(files, dict) else None
+        if not isinstance(digest, str):
+            raise _damaged(self.id, self.path, f"{filename} is not listed in its manifest "
+                                               "(added by hand, or not produced by this stage)")
         try:
-            with np.load(self.path / f"{name}.npz", allow_pickle=False) as z:
+            data = (self.path / filename).read_bytes()
+        except OSError as e:
+            raise _damaged(self.id, self.path,
+                           f"cannot read {filename} ({e.strerror or e})") from e
+        if hashlib.sha256(data).hexdigest() != digest:
+            raise _damaged(self.id, self.path, f"{filename} does not match its manifest hash "
+                                               "(corrupted or edited)")
+        return data
+
+    def arrays(self, name: str) -> dict[str, np.ndarray]:
+        data = self._listed_bytes(f"{name}.npz")
+        try:
+            with np.load(io.BytesIO(data), allow_pickle=False) as z:
                 return {k: z[k] for k in z.files}
         except Exception as e:  # corrupt zip, pickled object arrays, ...
-            raise TiebreakError(f"artifact {self.id}: cannot read {name}.npz ({e}); "
-                                f"delete {self.path} and re-run") from e
+            raise _damaged(self.id, self.path, f"cannot read {name}.npz ({e})") from e
 
     def json(self, name: str) -> Any:
+        data = self._listed_bytes(f"{name}.json")
         try:
-            return json.loads((self.path / f"{name}.json").read_text())
+            return json.loads(data.decode("utf-8"))
         except Exception as e:
-            raise TiebreakError(f"artifact {self.id}: cannot read {name}.json ({e}); "
-                                f"delete {self.path} and re-run") from e
+            raise _damaged(self.id, self.path, f"cannot read {name}.json ({e})") from e
 
 
 class ArtifactStore:
-    def __init__(self, root: str | os.PathLike[str]):
+    def __init__(self, root: str | os.PathLike[str], lock_timeout: float | None = None):
+        """``lock_timeout``: the most seconds to wait for a key locked by another process
+        before a ``TiebreakError`` (None: wait as long as it takes)."""
         self.root = Path(root)
+        if lock_timeout is not None and not lock_timeout >= 0:
+            raise ValueError(f"lock_timeout must be >= 0 seconds or None, not {lock_timeout!r}")
+        self.lock_timeout = lock_timeout
 
     def path(self, stage: str, key: str) -> Path:
         return self.root / stage / key
 
     @contextlib.contextmanager
     def lock(self, stage: str, key: str) -> Iterator[None]:
+        """Hold the key's lock (an exclusive ``flock`` on ``.locks/<stage>-<key>.lock``, which
+        holds the holder's pid while it is held)."""
         lock_dir = self.root / ".locks"
         try:
             lock_dir.mkdir(parents=True, exist_ok=True)
-            f = open(lock_dir / f"{stage}-{key}.lock", "w")
+            fd = os.open(lock_dir / f"{stage}-{key}.lock", os.O_RDWR | os.O_CREAT, 0o666)
         except OSError as e:
             raise TiebreakError(f"artifact root {self.root} is not writable ({e.strerror}); "
                                 "set artifacts.root to a writable directory") from e
-        with f:
-            fcntl.flock(f, fcntl.LOCK_EX)
+        try:
+            self._acquire(fd, stage, key)
             try:
+                with contextlib.suppress(OSError):  # the pid is information only
+                    os.ftruncate(fd, 0)
+                    os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
                 yield
             finally:
-                fcntl.flock(f, fcntl.LOCK_UN)
+                with contextlib.suppress(OSError):
+                    os.ftruncate(fd, 0)
+                fcntl.flock(fd, fcntl.LOCK_UN)
+        finally:
+            os.close(fd)
+
+    def _acquire(self, fd: int, stage: str, key: str) -> None:
+        start = time.monotonic()
+        announced = False
+        delay = 0.02
+        while True:
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+                return
+            except OSError as e:
+                if e.errno not in (errno.EAGAIN, errno.EACCES):
+                    raise
+            waited = time.monotonic() - start
+            timeout = self.lock_timeout
+            if timeout is not None and waited >= timeout:
+                raise TiebreakError(_one_line(
+                    f"artifact {stage}/{key} is locked by {_holder(fd)} for more than "
+                    f"{timeout:g} s; wait for that run to finish (or stop it), then re-run"))
+            if not announced and waited >= LOCK_NOTICE_S:
+                print(_one_line(f"tiebreak: waiting for artifact {stage}/{key}: locked by "
+                                f"{_holder(fd)} (another run is computing it)"),
+                      file=sys.stderr, flush=True)
+                announced = True
+            step = delay
+            if not announced:
+                step = min(step, max(LOCK_NOTICE_S - waited, 0.001))
+            if timeout is not None:
+                step = min(step, max(timeout - waited, 0.001))
+            time.sleep(step)
+            delay = min(delay * 1.5, 0.25)
 
     def find(self, stage: str, key: str) -> Artifact | None:
+        """The finished artifact ``stage/key``, verified (see the module docstring); None if
+        its directory has no manifest; a ``TiebreakError`` line if anything does not add up."""
         path = self.path(stage, key)
-        mf = path / MANIFEST
-        if not mf.is_file():
+        if not (path / MANIFEST).is_file():
             return None
+        art_id = f"{stage}/{key}"
+        manifest = read_manifest(path)
+        if (manifest["stage"], manifest["key"]) != (stage, key):
+            raise _damaged(art_id, path, f"its manifest belongs to {manifest['stage']}/"
+                                         f"{manifest['key']} (moved or copied from another key)")
+        if manifest["schema"] != SCHEMA_VERSION:
+            raise _damaged(art_id, path, f"its manifest has schema {manifest['schema']}, not "
+                                         f"{SCHEMA_VERSION} (written by another tiebreak version)")
         try:
-            manifest = json.loads(mf.read_text())
-        except (OSError, json.JSONDecodeError) as e:
-            raise TiebreakError(f"artifact {stage}/{key}: unreadable manifest ({e}); "
-                                f"delete {path} and re-run") from e
-        for name, digest in manifest.get("files", {}).items():
+            actual = artifact_key(stage, manifest["config"], manifest["inputs"])
+        except (TypeError, ValueError) as e:
+            raise _damaged(art_id, path, f"its manifest's config cannot be hashed ({e})") from e
+        if actual != key:
+            raise _damaged(art_id, path, f"its manifest's config and inputs hash to key {actual}, "
+                                         "not its directory's (moved, copied or edited)")
+        for name, digest in manifest["files"].items():
             p = path / name
-            if not p.is_file() or _sha256(p) != digest:
-                raise TiebreakError(f"artifact {stage}/{key}: {name} does not match its manifest "
-                                    f"hash (corrupted or edited); delete {path} and re-run")
+            if not p.is_file():
+                raise _damaged(art_id, path, f"{name} is listed in its manifest but missing")
+            if _sha256(p) != digest:
+                raise _damaged(art_id, path, f"{name} does not match its manifest hash "
+                                             "(corrupted or edited)")
         return Artifact(stage, key, path, manifest, reused=True)
+
+    def _move_aside(self, stage: str, key: str) -> None:
+        """Under the key's lock: a directory (or file) at the final path without a manifest is
+        an incomplete or tampered artifact; keep it, renamed, and let the key be recomputed."""
+        final = self.path(stage, key)
+        if not os.path.lexists(final):
+            return
+        stamp = time.strftime("%Y%m%dT%H%M%S")
+        aside = final.parent / f".incomplete-{key}-{stamp}"
+        n = 1
+        while os.path.lexists(aside):
+            n += 1
+            aside = final.parent / f".incomplete-{key}-{stamp}-{n}"
+        try:
+            os.rename(final, aside)
+        except OSError as e:
+            raise _damaged(f"{stage}/{key}", final, f"it has no {MANIFEST} and cannot be moved "
+                                                    f"aside ({e.strerror or e})") from e
+        print(_one_line(f"tiebreak: artifact {stage}/{key} had no {MANIFEST} (incomplete or "
+                        f"tampered); moved it aside to {aside} and recomputing it"),
+              file=sys.stderr, flush=True)
 
     def require(self, stage: str, key: str, producer: str) -> Artifact:
         art = self.find(stage, key)
@@ -202,6 +400,7 @@ class ArtifactStore:
             # key's lock, so nobody else is writing it
             for stale in self.path(stage, key).parent.glob(f".tmp-{key}-*"):
                 shutil.rmtree(stale, ignore_errors=True)
+            self._move_aside(stage, key)
             t0 = time.perf_counter()
             out = compute()
             elapsed = time.perf_counter() - t0
@@ -210,6 +409,8 @@ class ArtifactStore:
     def _write(self, stage: str, key: str, config: Mapping[str, Any], inputs: Mapping[str, str],
                out: Outputs, seed: int | None, elapsed: float,
                composed: Mapping[str, Any] | None = None) -> Artifact:
+        if not isinstance(out.summary, dict):
+            raise TypeError(f"Outputs.summary must be a dict, not {type(out.summary).__name__}")
         final = self.path(stage, key)
         try:
             final.parent.mkdir(parents=True, exist_ok=True)
@@ -243,6 +444,9 @@ class ArtifactStore:
                 "timings": {"compute_s": round(elapsed, 6)},
                 "created": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
             }
+            # the self-hash of the manifest as it will be read back (JSON types, string keys)
+            body = json.loads(json.dumps(manifest, default=_json_default))
+            manifest[SELF_HASH] = _self_hash(body)
             text = json.dumps(manifest, indent=2, default=_json_default)
             self._put(tmp / MANIFEST, text.encode())  # manifest last: its presence means done
             try:

@@ -40,6 +40,8 @@ class CoinTask(Task):
 
     def demonstrate(self, name: str, persona: Mapping[str, Any], n: int,
                     seeds: np.random.SeedSequence) -> Episodes:
+        if n == 13:  # a task that fails at run time (tests of the multirun's error handling)
+            raise RuntimeError("unlucky number of demonstrations")
         return episodes(float(persona["params"]["q"]), n, seeds)
 
     def recover(self, demos: Episodes, setup: Mapping[str, np.ndarray]) -> Recovered:

@@ -66,6 +66,17 @@ def test_cli_table_uses_the_tasks_measures(tmp_path, config_dir):
     assert list(out["personas"]) == ["safe", "reckless"]  # config order, also when reused
 
 
+def test_a_failing_multirun_job_keeps_the_others_results(tmp_path, config_dir):
+    args = ["--config-dir", str(config_dir), "run", "-m", "env=coin", "personas=coin",
+            "rollout.n=300", "demos.n=20,13", "plots=false", "--json"]
+    proc = run_cli(*args, cwd=tmp_path)
+    assert proc.returncode == 1
+    jobs = json.loads(proc.stdout)
+    assert len(jobs) == 2 and "personas" in jobs[0]
+    assert "unlucky number of demonstrations" in jobs[1]["error"]
+    assert proc.stderr.strip().splitlines()[-1].startswith("error: internal error: unlucky")
+
+
 def test_unknown_task_kind_is_one_line(tmp_path):
     proc = run_cli("run", "env.kind=nope", cwd=tmp_path)
     assert proc.returncode == 2 and "env.kind=nope is unknown" in proc.stderr

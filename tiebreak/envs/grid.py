@@ -154,6 +154,8 @@ def build_layout(config: Mapping[str, Any]) -> GridLayout:
     start = np.flatnonzero([bool(t["start"]) for t in types])
     if start.size == 0:
         raise MapError("map has no start cell (a legend entry with start: true)")
+    if terminal[start].any():
+        raise MapError("a start cell is also terminal: episodes would end before the first step")
     if not np.any(terminal & (reward > 0)):
         raise MapError("map has no goal (a terminal cell with a positive reward)")
     pays_step = np.array([t["reward"] is None for t in types])

@@ -68,8 +68,9 @@ def render(evaluate: Any, upstream: dict[str, Any], figures: Any | None, sweep: 
     parts.append("<h2>Figures</h2>")
     for png in sorted(figures.path.glob("*.png")) if figures is not None else []:
         data = base64.b64encode(png.read_bytes()).decode()
-        parts.append(f"<figure><img alt='{png.stem}' data-name='{png.stem}' "
-                     f"src='data:image/png;base64,{data}'><figcaption>{png.stem}</figcaption>"
+        name = html.escape(png.stem, quote=True)  # file names carry persona names
+        parts.append(f"<figure><img alt='{name}' data-name='{name}' "
+                     f"src='data:image/png;base64,{data}'><figcaption>{name}</figcaption>"
                      "</figure>")
     if sweep is not None:
         s = sweep.summary
@@ -82,7 +83,8 @@ def render(evaluate: Any, upstream: dict[str, Any], figures: Any | None, sweep: 
                           for r in s["rows"]])]
         for png in sorted(sweep.path.glob("*.png")):
             data = base64.b64encode(png.read_bytes()).decode()
-            parts.append(f"<figure><img alt='{png.stem}' data-name='{png.stem}' "
+            name = html.escape(png.stem, quote=True)
+            parts.append(f"<figure><img alt='{name}' data-name='{name}' "
                          f"src='data:image/png;base64,{data}'></figure>")
     parts += ["<h2>Provenance</h2>",
               _table(["stage", "artifact", "seed", "created", "versions"],

@@ -19,7 +19,6 @@ def hydra_app(config_dir: Path | None) -> Any:
     """Hydra's app over the built-in configs (and ``config_dir`` searched first)."""
     from hydra._internal.hydra import Hydra
     from hydra._internal.utils import create_config_search_path
-    from hydra.core.config_search_path import SearchPathQuery
     from hydra.core.global_hydra import GlobalHydra
 
     from tiebreak.config import register
@@ -27,13 +26,63 @@ def hydra_app(config_dir: Path | None) -> Any:
     register()
     search_path = create_config_search_path("pkg://tiebreak.conf")
     if config_dir is not None:
-        d = Path(config_dir).resolve()
+        d = Path(config_dir).expanduser().resolve()
         if not d.is_dir():
             raise ConfigError(f"--config-dir {config_dir}: not a directory")
-        search_path.prepend(provider="command-line", path=f"file://{d}",
-                            anchor=SearchPathQuery(provider="schema"))
+        _check_yaml(d)
+        # first in the search path: the user's env/grid.yaml shadows the built-in one
+        search_path.prepend(provider="command-line", path=f"file://{d}")
     GlobalHydra.instance().clear()
     return Hydra.create_main_hydra2(task_name="tiebreak", config_search_path=search_path)
+
+
+def _check_yaml(directory: Path) -> None:
+    """Every YAML file of a user's config directory parses (Hydra skips broken ones it is not
+    asked for, and a broken file shadowing a built-in one would go unnoticed)."""
+    import yaml
+
+    for f in sorted(directory.rglob("*.yaml")):
+        try:
+            yaml.safe_load(f.read_text())
+        except (yaml.YAMLError, UnicodeDecodeError) as err:
+            line = str(err).splitlines()[0] if str(err) else type(err).__name__
+            raise ConfigError(f"--config-dir: {f.relative_to(directory)} is not valid YAML "
+                              f"({line})") from err
+
+
+def _refuse_code(cfg: DictConfig) -> None:
+    """A config can only configure: nothing in it may make Hydra or logging call a callable.
+    The one documented way config names code is the task plug-in (``env.kind=module:Class``,
+    ``env.factory=module:callable``)."""
+    from omegaconf import OmegaConf
+
+    hydra = cfg.get("hydra")
+    if hydra is not None and hydra.get("callbacks"):
+        raise ConfigError("hydra.callbacks is not allowed: a tiebreak config cannot run code "
+                          "(the plug-ins are env.kind and env.factory)")
+
+    def walk(node: Any, path: str) -> None:
+        if isinstance(node, dict):
+            for k, v in node.items():
+                key = f"{path}.{k}" if path else str(k)
+                if k in ("_target_", "()", "_partial_", "_call_"):
+                    raise ConfigError(f"{key} is not allowed: a tiebreak config cannot run "
+                                      "code (the plug-ins are env.kind and env.factory)")
+                walk(v, key)
+        elif isinstance(node, list):
+            for i, v in enumerate(node):
+                walk(v, f"{path}[{i}]")
+
+    plain = OmegaConf.to_container(cfg, resolve=False)
+    hydra_node = plain.pop("hydra", None) or {}
+    walk(plain, "")
+    for group in ("launcher", "sweeper"):  # Hydra's own plug-ins, selected by hydra/<group>=
+        target = str((hydra_node.get(group) or {}).get("_target_", "hydra."))
+        if not target.startswith(("hydra.", "hydra_plugins.")):
+            raise ConfigError(f"hydra.{group}._target_={target} is not allowed: only Hydra's own "
+                              f"{group}s (hydra/{group}=...)")
+    for group in ("job_logging", "hydra_logging"):
+        walk({k: v for k, v in (hydra_node.get(group) or {}).items()}, f"hydra.{group}")
 
 
 def compose_with(app: Any, overrides: Sequence[str]) -> DictConfig:
@@ -41,7 +90,11 @@ def compose_with(app: Any, overrides: Sequence[str]) -> DictConfig:
     from hydra.types import RunMode
 
     cfg = app.compose_config(CONFIG_NAME, list(overrides), run_mode=RunMode.RUN)
+    _refuse_code(cfg)
     validate(cfg)
+    import os
+
+    cfg.artifacts.root = os.path.expanduser(str(cfg.artifacts.root))  # ~/x as a shell would
     return cfg
 
 

@@ -39,6 +39,25 @@ def validate(cfg: DictConfig) -> None:
         raise ConfigError(f"risk.method=exact needs a tabular task; env={cfg.env.name} has "
                           "continuous states: use risk.method=monte_carlo")
     cls.check_config(cfg)
+    _check_memory(cfg, cls.estimate_bytes(cfg))
+
+
+def _check_memory(cfg: DictConfig, needs: dict[str, float]) -> None:
+    """Refuse, before anything runs, a config whose arrays would not fit in memory."""
+    import os
+
+    limit_gb = cfg.limits.memory_gb
+    if limit_gb is None:
+        try:
+            limit_gb = 0.8 * os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES") / 2**30
+        except (ValueError, OSError, AttributeError):  # not a POSIX system: no check
+            return
+    key, need = max(needs.items(), key=lambda kv: kv[1])
+    if need / 2**30 > limit_gb:
+        value = OmegaConf.select(cfg, key)
+        shown = f"a {len(value)}-row map" if key == "env.map" else f"{key}={value}"
+        raise ConfigError(f"{shown} needs about {need / 2**30:.1f} GiB, more than the "
+                          f"{limit_gb:.1f} GiB limit (limits.memory_gb)")
 
 
 @dataclass
@@ -53,7 +72,10 @@ class Context:
 
     @cached_property
     def store(self) -> ArtifactStore:
-        return ArtifactStore(self.cfg.artifacts.root)
+        import os
+
+        return ArtifactStore(os.path.expanduser(str(self.cfg.artifacts.root)),
+                             lock_timeout=self.cfg.artifacts.lock_timeout)
 
     @property
     def personas(self) -> list[str]:

@@ -94,6 +94,25 @@ class Task(ABC):
         generic."""
         return None
 
+    @classmethod
+    def estimate_bytes(cls, cfg: DictConfig) -> dict[str, float]:
+        """The largest arrays a run of this config would allocate, by name, in bytes (checked
+        against ``limits.memory_gb`` before anything runs). Rollout and demonstration arrays are
+        estimated from the horizon ``T`` the task reports in :meth:`horizon_of`."""
+        T = cls.horizon_of(cfg)
+        per_step = 8 * 3 * (T + 1)  # states or features, actions, rewards
+        n_pol = 1 + len(cfg.personas)
+        out = {"rollout.n": float(cfg.rollout.n) * per_step * n_pol,
+               "demos.n": float(cfg.demos.n) * per_step * len(cfg.personas),
+               "risk.bootstrap": 8.0 * float(cfg.risk.bootstrap) * min(float(cfg.rollout.n),
+                                                                        4096.0)}
+        return out
+
+    @classmethod
+    def horizon_of(cls, cfg: DictConfig) -> int:
+        """Steps per episode of this config (for size estimates)."""
+        return int(cfg.env.horizon or 1)
+
     def key_config(self, stage: str) -> dict[str, Any]:
         """Extra content that defines a stage's artifact (e.g. recorded files' digests)."""
         return {}

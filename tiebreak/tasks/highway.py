@@ -49,6 +49,14 @@ class HighwayTask(Task):
                                   f"{rule}")
 
         lc, ic = cfg.learner, cfg.irl
+        hw = cfg.env.highway or {}
+        for key, low in (("lanes_count", 1), ("vehicles_count", 0), ("duration", 1),
+                         ("policy_frequency", 1), ("simulation_frequency", 1)):
+            if key in hw and not hw[key] >= low:
+                raise ConfigError(f"env.highway.{key}={hw[key]} is out of range: must be >= "
+                                  f"{low}")
+        if hw.get("simulation_frequency", 5) < hw.get("policy_frequency", 1):
+            raise ConfigError("env.highway.simulation_frequency must be >= policy_frequency")
         if lc.name == "planner":
             check(lc.depth >= 0, "learner.depth", ">= 0")
             check(lc.samples >= 1, "learner.samples", ">= 1")
@@ -70,6 +78,16 @@ class HighwayTask(Task):
     @property
     def n_actions(self) -> int:
         return N_ACTIONS
+
+    @classmethod
+    def horizon_of(cls, cfg: DictConfig) -> int:
+        hw = cfg.env.highway or {}
+        return int(hw.get("duration", 30) * hw.get("policy_frequency", 1))
+
+    @classmethod
+    def estimate_bytes(cls, cfg: DictConfig) -> dict[str, float]:
+        out = super().estimate_bytes(cfg)  # features are 9 floats a step, terms 5
+        return {k: v * (14 / 3 if k in ("rollout.n", "demos.n") else 1) for k, v in out.items()}
 
     def preflight(self) -> None:
         for name, p in self.cfg.personas.items():

@@ -55,6 +55,19 @@ class TabularTask(Task):
             raise ConfigError(f"env.features={cfg.env.features} is unknown: expected "
                               f"{' or '.join(cls.feature_kinds)}")
 
+    @classmethod
+    def estimate_bytes(cls, cfg: Any) -> dict[str, float]:
+        out = super().estimate_bytes(cfg)
+        rows = [r.split() if " " in r.strip() else list(r.strip()) for r in cfg.env.map or []]
+        if rows:  # a grid map: its dense [S, A, S] model
+            chars = [c for r in rows for c in r]
+            legend = cfg.env.legend or {}
+            walls = sum(1 for c in chars if c in legend and legend[c].wall)
+            once_cells = sum(1 for c in chars if c in legend and legend[c].once)
+            S = (len(chars) - walls) * 2 ** min(once_cells, 8) + 1
+            out["env.map"] = 3 * 8.0 * S * S * 4  # transitions, rewards, successor tables
+        return out
+
     # ----------------------------------------------------------------- model
 
     def env_params(self) -> dict[str, Any]:

@@ -1,0 +1,188 @@
+"""Hardening II (docs/robustness.md): config that cannot run code, numbers that must be finite,
+everything validated before the first write, keys that do nothing refused, clean streams."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from tests.conftest import run_cli
+
+BAD = [
+    # (overrides, says) -- each must exit 2 with one line and write nothing
+    (["+hydra.callbacks.x._target_=os.system"], "hydra.callbacks is not allowed"),
+    (["+env.highway.x._target_=os.system"], "env.highway.x._target_ is not allowed"),
+    (["+foo=bar"], "foo is not a tiebreak config key"),
+    (["env.step_penalty=nan"], "env.step_penalty=nan is not a finite number"),
+    (["env.step_penalty=-inf"], "env.step_penalty=-inf is not a finite number"),
+    (["env.legend.G.reward=nan"], "env.legend.G.reward=nan is not a finite number"),
+    (["env.legend.G.reward=1e308"], "env.legend.G.reward=1e+308 is out of range"),
+    (["env.cost=nan"], "env.cost=nan is not a finite number"),
+    (["personas.bomb.rationality=inf"], "personas.bomb.rationality=inf is not a finite"),
+    (["personas.bomb.rationality=1e9"], "personas.bomb.rationality=1000000000.0 is out of"),
+    (["learner.gap_tolerance=nan"], "learner.gap_tolerance=nan is not a finite number"),
+    (["seed=-1"], "seed=-1 is out of range: must be >= 0"),
+    (["demos.seed=-1"], "demos.seed=-1 is out of range"),
+    (["risk.bootstrap_seed=-3"], "risk.bootstrap_seed=-3 is out of range"),
+    (["personas.bomb.preferences.0.cells=['9,9']"], "cell '9,9' is a wall or outside the map"),
+    (["env.map=[S.G,...]", "env.legend.S.terminal=true"], "a start cell is also terminal"),
+    (["+personas." + "x" * 300 + "={env: grid}"], "File name too long"),
+    (["artifacts.root=~/x"], "quote a value with special characters"),
+    (["personas.bomb.preferences.0.value=null"], "has neither add nor value"),
+    (["rollout.n=1000000000"], "rollout.n=1000000000 needs about"),
+    (["demos.n=10000000"], "demos.n=10000000 needs about"),
+    (["risk.bootstrap=100000000"], "risk.bootstrap=100000000 needs about"),
+    (["env=highway", "env.highway.lanes_count=0"], "env.highway.lanes_count=0 is out of range"),
+    (["env=highway", "env.highway.policy_frequency=0"], "policy_frequency=0 is out of range"),
+    (["artifacts.root="], "artifacts.root is empty"),
+]
+
+
+@pytest.mark.parametrize("overrides, says", BAD, ids=[b[1][:40] for b in BAD])
+def test_refused_before_anything_is_written(tmp_path, overrides, says):
+    proc = run_cli("run", *overrides, cwd=tmp_path)
+    lines = proc.stderr.strip().splitlines()
+    assert proc.returncode == 2, proc.stderr
+    assert len(lines) == 1 and says in lines[0], lines
+    assert not (tmp_path / "outputs").exists() or not any((tmp_path / "outputs").rglob("*.npz"))
+
+
+def test_a_huge_map_is_refused_with_its_estimate(tmp_path):
+    rows = ",".join(["'" + "." * 199 + "G'"] * 199 + ["'S" + "." * 199 + "'"])
+    proc = run_cli("run", f"env.map=[{rows}]", cwd=tmp_path)
+    assert proc.returncode == 2 and "a 200-row map needs about" in proc.stderr
+    assert "GiB limit (limits.memory_gb)" in proc.stderr
+
+
+def _config_dir(tmp_path, files):
+    conf = tmp_path / "conf"
+    for name, text in files.items():
+        (conf / name).parent.mkdir(parents=True, exist_ok=True)
+        (conf / name).write_text(text)
+    return conf
+
+
+def test_a_package_global_file_cannot_add_callbacks_or_logging_factories(tmp_path):
+    conf = _config_dir(tmp_path, {"personas/evil.yaml": (
+        "# @package _global_\nhydra:\n  callbacks:\n    x: {_target_: os.system}\n")})
+    proc = run_cli("--config-dir", str(conf), "run", "personas=evil", cwd=tmp_path)
+    assert proc.returncode == 2 and "hydra.callbacks is not allowed" in proc.stderr
+    conf = _config_dir(tmp_path, {"hydra/job_logging/evil.yaml": (
+        "version: 1\nhandlers:\n  h: {'()': os.system}\n")})
+    proc = run_cli("--config-dir", str(conf), "run", "hydra/job_logging=evil", cwd=tmp_path)
+    assert proc.returncode == 2 and "is not allowed" in proc.stderr
+
+
+def test_users_config_dir_comes_first_and_must_parse(tmp_path):
+    conf = _config_dir(tmp_path, {"env/grid.yaml": (
+        "name: grid\nkind: grid\nmap: ['S . G']\nlegend: {'.': {}, S: {start: true}, "
+        "G: {reward: 5.0, terminal: true}}\nstep_penalty: -1.0\nslip: 0.0\nhorizon: 5\n"
+        "features: state\n"),
+        "personas/mine.yaml": "a:\n  env: grid\n"})
+    out = run_cli("--config-dir", str(conf), "run", "personas=mine", "--cfg", cwd=tmp_path,
+                  check=True).stdout
+    assert "- S . G" in out  # the user's env/grid.yaml shadows the built-in one
+    (conf / "env" / "broken.yaml").write_text("name: [unclosed\n")
+    proc = run_cli("--config-dir", str(conf), "run", "--cfg", cwd=tmp_path)
+    assert proc.returncode == 2 and "env/broken.yaml is not valid YAML" in proc.stderr
+
+
+@pytest.mark.parametrize("name", ["a/b", "x" * 300, "<img src=x onerror=alert(1)>"])
+def test_persona_names_that_would_name_bad_files_are_refused(tmp_path, name):
+    conf = _config_dir(tmp_path, {"personas/odd.yaml": json.dumps({name: {"env": "grid"}})})
+    proc = run_cli("--config-dir", str(conf), "run", "personas=odd", cwd=tmp_path)
+    assert proc.returncode == 2 and "is not allowed: 1-64 letters" in proc.stderr
+    assert len(proc.stderr.strip().splitlines()) == 1
+
+
+def test_sweep_of_an_env_that_ignores_the_cost_is_refused(tmp_path):
+    proc = run_cli("tiebreak-sweep", "env=grid", "sweep.costs=[0,5]", cwd=tmp_path)
+    assert proc.returncode == 2 and "does not use env.cost" in proc.stderr
+
+
+def test_home_in_the_artifact_root_is_expanded(tmp_path):
+    env = {"HOME": str(tmp_path / "home")}
+    proc = subprocess.run([sys.executable, "-m", "tiebreak.cli", "train-optimal", "scale=smoke",
+                           "artifacts.root='~/store'", "--json"], cwd=tmp_path,
+                          env={**os.environ, **env}, capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr
+    assert (tmp_path / "home" / "store" / "train").is_dir() and not (tmp_path / "~").exists()
+
+
+def test_json_is_strict_and_streams_are_handled(tmp_path):
+    out = run_cli("run", "scale=smoke", "plots=false", "--json", cwd=tmp_path, check=True).stdout
+    json.loads(out, parse_constant=lambda c: pytest.fail(f"{c} in --json"))
+    # stdout closed: one line, before any work
+    proc = subprocess.run([sys.executable, "-m", "tiebreak.cli", "run", "--json"], cwd=tmp_path,
+                          stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+                          preexec_fn=lambda: os.close(1))
+    assert proc.returncode == 2 and "stdout is closed" in proc.stderr
+    # a reader that goes away: quiet
+    p = subprocess.run(f"{sys.executable} -m tiebreak.cli run -m scale=smoke,full plots=false "
+                       "| head -n1", shell=True, cwd=tmp_path, capture_output=True, text=True)
+    assert "Traceback" not in p.stderr and "internal error" not in p.stderr
+    # an ASCII-only locale: the table in ASCII, no encoding error
+    ascii_env = {**os.environ, "PYTHONIOENCODING": "ascii", "COLUMNS": "200"}
+    p = subprocess.run([sys.executable, "-m", "tiebreak.cli", "run", "scale=smoke",
+                        "plots=false"], cwd=tmp_path, env=ascii_env, capture_output=True)
+    assert p.returncode == 0, p.stderr
+    text = p.stdout.decode("ascii")
+    assert "detour" in text and ", d 1." in text and "+---" in text and "->" not in text
+
+
+def test_html_report_escapes_what_comes_from_config():
+    from types import SimpleNamespace
+
+    from tiebreak.evaluation.report import render
+
+    class Fig:
+        def __init__(self, path):
+            self.path = path
+
+    tmp = Path(os.environ.get("TMPDIR", "/tmp")) / f"tb-report-{os.getpid()}"
+    tmp.mkdir(exist_ok=True)
+    (tmp / "returns_<img src=x onerror=alert(1)>.png").write_bytes(b"\x89PNG")
+    ev = SimpleNamespace(id="evaluate/x", summary={
+        "bounds": {"method": "monte_carlo", "percentile": 5.0, "lower": 0.0, "lower_ci": None,
+                   "upper": 1.0, "delta": 0.5, "optimal_mean": 0.5},
+        "measures": {}, "personas": {}})
+    page = render(ev, {}, Fig(tmp), None, "name: <script>x</script>")
+    assert "<img src=x" not in page and "<script>x" not in page
+    assert "&lt;img src=x onerror=alert(1)&gt;" in page
+
+
+def test_multirun_workers_die_with_the_main_process(tmp_path):
+    proc = subprocess.Popen([sys.executable, "-m", "tiebreak.cli", "run", "-m",
+                             "demos.seed=11,12,13,14", "rollout.n=400000",
+                             "hydra/launcher=joblib", "hydra.launcher.n_jobs=2"], cwd=tmp_path,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                            start_new_session=True)
+    sid = proc.pid
+
+    def session() -> list[int]:
+        out = []
+        for stat in Path("/proc").glob("[0-9]*/stat"):
+            try:
+                fields = stat.read_text().rsplit(")", 1)[1].split()
+            except OSError:
+                continue
+            if int(fields[3]) == sid and int(stat.parent.name) != proc.pid and fields[0] != "Z":
+                out.append(int(stat.parent.name))
+        return out
+
+    deadline = time.time() + 60
+    while len(session()) < 2 and time.time() < deadline:  # the workers are up
+        time.sleep(0.3)
+    assert session(), "no worker started"
+    time.sleep(3)  # inside their jobs
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+    deadline = time.time() + 10
+    while session() and time.time() < deadline:
+        time.sleep(0.3)
+    assert session() == []
