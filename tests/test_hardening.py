@@ -18,6 +18,15 @@ BAD = [
     (["+hydra.callbacks.x._target_=os.system"], "hydra.callbacks is not allowed"),
     (["+env.highway.x._target_=os.system"], "env.highway.x._target_ is not allowed"),
     (["+foo=bar"], "foo is not a tiebreak config key"),
+    (["-m", "seed=0,1", "hydra/launcher=submitit_local", "+hydra.launcher.setup=['touch X']"],
+     "hydra.launcher.setup is not allowed"),
+    (["+hydra.job_logging.handlers.h={class: logging.FileHandler, filename: evil.pth}"],
+     "hydra.job_logging.handlers.h is not allowed"),
+    (["hydra.sweep.dir=/tmp/elsewhere"], "hydra.sweep.dir=/tmp/elsewhere is outside"),
+    (["artifacts.lock_timeout=-1"], "artifacts.lock_timeout=-1.0 is out of range"),
+    (["limits.memory_gb=0"], "limits.memory_gb=0.0 is out of range"),
+    (["demos.keyboard_persona=../.."], "demos.keyboard_persona=../.. is not allowed"),
+    (["env=highway", "env.highway.lanes_count=null"], "env.highway.lanes_count=None is out of"),
     (["env.step_penalty=nan"], "env.step_penalty=nan is not a finite number"),
     (["env.step_penalty=-inf"], "env.step_penalty=-inf is not a finite number"),
     (["env.legend.G.reward=nan"], "env.legend.G.reward=nan is not a finite number"),
@@ -49,7 +58,9 @@ def test_refused_before_anything_is_written(tmp_path, overrides, says):
     lines = proc.stderr.strip().splitlines()
     assert proc.returncode == 2, proc.stderr
     assert len(lines) == 1 and says in lines[0], lines
-    assert not (tmp_path / "outputs").exists() or not any((tmp_path / "outputs").rglob("*.npz"))
+    written = [p for p in (tmp_path / "outputs").rglob("*") if p.is_file()] \
+        if (tmp_path / "outputs").exists() else []
+    assert written == [] and not (tmp_path / "X").exists()
 
 
 def test_a_huge_map_is_refused_with_its_estimate(tmp_path):
@@ -122,10 +133,13 @@ def test_json_is_strict_and_streams_are_handled(tmp_path):
                           stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
                           preexec_fn=lambda: os.close(1))
     assert proc.returncode == 2 and "stdout is closed" in proc.stderr
-    # a reader that goes away: quiet
-    p = subprocess.run(f"{sys.executable} -m tiebreak.cli run -m scale=smoke,full plots=false "
-                       "| head -n1", shell=True, cwd=tmp_path, capture_output=True, text=True)
+    # a reader that goes away: quiet, exit 141 like a Unix tool killed by SIGPIPE
+    p = subprocess.run(["bash", "-c", f"{sys.executable} -m tiebreak.cli run -m scale=smoke "
+                        "demos.seed=0,1 plots=false | head -c1 >/dev/null; "
+                        "echo ${PIPESTATUS[0]} >&2"], cwd=tmp_path, capture_output=True,
+                       text=True)
     assert "Traceback" not in p.stderr and "internal error" not in p.stderr
+    assert p.stderr.strip().splitlines()[-1] in ("141", "0")  # 0: all written before it left
     # an ASCII-only locale: the table in ASCII, no encoding error
     ascii_env = {**os.environ, "PYTHONIOENCODING": "ascii", "COLUMNS": "200"}
     p = subprocess.run([sys.executable, "-m", "tiebreak.cli", "run", "scale=smoke",
@@ -143,17 +157,22 @@ def test_html_report_escapes_what_comes_from_config():
     class Fig:
         def __init__(self, path):
             self.path = path
+            self.manifest = {"files": {p.name: "" for p in path.glob("*.png")}}
 
     tmp = Path(os.environ.get("TMPDIR", "/tmp")) / f"tb-report-{os.getpid()}"
     tmp.mkdir(exist_ok=True)
     (tmp / "returns_<img src=x onerror=alert(1)>.png").write_bytes(b"\x89PNG")
+    for p in tmp.glob("unlisted*"):
+        p.unlink()
     ev = SimpleNamespace(id="evaluate/x", summary={
         "bounds": {"method": "monte_carlo", "percentile": 5.0, "lower": 0.0, "lower_ci": None,
                    "upper": 1.0, "delta": 0.5, "optimal_mean": 0.5},
         "measures": {}, "personas": {}})
-    page = render(ev, {}, Fig(tmp), None, "name: <script>x</script>")
+    fig = Fig(tmp)
+    (tmp / "unlisted.png").write_bytes(b"\x89PNG")  # put there by hand: not in the manifest
+    page = render(ev, {}, fig, None, "name: <script>x</script>")
     assert "<img src=x" not in page and "<script>x" not in page
-    assert "&lt;img src=x onerror=alert(1)&gt;" in page
+    assert "&lt;img src=x onerror=alert(1)&gt;" in page and "unlisted" not in page
 
 
 def test_multirun_workers_die_with_the_main_process(tmp_path):
@@ -165,13 +184,15 @@ def test_multirun_workers_die_with_the_main_process(tmp_path):
     sid = proc.pid
 
     def session() -> list[int]:
+        """The session's live loky workers (not its resource trackers)."""
         out = []
         for stat in Path("/proc").glob("[0-9]*/stat"):
             try:
                 fields = stat.read_text().rsplit(")", 1)[1].split()
+                cmd = (stat.parent / "cmdline").read_bytes()
             except OSError:
                 continue
-            if int(fields[3]) == sid and int(stat.parent.name) != proc.pid and fields[0] != "Z":
+            if int(fields[3]) == sid and fields[0] != "Z" and b"LokyProcess" in cmd:
                 out.append(int(stat.parent.name))
         return out
 
@@ -179,7 +200,8 @@ def test_multirun_workers_die_with_the_main_process(tmp_path):
     while len(session()) < 2 and time.time() < deadline:  # the workers are up
         time.sleep(0.3)
     assert session(), "no worker started"
-    time.sleep(3)  # inside their jobs
+    while not list(tmp_path.glob("outputs/*/.tmp-*")) and time.time() < deadline:
+        time.sleep(0.2)  # a job is computing (its temporary artifact directory exists)
     os.kill(proc.pid, signal.SIGKILL)
     proc.wait()
     deadline = time.time() + 10

@@ -103,15 +103,20 @@ def _die_with_parent() -> None:
     import threading
     import time
 
-    if _PARENT or os.getpid() == _STATE.get("main_pid"):
+    main = int(os.environ.get("TIEBREAK_MAIN_PID", "0"))
+    if _PARENT or not main or os.getpid() == main:
         return
-    _PARENT["pid"] = parent = os.getppid()
+    _PARENT["pid"] = main  # the tiebreak process, through any launcher's own processes
 
     def watch() -> None:
         while True:
             time.sleep(0.5)
-            if os.getppid() != parent:
+            try:
+                os.kill(main, 0)
+            except ProcessLookupError:
                 os._exit(1)
+            except PermissionError:  # alive, another user's (a recycled pid): keep going
+                pass
 
     threading.Thread(target=watch, name="tiebreak-parent-watch", daemon=True).start()
 
@@ -186,11 +191,12 @@ def _render(stage: str, payload: dict[str, Any], console: Any, Table: Any) -> No
         for w in payload.get("warnings", []):
             err.print(f"[yellow]warning:[/] {w}", highlight=False)
         b = payload["bounds"]
+        upper = "none" if b["upper"] is None else f"{b['upper']:.3f}"
         table = Table(title=f"tiebreak verdicts (p={b['percentile']:g}: lower {b['lower']:.3f}, "
-                            f"upper {b['upper']:.3f}, δ {b['delta']:.3f})")
+                            f"upper {upper}, δ {b['delta']:.3f})")
         key, label = next(iter(payload["measures"].items()))  # the task's first measure
-        for col in ("persona", "verdict", "within", "EVD", "kept demos", "after: verdict",
-                    "after: within", label):
+        for col in ("persona", "verdict", "within", "below/above", "EVD", "kept demos",
+                    "after: verdict", "after: within", label):
             table.add_column(col)
 
         def fmt(x: float | None) -> str:
@@ -200,9 +206,15 @@ def _render(stage: str, payload: dict[str, Any], console: Any, Table: Any) -> No
             iv = entry.get("within_ci")
             return "" if not iv else f" [{iv[0]:.2f}, {iv[1]:.2f}]"
 
+        def side(entry: dict[str, Any]) -> str:
+            if entry.get("below_fraction") is None:
+                return "–"
+            return f"{entry['below_fraction']:.2f}/{entry['above_fraction']:.2f}"
+
         for name, p in payload["personas"].items():
             a = p["after_filter"]
-            table.add_row(name, p["verdict"], fmt(p["within_fraction"]) + ci(p), fmt(p["evd"]),
+            table.add_row(name, p["verdict"], fmt(p["within_fraction"]) + ci(p), side(p),
+                          fmt(p["evd"]),
                           f"{a['kept_demos']}/{a['total_demos']}", a["verdict"],
                           fmt(a["within_fraction"]) + ci(a), f"{fmt(p[key])} → {fmt(a[key])}")
         o = payload["optimal"]
@@ -238,6 +250,8 @@ def _finite_json(obj: Any) -> Any:
         return {k: _finite_json(v) for k, v in obj.items()}
     if isinstance(obj, list | tuple):
         return [_finite_json(v) for v in obj]
+    if hasattr(obj, "item") and callable(obj.item):  # numpy scalars
+        obj = obj.item()
     if isinstance(obj, float) and not math.isfinite(obj):
         return None
     return obj
@@ -433,7 +447,7 @@ def show(artifact: str = typer.Argument(..., help="An artifact id (stage/key) or
 
 def main() -> None:
     os.environ.setdefault("HYDRA_FULL_ERROR", "0")
-    _STATE["main_pid"] = os.getpid()
+    os.environ["TIEBREAK_MAIN_PID"] = str(os.getpid())  # launchers' workers watch it
     app()
 
 

@@ -65,7 +65,9 @@ class LearnerConfig:
     episodes: int | None = None  # training episodes
     epsilon: float | None = None  # ε-greedy exploration
     alpha: float | None = None  # step size
-    gap_tolerance: float | None = None  # warn above this value gap to value iteration
+    gap_tolerance: float | None = None  # train until the value gap to value iteration is within
+    check_every: int | None = None  # episodes between two exact checks of that gap
+    allow_gap: bool | None = None  # past learner.episodes: keep the policy (warned) or stop
     # planner (highway lookahead)
     depth: int | None = None  # decisions simulated after the first (continuation IDLE)
     samples: int | None = None  # noise samples averaged per first action (at most)
@@ -93,6 +95,8 @@ class IRLConfig:
     lr: float = MISSING  # Adam step size
     planner_gamma: float = MISSING  # discount of the user policy's planner
     l2: float | None = None  # maxent: L2 penalty on the reward weights
+    absorbing: str | None = None  # maxent: zero (terminals absorb at 0) | learned (docs/method)
+    tolerance: float | None = None  # maxent: stop once the dual's gradient norm is at most this
     # deep_maxent
     hidden: list[int] | None = None  # widths of sigmoid hidden layers
     weight_decay: float | None = None  # Adam weight decay
@@ -113,6 +117,7 @@ class RiskConfig:
     confidence: float = MISSING  # level of the bootstrap intervals
     bootstrap: int = MISSING  # bootstrap resamples (0: no intervals)
     bootstrap_seed: int = MISSING
+    upper: str = MISSING  # max: two-sided bounds (the thesis's) | none: only the lower tail
 
 
 @dataclass
@@ -221,6 +226,15 @@ def validate(cfg: DictConfig) -> None:
     for key in ("seed", "demos.seed", "rollout.seed", "risk.bootstrap_seed", "irl.seed"):
         v = OmegaConf.select(c, key)
         _check(v >= 0, key, v, ">= 0 (a seed)")
+    if c.artifacts.lock_timeout is not None:
+        _check(c.artifacts.lock_timeout > 0, "artifacts.lock_timeout", c.artifacts.lock_timeout,
+               "> 0 s (null: wait)")
+    if c.limits.memory_gb is not None:
+        _check(c.limits.memory_gb > 0, "limits.memory_gb", c.limits.memory_gb,
+               "> 0 (null: 80 % of the machine's memory)")
+    if not _NAME.match(str(c.demos.keyboard_persona)):
+        raise ConfigError(f"demos.keyboard_persona={c.demos.keyboard_persona} is not allowed: "
+                          "1-64 letters, digits, '_', '-' or '.' (it names a directory)")
     root = str(c.artifacts.root).strip()
     if not root:
         raise ConfigError("artifacts.root is empty: name the directory of the artifact store")
@@ -254,13 +268,17 @@ def validate(cfg: DictConfig) -> None:
         _check(0.0 <= c.learner.epsilon <= 1.0, "learner.epsilon", c.learner.epsilon, "in [0, 1]")
     if c.learner.alpha is not None:
         _check(0.0 < c.learner.alpha <= 1.0, "learner.alpha", c.learner.alpha, "in (0, 1]")
-    for key in ("learner.episodes", "irl.iterations", "demos.n", "rollout.n"):
+    for key in ("learner.episodes", "learner.check_every", "irl.iterations", "demos.n",
+                "rollout.n"):
         v = OmegaConf.select(c, key)
         if v is not None:
             _check(v >= 1, key, v, ">= 1")
     _check(c.irl.lr > 0 and math.isfinite(c.irl.lr), "irl.lr", c.irl.lr, "> 0")
     if c.irl.l2 is not None:
         _check(c.irl.l2 >= 0, "irl.l2", c.irl.l2, ">= 0")
+    if c.risk.upper not in ("max", "none"):
+        raise ConfigError(f"risk.upper={c.risk.upper} is unknown: expected max (two-sided "
+                          "bounds) or none (only the lower tail is risk)")
     if c.risk.method not in ("monte_carlo", "exact"):
         raise ConfigError(f"risk.method={c.risk.method} is unknown: expected monte_carlo or exact")
     _check(0.0 < c.risk.confidence < 1.0, "risk.confidence", c.risk.confidence, "in (0, 1)")

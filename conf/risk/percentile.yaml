@@ -7,3 +7,4 @@ method: monte_carlo # monte_carlo (rollouts) | exact (tabular return distributio
 confidence: 0.95    # level of the bootstrap intervals
 bootstrap: 1000     # bootstrap resamples (0: no intervals)
 bootstrap_seed: 3
+upper: max          # max: upper bound = the best optimal return (two-sided) | none: lower only

@@ -15,7 +15,8 @@ def _hist(ax, optimal: np.ndarray, user: np.ndarray, bounds: Bounds, title: str)
     lo = min(optimal.min(), user.min() if user.size else optimal.min())
     hi = max(optimal.max(), user.max() if user.size else optimal.max())
     bins = np.linspace(lo - 0.5, hi + 0.5, 60)
-    ax.axvspan(bounds.lower, bounds.upper, color="tab:green", alpha=0.15, label="risk bounds")
+    top = bounds.upper if np.isfinite(bounds.upper) else hi + 0.5  # risk.upper=none: open
+    ax.axvspan(bounds.lower, top, color="tab:green", alpha=0.15, label="risk bounds")
     ax.hist(optimal, bins=bins, alpha=0.6, density=True, label="optimal", color="tab:blue")
     if user.size:
         ax.hist(user, bins=bins, alpha=0.6, density=True, label="user", color="tab:orange")
@@ -24,17 +25,25 @@ def _hist(ax, optimal: np.ndarray, user: np.ndarray, bounds: Bounds, title: str)
     ax.set_xlabel("true return")
 
 
+def _sides(returns: np.ndarray, bounds: Bounds) -> str:
+    from tiebreak.evaluation.risk import sides
+
+    s = sides(returns, bounds)
+    return f", below {s['below_fraction']:.2f}, above {s['above_fraction']:.2f}"
+
+
 def return_distributions(name: str, optimal: np.ndarray, before: np.ndarray,
                          after: np.ndarray | None, bounds: Bounds, fractions: tuple) -> plt.Figure:
     fig, axes = plt.subplots(1, 2, figsize=(9, 3.2), sharey=False)
-    _hist(axes[0], optimal, before, bounds, f"{name}: before filtering (within {fractions[0]:.2f})")
+    _hist(axes[0], optimal, before, bounds, f"{name}: before filtering (within {fractions[0]:.2f}"
+          + _sides(before, bounds) + ")")
     if after is None:
         axes[1].text(0.5, 0.5, "no demonstration kept:\nnothing to re-learn", ha="center",
                      va="center", transform=axes[1].transAxes)
         axes[1].set_axis_off()
     else:
         _hist(axes[1], optimal, after, bounds,
-              f"{name}: after filtering (within {fractions[1]:.2f})")
+              f"{name}: after filtering (within {fractions[1]:.2f}" + _sides(after, bounds) + ")")
     axes[0].set_ylabel("density")
     axes[0].legend(fontsize=7, loc="upper left")
     fig.tight_layout()

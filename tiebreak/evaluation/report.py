@@ -16,6 +16,14 @@ def _table(headers: list[str], rows: list[list[Any]]) -> str:
     return f"<table><thead><tr>{head}</tr></thead><tbody>{body}</tbody></table>"
 
 
+def _listed_pngs(art: Any | None) -> list:
+    """The PNG files an artifact's manifest lists (a file put there by hand is not shown)."""
+    if art is None:
+        return []
+    listed = art.manifest.get("files", {})
+    return [art.path / n for n in sorted(listed) if n.endswith(".png")]
+
+
 def _fmt(x: Any) -> str:
     if x is None:
         return "–"
@@ -40,6 +48,8 @@ def render(evaluate: Any, upstream: dict[str, Any], figures: Any | None, sweep: 
         "pre{background:#f7f7f7;padding:1em;overflow:auto;font-size:12px}</style></head><body>",
         "<h1>tiebreak report</h1>",
         f"<p>Evaluation artifact <code>{html.escape(evaluate.id)}</code>.</p>",
+        *(f"<p class='warning'><b>warning:</b> {html.escape(w)}</p>"
+          for w in res.get("warnings", [])),
         "<h2>Risk bounds</h2>",
         _table(["method", "percentile", "lower", "lower interval", "upper", "δ", "optimal mean"],
                [[b.get("method"), b["percentile"], b["lower"], b.get("lower_ci"), b["upper"],
@@ -50,13 +60,16 @@ def render(evaluate: Any, upstream: dict[str, Any], figures: Any | None, sweep: 
     measures = res.get("measures", {})
     for name, p in res["personas"].items():
         a = p["after_filter"]
-        rows.append([name, p["verdict"], p["within_fraction"], p.get("within_ci"), p["evd"],
+        rows.append([name, p["verdict"], p["within_fraction"], p.get("within_ci"),
+                     p.get("below_fraction"), p.get("above_fraction"), p["evd"],
                      *(p.get(k) for k in measures),
                      f"{a['kept_demos']}/{a['total_demos']}", a["verdict"],
-                     a["within_fraction"], a.get("within_ci"),
+                     a["within_fraction"], a.get("within_ci"), a.get("below_fraction"),
+                     a.get("above_fraction"),
                      *(a.get(k) for k in measures)])
-    parts.append(_table(["persona", "verdict", "within", "interval", "EVD", *measures.values(),
-                         "kept demos", "after: verdict", "after: within", "after: interval",
+    parts.append(_table(["persona", "verdict", "within", "interval", "below", "above", "EVD",
+                         *measures.values(), "kept demos", "after: verdict", "after: within",
+                         "after: interval", "after: below", "after: above",
                          *(f"after: {m}" for m in measures.values())], rows))
     stat_rows = [[n, *(p["statistics"][k] for k in ("ks", "wasserstein1", "cvar_user",
                                                      "cvar_optimal"))]
@@ -66,7 +79,7 @@ def render(evaluate: Any, upstream: dict[str, Any], figures: Any | None, sweep: 
                   _table(["persona", "KS", "Wasserstein-1", f"CVaR{b['percentile']:g}% user",
                           f"CVaR{b['percentile']:g}% optimal"], stat_rows)]
     parts.append("<h2>Figures</h2>")
-    for png in sorted(figures.path.glob("*.png")) if figures is not None else []:
+    for png in _listed_pngs(figures):
         data = base64.b64encode(png.read_bytes()).decode()
         name = html.escape(png.stem, quote=True)  # file names carry persona names
         parts.append(f"<figure><img alt='{name}' data-name='{name}' "
@@ -81,7 +94,7 @@ def render(evaluate: Any, upstream: dict[str, Any], figures: Any | None, sweep: 
                   _table(["δ", "verdict", "within", "interval"],
                          [[r["cost"], r["verdict"], r["within_fraction"], r["within_ci"]]
                           for r in s["rows"]])]
-        for png in sorted(sweep.path.glob("*.png")):
+        for png in _listed_pngs(sweep):
             data = base64.b64encode(png.read_bytes()).decode()
             name = html.escape(png.stem, quote=True)
             parts.append(f"<figure><img alt='{name}' data-name='{name}' "

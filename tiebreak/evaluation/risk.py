@@ -31,8 +31,11 @@ class Bounds:
     """Distance from the optimal mean return to ``lower`` (the thesis's δ)."""
     optimal_mean: float
 
-    def to_dict(self) -> dict[str, float]:
-        return asdict(self)
+    def to_dict(self) -> dict[str, float | None]:
+        """JSON-able: an absent upper bound (``risk.upper=none``, ``inf``) is null."""
+        d = asdict(self)
+        d["upper"] = d["upper"] if math.isfinite(d["upper"]) else None
+        return d
 
 
 def risk_bounds(optimal_returns: np.ndarray, percentile: float) -> Bounds:
@@ -48,10 +51,26 @@ def risk_bounds(optimal_returns: np.ndarray, percentile: float) -> Bounds:
     return Bounds(lower, float(x.max()), float(percentile), delta, mean)
 
 
+def _tol(bounds: Bounds) -> float:
+    return tolerance(np.array([v for v in (bounds.lower, bounds.upper) if math.isfinite(v)]))
+
+
 def within_mask(returns: np.ndarray, bounds: Bounds) -> np.ndarray:
-    tol = tolerance(np.array([bounds.lower, bounds.upper]))
+    tol = _tol(bounds)
     r = np.asarray(returns, dtype=float)
     return (r >= bounds.lower - tol) & (r <= bounds.upper + tol)
+
+
+def sides(returns: np.ndarray, bounds: Bounds) -> dict[str, float | None]:
+    """``within``, ``below`` and ``above`` fractions of a sample (they sum to 1)."""
+    r = np.asarray(returns, dtype=float)
+    if not r.size:
+        return {"within_fraction": None, "below_fraction": None, "above_fraction": None}
+    tol = _tol(bounds)
+    below = float((r < bounds.lower - tol).mean())
+    above = float((r > bounds.upper + tol).mean())
+    return {"within_fraction": 1.0 - below - above, "below_fraction": below,
+            "above_fraction": above}
 
 
 def within_fraction(returns: np.ndarray, bounds: Bounds) -> float:
@@ -69,23 +88,24 @@ def verdict(fraction: float, acceptable: float, unacceptable: float) -> str:
 
 
 def judge(user: np.ndarray, optimal: np.ndarray, bounds: Bounds, rc: object,
-          fraction: float | None = None) -> dict[str, object]:
+          fraction: dict[str, float] | None = None) -> dict[str, object]:
     """Verdict of a user policy with its bootstrap interval and two-sample statistics.
 
-    ``fraction`` overrides the Monte Carlo within-bounds fraction (e.g. an exact one); a
-    Monte Carlo verdict whose interval straddles a threshold is ``uncertain`` and says how many
-    rollouts would settle it.
+    ``fraction`` overrides the Monte Carlo within/below/above fractions (exact ones, from
+    :func:`sides`' keys); a Monte Carlo verdict whose interval straddles a threshold is
+    ``uncertain`` and says how many rollouts would settle it.
     """
     exact = fraction is not None
-    frac = within_fraction(user, bounds) if fraction is None else fraction
-    out: dict[str, object] = {"within_fraction": frac,
+    side = sides(user, bounds) if fraction is None else dict(fraction)
+    frac = side["within_fraction"]
+    out: dict[str, object] = {**side,
                               "verdict": verdict(frac, rc.acceptable, rc.unacceptable),
                               "within_ci": None, "settle_rollouts": None,
                               "statistics": stats.two_sample(user, optimal,
                                                              bounds.percentile / 100.0)}
     if not exact and int(rc.bootstrap) > 0:
         _, ci = stats.bootstrap(optimal, user, bounds.percentile, float(rc.confidence),
-                                int(rc.bootstrap), int(rc.bootstrap_seed))
+                                int(rc.bootstrap), int(rc.bootstrap_seed), bounds.upper)
         out["within_ci"] = ci.to_list()
         n = stats.settle(frac, ci, len(user), (float(rc.acceptable), float(rc.unacceptable)))
         if any(ci.low < t < ci.high for t in (rc.acceptable, rc.unacceptable)):

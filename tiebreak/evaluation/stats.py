@@ -44,19 +44,20 @@ class Interval:
 
 
 def bootstrap(optimal: np.ndarray, user: np.ndarray | None, percentile: float,
-              level: float = 0.95, B: int = 1000, seed: int = 0
+              level: float = 0.95, B: int = 1000, seed: int = 0, upper: float | None = None
               ) -> tuple[Interval, Interval | None]:
-    """Percentile intervals of the lower bound and of the user's within-bounds fraction."""
+    """Percentile intervals of the lower bound and of the user's within-bounds fraction
+    (``upper``: the upper bound, default the best optimal return; ``inf`` for none)."""
     rng = np.random.default_rng(seed)
     ov, oc = _multinomial(optimal, B, rng)
     lowers = _lower_bounds(ov, oc, percentile)
-    upper = float(np.max(optimal))
+    upper = float(np.max(optimal)) if upper is None else float(upper)
     a = (1 - level) / 2
     lower_ci = Interval(*(float(v) for v in np.quantile(lowers, [a, 1 - a])))
     if user is None or len(user) == 0:
         return lower_ci, None
     uv, uc = _multinomial(user, B, rng)
-    tol = tolerance(np.array([lowers.min(), upper]))
+    tol = tolerance(np.array([lowers.min(), upper if np.isfinite(upper) else 0.0]))
     inside = (uv[None, :] >= lowers[:, None] - tol) & (uv[None, :] <= upper + tol)
     fractions = (uc * inside).sum(1) / len(user)
     return lower_ci, Interval(*(float(v) for v in np.quantile(fractions, [a, 1 - a])))

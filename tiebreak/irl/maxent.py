@@ -142,8 +142,9 @@ if numba is not None:
 
     @numba.njit(cache=True)
     def _adam_loop(nxt, prob, phi, mu_D, absorbing, p0, H, gamma, theta, iterations, lr, l2,
-                   losses, norms):
-        """The whole Adam optimisation in one compiled loop (same maths as the Python loop)."""
+                   losses, norms, tol):
+        """The whole Adam optimisation in one compiled loop (same maths as the Python loop);
+        stops once the gradient norm is at most ``tol``. Returns the steps taken."""
         S, A, _ = nxt.shape
         F = phi.shape[1]
         pi = np.empty((H, S, A))
@@ -170,12 +171,15 @@ if numba is not None:
                 gn += g[f] * g[f]
             losses[it] = loss
             norms[it] = np.sqrt(gn)
+            if norms[it] <= tol:
+                return it + 1
             c1 = 1.0 - b1 ** (it + 1)
             c2 = 1.0 - b2 ** (it + 1)
             for f in range(F):
                 m[f] = b1 * m[f] + (1 - b1) * g[f]
                 v[f] = b2 * v[f] + (1 - b2) * g[f] * g[f]
                 theta[f] -= lr * (m[f] / c1) / (np.sqrt(v[f] / c2) + eps)
+        return iterations
 
 
 def _sparse(P: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -234,6 +238,7 @@ def maxent_irl(
     theta0: np.ndarray | None = None,
     backend: str = "auto",
     callback: Callable[[int], None] | None = None,
+    tol: float = 0.0,
 ) -> MaxEntResult:
     """MaxEnt IRL on any tabular MDP given as arrays; Adam (Kingma & Ba 2015) on the dual.
 
@@ -247,7 +252,9 @@ def maxent_irl(
         demo_actions: ``[N, H]`` action indices (-1 after the end).
         demo_lengths: ``[N]`` steps per demonstration; default: up to the first -1 action.
         terminal: ``[S]`` absorbing states (value 0, visitation stops there); default none.
-        iterations, lr, l2: Adam steps, step size and L2 penalty on ``theta``.
+        iterations, lr, l2: Adam steps (at most), step size and L2 penalty on ``theta``.
+        tol: stop once ``||grad||_2 <= tol`` (the regularised dual's gradient; with ``l2 > 0``
+            its optimum is finite, so the test is reachable).
     """
     P = np.asarray(transitions, float)
     S = P.shape[0]
@@ -264,10 +271,11 @@ def maxent_irl(
     plan = SoftPlanner(P, absorbing, start, horizon, gamma, backend)
     theta = np.zeros(phi.shape[1]) if theta0 is None else np.asarray(theta0, float).copy()
     losses, norms = np.empty(iterations), np.empty(iterations)
+    steps = int(iterations)
     if plan.backend == "numba" and callback is None:
-        _adam_loop(plan.nxt, plan.prob, np.ascontiguousarray(phi), mu_D, plan.absorbing,
-                   plan.p0, plan.H, plan.gamma, theta, int(iterations), float(lr), float(l2),
-                   losses, norms)
+        steps = _adam_loop(plan.nxt, plan.prob, np.ascontiguousarray(phi), mu_D, plan.absorbing,
+                           plan.p0, plan.H, plan.gamma, theta, int(iterations), float(lr),
+                           float(l2), losses, norms, float(tol))
         iterations = 0  # done
     opt = Adam(theta, lr)
     for it in range(iterations):
@@ -275,9 +283,13 @@ def maxent_irl(
         g = visits @ phi - mu_D + l2 * theta
         losses[it] = v0 - theta @ mu_D + 0.5 * l2 * theta @ theta
         norms[it] = np.sqrt(g @ g)
+        if norms[it] <= tol:
+            steps = it + 1
+            break
         opt.step(theta, g)
         if callback is not None:
             callback(it)
+    losses, norms = losses[:steps], norms[:steps]
     if not np.all(np.isfinite(theta)):
         raise FloatingPointError("MaxEnt IRL diverged (non-finite weights); lower irl.lr")
     return MaxEntResult(theta, phi @ theta, losses, norms, mu_D)
@@ -291,3 +303,37 @@ def maxent_irl_mdp(mdp: TabularMDP, demos: Episodes, gamma: float, **kwargs
     rewards = res.rewards.copy()
     rewards[mdp.sink] = 0.0
     return MaxEntResult(res.theta, rewards, res.loss, res.grad_norm, res.feature_expectations)
+
+
+def live_model(mdp: TabularMDP) -> TabularMDP:
+    """The model with nothing absorbing: terminal states move to the sink and the sink loops,
+    every episode lasts the full horizon, and the sink pays its own (learned) reward."""
+    import dataclasses
+
+    return dataclasses.replace(mdp, terminal=np.zeros(mdp.n_states, bool))
+
+
+def maxent_irl_absorbing(mdp: TabularMDP, demos: Episodes, gamma: float, **kwargs
+                         ) -> MaxEntResult:
+    """MaxEnt IRL with a learned reward for the absorbing state (the finite-horizon form of
+    Kostrikov et al. 2019, "Discriminator-Actor-Critic", §4.2).
+
+    With terminals absorbing at value 0, an episode's length depends on the policy, so adding a
+    constant ``c`` to every reward changes which policy is best (ending early saves ``c`` per
+    remaining step): the dual's optimum is not shift invariant, and with few demonstrations it
+    lands on rewards negative almost everywhere, whose planner heads for the nearest terminal
+    state. Here every episode lasts the full horizon ``H``: a terminal state moves to the sink
+    and the sink loops, paying a reward of its own (an extra indicator feature) on every
+    remaining step, and the demonstrations' feature counts include those steps. Rewards are then
+    identified up to a constant like in any fixed-length MDP, and the planner for them compares
+    ending (sink reward for the rest of the horizon) with continuing on equal terms.
+    """
+    H = mdp.horizon
+    live = live_model(mdp)
+    sink = np.zeros((mdp.n_states, 1))
+    sink[mdp.sink] = 1.0
+    phi = np.hstack([mdp.features, sink])
+    actions = np.where(demos.actions >= 0, demos.actions, 0)  # any action: P is the same there
+    res = maxent_irl(live.transitions, phi, live.start, H, gamma, demos.states, actions,
+                     np.full(len(demos), H), None, **kwargs)
+    return res

@@ -15,15 +15,17 @@ def q_learning(
     epsilon: float = 0.25,
     alpha: float = 0.1,
     gamma: float = 1.0,
-    seed: int = 0,
+    seed: int | np.random.Generator = 0,
     callback: Callable[[int], None] | None = None,
+    Q0: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Watkins Q-learning (Sutton & Barto eq. 6.8) with ε-greedy exploration.
 
     The agent only samples transitions (the simulator's successor lists, the same sampler the
     gymnasium env uses); it never reads the transition probabilities. Episodes end in terminal
     states (target ``r``) or at the horizon (truncation: the target still bootstraps).
-    Returns ``Q [S, A]`` and the return of every training episode.
+    Returns ``Q [S, A]`` and the return of every training episode. ``Q0`` and a shared
+    ``Generator`` continue an earlier call (training in chunks checked between them).
     """
     rng = np.random.default_rng(seed)
     nxt, cum = mdp.successors()
@@ -31,7 +33,7 @@ def q_learning(
     nxt, cum = nxt.tolist(), cum.tolist()
     term = mdp.terminal.tolist()
     S, A, H = mdp.n_states, mdp.n_actions, mdp.horizon
-    Q = [[0.0] * A for _ in range(S)]
+    Q = [[0.0] * A for _ in range(S)] if Q0 is None else np.asarray(Q0, float).tolist()
     starts = rng.choice(S, size=episodes, p=mdp.start).tolist()
     ep_returns = np.zeros(episodes)
     for ep in range(episodes):

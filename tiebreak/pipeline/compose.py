@@ -81,8 +81,29 @@ def _refuse_code(cfg: DictConfig) -> None:
         if not target.startswith(("hydra.", "hydra_plugins.")):
             raise ConfigError(f"hydra.{group}._target_={target} is not allowed: only Hydra's own "
                               f"{group}s (hydra/{group}=...)")
+    for key in ("setup", "srun_args", "additional_parameters"):  # run as shell commands
+        if key in (hydra_node.get("launcher") or {}):
+            raise ConfigError(f"hydra.launcher.{key} is not allowed: a tiebreak config cannot "
+                              "run commands")
     for group in ("job_logging", "hydra_logging"):
-        walk({k: v for k, v in (hydra_node.get(group) or {}).items()}, f"hydra.{group}")
+        node = hydra_node.get(group) or {}
+        walk(dict(node), f"hydra.{group}")
+        for name, handler in (node.get("handlers") or {}).items():
+            if handler.get("class", "logging.StreamHandler") != "logging.StreamHandler" or \
+                    "filename" in handler:
+                raise ConfigError(f"hydra.{group}.handlers.{name} is not allowed: tiebreak logs "
+                                  "to the terminal only (a handler could write any file)")
+    root = Path(str(cfg.artifacts.root)).expanduser().resolve()
+    sweep_dir = OmegaConf.select(cfg, "hydra.sweep.dir", throw_on_missing=False)
+    if sweep_dir is not None and str(cfg.artifacts.root).strip():  # empty: validate says so
+        try:
+            resolved = Path(str(sweep_dir)).expanduser().resolve()
+        except Exception:  # an interpolation Hydra resolves later (${now:...}): its prefix
+            resolved = Path(str(OmegaConf.to_container(cfg.hydra.sweep)["dir"]).split("$")[0])
+            resolved = resolved.expanduser().resolve()
+        if root != resolved and root not in resolved.parents:
+            raise ConfigError(f"hydra.sweep.dir={sweep_dir} is outside artifacts.root: multirun "
+                              "records stay in the artifact store")
 
 
 def compose_with(app: Any, overrides: Sequence[str]) -> DictConfig:

@@ -33,12 +33,16 @@ def _bounds(ctx: Context, optimal: np.ndarray, opt_policy: Any
             ) -> tuple[riskmod.Bounds, dict[str, Any], Any]:
     rc = ctx.cfg.risk
     p = float(rc.percentile)
+    two_sided = rc.upper == "max"  # risk.upper=none: only the lower tail is risk
     if rc.method == "exact":  # bounds and fractions from exact distributions, no sampling error
         d = ctx.task.return_distribution(opt_policy, float(rc.gamma))
         lower = d.quantile(p / 100.0)
-        bounds = riskmod.Bounds(lower, d.support_max(), p, d.mean() - lower, d.mean())
+        bounds = riskmod.Bounds(lower, d.support_max() if two_sided else np.inf, p,
+                                d.mean() - lower, d.mean())
     else:
         bounds = riskmod.risk_bounds(optimal, p)
+        if not two_sided:
+            bounds = riskmod.Bounds(bounds.lower, np.inf, p, bounds.delta, bounds.optimal_mean)
     out: dict[str, Any] = {**bounds.to_dict(), "method": str(rc.method), "lower_ci": None}
     if rc.method != "exact" and int(rc.bootstrap) > 0:
         from tiebreak.evaluation import stats
@@ -46,12 +50,17 @@ def _bounds(ctx: Context, optimal: np.ndarray, opt_policy: Any
         ci, _ = stats.bootstrap(optimal, None, p, float(rc.confidence), int(rc.bootstrap),
                                 int(rc.bootstrap_seed))
         out["lower_ci"] = ci.to_list()
+    out["upper_rule"] = str(rc.upper)
 
-    def exact_fraction(policy: Any) -> float | None:
+    def exact_fraction(policy: Any) -> dict[str, float] | None:
         if rc.method != "exact":
             return None
-        return ctx.task.return_distribution(policy, float(rc.gamma)).prob_within(
-            bounds.lower, bounds.upper)
+        dist = ctx.task.return_distribution(policy, float(rc.gamma))
+        tol = 1e-9 * max(1.0, abs(bounds.lower))
+        below = float(dist.probs[dist.values < bounds.lower - tol].sum())
+        above = float(dist.probs[dist.values > bounds.upper + tol].sum())
+        return {"within_fraction": 1.0 - below - above, "below_fraction": below,
+                "above_fraction": above}
 
     return bounds, out, exact_fraction
 
@@ -71,9 +80,19 @@ def evaluate_outputs(ctx: Context) -> Outputs:
     optimal = opt_eps.returns(g)
     bounds, bounds_out, exact_fraction = _bounds(ctx, optimal, opt_policy)
     j_opt = task.optimal_value(opt_policy, opt_eps)
-    opt_exact = exact_fraction(opt_policy)  # None unless risk.method=exact
-    opt_within = riskmod.within_fraction(optimal, bounds) if opt_exact is None else opt_exact
-    warnings = []
+    opt_sides = exact_fraction(opt_policy) or riskmod.sides(optimal, bounds)
+    opt_within = opt_sides["within_fraction"]
+    warnings = [w for w in (train.summary.get("warning"),) if w]  # e.g. an allowed value gap
+    for name in ctx.personas:
+        w = irl_art.summary.get(name, {}).get("warning")
+        if w:
+            warnings.append(f"{name}: {w}")
+    tail = len(optimal) * float(rc.percentile) / 100.0
+    if rc.method != "exact" and tail < 10:
+        warnings.append(
+            f"the lower bound rests on {len(optimal)} optimal rollouts, about {tail:.1f} of "
+            f"them below it: raise rollout.n (>= {int(np.ceil(1000 / float(rc.percentile)))} "
+            f"for 10 in the tail at p = {float(rc.percentile):g}) or use risk.method=exact")
     reach = task.return_range(g)
     if reach is not None and riskmod.within_mask(np.array(reach), bounds).all():
         warnings.append(
@@ -84,8 +103,9 @@ def evaluate_outputs(ctx: Context) -> Outputs:
     result: dict[str, Any] = {
         "warnings": warnings,
         "bounds": bounds_out,
-        "optimal": {"mean_return": float(optimal.mean()), "within_fraction": opt_within,
-                    "value": j_opt, **task.measure(opt_policy, opt_eps)},
+        "optimal": {"mean_return": float(optimal.mean()), **opt_sides,
+                    "value": j_opt, "value_gap": train.summary.get("value_gap"),
+                    **task.measure(opt_policy, opt_eps)},
         "measures": dict(task.measures), "value_method": task.value_method, "personas": {}}
     groups = task.state_groups() if opt_eps.states is not None else None
     if groups is not None:  # per-state risk (thesis §7.1) needs the optimal baseline per cell
@@ -108,7 +128,7 @@ def evaluate_outputs(ctx: Context) -> Outputs:
             **judged, "mean_return": float(before.mean()),
             "evd": j_opt - task.value(user_policy, user_eps), **measures,
             "demos": {"n": len(demos), "mean_return": float(demo_returns.mean()),
-                      **task.measure(None, demos)}}
+                      **riskmod.sides(demo_returns, bounds), **task.measure(None, demos)}}
         saved: dict[str, np.ndarray] = {
             "true_returns": demo_returns, "kept": keep, "returns_before": before,
             **{f"{k}_before": v for k, v in task.policy_arrays(user_policy).items()}}
@@ -130,8 +150,9 @@ def evaluate_outputs(ctx: Context) -> Outputs:
             saved["returns_after"] = returns
             saved.update({f"{k}_after": v for k, v in task.policy_arrays(policy).items()})
         else:
-            after.update(verdict=riskmod.UNACCEPTABLE, within_fraction=None, mean_return=None,
-                         evd=None, within_ci=None, settle_rollouts=None, note=_NONE_KEPT,
+            after.update(verdict=riskmod.UNACCEPTABLE, within_fraction=None, below_fraction=None,
+                         above_fraction=None, mean_return=None, evd=None, within_ci=None,
+                         settle_rollouts=None, note=_NONE_KEPT,
                          **dict.fromkeys(task.measures))
         entry["after_filter"] = after
         if groups is not None:  # excess P(out of bounds | cell visited) over the optimal's
@@ -160,8 +181,8 @@ def plot_outputs(ctx: Context) -> Outputs:
     ev = arts["evaluate"]
     res = ev.summary
     b = res["bounds"]
-    bounds = riskmod.Bounds(b["lower"], b["upper"], b["percentile"], b["delta"],
-                            b["optimal_mean"])
+    bounds = riskmod.Bounds(b["lower"], np.inf if b["upper"] is None else b["upper"],
+                            b["percentile"], b["delta"], b["optimal_mean"])
     optimal = ev.arrays("optimal")["returns"]
     figures: dict[str, Any] = {}
     curves = {}

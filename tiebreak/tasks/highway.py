@@ -52,7 +52,7 @@ class HighwayTask(Task):
         hw = cfg.env.highway or {}
         for key, low in (("lanes_count", 1), ("vehicles_count", 0), ("duration", 1),
                          ("policy_frequency", 1), ("simulation_frequency", 1)):
-            if key in hw and not hw[key] >= low:
+            if key in hw and not (isinstance(hw[key], int | float) and hw[key] >= low):
                 raise ConfigError(f"env.highway.{key}={hw[key]} is out of range: must be >= "
                                   f"{low}")
         if hw.get("simulation_frequency", 5) < hw.get("policy_frequency", 1):
@@ -149,7 +149,10 @@ class HighwayTask(Task):
 
     def optimal_policy(self, train: Artifact) -> dict[str, Any]:
         spec = train.json("policy")
-        if spec["kind"] == "dqn":
+        if spec["kind"] == "dqn":  # SB3 zips hold pickles: only this artifact's own, hashed one
+            if spec.get("path") != "model.zip" or "model.zip" not in train.manifest["files"]:
+                raise TiebreakError(f"artifact {train.id}: its policy does not name its own "
+                                    f"model.zip; delete {train.path} and re-run")
             spec["path"] = str(train.path / spec["path"])
         return spec
 

@@ -17,7 +17,7 @@ import numpy as np
 
 from tiebreak.demos.personas import Persona
 from tiebreak.envs.rollout import sample_rollouts
-from tiebreak.errors import ConfigError
+from tiebreak.errors import ConfigError, TiebreakError
 from tiebreak.learners.tabular import q_learning
 from tiebreak.mdp import (
     TabularMDP,
@@ -141,23 +141,48 @@ class TabularTask(Task):
             policy = pi_vi
             summary["value_gap"] = 0.0
         else:
-            t0 = time.perf_counter()
-            with progress("Q-learning", int(lc.episodes)) as advance:
-                Q, ep_returns = q_learning(mdp, int(lc.episodes), float(lc.epsilon),
-                                           float(lc.alpha), g, int(self.cfg.seed),
-                                           callback=lambda i: advance(i) if i % 200 == 0
-                                           else None)
+            Q, ep_returns, gap = self._q_learning(j_vi)
             policy = as_time_indexed(greedy_policy(Q), mdp.horizon)
-            j_q = expected_return(mdp, policy, gamma=g)
-            summary.update(value_gap=j_vi - j_q, train_s=time.perf_counter() - t0,
-                           episodes=int(lc.episodes))
-            if j_vi - j_q > lc.gap_tolerance:
-                summary["warning"] = (f"Q-learning is {j_vi - j_q:.3f} below value iteration; "
-                                      "raise learner.episodes or use learner=value_iteration")
+            summary.update(value_gap=gap, train_s=self._train_s, episodes=len(ep_returns),
+                           max_episodes=int(lc.episodes))
+            if gap > lc.gap_tolerance:  # allowed: checked by _q_learning
+                summary["warning"] = (f"Q-learning stopped {gap:.3f} below value iteration "
+                                      f"after {len(ep_returns)} episodes "
+                                      f"(learner.gap_tolerance={lc.gap_tolerance:g}); "
+                                      "learner.allow_gap=true kept its policy")
             arrays.update(q=Q, episode_returns=ep_returns)
         summary["policy_value"] = expected_return(mdp, policy, gamma=g)
         arrays["policy"] = policy
         return Outputs(arrays={"policy": arrays}, summary=summary)
+
+    def _q_learning(self, j_vi: float) -> tuple[np.ndarray, np.ndarray, float]:
+        """Q-learning in chunks of ``learner.check_every`` episodes until its greedy policy's
+        exact value gap to value iteration is within ``learner.gap_tolerance``, at most
+        ``learner.episodes``; past the cap the run stops unless ``learner.allow_gap``."""
+        lc, mdp, g = self.cfg.learner, self.mdp, float(self.cfg.learner.gamma)
+        rng = np.random.default_rng(int(self.cfg.seed))
+        cap, every = int(lc.episodes), int(lc.check_every)
+        t0 = time.perf_counter()
+        Q, returns, gap = None, [], np.inf
+        with progress("Q-learning", cap) as advance:
+            while sum(map(len, returns)) < cap:
+                done = sum(map(len, returns))
+                n = min(every, cap - done)
+                Q, r = q_learning(mdp, n, float(lc.epsilon), float(lc.alpha), g, rng, Q0=Q)
+                returns.append(r)
+                advance(done + n - 1)
+                pi = as_time_indexed(greedy_policy(Q), mdp.horizon)
+                gap = j_vi - expected_return(mdp, pi, gamma=g)
+                if gap <= lc.gap_tolerance:
+                    break
+        self._train_s = time.perf_counter() - t0
+        episodes = sum(map(len, returns))
+        if gap > lc.gap_tolerance and not lc.allow_gap:
+            raise TiebreakError(
+                f"Q-learning is {gap:.3f} below value iteration after {episodes} episodes "
+                f"(learner.gap_tolerance={lc.gap_tolerance:g}): raise learner.episodes, use "
+                "learner=value_iteration, or accept the gap with learner.allow_gap=true")
+        return Q, np.concatenate(returns), float(gap)
 
     def optimal_policy(self, train: Artifact) -> np.ndarray:
         return train.arrays("policy")["policy"]
@@ -180,18 +205,35 @@ class TabularTask(Task):
                                   weight_decay=float(ic.weight_decay), patience=ic.patience,
                                   seed=int(ic.seed))
             theta = np.zeros(0)
+        elif ic.absorbing == "learned":
+            from tiebreak.irl.maxent import live_model, maxent_irl_absorbing
+
+            res = maxent_irl_absorbing(mdp, demos, float(ic.gamma),
+                                       iterations=int(ic.iterations), lr=float(ic.lr),
+                                       l2=float(ic.l2), tol=float(ic.tolerance or 0.0))
+            theta = res.theta
+            plan_on = live_model(mdp)  # the user policy plans on the same full-horizon model
         else:
             from tiebreak.irl.maxent import maxent_irl_mdp
 
             res = maxent_irl_mdp(mdp, demos, float(ic.gamma), iterations=int(ic.iterations),
-                                 lr=float(ic.lr), l2=float(ic.l2))
+                                 lr=float(ic.lr), l2=float(ic.l2),
+                                 tol=float(ic.tolerance or 0.0))
             theta = res.theta
+        if ic.name == "deep_maxent" or ic.absorbing != "learned":
+            plan_on = mdp
         irl_s = time.perf_counter() - t0
-        _, Q = finite_horizon_vi(mdp, res.rewards, float(ic.planner_gamma))
+        _, Q = finite_horizon_vi(plan_on, res.rewards, float(ic.planner_gamma))
         arrays = {"theta": theta, "rewards": res.rewards, "loss": res.loss,
                   "grad_norm": res.grad_norm, "policy": greedy_policy(Q)}
-        return Recovered(arrays, {"iterations": len(res.loss),
-                                  "final_grad_norm": float(res.grad_norm[-1])},
+        summary: dict[str, Any] = {"iterations": len(res.loss),
+                                   "final_grad_norm": float(res.grad_norm[-1])}
+        tol = float(ic.tolerance or 0.0)
+        if tol > 0 and res.grad_norm[-1] > tol:  # a stopping rule was asked for and not met
+            summary["warning"] = (f"IRL stopped unconverged after {len(res.loss)} iterations: "
+                                  f"gradient norm {res.grad_norm[-1]:.3g} > irl.tolerance="
+                                  f"{tol:g}; raise irl.iterations or irl.l2")
+        return Recovered(arrays, summary,
                          {"irl_s": irl_s, "ms_per_iteration": 1e3 * irl_s / max(1, len(res.loss))})
 
     def user_policy(self, recovered: Mapping[str, np.ndarray]) -> np.ndarray:
