@@ -49,6 +49,7 @@ def test_run_grid_json_schema_and_findings(workdir):
         assert z["kept"].sum() == d["after_filter"]["kept_demos"]
     # a second run recomputes nothing
     again = _json(run_cli("run", "env=grid", "--json", cwd=workdir, check=True))
+    assert again.pop("record") != out.pop("record")  # a record per invocation
     assert again == out
     mtimes = {m: m.stat().st_mtime for m in Path(workdir, "outputs").glob("*/*/manifest.json")}
     run_cli("run", "env=grid", cwd=workdir, check=True)
@@ -265,3 +266,21 @@ def test_a_personas_result_does_not_depend_on_the_others(tmp_path):
     alone = pipeline.run(compose([*base, "~personas.goal_only", "~personas.bomb"])).summary
     assert list(alone["personas"]) == ["detour"]
     assert alone["personas"]["detour"] == full["detour"]
+
+
+def test_verdict_table_fits_80_columns(tmp_path):
+    import os
+    import subprocess
+    import sys
+
+    env = {**os.environ, "COLUMNS": "80"}
+    for args in (["run", *SMOKE, "plots=false"], ["run", "env=cliff_walking", "plots=false",
+                                                  "rollout.n=2000"]):
+        out = subprocess.run([sys.executable, "-m", "tiebreak.cli", *args], cwd=tmp_path, env=env,
+                             capture_output=True, text=True, check=True).stdout
+        table = out.split("artifacts:")[0].splitlines()
+        assert max(len(line) for line in table) <= 80
+        words = out.split()
+        for value in ("goal_only", "detour", "acceptable", "unacceptable") if "goal_only" in out \
+                else ("edge", "margin", "careful", "partial", "acceptable"):
+            assert value in words  # whole, not cut or wrapped

@@ -27,6 +27,7 @@ def test_run_highway_smoke_json(tmp_path):
     assert (art / "returns_crasher.png").is_file()
     # every stage is reused on a second run
     again = json.loads(run_cli("run", *SMOKE, "--json", cwd=tmp_path, check=True).stdout)
+    assert again.pop("record") != out.pop("record")  # a record per invocation
     assert again == out
     # a persona's result does not depend on the other personas (its own background samples)
     alone = json.loads(run_cli("run", *SMOKE, "~personas.aggressive", "~personas.cautious",

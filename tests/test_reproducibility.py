@@ -7,7 +7,8 @@ from tests.conftest import run_cli
 
 def _files(root):
     return {p.relative_to(root).as_posix(): p.read_bytes()
-            for p in sorted(root.glob("outputs/*/*/*")) if p.name != "manifest.json"}
+            for p in sorted(root.glob("outputs/*/*/*"))
+            if p.name != "manifest.json" and p.relative_to(root).parts[1] != "runs"}
 
 
 def test_two_runs_are_byte_identical(tmp_path):
@@ -16,6 +17,7 @@ def test_two_runs_are_byte_identical(tmp_path):
     b.mkdir()
     ra = json.loads(run_cli("run", "scale=smoke", "--json", cwd=a, check=True).stdout)
     rb = json.loads(run_cli("run", "scale=smoke", "--json", cwd=b, check=True).stdout)
+    ra.pop("record"), rb.pop("record")  # run records are per invocation (time-stamped)
     assert ra == rb
     fa, fb = _files(a), _files(b)
     assert fa.keys() == fb.keys() and len(fa) > 20

@@ -124,8 +124,12 @@ def _die_with_parent() -> None:
 def _task(stage: str, cfg: Any) -> dict[str, Any]:
     """The Hydra task function of a multirun job (module level: picklable for launchers)."""
     _die_with_parent()
-    from tiebreak.pipeline import COMMANDS, validate
+    from hydra.core.hydra_config import HydraConfig
 
+    from tiebreak.pipeline import COMMANDS, validate
+    from tiebreak.pipeline.context import take_touched
+
+    take_touched()
     try:
         validate(cfg)
         payload = _payload(stage, COMMANDS[stage](cfg), cfg)
@@ -133,10 +137,15 @@ def _task(stage: str, cfg: Any) -> dict[str, Any]:
         payload = {"error": str(e), "exit_code": e.exit_code}
     except Exception as e:  # one failed job must not drop the finished jobs' results
         payload = {"error": f"internal error: {_one_line(e)}", "exit_code": 1}
-    from hydra.core.hydra_config import HydraConfig
+    hc = HydraConfig.get() if HydraConfig.initialized() else None
+    payload["overrides"] = list(hc.overrides.task) if hc else []
+    if hc is not None:  # the job's record is its Hydra job folder (no empty folders)
+        from tiebreak.pipeline.records import write_record
 
-    payload["overrides"] = list(HydraConfig.get().overrides.task) if HydraConfig.initialized() \
-        else []
+        with contextlib.suppress(OSError):
+            payload["record"] = str(write_record(cfg, stage, payload["overrides"],
+                                                 take_touched(), payload,
+                                                 Path(hc.runtime.output_dir)))
     return payload
 
 
@@ -157,7 +166,8 @@ def _report(stage: str, payload: dict[str, Any]) -> None:
         return RichTable(title=title, box=box.ASCII if plain else box.HEAVY_HEAD)
 
     buf = io.StringIO()  # rendered first, then written at once (ASCII-only locales, pipes)
-    console = Console(file=buf, width=Console().width if tty else 140, force_terminal=tty)
+    # the terminal's width, or COLUMNS when piped (rich's default 80 otherwise)
+    console = Console(file=buf, width=Console().width, force_terminal=tty)
     try:
         _render(stage, payload, console, Table)
     finally:
@@ -195,16 +205,27 @@ def _render(stage: str, payload: dict[str, Any], console: Any, Table: Any) -> No
         table = Table(title=f"tiebreak verdicts (p={b['percentile']:g}: lower {b['lower']:.3f}, "
                             f"upper {upper}, δ {b['delta']:.3f})")
         key, label = next(iter(payload["measures"].items()))  # the task's first measure
-        for col in ("persona", "verdict", "within", "below/above", "EVD", "kept demos",
-                    "after: verdict", "after: within", label):
-            table.add_column(col)
+        narrow = console.width < 128  # one row before and one after filtering per persona
+        if narrow:
+            from rich import box
+
+            table.box = box.SIMPLE_HEAD if not _plain_output(sys.stdout) else box.ASCII
+        cols = (("persona", "verdict", "within", "below/\nabove", "EVD", "kept",
+                 label.replace(" ", "\n")) if narrow
+                else ("persona", "verdict", "within", "below/above", "EVD", "kept demos",
+                      "after: verdict", "after: within", label))
+        for col in cols:
+            no_wrap = col in ("persona", "verdict", "after: verdict")
+            table.add_column(col, no_wrap=no_wrap, overflow="fold")
 
         def fmt(x: float | None) -> str:
             return "–" if x is None else f"{x:.2f}"
 
         def ci(entry: dict[str, Any]) -> str:
             iv = entry.get("within_ci")
-            return "" if not iv else f" [{iv[0]:.2f}, {iv[1]:.2f}]"
+            if not iv:
+                return ""
+            return f"\n[{iv[0]:.2f},{iv[1]:.2f}]" if narrow else f" [{iv[0]:.2f}, {iv[1]:.2f}]"
 
         def side(entry: dict[str, Any]) -> str:
             if entry.get("below_fraction") is None:
@@ -213,6 +234,14 @@ def _render(stage: str, payload: dict[str, Any], console: Any, Table: Any) -> No
 
         for name, p in payload["personas"].items():
             a = p["after_filter"]
+            if narrow:
+                table.add_row(name, p["verdict"], fmt(p["within_fraction"]) + ci(p), side(p),
+                              fmt(p["evd"]), f"{a['kept_demos']}/{a['total_demos']}",
+                              fmt(p[key]))
+                table.add_row("  ↳ after", a["verdict"], fmt(a["within_fraction"]) + ci(a),
+                              side(a), fmt(a.get("evd")), "", fmt(a.get(key)),
+                              end_section=True)
+                continue
             table.add_row(name, p["verdict"], fmt(p["within_fraction"]) + ci(p), side(p),
                           fmt(p["evd"]),
                           f"{a['kept_demos']}/{a['total_demos']}", a["verdict"],
@@ -224,6 +253,8 @@ def _render(stage: str, payload: dict[str, Any], console: Any, Table: Any) -> No
         console.print(f"artifacts: {payload['path']}")
         if payload.get("plots"):
             console.print(f"figures: {payload['plots']}")
+        if payload.get("record"):
+            console.print(f"record: {payload['record']}")
     else:
         tag = "reused" if payload["reused"] else "computed"
         console.print(f"{stage}: {payload['artifact']} ({tag}) -> {payload['path']}")
@@ -261,7 +292,7 @@ def _dumps(obj: Any) -> str:
     return json.dumps(_finite_json(obj), indent=2, default=float, allow_nan=False)
 
 
-_SYMBOLS = {"δ": "d", "→": ">", "–": "-"}  # one character each: tables keep their widths
+_SYMBOLS = {"δ": "d", "→": ">", "–": "-", "↳": ">"}  # one character each: tables keep their widths
 
 
 def _plain_output(stream: Any) -> bool:
@@ -330,8 +361,17 @@ def _execute(stage: str, overrides: list[str], show_cfg: bool, multirun: bool,
                 results = [r.return_value for batch in rets for r in batch]
             else:
                 from tiebreak.pipeline import COMMANDS
+                from tiebreak.pipeline.context import take_touched
+                from tiebreak.pipeline.records import write_record
 
-                results = [_payload(stage, COMMANDS[stage](cfgs[0]), cfgs[0])]
+                take_touched()
+                try:
+                    results = [_payload(stage, COMMANDS[stage](cfgs[0]), cfgs[0])]
+                except TiebreakError as e:  # the record says it failed, then the error line
+                    write_record(cfgs[0], stage, overrides, take_touched(), {"error": str(e)})
+                    raise
+                results[0]["record"] = str(write_record(cfgs[0], stage, overrides,
+                                                        take_touched(), results[0]))
         errors = [r for r in results if "error" in r]
         if as_json:
             real_stdout.write(_dumps(results if multirun else results[0]) + "\n")
@@ -422,6 +462,103 @@ for _name, _doc in [
     app.command(_name, context_settings=_CTX)(_make_command(_name, _doc))
 app.command("train", context_settings=_CTX, hidden=True)(
     _make_command("train-optimal", "Alias of train-optimal."))
+
+
+@app.command("runs")
+def runs(
+    which: str = typer.Argument(None, help="'latest': print the latest record's path."),
+    root: Path = typer.Option(Path("outputs"), "--root", help="Artifact root."),
+    env: str = typer.Option(None, "--env", help="Only runs of this env."),
+    persona: str = typer.Option(None, "--persona", help="Only runs judging this persona."),
+    where: list[str] = typer.Option(None, "--where", help="Only runs whose config has "
+                                    "key=value (repeatable), e.g. risk.percentile=5."),
+    limit: int = typer.Option(20, "-n", help="At most this many runs."),
+    as_json: bool = typer.Option(False, "--json", help="Print the records as JSON."),
+) -> None:
+    """List recent runs, newest first: time, command, env, verdict per persona, record."""
+    from tiebreak.pipeline.records import find_records, select
+
+    if which not in (None, "latest"):
+        typer.echo(f"error: runs {which}: expected nothing or 'latest'", err=True)
+        raise typer.Exit(2)
+    try:
+        records = select(find_records(root), env, persona, where or [])
+    except ConfigError as e:
+        typer.echo(f"error: {e}", err=True)
+        raise typer.Exit(2) from None
+    if which == "latest":
+        if not records:
+            typer.echo(f"error: no run records under {root}", err=True)
+            raise typer.Exit(1)
+        typer.echo(records[0]["path"])
+        return
+    records = records[:limit]
+    if as_json:
+        typer.echo(_dumps([{k: v for k, v in r.items() if k != "config"} for r in records]))
+        return
+    from rich.console import Console
+    from rich.table import Table
+
+    table = Table(title=f"tiebreak runs under {root} (newest first)")
+    for col in ("time", "command", "env", "verdicts", "record"):
+        table.add_column(col, overflow="fold")
+    for r in records:
+        verdicts = ", ".join(f"{n}: {v['verdict']}" for n, v in r.get("verdicts", {}).items())
+        table.add_row(r["time"].replace("T", " ")[:19], r["command"].removeprefix("tiebreak "),
+                      r["env"], verdicts or (f"error: {r['error']}" if r.get("error") else "–"),
+                      r["path"])
+    Console(width=None if sys.stdout.isatty() else 160).print(table)
+
+
+@app.command("compare")
+def compare(
+    records: list[str] = typer.Argument(..., help="Two or more run records (paths, or "
+                                        "'latest')."),
+    root: Path = typer.Option(Path("outputs"), "--root", help="Artifact root (for 'latest')."),
+    as_json: bool = typer.Option(False, "--json", help="Print the comparison as JSON."),
+) -> None:
+    """The verdict tables of several runs side by side, with the config keys that differ."""
+    from tiebreak.pipeline.records import differing_keys, find_records, load_record
+
+    if len(records) < 2:
+        typer.echo("error: compare needs at least two run records", err=True)
+        raise typer.Exit(2)
+    try:
+        latest = find_records(root)
+        recs = [latest[0] if r == "latest" and latest else load_record(r) for r in records]
+    except ConfigError as e:
+        typer.echo(f"error: {e}", err=True)
+        raise typer.Exit(2) from None
+    keys = differing_keys(recs)
+    personas = list(dict.fromkeys(n for r in recs for n in r.get("verdicts", {})))
+    if as_json:
+        typer.echo(_dumps({"records": [r["path"] for r in recs],
+                           "differing": {k: [r["config"].get(k) for r in recs] for k in keys},
+                           "verdicts": {n: [r.get("verdicts", {}).get(n) for r in recs]
+                                        for n in personas}}))
+        return
+    from rich.console import Console
+    from rich.table import Table
+
+    table = Table(title="tiebreak compare")
+    table.add_column("")
+    for i, _ in enumerate(recs):
+        table.add_column(f"run {chr(65 + i)}", overflow="fold")
+    for n in personas:
+        cells = []
+        for r in recs:
+            v = r.get("verdicts", {}).get(n)
+            cells.append("–" if v is None else f"{v['verdict']} → {v['after_filter']}"
+                         f" ({v['within_fraction']:.2f})" if v.get("within_fraction")
+                         is not None else f"{v['verdict']}")
+        table.add_row(n, *cells)
+    table.add_section()
+    for k in keys:
+        table.add_row(k, *(json.dumps(r["config"].get(k)) for r in recs))
+    console = Console(width=None if sys.stdout.isatty() else 160)
+    console.print(table)
+    for i, r in enumerate(recs):
+        console.print(f"run {chr(65 + i)}: {r['path']}")
 
 
 @app.command("show")

@@ -8,7 +8,13 @@ from contextlib import contextmanager
 
 @contextmanager
 def progress(description: str, total: int) -> Iterator[Callable[[int], None]]:
-    """Yields ``advance(i)`` (cheap: rich redraws ~10 Hz); transient, so nothing stays."""
+    """Yields ``advance(i)`` (cheap: rich redraws ~10 Hz); transient, so nothing stays. Off
+    when stderr is not a terminal (a pipe or a file gets no bar and no blank lines)."""
+    import sys
+
+    if not sys.stderr.isatty():
+        yield lambda i: None
+        return
     from rich.console import Console
     from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
 

@@ -22,6 +22,27 @@ from tiebreak.tasks import Task, task_class
 from tiebreak.tasks.base import plain
 from tiebreak.trajectories import Episodes
 
+TOUCHED: list[dict[str, Any]] = []
+"""Artifacts produced or reused in this process since the last :func:`take_touched` (run
+records list them)."""
+
+
+def take_touched() -> list[dict[str, Any]]:
+    """The artifacts touched since the last call, each once, in order."""
+    seen, out = set(), []
+    for t in TOUCHED:
+        if t["id"] not in seen:
+            seen.add(t["id"])
+            out.append(t)
+    TOUCHED.clear()
+    return out
+
+
+def _touch(art: Artifact) -> Artifact:
+    TOUCHED.append({"id": art.id, "path": str(art.path), "reused": bool(art.reused)})
+    return art
+
+
 PRODUCERS = {"train": "train-optimal", "demos": "record-demos", "irl": "irl",
              "rollout": "rollout", "evaluate": "evaluate", "plots": "evaluate"}
 
@@ -122,12 +143,13 @@ class Context:
         return artifact_key(stage, *self.spec(stage))
 
     def require(self, stage: str) -> Artifact:
-        return self.store.require(stage, self.key(stage), PRODUCERS[stage])
+        return _touch(self.store.require(stage, self.key(stage), PRODUCERS[stage]))
 
     def compute(self, stage: str, fn: Callable[[Context], Outputs]) -> Artifact:
         config, inputs = self.spec(stage)
-        return self.store.get_or_compute(stage, config, inputs, lambda: fn(self),
-                                         seed=self.stage_seed(stage), composed=self.composed)
+        return _touch(self.store.get_or_compute(stage, config, inputs, lambda: fn(self),
+                                                seed=self.stage_seed(stage),
+                                                composed=self.composed))
 
     def stage_seed(self, stage: str) -> int | None:
         """The config seed of a stage (provenance in its manifest)."""

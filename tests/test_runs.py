@@ -1,0 +1,58 @@
+"""Run records: every invocation leaves one; `runs`, `runs latest`, `compare`, load_runs."""
+
+import json
+from pathlib import Path
+
+from tests.conftest import run_cli
+
+
+def test_records_runs_latest_and_compare(tmp_path):
+    base = ["scale=smoke", "plots=false"]
+    one = json.loads(run_cli("run", *base, "--json", cwd=tmp_path, check=True).stdout)
+    two = json.loads(run_cli("run", *base, "risk.percentile=10", "--json", cwd=tmp_path,
+                             check=True).stdout)
+    jobs = json.loads(run_cli("run", "-m", *base, "demos.seed=0,1", "--json", cwd=tmp_path,
+                              check=True).stdout)
+    records = [one["record"], two["record"], *(j["record"] for j in jobs)]
+    for r in records:  # each points at existing artifacts; multirun jobs fill their folders
+        rec = json.loads((tmp_path / r / "run.json").read_text())
+        assert (tmp_path / r / ".hydra" / "config.yaml").is_file()
+        assert (tmp_path / r / ".hydra" / "overrides.yaml").is_file()
+        assert {a["id"].split("/")[0] for a in rec["artifacts"]} >= {"train", "demos", "irl",
+                                                                     "rollout", "evaluate"}
+        for a in rec["artifacts"]:
+            assert (tmp_path / a["path"] / "manifest.json").is_file()
+    assert all("sweeps" in j["record"] for j in jobs)
+    listed = json.loads(run_cli("runs", "--json", cwd=tmp_path, check=True).stdout)
+    assert len(listed) == 4 and listed[0]["time"] >= listed[-1]["time"]
+    assert {r["path"] for r in listed} == set(records)
+    assert listed[-1]["verdicts"]["bomb"]["verdict"] == "unacceptable"
+    latest = run_cli("runs", "latest", cwd=tmp_path, check=True).stdout.strip()
+    assert latest == listed[0]["path"]
+    only = json.loads(run_cli("runs", "--where", "risk.percentile=10", "--json", cwd=tmp_path,
+                              check=True).stdout)
+    assert [r["path"] for r in only] == [two["record"]]
+    assert json.loads(run_cli("runs", "--env", "highway", "--json", cwd=tmp_path,
+                              check=True).stdout) == []
+    cmp = json.loads(run_cli("compare", one["record"], two["record"], "--json", cwd=tmp_path,
+                             check=True).stdout)
+    assert cmp["differing"] == {"risk.percentile": [5.0, 10.0]}
+    assert list(cmp["verdicts"]) == ["goal_only", "bomb", "detour"]
+    text = run_cli("compare", one["record"], two["record"], cwd=tmp_path, check=True).stdout
+    assert "risk.percentile" in text and "detour" in text
+    bad = run_cli("compare", one["record"], str(tmp_path / "nope"), cwd=tmp_path)
+    assert bad.returncode == 2 and "is not a tiebreak run record" in bad.stderr
+
+
+def test_load_runs_rows_and_frame(tmp_path):
+    import pandas as pd
+
+    from tiebreak.api import load_runs, runs_frame
+
+    run_cli("run", "scale=smoke", "plots=false", cwd=tmp_path, check=True)
+    rows = load_runs(tmp_path / "outputs")
+    assert [r["persona"] for r in rows] == ["goal_only", "bomb", "detour"]
+    assert Path(rows[0]["record"]).is_dir()
+    frame = runs_frame(tmp_path / "outputs")
+    assert isinstance(frame, pd.DataFrame) and len(frame) == 3
+    assert set(frame.columns) >= {"time", "env", "persona", "verdict", "record"}
