@@ -284,3 +284,39 @@ def test_verdict_table_fits_80_columns(tmp_path):
         for value in ("goal_only", "detour", "acceptable", "unacceptable") if "goal_only" in out \
                 else ("edge", "margin", "careful", "partial", "acceptable"):
             assert value in words  # whole, not cut or wrapped
+
+
+def test_hydras_own_flags(tmp_path):
+    job = run_cli("run", "--cfg", "env=tiebreak", cwd=tmp_path, check=True).stdout
+    assert "cost: ${env.cost}" in job and "hydra:" not in job  # Hydra's: unresolved
+    resolved = run_cli("run", "--cfg", "--resolve", "env=tiebreak", cwd=tmp_path,
+                       check=True).stdout
+    assert "cost: 0.5" in resolved and "${" not in resolved
+    hydra = run_cli("run", "--cfg", "hydra", cwd=tmp_path, check=True).stdout
+    assert hydra.startswith("hydra:") and "\nenv:" not in hydra and "\nrisk:" not in hydra
+    both = run_cli("run", "--cfg", "all", cwd=tmp_path, check=True).stdout
+    assert "hydra:" in both and "personas:" in both
+    info = run_cli("run", "--info", "env=highway", cwd=tmp_path, check=True).stdout
+    assert "Config search path:" in info and "env: highway" in info and "learner: planner" in info
+    assert "multirun" in run_cli("run", "--hydra-help", cwd=tmp_path, check=True).stdout
+    helptext = run_cli("evaluate", "--help", cwd=tmp_path, check=True).stdout
+    assert "env=cliff_walking|frozen_lake|grid|highway|tiebreak" in " ".join(helptext.split())
+    assert not (tmp_path / "outputs").exists()
+
+
+def test_report_of_a_sweep_alone_has_captions_and_stage_seeds(tmp_path):
+    run_cli("tiebreak-sweep", "env=tiebreak", "scale=smoke", "sweep.costs=[0,1]", cwd=tmp_path,
+            check=True)
+    page = Path(run_cli("report", "env=tiebreak", "scale=smoke", "sweep.costs=[0,1]", "--json",
+                        cwd=tmp_path, check=True).stdout and next(
+        (tmp_path / "outputs" / "report").glob("*/report.html"))).read_text()
+    assert "Tie-break sweep" in page and "Only the tie-break sweep has run" in page
+    assert "within-bounds fraction against the cost" in page
+    run_cli("run", "env=tiebreak", "scale=smoke", "sweep.costs=[0,1]", "demos.seed=5",
+            cwd=tmp_path, check=True)
+    out = json.loads(run_cli("report", "env=tiebreak", "scale=smoke", "sweep.costs=[0,1]",
+                             "demos.seed=5", "--json", cwd=tmp_path, check=True).stdout)
+    page = Path(out["report"]).read_text() if Path(out["report"]).is_absolute() else (
+        tmp_path / out["report"]).read_text()
+    assert "true-return distributions of the optimal policy" in page
+    assert "<td>demos</td><td>demos/" in page and "<td>5</td>" in page  # the stage's own seed

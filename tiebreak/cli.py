@@ -317,8 +317,41 @@ def _broken_pipe() -> None:
     raise typer.Exit(141)
 
 
+def _groups() -> dict[str, list[str]]:
+    """The config groups and their options, read from the built-in conf package."""
+    from importlib import resources
+
+    root = resources.files("tiebreak.conf")
+    out = {}
+    for d in sorted(root.iterdir(), key=lambda p: p.name):
+        if d.is_dir() and not d.name.startswith(("_", ".")) and d.name not in (
+                "preset", "learner_preset", "scale"):
+            out[d.name] = sorted(f.name[:-5] for f in d.iterdir() if f.name.endswith(".yaml"))
+    out["scale"] = ["full", "smoke"]
+    return out
+
+
+def _show(cfgs: list[Any], what: str, resolve: bool, app: Any, overrides: list[str]) -> str:
+    """``--cfg job|hydra|all`` (Hydra's: interpolations kept unless ``--resolve``) and
+    ``--info``."""
+    from omegaconf import OmegaConf
+
+    cfg = cfgs[0]
+    if what == "info":
+        choices = OmegaConf.to_container(cfg.hydra.runtime.choices) if "hydra" in cfg else {}
+        lines = ["Config search path:"]
+        lines += [f"  {p.provider}: {p.path}" for p in app.config_loader.get_sources()]
+        lines += ["Defaults (group: option):"]
+        lines += [f"  {g}: {o}" for g, o in choices.items() if not str(g).startswith("hydra")]
+        lines += [f"Overrides: {' '.join(overrides) or '(none)'}"]
+        return "\n".join(lines) + "\n"
+    node = {"job": {k: v for k, v in cfg.items() if k != "hydra"},
+            "hydra": {"hydra": cfg.get("hydra")}, "all": dict(cfg.items())}[what]
+    return OmegaConf.to_yaml(OmegaConf.create(node), resolve=resolve)
+
+
 def _execute(stage: str, overrides: list[str], show_cfg: bool, multirun: bool,
-             as_json: bool) -> None:
+             as_json: bool, resolve: bool = False, info: bool = False) -> None:
     debug = _STATE["debug"]
     if sys.stdout is None or sys.stdout.closed:
         typer.echo("error: stdout is closed: redirect it to a file or /dev/null instead",
@@ -334,12 +367,9 @@ def _execute(stage: str, overrides: list[str], show_cfg: bool, multirun: bool,
             app = hydra_app(_STATE["config_dir"])
             jobs = _job_overrides(overrides) if multirun else [overrides]
             cfgs = [_compose(app, job) for job in jobs]  # fail fast on any bad job config
-            if show_cfg:
-                from omegaconf import OmegaConf
-
-                text = "".join(OmegaConf.to_yaml({k: v for k, v in c.items() if k != "hydra"},
-                                                 resolve=True) for c in cfgs[:1])
-                real_stdout.write(text)
+            if show_cfg or info:
+                real_stdout.write(_show(cfgs, "info" if info else str(show_cfg), resolve, app,
+                                        overrides))
                 return
             from tiebreak.pipeline import Context
 
@@ -416,20 +446,47 @@ def _execute(stage: str, overrides: list[str], show_cfg: bool, multirun: bool,
 
 
 _CTX = {"allow_extra_args": True, "ignore_unknown_options": True}
-_FLAGS = ("--cfg", "--multirun", "--json", "--config-dir", "--debug", "--help")
+_FLAGS = ("--cfg", "--multirun", "--json", "--config-dir", "--debug", "--help", "--resolve",
+          "--info", "--hydra-help")
+HYDRA_HELP = """tiebreak composes its config with Hydra (https://hydra.cc).
+  group=option          select a config group option, e.g. env=highway learner=value_iteration
+  key=value             override a key, e.g. risk.percentile=10 env.slip=0.1
+  +key=value, ~key      add a key of a free-form node (e.g. a persona), delete one
+  key='~/x'             quote values with special characters
+  -m a=1,2 b=x,y        multirun: one job per combination (hydra/launcher=joblib runs them
+                        in parallel, hydra.launcher.n_jobs=2; hydra/launcher=submitit_local)
+  --config-dir DIR      your own env/ personas/ ... folders, searched before the built-in ones
+  --cfg [job|hydra|all] print the composed config (--resolve: interpolations resolved)
+  --info                the search path and the option chosen in every group"""
 
 
 def _make_command(stage: str, doc: str):
     def command(
         overrides: list[str] = typer.Argument(None, help="Hydra overrides, e.g. risk.percentile=10"),
-        cfg: bool = typer.Option(False, "--cfg", help="Print the composed config and exit."),
+        cfg: bool = typer.Option(False, "--cfg", help="Print the composed config and exit "
+                                 "(Hydra's: `--cfg job` (default), `--cfg hydra`, `--cfg all`)."),
+        resolve: bool = typer.Option(False, "--resolve", help="With --cfg: resolve "
+                                     "interpolations."),
+        info: bool = typer.Option(False, "--info", help="Print the config search path and the "
+                                  "selected options of every group, then exit."),
+        hydra_help: bool = typer.Option(False, "--hydra-help", help="How Hydra overrides and "
+                                        "sweeps work here, then exit."),
         multirun: bool = typer.Option(False, "-m", "--multirun", help="Hydra multirun sweep."),
         as_json: bool = typer.Option(False, "--json", help="Print the result as JSON only."),
         config_dir: Path = typer.Option(None, "--config-dir", "-cd",
                                         help="Extra config directory (same as the global one)."),
         debug: bool = typer.Option(False, "--debug", help="Show tracebacks."),
     ) -> None:
-        flags = [o for o in overrides or [] if o.startswith("-")]
+        overrides = list(overrides or [])
+        what: str | bool = False
+        if cfg:
+            what = "job"
+            if overrides and overrides[0] in ("job", "hydra", "all"):
+                what = overrides.pop(0)
+        if hydra_help:
+            typer.echo(HYDRA_HELP)
+            return
+        flags = [o for o in overrides if o.startswith("-")]
         if flags:  # not a Hydra override: typer's usual error, with a suggestion
             import difflib
 
@@ -441,9 +498,11 @@ def _make_command(stage: str, doc: str):
         if config_dir is not None:
             _STATE["config_dir"] = config_dir
         _STATE["debug"] = _STATE["debug"] or debug
-        _execute(stage, list(overrides or []), cfg, multirun, as_json)
+        _execute(stage, overrides, what, multirun, as_json, resolve, info)
 
-    command.__doc__ = doc
+    groups = "; ".join(f"{g}={'|'.join(o)}" for g, o in _groups().items())
+    command.__doc__ = (f"{doc}\n\nConfig groups (select with group=option): {groups}. Any key "
+                       "can be overridden (key=value); `--cfg` shows them.")
     return command
 
 

@@ -38,8 +38,6 @@ def render(evaluate: Any, upstream: dict[str, Any], figures: Any | None, sweep: 
            config_yaml: str) -> str:
     """``evaluate``/``figures``/``sweep``: artifacts (``figures``, ``sweep`` may be None);
     ``upstream``: stage -> artifact (provenance)."""
-    res = evaluate.summary
-    b = res["bounds"]
     parts = [
         "<!doctype html><html><head><meta charset='utf-8'><title>tiebreak report</title>",
         "<style>body{font-family:sans-serif;max-width:1100px;margin:2em auto;padding:0 1em}"
@@ -47,6 +45,45 @@ def render(evaluate: Any, upstream: dict[str, Any], figures: Any | None, sweep: 
         "font-size:13px}th{background:#f3f3f3}img{max-width:100%;margin:0.5em 0}"
         "pre{background:#f7f7f7;padding:1em;overflow:auto;font-size:12px}</style></head><body>",
         "<h1>tiebreak report</h1>",
+    ]
+    if evaluate is None:
+        parts.append("<p>Only the tie-break sweep has run for this config: `tiebreak run` adds "
+                     "the evaluation.</p>")
+    else:
+        parts += _evaluation(evaluate, figures)
+    parts += _sweep_and_provenance(sweep, upstream, config_yaml)
+    return "\n".join(parts)
+
+
+CAPTIONS = {
+    "returns": "{p}: true-return distributions of the optimal policy and the user policy, before "
+               "and after filtering; the shaded band is the risk bounds",
+    "reward": "{p}: the reward MaxEnt IRL recovered, per state (one panel per state layer)",
+    "visitation": "{p}: expected visits per episode of the user policy, before and after "
+                  "filtering",
+    "risk": "{p}: per-state risk, P(return out of bounds | state visited), user minus optimal",
+    "irl_curves": "MaxEnt IRL: the dual objective and its gradient norm per step, every persona",
+    "feature_means": "mean features per step of the optimal policy and of each persona's "
+                     "demonstrations",
+    "tiebreak_sweep": "within-bounds fraction against the cost δ of the preferred route, with "
+                      "the critical costs",
+}
+
+
+def caption(stem: str) -> str:
+    """A sentence for a figure file's stem (``returns_detour`` -> what it shows)."""
+    kind, _, persona = stem.partition("_")
+    if stem in CAPTIONS:
+        return CAPTIONS[stem]
+    if kind in CAPTIONS:
+        return CAPTIONS[kind].format(p=persona)
+    return stem
+
+
+def _evaluation(evaluate: Any, figures: Any | None) -> list[str]:
+    res = evaluate.summary
+    b = res["bounds"]
+    parts = [
         f"<p>Evaluation artifact <code>{html.escape(evaluate.id)}</code>.</p>",
         *(f"<p class='warning'><b>warning:</b> {html.escape(w)}</p>"
           for w in res.get("warnings", [])),
@@ -83,8 +120,14 @@ def render(evaluate: Any, upstream: dict[str, Any], figures: Any | None, sweep: 
         data = base64.b64encode(png.read_bytes()).decode()
         name = html.escape(png.stem, quote=True)  # file names carry persona names
         parts.append(f"<figure><img alt='{name}' data-name='{name}' "
-                     f"src='data:image/png;base64,{data}'><figcaption>{name}</figcaption>"
+                     f"src='data:image/png;base64,{data}'><figcaption>{html.escape(caption(png.stem))}</figcaption>"
                      "</figure>")
+    return parts
+
+
+def _sweep_and_provenance(sweep: Any | None, upstream: dict[str, Any], config_yaml: str
+                          ) -> list[str]:
+    parts: list[str] = []
     if sweep is not None:
         s = sweep.summary
         parts += ["<h2>Tie-break sweep</h2>",
@@ -98,11 +141,13 @@ def render(evaluate: Any, upstream: dict[str, Any], figures: Any | None, sweep: 
             data = base64.b64encode(png.read_bytes()).decode()
             name = html.escape(png.stem, quote=True)
             parts.append(f"<figure><img alt='{name}' data-name='{name}' "
-                         f"src='data:image/png;base64,{data}'></figure>")
+                         f"src='data:image/png;base64,{data}'><figcaption>"
+                         f"{html.escape(caption(png.stem))}</figcaption></figure>")
     parts += ["<h2>Provenance</h2>",
               _table(["stage", "artifact", "seed", "created", "versions"],
                      [[stage, a.id, a.manifest.get("seed"), a.manifest.get("created"),
                        json.dumps(a.manifest.get("versions", {}))]
                       for stage, a in upstream.items()]),
               "<h2>Config</h2>", f"<pre>{html.escape(config_yaml)}</pre>", "</body></html>"]
-    return "\n".join(parts)
+    return parts
+

@@ -150,18 +150,25 @@ def tiebreak_sweep(cfg: DictConfig) -> Artifact:
 
 def report(cfg: DictConfig) -> Artifact:
     """A self-contained HTML page of the evaluation of this config (and its sweep, if run)."""
+    from tiebreak.errors import MissingArtifactError
     from tiebreak.evaluation.report import render
 
     ctx = Context(cfg)
-    upstream = {s: ctx.require(s) for s in ("train", "demos", "irl", "rollout", "evaluate")}
-    figures = ctx.store.find("plots", ctx.key("plots"))
     sweep = ctx.store.find("sweep", artifact_key("sweep", sweep_config(ctx), {}))
+    try:
+        upstream = {s: ctx.require(s) for s in ("train", "demos", "irl", "rollout", "evaluate")}
+    except MissingArtifactError:
+        if sweep is None:  # nothing to report on
+            raise
+        upstream = {}  # only the sweep has run: the page reports it alone
+    evaluation = upstream.get("evaluate")
+    figures = ctx.store.find("plots", ctx.key("plots")) if evaluation else None
     text = OmegaConf.to_yaml({k: v for k, v in cfg.items() if k != "hydra"}, resolve=True)
-    inputs = {"evaluate": upstream["evaluate"].id, "plots": figures.id if figures else "",
-              "sweep": sweep.id if sweep else ""}
+    inputs = {"evaluate": evaluation.id if evaluation else "",
+              "plots": figures.id if figures else "", "sweep": sweep.id if sweep else ""}
 
     def compute() -> Outputs:
-        page = render(upstream["evaluate"], upstream, figures, sweep, text)
+        page = render(evaluation, upstream, figures, sweep, text)
         return Outputs(files={"report.html": page.encode()},
                        summary={"report": "report.html", "personas": ctx.personas})
 
