@@ -17,6 +17,7 @@ demos:
   n: 20                    # demonstrations per persona
   seed: 2                  # docs/results.md: findings over seeds 0-9
   keyboard_persona: human  # record-keyboard saves to <artifacts.root>/keyboard/<name>
+  minari_root: null        # where personas' `minari:` datasets live (null: MINARI_DATASETS_PATH)
 rollout:
   n: 10000                 # rollouts per policy
   seed: 2

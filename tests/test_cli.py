@@ -320,3 +320,13 @@ def test_report_of_a_sweep_alone_has_captions_and_stage_seeds(tmp_path):
         tmp_path / out["report"]).read_text()
     assert "true-return distributions of the optimal policy" in page
     assert "<td>demos</td><td>demos/" in page and "<td>5</td>" in page  # the stage's own seed
+
+
+def test_cfg_shows_the_selected_options_keys_only(tmp_path):
+    vi = run_cli("run", "--cfg", "learner=value_iteration", cwd=tmp_path, check=True).stdout
+    learner = vi.split("learner:")[1].split("\nirl:")[0]
+    assert "name: value_iteration" in learner and "episodes" not in learner
+    assert "depth" not in learner and "timesteps" not in learner
+    deep = run_cli("run", "--cfg", "irl=deep_maxent", cwd=tmp_path, check=True).stdout
+    irl = deep.split("\nirl:")[1].split("\nrisk:")[0]
+    assert "patience: null" in irl and "hidden" in irl and "l2" not in irl

@@ -56,3 +56,23 @@ def test_load_runs_rows_and_frame(tmp_path):
     frame = runs_frame(tmp_path / "outputs")
     assert isinstance(frame, pd.DataFrame) and len(frame) == 3
     assert set(frame.columns) >= {"time", "env", "persona", "verdict", "record"}
+
+
+def test_tensorboard_scalars_for_irl_and_evaluate(tmp_path):
+    import pytest
+
+    pytest.importorskip("tensorboard")
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    run_cli("run", "scale=smoke", "plots=false", cwd=tmp_path, check=True)
+    tb = tmp_path / "outputs" / "tensorboard"
+    (irl,) = tb.glob("irl-*/detour")
+    acc = EventAccumulator(str(irl))
+    acc.Reload()
+    assert set(acc.Tags()["scalars"]) == {"irl/objective", "irl/grad_norm"}
+    steps = acc.Scalars("irl/grad_norm")
+    assert len(steps) == 60 and steps[-1].step == 59  # scale=smoke: 60 IRL iterations
+    (ev,) = tb.glob("evaluate-*/detour")
+    acc = EventAccumulator(str(ev))
+    acc.Reload()
+    assert {"evaluate/evd", "evaluate/within", "evaluate/evd_after"} <= set(acc.Tags()["scalars"])

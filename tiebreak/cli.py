@@ -345,9 +345,29 @@ def _show(cfgs: list[Any], what: str, resolve: bool, app: Any, overrides: list[s
         lines += [f"  {g}: {o}" for g, o in choices.items() if not str(g).startswith("hydra")]
         lines += [f"Overrides: {' '.join(overrides) or '(none)'}"]
         return "\n".join(lines) + "\n"
-    node = {"job": {k: v for k, v in cfg.items() if k != "hydra"},
-            "hydra": {"hydra": cfg.get("hydra")}, "all": dict(cfg.items())}[what]
-    return OmegaConf.to_yaml(OmegaConf.create(node), resolve=resolve)
+    job = OmegaConf.to_container(OmegaConf.masked_copy(cfg, [k for k in cfg if k != "hydra"]),
+                                 resolve=resolve)
+    hydra = OmegaConf.to_container(cfg.hydra) if "hydra" in cfg else None  # Hydra's: unresolved
+    choices = OmegaConf.to_container(cfg.hydra.runtime.choices) if "hydra" in cfg else {}
+    for group in ("learner", "irl"):  # the selected option's keys, not every option's
+        own = _option_keys(group, str(choices.get(group, "")))
+        if own is not None:
+            job[group] = {k: v for k, v in job[group].items() if v is not None or k in own}
+    node = {"job": job, "hydra": {"hydra": hydra}, "all": {**job, "hydra": hydra}}[what]
+    return OmegaConf.to_yaml(OmegaConf.create(node))
+
+
+def _option_keys(group: str, option: str) -> set[str] | None:
+    """Keys a built-in group option's file sets (None for a user's own option)."""
+    from importlib import resources
+
+    import yaml
+
+    f = resources.files("tiebreak.conf") / group / f"{option}.yaml"
+    try:
+        return set((yaml.safe_load(f.read_text()) or {}).keys())
+    except (OSError, yaml.YAMLError):
+        return None
 
 
 def _execute(stage: str, overrides: list[str], show_cfg: bool, multirun: bool,
@@ -375,6 +395,17 @@ def _execute(stage: str, overrides: list[str], show_cfg: bool, multirun: bool,
 
             for c in cfgs:  # what only the task can check (cells, files), before any write
                 Context(c).task.preflight()
+            if stage == "export-demos":
+                if multirun:
+                    raise ConfigError("export-demos writes one set of datasets; drop -m")
+                from tiebreak.pipeline.stages import export_demos
+
+                res = export_demos(cfgs[0], _STATE["export"][1], _STATE["export"][0])
+                text = _dumps(res) if as_json else (
+                    f"wrote {len(res['datasets'])} Minari dataset(s) under {res['root']}; use "
+                    f"them with {' '.join(res['use_with'])}")
+                real_stdout.write(text + "\n")
+                return
             if stage == "record-keyboard":
                 if multirun:
                     raise ConfigError("record-keyboard records one session; drop -m/--multirun")
@@ -446,6 +477,20 @@ def _execute(stage: str, overrides: list[str], show_cfg: bool, multirun: bool,
 
 
 _CTX = {"allow_extra_args": True, "ignore_unknown_options": True}
+
+
+def _reject_flags(overrides: list[str], known: tuple[str, ...]) -> None:
+    """An option among the overrides is not a Hydra override: typer's usual error, with a
+    suggestion."""
+    flags = [o for o in overrides if o.startswith("-")]
+    if flags:
+        import difflib
+
+        flag = flags[0].split("=")[0]
+        near = difflib.get_close_matches(flag, known, n=1)
+        hint = f" Did you mean {near[0]}?" if near else ""
+        typer.echo(f"error: No such option: {flag}.{hint}", err=True)
+        raise typer.Exit(2)
 _FLAGS = ("--cfg", "--multirun", "--json", "--config-dir", "--debug", "--help", "--resolve",
           "--info", "--hydra-help")
 HYDRA_HELP = """tiebreak composes its config with Hydra (https://hydra.cc).
@@ -486,15 +531,7 @@ def _make_command(stage: str, doc: str):
         if hydra_help:
             typer.echo(HYDRA_HELP)
             return
-        flags = [o for o in overrides if o.startswith("-")]
-        if flags:  # not a Hydra override: typer's usual error, with a suggestion
-            import difflib
-
-            flag = flags[0].split("=")[0]
-            near = difflib.get_close_matches(flag, _FLAGS, n=1)
-            hint = f" Did you mean {near[0]}?" if near else ""
-            typer.echo(f"error: No such option: {flag}.{hint}", err=True)
-            raise typer.Exit(2)
+        _reject_flags(overrides, _FLAGS)
         if config_dir is not None:
             _STATE["config_dir"] = config_dir
         _STATE["debug"] = _STATE["debug"] or debug
@@ -515,12 +552,46 @@ for _name, _doc in [
     ("run", "All stages in order, reusing what is already computed."),
     ("tiebreak-sweep", "Sweep env.cost (δ) and report where the verdict changes (thesis 3.2)."),
     ("report", "Write a self-contained HTML report of the evaluation (and sweep) of a config."),
-    ("record-keyboard", "Drive yourself with the arrow keys (tasks with a recorder); each finished "
-                        "episode is saved for a persona's `recorded` directory."),
 ]:
     app.command(_name, context_settings=_CTX)(_make_command(_name, _doc))
+
+
+@app.command("record-keyboard", context_settings=_CTX)
+def record_keyboard_command(
+    overrides: list[str] = typer.Argument(None, help="Hydra overrides, e.g. env=highway"),
+    as_json: bool = typer.Option(False, "--json", help="Print the result as JSON only."),
+    config_dir: Path = typer.Option(None, "--config-dir", "-cd", help="Extra config directory."),
+    debug: bool = typer.Option(False, "--debug", help="Show tracebacks."),
+) -> None:
+    """Drive yourself with the arrow keys (tasks with a recorder, env=highway); each finished
+    episode is saved at once, for a persona's `recorded` directory."""
+    _reject_flags(list(overrides or []), ("--json", "--config-dir", "--debug", "--help"))
+    if config_dir is not None:
+        _STATE["config_dir"] = config_dir
+    _STATE["debug"] = _STATE["debug"] or debug
+    _execute("record-keyboard", list(overrides or []), False, False, as_json)
 app.command("train", context_settings=_CTX, hidden=True)(
     _make_command("train-optimal", "Alias of train-optimal."))
+
+
+@app.command("export-demos", context_settings={"allow_extra_args": True,
+                                              "ignore_unknown_options": True})
+def export_demos_command(
+    overrides: list[str] = typer.Argument(None, help="Hydra overrides, e.g. env=cliff_walking"),
+    fmt: str = typer.Option("minari", "--format", help="Dataset format: minari."),
+    out: Path = typer.Option(Path("datasets"), "--out", help="Directory of the datasets "
+                             "(MINARI_DATASETS_PATH layout)."),
+    as_json: bool = typer.Option(False, "--json", help="Print the result as JSON only."),
+    config_dir: Path = typer.Option(None, "--config-dir", "-cd", help="Extra config directory."),
+) -> None:
+    """Every persona's demonstrations as a Minari dataset (tiebreak/<env>/<persona>-v0);
+    read them back with personas.<name>.minari=<id> demos.minari_root=<out>."""
+    _reject_flags(list(overrides or []), ("--format", "--out", "--json", "--config-dir",
+                                          "--help"))
+    if config_dir is not None:
+        _STATE["config_dir"] = config_dir
+    _STATE["export"] = (fmt, str(out))
+    _execute("export-demos", list(overrides or []), False, False, as_json)
 
 
 @app.command("runs")

@@ -140,6 +140,7 @@ class PersonaConfig:
     driver: dict[str, Any] = field(default_factory=dict)  # highway: ScriptedDriver parameters
     recorded: str | None = None  # highway: directory of keyboard-recorded episodes (instead)
     params: dict[str, Any] = field(default_factory=dict)  # a user task's own persona parameters
+    minari: str | None = None  # demonstrations from this Minari dataset id (instead)
 
 
 @dataclass
@@ -147,6 +148,7 @@ class DemosConfig:
     n: int = MISSING  # demonstrations per persona
     seed: int = MISSING
     keyboard_persona: str = MISSING  # record-keyboard saves to <root>/keyboard/<name>
+    minari_root: str | None = None  # where personas' Minari datasets live (null: Minari's own)
 
 
 @dataclass

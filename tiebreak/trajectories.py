@@ -64,6 +64,25 @@ class Episodes:
                         self.terminated[keep], cut(self.states), cut(self.features),
                         {k: v[keep] for k, v in self.extras.items()})
 
+    def padded(self, T: int, pad_state: int = -1) -> Episodes:
+        """The same episodes with room for ``T`` steps (actions -1, rewards 0, states
+        ``pad_state`` and features 0 after the end)."""
+        extra = T - self.horizon
+        if extra < 0:
+            raise ValueError(f"episodes of {self.horizon} steps do not fit a horizon of {T}")
+        if extra == 0:
+            return self
+
+        def pad(a: np.ndarray | None, value: float) -> np.ndarray | None:
+            if a is None:
+                return None
+            width = [(0, 0), (0, extra)] + [(0, 0)] * (a.ndim - 2)
+            return np.pad(a, width, constant_values=value)
+
+        return Episodes(pad(self.actions, -1), pad(self.rewards, 0.0), self.lengths,
+                        self.terminated, pad(self.states, pad_state), pad(self.features, 0.0),
+                        dict(self.extras))
+
     def arrays(self) -> dict[str, np.ndarray]:
         """The flat on-disk layout (see docs/reference.md, "Trajectories")."""
         out = {f.name: getattr(self, f.name) for f in fields(self)

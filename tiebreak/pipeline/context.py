@@ -121,6 +121,10 @@ class Context:
             config, inputs = self.sub("env", "learner", "seed"), {}
         elif stage == "demos":
             config, inputs = self.sub("env", "personas", "demos.n", "demos.seed"), {}
+            datasets = {n: self.minari_digest(n) for n in self.personas
+                        if self.cfg.personas[n].minari}
+            if datasets:  # imported demonstrations: their content defines the artifact
+                config["minari"] = datasets
         elif stage == "irl":
             config = self.sub("env", "irl", "learner.gamma")
             inputs = {s: self.key(s) for s in self.task.irl_inputs}
@@ -163,6 +167,15 @@ class Context:
         return {k: plain(v) for k, v in self.cfg.items() if k != "hydra"}
 
     # ----------------------------------------------------------------- loading
+
+    def minari_digest(self, name: str) -> str:
+        from tiebreak.demos.minari_io import dataset_digest
+
+        dataset = str(self.cfg.personas[name].minari)
+        try:
+            return dataset_digest(dataset, self.cfg.demos.minari_root)
+        except (FileNotFoundError, ImportError) as err:
+            raise ConfigError(f"personas.{name}.minari={dataset}: {err}") from err
 
     def load_episodes(self, art: Artifact, group: str, persona: str | None = None) -> Episodes:
         eps = Episodes.from_arrays(art.arrays(group))

@@ -21,6 +21,7 @@ import numpy as np
 
 from tiebreak.evaluation import risk as riskmod
 from tiebreak.pipeline.context import Context
+from tiebreak.pipeline.tblog import log_dir, write_scalars
 from tiebreak.store import Outputs
 from tiebreak.tasks.base import rollout_seeds
 from tiebreak.trajectories import Episodes
@@ -167,6 +168,10 @@ def evaluate_outputs(ctx: Context) -> Outputs:
             saved["excess_out_of_bounds"] = excess
         result["personas"][name] = entry
         arrays[f"persona_{name}"] = saved
+        write_scalars(log_dir(cfg, f"evaluate-{ctx.key('evaluate')}", name),
+                      {"evaluate/evd": [entry["evd"]], "evaluate/within": [entry[
+                          "within_fraction"]], **({"evaluate/evd_after": [after["evd"]]}
+                                                  if after.get("evd") is not None else {})})
     return Outputs(arrays=arrays, json={"result": result}, summary=result)
 
 

@@ -9,8 +9,10 @@ from typing import Any
 import numpy as np
 from omegaconf import DictConfig, OmegaConf
 
+from tiebreak.errors import ConfigError
 from tiebreak.pipeline.context import Context
 from tiebreak.pipeline.evaluate import evaluate_outputs, plot_outputs
+from tiebreak.pipeline.tblog import log_dir, write_scalars
 from tiebreak.progress import progress
 from tiebreak.store import Artifact, Outputs, artifact_key
 from tiebreak.tasks.base import rollout_seeds
@@ -38,7 +40,17 @@ def _demos(ctx: Context) -> Outputs:
     n = int(ctx.cfg.demos.n)
     arrays, summary = {}, {}
     for name in ctx.personas:
-        eps = ctx.task.demonstrate(name, ctx.persona(name), n, ctx.seeds("demos", name))
+        dataset = ctx.cfg.personas[name].minari
+        if dataset:  # a persona's demonstrations from a Minari dataset
+            from tiebreak.demos.minari_io import from_minari
+
+            eps = ctx.task.imported(from_minari(str(dataset), ctx.cfg.demos.minari_root))
+            try:
+                eps.validate(ctx.task.n_actions, ctx.task.n_states)
+            except ValueError as err:
+                raise ConfigError(f"personas.{name}.minari={dataset}: {err}") from err
+        else:
+            eps = ctx.task.demonstrate(name, ctx.persona(name), n, ctx.seeds("demos", name))
         arrays[f"demos_{name}"] = eps.arrays()
         summary[name] = episode_summary(ctx, eps)
     return Outputs(arrays=arrays, summary=summary)
@@ -64,6 +76,9 @@ def _irl(ctx: Context) -> Outputs:
                 arrays[f"setup_{name}"] = setup
             rec = ctx.task.recover(ctx.load_demos(demos_art, name), setup)
             arrays[f"user_{name}"] = rec.arrays
+            write_scalars(log_dir(ctx.cfg, f"irl-{ctx.key('irl')}", name),
+                          {"irl/objective": rec.arrays["loss"],
+                           "irl/grad_norm": rec.arrays["grad_norm"]})
             summary[name] = {**rec.summary, **rec.timings}
             advance(i)
     return Outputs(arrays=arrays, summary=summary)
@@ -173,6 +188,31 @@ def report(cfg: DictConfig) -> Artifact:
                        summary={"report": "report.html", "personas": ctx.personas})
 
     return ctx.store.get_or_compute("report", {"config": ctx.composed}, inputs, compute)
+
+
+def export_demos(cfg: DictConfig, out: str, fmt: str = "minari") -> dict[str, Any]:
+    """Every persona's demonstrations (recorded first if needed) as datasets under ``out``:
+    Minari ids ``tiebreak/<env>/<persona>-v0``."""
+    if fmt != "minari":
+        raise ConfigError(f"--format {fmt}: expected minari")
+    from tiebreak.demos.minari_io import to_minari
+
+    ctx = Context(cfg)
+    art = record_demos(cfg)
+    obs_space, act_space = ctx.task.spaces()
+    written = {}
+    for name in ctx.personas:
+        dataset = f"tiebreak/{cfg.env.name}/{name}-v0"
+        try:
+            to_minari(ctx.load_demos(art, name), dataset, out, obs_space, act_space,
+                      f"tiebreak persona {name} on env={cfg.env.name} ({art.id})")
+        except ImportError as err:
+            raise ConfigError(str(err)) from err
+        written[name] = dataset
+    return {"stage": "export-demos", "format": fmt, "root": str(out), "datasets": written,
+            "demos": art.id,
+            "use_with": [f"personas.{n}.minari={d}" for n, d in written.items()]
+            + [f"demos.minari_root={out}"]}
 
 
 def record_keyboard(cfg: DictConfig) -> dict[str, Any]:

@@ -155,6 +155,16 @@ class Task(ABC):
                     seeds: np.random.SeedSequence) -> Episodes:
         """``n`` demonstrations of one persona (its config node as plain containers)."""
 
+    def spaces(self) -> tuple[Any, Any]:
+        """Gymnasium observation and action spaces of this task's episodes (the observation is
+        the tabular state or the simulator features): the layout of exported datasets."""
+        raise ConfigError(f"env={self.cfg.env.name} has no dataset layout")
+
+    def imported(self, episodes: Episodes) -> Episodes:
+        """Episodes read from a dataset, made this task's own (e.g. the true reward recomputed
+        from the model, padding states set to the sink); validated by the caller."""
+        return episodes
+
     def irl_setup(self, upstream: Mapping[str, Artifact], name: str,
                   persona: Mapping[str, Any]) -> dict[str, np.ndarray]:
         """Arrays one persona's IRL needs besides its demonstrations (a simulator's background

@@ -89,6 +89,20 @@ class HighwayTask(Task):
         out = super().estimate_bytes(cfg)  # features are 9 floats a step, terms 5
         return {k: v * (14 / 3 if k in ("rollout.n", "demos.n") else 1) for k, v in out.items()}
 
+    def spaces(self) -> tuple[Any, Any]:
+        import gymnasium as gym
+
+        from tiebreak.envs.highway import FEATURE_NAMES
+
+        return (gym.spaces.Box(-np.inf, np.inf, (len(FEATURE_NAMES),), np.float64),
+                gym.spaces.Discrete(N_ACTIONS))
+
+    def imported(self, episodes: Episodes) -> Episodes:
+        try:
+            return episodes.padded(self.horizon_of(self.cfg))
+        except ValueError as err:
+            raise ConfigError(f"env={self.cfg.env.name}: {err}") from err
+
     def preflight(self) -> None:
         for name, p in self.cfg.personas.items():
             if p.recorded and not _episode_files(p.recorded):
@@ -282,8 +296,8 @@ class HighwayTask(Task):
         def save(episode: dict[str, np.ndarray]) -> None:
             path = directory / f"episode-{stamp}-{len(saved):03d}.npz"
             tmp = path.with_suffix(".tmp")
-            with open(tmp, "wb") as f:
-                np.savez_compressed(f, **episode)
+            with open(tmp, "wb") as f:  # the trajectory layout of every other episode set
+                np.savez_compressed(f, **keyboard_episode(episode).arrays())
                 f.flush()
                 os.fsync(f.fileno())
             os.replace(tmp, path)
@@ -325,10 +339,11 @@ def train_dqn(cfg: DictConfig, env_cfg: Mapping[str, Any]) -> tuple[dict[str, An
     work.mkdir(parents=True, exist_ok=True)
     env = make_highway_env(env_cfg)
     env.reset(seed=int(cfg.seed))
-    try:
+    try:  # beside the IRL scalars (tiebreak/pipeline/tblog.py)
         import tensorboard  # noqa: F401
 
-        tb = str(work / "tensorboard")
+        tb = str(Path(os.path.expanduser(str(cfg.artifacts.root))) / "tensorboard"
+                 / f"dqn-{work_key}")
     except ImportError:
         tb = None
     ckpt_dir = work / "ckpt"
@@ -411,10 +426,23 @@ def recorded_digest(directory: str | Path) -> str:
     return h.hexdigest()[:16]
 
 
-def load_recorded(directory: str | Path, name: str) -> Episodes:
-    """Keyboard episodes (``tiebreak record-keyboard``) as :class:`Episodes`."""
+def keyboard_episode(e: Mapping[str, np.ndarray]) -> Episodes:
+    """One recorder episode (``KeyboardRecorder``'s dict) as a one-episode :class:`Episodes`:
+    keyboard files use the same trajectory layout as every other set of episodes."""
     from tiebreak.envs.highway import REWARD_TERMS
 
+    L = len(e["actions"])
+    return Episodes(np.asarray(e["actions"], np.int64)[None], np.asarray(e["rewards"],
+                                                                          float)[None],
+                    np.array([L]), np.array([bool(e["collision"])]),
+                    features=np.asarray(e["infos_features"], float)[None],
+                    extras={"terms": np.zeros((1, L, len(REWARD_TERMS))), "logq": np.zeros(1),
+                            "seeds": np.array([int(e["seed"])])})
+
+
+def load_recorded(directory: str | Path, name: str) -> Episodes:
+    """Keyboard episodes (``tiebreak record-keyboard``) as :class:`Episodes` (files in the
+    trajectory layout; files of the recorder's own dict layout are read too)."""
     files = _episode_files(directory)
     if not files:
         raise TiebreakError(f"persona {name!r}: no recorded episodes in {directory}; record "
@@ -423,24 +451,9 @@ def load_recorded(directory: str | Path, name: str) -> Episodes:
     for f in files:
         try:
             with np.load(f, allow_pickle=False) as z:
-                eps.append({k: z[k] for k in z.files})
+                d = {k: z[k] for k in z.files}
+            eps.append(keyboard_episode(d) if "infos_features" in d else Episodes.from_arrays(d))
         except Exception as e:
             raise TiebreakError(f"recorded episode {f} is unreadable ({e}); delete it") from e
-    T = max(len(e["actions"]) for e in eps)
-    F = eps[0]["infos_features"].shape[1]
-    N = len(eps)
-    out = {"actions": np.full((N, T), -1, np.int64), "features": np.zeros((N, T + 1, F)),
-           "rewards": np.zeros((N, T)), "terms": np.zeros((N, T, len(REWARD_TERMS))),
-           "lengths": np.zeros(N, np.int64), "collided": np.zeros(N, bool),
-           "logq": np.zeros(N), "seeds": np.zeros(N, np.int64)}
-    for i, e in enumerate(eps):
-        L = len(e["actions"])
-        out["actions"][i, :L], out["rewards"][i, :L] = e["actions"], e["rewards"]
-        out["features"][i, : L + 1] = e["infos_features"]
-        out["lengths"][i], out["collided"][i] = L, bool(e["collision"])
-        out["seeds"][i] = int(e["seed"])
-    return Episodes(out["actions"], out["rewards"], out["lengths"], out["collided"],
-                    features=out["features"],
-                    extras={"terms": out["terms"], "logq": out["logq"], "seeds": out["seeds"]})
-
-
+    T = max(e.horizon for e in eps)
+    return Episodes.concat([e.padded(T) for e in eps])

@@ -192,6 +192,30 @@ class TabularTask(Task):
         p = Persona.from_config(name, persona)
         return p.demonstrate(self.mdp, p.reward(self.mdp, self.states_matching), n, seeds)
 
+    def spaces(self) -> tuple[Any, Any]:
+        import gymnasium as gym
+
+        return gym.spaces.Discrete(self.n_states), gym.spaces.Discrete(self.n_actions)
+
+    def imported(self, episodes: Episodes) -> Episodes:
+        """States after the end become the sink; the reward of every step is recomputed from the
+        model (a dataset's own rewards may follow another convention)."""
+        mdp = self.mdp
+        try:
+            episodes = episodes.padded(mdp.horizon, mdp.sink)
+        except ValueError as err:
+            raise ConfigError(f"env={self.cfg.env.name}: {err}") from err
+        step = episodes.step_mask()
+        states = np.where(episodes.states < 0, mdp.sink, episodes.states)
+        if states.min() < 0 or states.max() >= mdp.n_states or (
+                np.where(step, episodes.actions, 0) >= mdp.n_actions).any():
+            raise ConfigError(f"env={self.cfg.env.name}: the dataset's states or actions do not "
+                              f"fit this task ({mdp.n_states} states, {mdp.n_actions} actions)")
+        a = np.where(step, episodes.actions, 0)
+        r = mdp.transition_rewards()[states[:, :-1], a, states[:, 1:]]
+        return Episodes(episodes.actions, np.where(step, r, 0.0), episodes.lengths,
+                        episodes.terminated, states, None, dict(episodes.extras))
+
     def recover(self, demos: Episodes, setup: Mapping[str, np.ndarray]) -> Recovered:
         """MaxEnt IRL (linear or deep) on the demonstrations, then the user policy: greedy for
         the recovered reward under ``irl.planner_gamma``."""

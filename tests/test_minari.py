@@ -1,0 +1,52 @@
+"""Demonstrations to Minari and back: identical arrays, identical verdicts."""
+
+import json
+
+import numpy as np
+import pytest
+
+from tests.conftest import run_cli
+
+pytest.importorskip("minari")
+
+
+def _import(names, env="grid"):
+    return [f"personas.{n}.minari=tiebreak/{env}/{n}-v0" for n in names] + [
+        "demos.minari_root=ds"]
+
+
+@pytest.mark.parametrize("env, personas", [
+    ("grid", ["goal_only", "bomb", "detour"]),
+    ("cliff_walking", ["edge", "margin", "careful"]),
+])
+def test_round_trip_gives_identical_arrays_and_verdicts(tmp_path, env, personas):
+    import minari
+
+    base = [f"env={env}", "scale=smoke", "plots=false", "rollout.n=2000"]
+    out = json.loads(run_cli("export-demos", *base, "--out", "ds", "--json", cwd=tmp_path,
+                             check=True).stdout)
+    assert out["datasets"] == {n: f"tiebreak/{env}/{n}-v0" for n in personas}
+    import os
+
+    os.environ["MINARI_DATASETS_PATH"] = str(tmp_path / "ds")
+    try:  # a real Minari dataset, readable by Minari itself
+        ds = minari.load_dataset(f"tiebreak/{env}/{personas[0]}-v0")
+        assert ds.total_episodes == 10
+    finally:
+        os.environ.pop("MINARI_DATASETS_PATH")
+    a = json.loads(run_cli("run", *base, "--json", cwd=tmp_path, check=True).stdout)
+    b = json.loads(run_cli("run", *base, *_import(personas, env), "--json", cwd=tmp_path,
+                           check=True).stdout)
+    assert a["personas"] == b["personas"] and a["bounds"] == b["bounds"]
+    demos = sorted((tmp_path / "outputs" / "demos").glob("*/"))
+    assert len(demos) == 2  # the imported set is its own artifact (keyed by the files' hash)
+    for name in personas:
+        x, y = (dict(np.load(d / f"demos_{name}.npz")) for d in demos)
+        assert x.keys() == y.keys() and all(np.array_equal(x[k], y[k]) for k in x)
+
+
+def test_a_missing_dataset_is_one_line(tmp_path):
+    proc = run_cli("run", "scale=smoke", "personas.bomb.minari=tiebreak/grid/nope-v0",
+                   "demos.minari_root=ds", cwd=tmp_path)
+    assert proc.returncode == 2 and "personas.bomb.minari=tiebreak/grid/nope-v0" in proc.stderr
+    assert len(proc.stderr.strip().splitlines()) == 1

@@ -1,0 +1,36 @@
+"""TensorBoard scalars, when tensorboard is installed: the IRL objective and gradient norm per
+step, and EVD where it is known, under ``<artifacts.root>/tensorboard/`` beside SB3's DQN logs
+(``tensorboard --logdir outputs/tensorboard``). Written with tensorboard's own event writer
+(no torch import); silently nothing without tensorboard."""
+
+from __future__ import annotations
+
+import os
+import time
+from collections.abc import Iterable
+from pathlib import Path
+
+from omegaconf import DictConfig
+
+
+def log_dir(cfg: DictConfig, *parts: str) -> Path:
+    return Path(os.path.expanduser(str(cfg.artifacts.root))).joinpath("tensorboard", *parts)
+
+
+def write_scalars(directory: Path, series: dict[str, Iterable[float]]) -> bool:
+    """One event file of scalar series (tag -> values by step); False without tensorboard."""
+    try:
+        from tensorboard.compat.proto import event_pb2, summary_pb2
+        from tensorboard.summary.writer.event_file_writer import EventFileWriter
+    except ImportError:
+        return False
+    directory.mkdir(parents=True, exist_ok=True)
+    writer = EventFileWriter(str(directory))
+    now = time.time()
+    for tag, values in series.items():
+        for step, v in enumerate(values):
+            value = summary_pb2.Summary.Value(tag=tag, simple_value=float(v))
+            writer.add_event(event_pb2.Event(wall_time=now, step=step,
+                                             summary=summary_pb2.Summary(value=[value])))
+    writer.close()
+    return True
