@@ -8,7 +8,8 @@ from tests.conftest import run_cli
 def _files(root):
     return {p.relative_to(root).as_posix(): p.read_bytes()
             for p in sorted(root.glob("outputs/*/*/*"))
-            if p.name != "manifest.json" and p.relative_to(root).parts[1] != "runs"}
+            if p.name != "manifest.json"
+            and p.relative_to(root).parts[1] not in ("runs", "tensorboard")}  # logs, not results
 
 
 def test_two_runs_are_byte_identical(tmp_path):
