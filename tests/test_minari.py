@@ -50,3 +50,23 @@ def test_a_missing_dataset_is_one_line(tmp_path):
                    "demos.minari_root=ds", cwd=tmp_path)
     assert proc.returncode == 2 and "personas.bomb.minari=tiebreak/grid/nope-v0" in proc.stderr
     assert len(proc.stderr.strip().splitlines()) == 1
+
+
+def test_a_dataset_of_another_horizon_or_kind_is_refused(tmp_path):
+    run_cli("export-demos", "scale=smoke", "env.horizon=3", "--out", "ds", cwd=tmp_path,
+            check=True)
+    proc = run_cli("run", "scale=smoke", *_import(["bomb"]), cwd=tmp_path)
+    assert proc.returncode == 2 and "end before the horizon of 30 steps" in proc.stderr
+    assert len(proc.stderr.strip().splitlines()) == 1
+
+
+def test_keyboard_episodes_of_different_lengths_load_as_one_set(tmp_path):
+    from tiebreak.tasks.highway import keyboard_episode, load_recorded
+
+    for i, L in enumerate((3, 5)):
+        ep = {"actions": np.full(L, 3), "rewards": np.ones(L), "infos_features":
+              np.zeros((L + 1, 9)), "collision": np.array(L == 3), "seed": np.array(i)}
+        np.savez(tmp_path / f"episode-x-{i:03d}.npz", **keyboard_episode(ep).arrays())
+    eps = load_recorded(tmp_path, "human")
+    assert eps.lengths.tolist() == [3, 5] and eps.actions.shape == (2, 5)
+    assert eps.extras["terms"].shape == (2, 5, 5) and eps.terminated.tolist() == [True, False]

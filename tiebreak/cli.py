@@ -250,14 +250,15 @@ def _render(stage: str, payload: dict[str, Any], console: Any, Table: Any) -> No
         table.caption = f"optimal policy: mean return {o['mean_return']:.2f}, " + ", ".join(
             f"{lab} {fmt(o[k])}" for k, lab in payload["measures"].items())
         console.print(table)
-        console.print(f"artifacts: {payload['path']}")
+        console.print(f"artifacts: {payload['path']}", soft_wrap=True)
         if payload.get("plots"):
-            console.print(f"figures: {payload['plots']}")
+            console.print(f"figures: {payload['plots']}", soft_wrap=True)
         if payload.get("record"):
-            console.print(f"record: {payload['record']}")
+            console.print(f"record: {payload['record']}", soft_wrap=True)
     else:
         tag = "reused" if payload["reused"] else "computed"
-        console.print(f"{stage}: {payload['artifact']} ({tag}) -> {payload['path']}")
+        console.print(f"{stage}: {payload['artifact']} ({tag}) -> {payload['path']}",
+                      soft_wrap=True)
         summary = payload["summary"]
         warn = summary.get("warning")
         if warn:
@@ -429,10 +430,13 @@ def _execute(stage: str, overrides: list[str], show_cfg: bool, multirun: bool,
                 try:
                     results = [_payload(stage, COMMANDS[stage](cfgs[0]), cfgs[0])]
                 except TiebreakError as e:  # the record says it failed, then the error line
-                    write_record(cfgs[0], stage, overrides, take_touched(), {"error": str(e)})
+                    with contextlib.suppress(OSError):
+                        write_record(cfgs[0], stage, overrides, take_touched(),
+                                     {"error": str(e)})
                     raise
-                results[0]["record"] = str(write_record(cfgs[0], stage, overrides,
-                                                        take_touched(), results[0]))
+                with contextlib.suppress(OSError):  # a read-only store still gives results
+                    results[0]["record"] = str(write_record(cfgs[0], stage, overrides,
+                                                            take_touched(), results[0]))
         errors = [r for r in results if "error" in r]
         if as_json:
             real_stdout.write(_dumps(results if multirun else results[0]) + "\n")
@@ -655,7 +659,9 @@ def compare(
         raise typer.Exit(2)
     try:
         latest = find_records(root)
-        recs = [latest[0] if r == "latest" and latest else load_record(r) for r in records]
+        if "latest" in records and not latest:
+            raise ConfigError(f"no run records under {root}")
+        recs = [latest[0] if r == "latest" else load_record(r) for r in records]
     except ConfigError as e:
         typer.echo(f"error: {e}", err=True)
         raise typer.Exit(2) from None

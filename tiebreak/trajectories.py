@@ -79,9 +79,11 @@ class Episodes:
             width = [(0, 0), (0, extra)] + [(0, 0)] * (a.ndim - 2)
             return np.pad(a, width, constant_values=value)
 
+        extras = {k: pad(v, 0.0) if v.ndim >= 2 and v.shape[1] == self.horizon else v
+                  for k, v in self.extras.items()}  # per-step extras (reward terms) too
         return Episodes(pad(self.actions, -1), pad(self.rewards, 0.0), self.lengths,
                         self.terminated, pad(self.states, pad_state), pad(self.features, 0.0),
-                        dict(self.extras))
+                        extras)
 
     def arrays(self) -> dict[str, np.ndarray]:
         """The flat on-disk layout (see docs/reference.md, "Trajectories")."""

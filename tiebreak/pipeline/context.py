@@ -38,7 +38,7 @@ def take_touched() -> list[dict[str, Any]]:
     return out
 
 
-def _touch(art: Artifact) -> Artifact:
+def touch(art: Artifact) -> Artifact:
     TOUCHED.append({"id": art.id, "path": str(art.path), "reused": bool(art.reused)})
     return art
 
@@ -147,11 +147,11 @@ class Context:
         return artifact_key(stage, *self.spec(stage))
 
     def require(self, stage: str) -> Artifact:
-        return _touch(self.store.require(stage, self.key(stage), PRODUCERS[stage]))
+        return touch(self.store.require(stage, self.key(stage), PRODUCERS[stage]))
 
     def compute(self, stage: str, fn: Callable[[Context], Outputs]) -> Artifact:
         config, inputs = self.spec(stage)
-        return _touch(self.store.get_or_compute(stage, config, inputs, lambda: fn(self),
+        return touch(self.store.get_or_compute(stage, config, inputs, lambda: fn(self),
                                                 seed=self.stage_seed(stage),
                                                 composed=self.composed))
 

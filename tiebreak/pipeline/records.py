@@ -158,4 +158,5 @@ def runs_frame(root: str | Path = "outputs") -> Any:
     except ImportError as err:
         raise ConfigError("runs_frame needs pandas (pip install pandas); load_runs gives the "
                           "same rows as dicts") from err
-    return pd.DataFrame(load_runs(root))
+    return pd.DataFrame(load_runs(root), columns=["time", "command", "env", "persona", "verdict",
+                                                  "after_filter", "within_fraction", "record"])

@@ -10,7 +10,7 @@ import numpy as np
 from omegaconf import DictConfig, OmegaConf
 
 from tiebreak.errors import ConfigError
-from tiebreak.pipeline.context import Context
+from tiebreak.pipeline.context import Context, touch
 from tiebreak.pipeline.evaluate import evaluate_outputs, plot_outputs
 from tiebreak.pipeline.tblog import log_dir, write_scalars
 from tiebreak.progress import progress
@@ -160,7 +160,8 @@ def tiebreak_sweep(cfg: DictConfig) -> Artifact:
         res = sweep(cfg, run)  # its one figure is cheap: always drawn, so `plots` is no key
         return Outputs(json={"sweep": res}, figures={"tiebreak_sweep": plot(res)}, summary=res)
 
-    return ctx.store.get_or_compute("sweep", sweep_config(ctx), {}, compute, seed=int(cfg.seed))
+    return touch(ctx.store.get_or_compute("sweep", sweep_config(ctx), {}, compute,
+                                           seed=int(cfg.seed)))
 
 
 def report(cfg: DictConfig) -> Artifact:
@@ -187,7 +188,7 @@ def report(cfg: DictConfig) -> Artifact:
         return Outputs(files={"report.html": page.encode()},
                        summary={"report": "report.html", "personas": ctx.personas})
 
-    return ctx.store.get_or_compute("report", {"config": ctx.composed}, inputs, compute)
+    return touch(ctx.store.get_or_compute("report", {"config": ctx.composed}, inputs, compute))
 
 
 def export_demos(cfg: DictConfig, out: str, fmt: str = "minari") -> dict[str, Any]:

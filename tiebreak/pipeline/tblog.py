@@ -24,6 +24,9 @@ def write_scalars(directory: Path, series: dict[str, Iterable[float]]) -> bool:
         from tensorboard.summary.writer.event_file_writer import EventFileWriter
     except ImportError:
         return False
+    import shutil
+
+    shutil.rmtree(directory, ignore_errors=True)  # a recomputation replaces its series
     directory.mkdir(parents=True, exist_ok=True)
     writer = EventFileWriter(str(directory))
     now = time.time()

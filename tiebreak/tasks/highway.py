@@ -98,6 +98,15 @@ class HighwayTask(Task):
                 gym.spaces.Discrete(N_ACTIONS))
 
     def imported(self, episodes: Episodes) -> Episodes:
+        from tiebreak.envs.highway import FEATURE_NAMES
+
+        if episodes.features is None or episodes.features.shape[-1] != len(FEATURE_NAMES):
+            raise ConfigError(f"env={self.cfg.env.name}: the dataset's observations are not "
+                              f"highway's {len(FEATURE_NAMES)} features")
+        T = self.horizon_of(self.cfg)
+        if (~episodes.terminated & (episodes.lengths < T)).any():
+            raise ConfigError(f"env={self.cfg.env.name}: dataset episodes end before the "
+                              f"{T}-step horizon without a collision (another duration?)")
         try:
             return episodes.padded(self.horizon_of(self.cfg))
         except ValueError as err:
@@ -200,7 +209,7 @@ class HighwayTask(Task):
         eps = float(self.cfg.irl.background_epsilon)
         specs = {"random": {"kind": "random"},
                  "optimal": {**self.optimal_policy(upstream["train"]), "epsilon": eps}}
-        if not persona.get("recorded"):
+        if not (persona.get("recorded") or persona.get("minari")):  # a driver of its own
             specs[f"driver_{name}"] = {"kind": "scripted", "epsilon": eps,
                                        "params": dict(persona.get("driver") or {})}
         return Episodes.concat([self._background(label, spec)

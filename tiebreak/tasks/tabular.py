@@ -201,10 +201,23 @@ class TabularTask(Task):
         """States after the end become the sink; the reward of every step is recomputed from the
         model (a dataset's own rewards may follow another convention)."""
         mdp = self.mdp
+        name = self.cfg.env.name
+        if episodes.states is None:
+            raise ConfigError(f"env={name}: the dataset holds features, not the states of a "
+                              "tabular task")
+        cut = ~episodes.terminated & (episodes.lengths < mdp.horizon)
+        if cut.any():
+            raise ConfigError(f"env={name}: {int(cut.sum())} dataset episode(s) end before the "
+                              f"horizon of {mdp.horizon} steps without terminating (recorded "
+                              "with another env.horizon?)")
+        if (episodes.states[episodes.states >= 0] >= mdp.n_states).any() or (
+                episodes.states[:, 0] < 0).any():
+            raise ConfigError(f"env={name}: the dataset's states do not fit this task "
+                              f"({mdp.n_states} states)")
         try:
             episodes = episodes.padded(mdp.horizon, mdp.sink)
         except ValueError as err:
-            raise ConfigError(f"env={self.cfg.env.name}: {err}") from err
+            raise ConfigError(f"env={name}: {err}") from err
         step = episodes.step_mask()
         states = np.where(episodes.states < 0, mdp.sink, episodes.states)
         if states.min() < 0 or states.max() >= mdp.n_states or (
