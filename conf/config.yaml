@@ -4,6 +4,7 @@ defaults:
   - learner: qlearning
   - irl: maxent
   - risk: percentile
+  - relearn: filter        # filter | tiebreak: how the policy is re-learned after filtering
   - personas: grid
   - env: grid              # after learner/personas: an env may override their defaults
   - _self_

@@ -121,6 +121,12 @@ class RiskConfig:
 
 
 @dataclass
+class RelearnConfig:
+    name: str = MISSING  # filter (IRL on the kept demonstrations) | tiebreak (epsilon-constrained)
+    epsilon: float | None = None  # tiebreak: true-reward slack per decision
+
+
+@dataclass
 class PreferenceTerm:
     cells: list[str] = field(default_factory=list)  # map characters or "row,col"
     add: float | None = None  # added to the arrival reward of those cells
@@ -180,6 +186,7 @@ class TiebreakConfig:
     learner: LearnerConfig = MISSING
     irl: IRLConfig = MISSING
     risk: RiskConfig = MISSING
+    relearn: RelearnConfig = MISSING
     personas: dict[str, PersonaConfig] = MISSING
     demos: DemosConfig = MISSING
     rollout: RolloutConfig = MISSING
@@ -278,6 +285,8 @@ def validate(cfg: DictConfig) -> None:
     _check(c.irl.lr > 0 and math.isfinite(c.irl.lr), "irl.lr", c.irl.lr, "> 0")
     if c.irl.l2 is not None:
         _check(c.irl.l2 >= 0, "irl.l2", c.irl.l2, ">= 0")
+    if c.relearn.epsilon is not None:
+        _check(c.relearn.epsilon >= 0, "relearn.epsilon", c.relearn.epsilon, ">= 0")
     if c.risk.upper not in ("max", "none"):
         raise ConfigError(f"risk.upper={c.risk.upper} is unknown: expected max (two-sided "
                           "bounds) or none (only the lower tail is risk)")

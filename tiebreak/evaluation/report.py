@@ -102,11 +102,12 @@ def _evaluation(evaluate: Any, figures: Any | None) -> list[str]:
                      *(p.get(k) for k in measures),
                      f"{a['kept_demos']}/{a['total_demos']}", a["verdict"],
                      a["within_fraction"], a.get("within_ci"), a.get("below_fraction"),
-                     a.get("above_fraction"),
+                     a.get("above_fraction"), a.get("method"), a.get("preference_kept"),
                      *(a.get(k) for k in measures)])
     parts.append(_table(["persona", "verdict", "within", "interval", "below", "above", "EVD",
                          *measures.values(), "kept demos", "after: verdict", "after: within",
-                         "after: interval", "after: below", "after: above",
+                         "after: interval", "after: below", "after: above", "re-learning",
+                         "preference kept",
                          *(f"after: {m}" for m in measures.values())], rows))
     stat_rows = [[n, *(p["statistics"][k] for k in ("ks", "wasserstein1", "cvar_user",
                                                      "cvar_optimal"))]

@@ -59,6 +59,9 @@ def validate(cfg: DictConfig) -> None:
     if cfg.risk.method == "exact" and not cls.exact:
         raise ConfigError(f"risk.method=exact needs a tabular task; env={cfg.env.name} has "
                           "continuous states: use risk.method=monte_carlo")
+    if cfg.relearn.name not in cls.relearn_methods:
+        raise ConfigError(f"relearn={cfg.relearn.name} does not apply to env={cfg.env.name}: "
+                          f"use relearn={' or relearn='.join(cls.relearn_methods)}")
     cls.check_config(cfg)
     _check_memory(cfg, cls.estimate_bytes(cfg))
 
@@ -132,7 +135,7 @@ class Context:
             config = self.sub("env", "rollout")
             inputs = {"train": self.key("train"), "irl": self.key("irl")}
         elif stage == "evaluate":
-            config = self.sub("env", "risk", "irl", "rollout", "learner.gamma")
+            config = self.sub("env", "risk", "irl", "rollout", "learner.gamma", "relearn")
             inputs = {s: self.key(s) for s in ("train", "demos", "irl", "rollout")}
         elif stage == "plots":  # drawn from saved arrays: the evaluation alone defines them
             config, inputs = {}, {"evaluate": self.key("evaluate")}

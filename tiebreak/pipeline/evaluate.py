@@ -71,6 +71,20 @@ def _state_risk(groups: Any, states: np.ndarray, out: np.ndarray) -> tuple[np.nd
     return riskmod.state_risk(states, out, groups.of_state, len(groups.labels))
 
 
+def _preference_kept(task: Any, user: Any, relearned: Any, user_policy: Any,
+                     opt_policy: Any) -> float | None:
+    """``(U(relearned) - U(optimal)) / (U(user) - U(optimal))`` with ``U`` the value under the
+    persona's recovered reward: 1 keeps the whole preference, 0 none of it (None where the task
+    cannot value policies under that reward, or the user policy gains nothing from it)."""
+    u_opt = task.preference_value(user, opt_policy)
+    if u_opt is None:
+        return None
+    gain = task.preference_value(user, user_policy) - u_opt
+    if abs(gain) < 1e-9:
+        return None
+    return float((task.preference_value(user, relearned) - u_opt) / gain)
+
+
 def evaluate_outputs(ctx: Context) -> Outputs:
     task, cfg, rc = ctx.task, ctx.cfg, ctx.cfg.risk
     g = float(rc.gamma)
@@ -133,19 +147,27 @@ def evaluate_outputs(ctx: Context) -> Outputs:
         saved: dict[str, np.ndarray] = {
             "true_returns": demo_returns, "kept": keep, "returns_before": before,
             **{f"{k}_before": v for k, v in task.policy_arrays(user_policy).items()}}
-        after: dict[str, Any] = {"kept_demos": int(keep.sum()), "total_demos": len(demos)}
-        if keep.all():  # nothing removed: re-learning would return the same policy
+        method = cfg.relearn
+        after: dict[str, Any] = {"kept_demos": int(keep.sum()), "total_demos": len(demos),
+                                 "method": str(method.name)}
+        user_arrays = irl_art.arrays(f"user_{name}")
+        relearned = None
+        if not (method.name == "filter" and keep.all()):
+            relearned = task.relearn(method, user_arrays, demos.subset(keep) if keep.any()
+                                     else None, setup)
+        if method.name == "filter" and keep.all():  # nothing removed: the same policy again
             after.update(**judged, mean_return=entry["mean_return"], evd=entry["evd"],
-                         **measures, note=_ALL_KEPT)
-        elif keep.any():
-            rec = task.recover(demos.subset(keep), setup)
-            policy = task.user_policy(rec.arrays)
+                         **measures, note=_ALL_KEPT, preference_kept=1.0)
+        elif relearned is not None:
+            policy, rec = relearned
             eps: Episodes = task.rollout(policy, n, seeds, f"re-learned: {name}")
             returns = eps.returns(g)
             after.update(**riskmod.judge(returns, optimal, bounds, rc, exact_fraction(policy)),
                          mean_return=float(returns.mean()),
                          evd=j_opt - task.value(policy, eps), **task.measure(policy, eps),
-                         recovered=rec.summary)
+                         recovered=rec.summary,
+                         preference_kept=_preference_kept(task, user_arrays, policy,
+                                                          user_policy, opt_policy))
             arrays[f"after_{name}"] = eps.arrays()
             arrays[f"relearned_{name}"] = rec.arrays
             saved["returns_after"] = returns
@@ -153,7 +175,7 @@ def evaluate_outputs(ctx: Context) -> Outputs:
         else:
             after.update(verdict=riskmod.UNACCEPTABLE, within_fraction=None, below_fraction=None,
                          above_fraction=None, mean_return=None, evd=None, within_ci=None,
-                         settle_rollouts=None, note=_NONE_KEPT,
+                         settle_rollouts=None, note=_NONE_KEPT, preference_kept=None,
                          **dict.fromkeys(task.measures))
         entry["after_filter"] = after
         if groups is not None:  # excess P(out of bounds | cell visited) over the optimal's

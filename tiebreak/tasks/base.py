@@ -78,6 +78,8 @@ class Task(ABC):
     measures: ClassVar[dict[str, str]]
     """Task-specific measures of a policy's episodes: key -> column label. The first is shown
     in the verdict table before and after filtering; all go to ``--json`` and the report."""
+    relearn_methods: ClassVar[tuple[str, ...]] = ("filter",)
+    """``relearn.name`` values this task implements in :meth:`relearn`."""
     exact: ClassVar[bool] = False
     """Whether :meth:`return_distribution` exists (``risk.method=exact``)."""
     value_method: ClassVar[str] = "monte_carlo"
@@ -176,6 +178,22 @@ class Task(ABC):
     @abstractmethod
     def recover(self, demos: Episodes, setup: Mapping[str, np.ndarray]) -> Recovered:
         """Recover a reward from demonstrations and learn the user policy optimal for it."""
+
+    def relearn(self, method: DictConfig, user: Mapping[str, np.ndarray], kept: Episodes | None,
+                setup: Mapping[str, np.ndarray]) -> tuple[Any, Recovered] | None:
+        """The re-learned policy of ``relearn.name`` and what it recovered; None when it has
+        nothing to learn from. ``filter``: IRL on the kept demonstrations."""
+        if method.name != "filter":
+            raise ConfigError(f"relearn={method.name} does not apply to env={self.cfg.env.name}")
+        if kept is None:
+            return None
+        rec = self.recover(kept, setup)
+        return self.user_policy(rec.arrays), rec
+
+    def preference_value(self, user: Mapping[str, np.ndarray], policy: Any) -> float | None:
+        """Expected return of ``policy`` under the persona's recovered reward (exact on tabular
+        tasks; None where the task cannot say): the scale of ``preference_kept``."""
+        return None
 
     @abstractmethod
     def user_policy(self, recovered: Mapping[str, np.ndarray]) -> Any:

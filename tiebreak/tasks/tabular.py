@@ -41,6 +41,7 @@ class TabularTask(Task):
     """Shared implementation; subclasses only say how the env is made (:meth:`make_env`)."""
 
     learners: ClassVar[tuple[str, ...]] = ("qlearning", "value_iteration")
+    relearn_methods: ClassVar[tuple[str, ...]] = ("filter", "tiebreak")
     feature_kinds: ClassVar[tuple[str, ...]] = ("state", "cell")
     measures: ClassVar[dict[str, str]] = {"risky_visits": "risky visits",
                                           "failure_rate": "failures"}
@@ -275,6 +276,46 @@ class TabularTask(Task):
 
     def user_policy(self, recovered: Mapping[str, np.ndarray]) -> np.ndarray:
         return recovered["policy"]
+
+    def _plan_model(self) -> TabularMDP:
+        if self.cfg.irl.name != "deep_maxent" and self.cfg.irl.absorbing == "learned":
+            from tiebreak.irl.maxent import live_model
+
+            return live_model(self.mdp)
+        return self.mdp
+
+    def relearn(self, method: Any, user: Mapping[str, np.ndarray], kept: Episodes | None,
+                setup: Mapping[str, np.ndarray]) -> tuple[np.ndarray, Recovered] | None:
+        """``tiebreak``: the persona's recovered reward (from all its demonstrations) only
+        chooses among the actions whose true-reward value ``Q*_t(s, a)`` is within
+        ``relearn.epsilon`` of ``V*_t(s)``; backward induction for the recovered reward over
+        those actions (docs/method.md: the expected true return falls by at most
+        ``sum_t epsilon <= H epsilon``)."""
+        if method.name != "tiebreak":
+            return super().relearn(method, user, kept, setup)
+        eps = float(method.epsilon)
+        g, mdp = float(self.cfg.risk.gamma), self.mdp
+        V_true, Q_true = finite_horizon_vi(mdp, gamma=g)
+        allowed = Q_true >= V_true[:-1, :, None] - eps - 1e-9  # [H, S, A]
+        plan = self._plan_model()
+        rbar = plan.expected_rewards(user["rewards"])
+        H, S = mdp.horizon, mdp.n_states
+        pg = float(self.cfg.irl.planner_gamma)
+        V = np.zeros(S)
+        Q = np.zeros((H, S, mdp.n_actions))
+        for t in range(H - 1, -1, -1):
+            q = rbar + pg * (plan.transitions.reshape(-1, S) @ V).reshape(S, -1)
+            Q[t] = np.where(allowed[t], q, -np.inf)
+            V = np.where(plan.terminal, 0.0, Q[t].max(1))
+        policy = greedy_policy(Q)
+        rec = Recovered({"policy": policy, "allowed": allowed.astype(np.uint8),
+                         "loss": np.zeros(1), "grad_norm": np.zeros(1)},
+                        {"epsilon": eps, "loss_bound": H * eps})
+        return policy, rec
+
+    def preference_value(self, user: Mapping[str, np.ndarray], policy: np.ndarray) -> float:
+        return expected_return(self._plan_model(), policy, rewards=user["rewards"],
+                               gamma=float(self.cfg.irl.planner_gamma))
 
     def rollout(self, policy: np.ndarray, n: int, seeds: np.random.SeedSequence, label: str,
                 known: Episodes | None = None) -> Episodes:

@@ -1,0 +1,5 @@
+# The thesis's definition of a preference, enforced (tabular tasks): the recovered reward of
+# all demonstrations only breaks ties among actions whose true-reward value is within epsilon
+# of the best; the expected true return falls by at most horizon x epsilon (docs/method.md).
+name: tiebreak
+epsilon: 0.5      # true-reward units per decision

@@ -1,0 +1,54 @@
+"""Re-learning methods judged by the same evaluate loop; preference_kept; the tie-break bound."""
+
+import pytest
+
+from tiebreak import pipeline
+from tiebreak.api import compose
+from tiebreak.mdp import expected_return
+
+
+@pytest.fixture(scope="module")
+def results(tmp_path_factory):
+    root = tmp_path_factory.mktemp("relearn")
+    base = ["scale=smoke", f"artifacts.root={root}", "plots=false"]
+    return {m: (compose([*base, f"relearn={m}"]),
+                pipeline.run(compose([*base, f"relearn={m}"])).summary)
+            for m in ("filter", "tiebreak")}
+
+
+def test_tiebreak_keeps_the_preference_and_drops_the_risk(results):
+    cfg, res = results["tiebreak"]
+    _, filt = results["filter"]
+    p = res["personas"]
+    for name in ("goal_only", "bomb", "detour"):
+        assert p[name]["after_filter"]["method"] == "tiebreak"
+        assert p[name]["after_filter"]["verdict"] == "acceptable"
+    assert p["goal_only"]["after_filter"]["preference_kept"] > 0.95
+    assert abs(p["bomb"]["after_filter"]["preference_kept"]) < 0.05  # its preference is the risk
+    assert filt["personas"]["bomb"]["after_filter"]["preference_kept"] is None  # none kept
+    assert filt["personas"]["detour"]["after_filter"]["method"] == "filter"
+
+
+def test_the_true_return_loss_is_at_most_horizon_times_epsilon(results):
+    cfg, _ = results["tiebreak"]
+    ctx = pipeline.Context(cfg)
+    task = ctx.task
+    irl = ctx.require("irl")
+    for eps in (0.0, 0.3, 1.0, 5.0):
+        method = compose(["scale=smoke", "relearn=tiebreak", f"relearn.epsilon={eps}"]).relearn
+        for name in ("goal_only", "bomb", "detour"):
+            policy, rec = task.relearn(method, irl.arrays(f"user_{name}"), None, {})
+            loss = task.optimum[1] - expected_return(task.mdp, policy)
+            assert -1e-9 <= loss <= task.mdp.horizon * eps + 1e-9, (name, eps, loss)
+            if eps == 0.0:
+                assert loss < 1e-9  # only optimal actions: the optimal value
+            assert rec.summary["loss_bound"] == pytest.approx(task.mdp.horizon * eps)
+
+
+def test_relearn_methods_are_validated(tmp_path):
+    from tests.conftest import run_cli
+
+    bad = run_cli("run", "env=highway", "relearn=tiebreak", cwd=tmp_path)
+    assert bad.returncode == 2 and "relearn=tiebreak does not apply to env=highway" in bad.stderr
+    bad = run_cli("run", "relearn=tiebreak", "relearn.epsilon=-1", cwd=tmp_path)
+    assert bad.returncode == 2 and "relearn.epsilon=-1.0 is out of range" in bad.stderr
