@@ -132,7 +132,8 @@ def evaluate_outputs(ctx: Context) -> Outputs:
         demos = ctx.load_demos(demos_art, name)
         setup = irl_art.arrays(f"setup_{name}") if f"setup_{name}.npz" in irl_art.manifest.get(
             "files", {}) else {}
-        user_policy = task.user_policy(irl_art.arrays(f"user_{name}"))
+        user_arrays = irl_art.arrays(f"user_{name}")  # read once: the user policy and relearn
+        user_policy = task.user_policy(user_arrays)
         user_eps = ctx.load_episodes(ro_art, f"user_{name}", name)
         before = user_eps.returns(g)
         judged = riskmod.judge(before, optimal, bounds, rc, exact_fraction(user_policy))
@@ -150,12 +151,10 @@ def evaluate_outputs(ctx: Context) -> Outputs:
         method = cfg.relearn
         after: dict[str, Any] = {"kept_demos": int(keep.sum()), "total_demos": len(demos),
                                  "method": str(method.name)}
-        user_arrays = irl_art.arrays(f"user_{name}")
-        relearned = None
-        if not (method.name == "filter" and keep.all()):
-            relearned = task.relearn(method, user_arrays, demos.subset(keep) if keep.any()
-                                     else None, setup)
-        if method.name == "filter" and keep.all():  # nothing removed: the same policy again
+        unchanged = method.name == "filter" and keep.all()  # nothing removed: the same policy
+        relearned = None if unchanged else task.relearn(
+            method, user_arrays, demos.subset(keep) if keep.any() else None, setup)
+        if unchanged:
             after.update(**judged, mean_return=entry["mean_return"], evd=entry["evd"],
                          **measures, note=_ALL_KEPT, preference_kept=1.0)
         elif relearned is not None:

@@ -244,13 +244,12 @@ class TabularTask(Task):
                                   seed=int(ic.seed))
             theta = np.zeros(0)
         elif ic.absorbing == "learned":
-            from tiebreak.irl.maxent import live_model, maxent_irl_absorbing
+            from tiebreak.irl.maxent import maxent_irl_absorbing
 
             res = maxent_irl_absorbing(mdp, demos, float(ic.gamma),
                                        iterations=int(ic.iterations), lr=float(ic.lr),
                                        l2=float(ic.l2), tol=float(ic.tolerance or 0.0))
             theta = res.theta
-            plan_on = live_model(mdp)  # the user policy plans on the same full-horizon model
         else:
             from tiebreak.irl.maxent import maxent_irl_mdp
 
@@ -258,10 +257,9 @@ class TabularTask(Task):
                                  lr=float(ic.lr), l2=float(ic.l2),
                                  tol=float(ic.tolerance or 0.0))
             theta = res.theta
-        if ic.name == "deep_maxent" or ic.absorbing != "learned":
-            plan_on = mdp
         irl_s = time.perf_counter() - t0
-        _, Q = finite_horizon_vi(plan_on, res.rewards, float(ic.planner_gamma))
+        # the user policy plans on the model the IRL used (full horizon with a learned sink)
+        _, Q = finite_horizon_vi(self._plan_model(), res.rewards, float(ic.planner_gamma))
         arrays = {"theta": theta, "rewards": res.rewards, "loss": res.loss,
                   "grad_norm": res.grad_norm, "policy": greedy_policy(Q)}
         summary: dict[str, Any] = {"iterations": len(res.loss),
