@@ -300,7 +300,7 @@ def test_hydras_own_flags(tmp_path):
     assert "Config search path:" in info and "env: highway" in info and "learner: planner" in info
     assert "multirun" in run_cli("run", "--hydra-help", cwd=tmp_path, check=True).stdout
     helptext = run_cli("evaluate", "--help", cwd=tmp_path, check=True).stdout
-    assert "env=cliff_walking|frozen_lake|grid|highway|tiebreak" in " ".join(helptext.split())
+    assert "env=cliff_walking|frozen_lake|generated|grid|highway|tiebreak" in " ".join(helptext.split())
     assert not (tmp_path / "outputs").exists()
 
 

@@ -65,8 +65,10 @@ def test_refused_before_anything_is_written(tmp_path, overrides, says):
 
 def test_a_huge_map_is_refused_with_its_estimate(tmp_path):
     rows = ",".join(["'" + "." * 199 + "G'"] * 199 + ["'S" + "." * 199 + "'"])
-    proc = run_cli("run", f"env.map=[{rows}]", cwd=tmp_path)
-    assert proc.returncode == 2 and "a 200-row map needs about" in proc.stderr
+    # the sparse model runs a 200x200 map in well under a GiB; a tight limit must refuse it
+    proc = run_cli("run", f"env.map=[{rows}]", "limits.memory_gb=0.05", cwd=tmp_path)
+    assert proc.returncode == 2 and "a 200-row map with env.features=state needs about" in (
+        proc.stderr)
     assert "GiB limit (limits.memory_gb)" in proc.stderr
 
 

@@ -43,7 +43,7 @@ SETTINGS = settings(max_examples=25, deadline=None,
 @given(grid_maps())
 def test_model_rows_are_distributions(cfg):
     m = _env(cfg).tabular_model()
-    assert np.allclose(m.transitions.sum(-1), 1.0) and (m.transitions >= 0).all()
+    assert np.allclose(np.asarray(m.transitions).sum(-1), 1.0) and (np.asarray(m.transitions) >= 0).all()
     assert m.rewards[m.sink] == 0.0 and m.terminal[m.sink]
 
 

@@ -24,9 +24,19 @@ def test_tiebreak_keeps_the_preference_and_drops_the_risk(results):
         assert p[name]["after_filter"]["method"] == "tiebreak"
         assert p[name]["after_filter"]["verdict"] == "acceptable"
     assert p["goal_only"]["after_filter"]["preference_kept"] > 0.95
-    assert abs(p["bomb"]["after_filter"]["preference_kept"]) < 0.05  # its preference is the risk
+    # its preference is the risk; at this scale (5 demonstrations) the recovered reward also
+    # favours a few cells the tie-break can keep (0.18); the full-scale check is below
+    assert abs(p["bomb"]["after_filter"]["preference_kept"]) < 0.25
     assert filt["personas"]["bomb"]["after_filter"]["preference_kept"] is None  # none kept
     assert filt["personas"]["detour"]["after_filter"]["method"] == "filter"
+
+
+def test_bomb_keeps_nothing_of_its_preference_at_full_scale(tmp_path):
+    """The default run (20 demonstrations): the bomb-lover's whole preference is the risk."""
+    res = pipeline.run(compose([f"artifacts.root={tmp_path}", "plots=false",
+                                "relearn=tiebreak", "rollout.n=2000"])).summary
+    after = res["personas"]["bomb"]["after_filter"]
+    assert after["verdict"] == "acceptable" and abs(after["preference_kept"]) < 0.05
 
 
 def test_the_true_return_loss_is_at_most_horizon_times_epsilon(results):

@@ -71,7 +71,13 @@ def test_tensorboard_scalars_for_irl_and_evaluate(tmp_path):
     acc.Reload()
     assert set(acc.Tags()["scalars"]) == {"irl/objective", "irl/grad_norm"}
     steps = acc.Scalars("irl/grad_norm")
-    assert len(steps) == 60 and steps[-1].step == 59  # scale=smoke: 60 IRL iterations
+    import json
+
+    (man,) = (tmp_path / "outputs" / "irl").glob("*/manifest.json")
+    iterations = json.loads(man.read_text())["summary"]["detour"]["iterations"]
+    # L-BFGS: the starting point, then one point per iteration (at most 60 at scale=smoke)
+    assert 1 <= iterations <= 60 and len(steps) == iterations + 1
+    assert steps[-1].step == iterations
     (ev,) = tb.glob("evaluate-*/detour")
     acc = EventAccumulator(str(ev))
     acc.Reload()

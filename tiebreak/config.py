@@ -27,6 +27,16 @@ class CellSpec:
     cost: float = 0.0  # extra cost paid on arrival (subtracted from the reward)
 
 
+@dataclass
+class GenerateSpec:
+    rows: int = MISSING  # cells
+    cols: int | None = None  # null: square
+    wall: float = MISSING  # density of walls
+    lava: float = MISSING  # density of lava cells
+    bomb: float = MISSING  # density of bombs
+    seed: int = MISSING  # seed of the draw
+
+
 # Every value of the groups below lives in conf/ (one place); the schema only types the keys.
 # A key that only some options use is `None` where it does not apply.
 
@@ -39,6 +49,7 @@ class EnvConfig:
     # tabular (grid, factory, toytext)
     map: list[str] = field(default_factory=list)  # grid: rows of map characters
     legend: dict[str, CellSpec] = field(default_factory=dict)  # grid: what each character is
+    generate: GenerateSpec | None = None  # grid: draw the map (conf/env/generated.yaml)
     step_penalty: float | None = None  # grid: reward of arriving in a cell without its own
     slip: float | None = None  # grid: probability of a perpendicular move (half to each side)
     horizon: int | None = None  # tabular: steps per episode
@@ -97,6 +108,10 @@ class IRLConfig:
     l2: float | None = None  # maxent: L2 penalty on the reward weights
     absorbing: str | None = None  # maxent: zero (terminals absorb at 0) | learned (docs/method)
     tolerance: float | None = None  # maxent: stop once the dual's gradient norm is at most this
+    optimizer: str | None = None  # maxent: lbfgs | adam
+    l2_grid: list[float] | None = None  # maxent with l2=null: candidates for held-out selection
+    folds: int | None = None  # maxent with l2=null: cross-validation folds over demonstrations
+    user_policy: str | None = None  # tabular: mode (of the MaxEnt model) | greedy (hard planner)
     # deep_maxent
     hidden: list[int] | None = None  # widths of sigmoid hidden layers
     weight_decay: float | None = None  # Adam weight decay
@@ -124,6 +139,9 @@ class RiskConfig:
 class RelearnConfig:
     name: str = MISSING  # filter (IRL on the kept demonstrations) | tiebreak (epsilon-constrained)
     epsilon: float | None = None  # tiebreak: true-reward slack per decision
+    strength: float | None = None  # prior: prior precision, divided by the kept demonstrations
+    prior_rollouts: int | None = None  # prior: optimal rollouts the prior's reward is fitted on
+    weight: float | None = None  # failures: weight c in [0, 1) of the removed demonstrations
 
 
 @dataclass
@@ -285,8 +303,25 @@ def validate(cfg: DictConfig) -> None:
     _check(c.irl.lr > 0 and math.isfinite(c.irl.lr), "irl.lr", c.irl.lr, "> 0")
     if c.irl.l2 is not None:
         _check(c.irl.l2 >= 0, "irl.l2", c.irl.l2, ">= 0")
+    for lam in c.irl.l2_grid or []:
+        _check(lam >= 0 and math.isfinite(lam), "irl.l2_grid", lam, "finite and >= 0")
+    if c.irl.folds is not None:
+        _check(c.irl.folds >= 2, "irl.folds", c.irl.folds, ">= 2")
+    if c.irl.optimizer not in (None, "lbfgs", "adam"):
+        raise ConfigError(f"irl.optimizer={c.irl.optimizer} is unknown: expected lbfgs or adam")
+    if c.irl.user_policy not in (None, "mode", "greedy"):
+        raise ConfigError(f"irl.user_policy={c.irl.user_policy} is unknown: expected mode (the "
+                          "MaxEnt model's most likely action) or greedy (the hard planner's)")
     if c.relearn.epsilon is not None:
         _check(c.relearn.epsilon >= 0, "relearn.epsilon", c.relearn.epsilon, ">= 0")
+    if c.relearn.strength is not None:
+        _check(c.relearn.strength >= 0 and math.isfinite(c.relearn.strength),
+               "relearn.strength", c.relearn.strength, ">= 0")
+    if c.relearn.prior_rollouts is not None:
+        _check(c.relearn.prior_rollouts >= 2, "relearn.prior_rollouts", c.relearn.prior_rollouts,
+               ">= 2")
+    if c.relearn.weight is not None:
+        _check(0.0 <= c.relearn.weight < 1.0, "relearn.weight", c.relearn.weight, "in [0, 1)")
     if c.risk.upper not in ("max", "none"):
         raise ConfigError(f"risk.upper={c.risk.upper} is unknown: expected max (two-sided "
                           "bounds) or none (only the lower tail is risk)")

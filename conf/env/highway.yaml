@@ -35,5 +35,11 @@ env:
 irl:
   lr: 0.05
   l2: 0.5          # keeps the importance-sampled objective bounded (few background samples)
+  optimizer: null  # sample-based IRL: Adam over the importance-weighted objective
+  l2_grid: null
+  folds: null
+  tolerance: null
+  absorbing: null
+  user_policy: null  # the user policy is the lookahead planner for the recovered reward
   background_per_policy: 20   # sample-based IRL: episodes per background policy
   background_epsilon: 0.3     # uniform-action probability of the background policies

@@ -9,3 +9,4 @@ weight_decay: 1.0e-4
 patience: null        # early stopping: steps without improvement of the objective
 seed: 0
 planner_gamma: 1.0
+user_policy: mode    # mode: the fitted MaxEnt model's most likely action | greedy: hard planner

@@ -1,10 +1,14 @@
-# Linear MaxEnt IRL (Ziebart 2008), exact soft value iteration + visitation, Adam.
+# Linear MaxEnt IRL (Ziebart 2008), exact soft value iteration + visitation; docs/method.md.
 name: maxent
 gamma: 1.0          # discount of soft planning AND of the visitation counts
-iterations: 300     # Adam steps; early stopping (README: EVD and verdicts vs steps)
-lr: 0.1
-l2: 0.0
+optimizer: lbfgs    # lbfgs (the dual is convex) | adam
+iterations: 1000    # optimiser steps at most; the stopping rule below usually ends sooner
+tolerance: 1.0e-4   # converged once ||gradient of the regularised dual||_2 <= tolerance
+lr: 0.1             # Adam's step size (optimizer=adam)
+l2: null            # L2 penalty on the weights; null: chosen from l2_grid by held-out likelihood
+l2_grid: [1.0, 0.1, 0.01, 0.001]
+folds: 5            # cross-validation folds over the demonstrations (demo i in fold i % folds)
 absorbing: zero     # zero: terminals absorb at value 0 | learned: the sink's reward is learned
-tolerance: 0.0      # stop once ||gradient of the dual|| <= tolerance (0: run every iteration)
-planner_gamma: 1.0  # the user policy is optimal for the recovered reward under this discount
+user_policy: mode   # mode: the fitted MaxEnt model's most likely action | greedy: hard planner
+planner_gamma: 1.0  # the user policy plans for the recovered reward under this discount
 seed: 0             # seeds highway's background samples

@@ -6,7 +6,7 @@ from tiebreak.mdp import expected_return, finite_horizon_vi, greedy_policy, stat
 
 
 def test_model_rows_are_distributions(grid_mdp):
-    P = grid_mdp.transitions
+    P = np.asarray(grid_mdp.transitions)
     assert np.allclose(P.sum(-1), 1.0)
     assert (P >= 0).all()
     # terminals move to the zero-reward sink; the sink absorbs
@@ -27,7 +27,7 @@ def test_sampled_transitions_match_the_model(grid_env, grid_mdp):
             s2, r, *_ = grid_env.step(a)
             counts[s2] += 1
             assert r == grid_mdp.rewards[s2]
-        p = grid_mdp.transitions[s, a]
+        p = np.asarray(grid_mdp.transitions)[s, a]
         assert np.abs(counts / n - p).max() < 4 * np.sqrt(0.25 / n)
 
 
@@ -97,4 +97,4 @@ def test_any_size_map():
     env = GridGameEnv({"map": ["S...G", ".W.W.", "....B", "L+..."], "horizon": 20})
     m = env.tabular_model()
     assert m.n_states == (20 - 2) * 2 + 1
-    assert np.allclose(m.transitions.sum(-1), 1)
+    assert np.allclose(np.asarray(m.transitions).sum(-1), 1)

@@ -24,7 +24,7 @@ def _brute_force(m, pi):
             if done:
                 p *= float(s2 == m.sink)  # after termination the path is fixed
                 continue
-            p *= float(pi[t, s] @ m.transitions[s, :, s2])
+            p *= float(pi[t, s] @ np.asarray(m.transitions)[s, :, s2])
             ret += m.rewards[s2]
             done = bool(m.terminal[s2])
             s = s2

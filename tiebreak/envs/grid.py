@@ -29,7 +29,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from tiebreak.mdp import TabularMDP
+from tiebreak.mdp import SparseTransitions, TabularMDP
 
 ACTIONS = ("Right", "Up", "Left", "Down")
 _DELTAS = np.array([[0, 1], [-1, 0], [0, -1], [1, 0]])
@@ -63,6 +63,24 @@ def _plain(obj: Any) -> Any:
     if isinstance(obj, list | tuple) or type(obj).__name__ == "ListConfig":
         return [_plain(v) for v in obj]
     return obj
+
+
+def resolve_generated(cfg: dict[str, Any]) -> dict[str, Any]:
+    """A config with ``generate`` gets its map drawn (:func:`generate_map`) and, where it sets
+    them to null or leaves them out, the step penalty ``-3 / (rows + cols)`` (the 5x5 grid's -0.3, so a walk across
+    any map costs about 3, less than the bomb) and the horizon ``4 x max(rows, cols)``."""
+    gen = cfg.get("generate")
+    if not gen:
+        return cfg
+    rows = int(gen["rows"])
+    cols = rows if gen.get("cols") is None else int(gen["cols"])
+    cfg = {**cfg, "map": generate_map(rows, cols, float(gen["wall"]), float(gen["lava"]),
+                                      float(gen["bomb"]), int(gen["seed"]))}
+    if cfg.get("step_penalty") is None:
+        cfg["step_penalty"] = -3.0 / (rows + cols)
+    if cfg.get("horizon") is None:
+        cfg["horizon"] = 4 * max(rows, cols)
+    return cfg
 
 
 def parse_rows(rows: list[str] | str) -> list[list[str]]:
@@ -120,6 +138,21 @@ class GridLayout:
             if hit.size == 0:
                 raise MapError(f"cell {token!r} is a wall or outside the map")
             return hit
+        if token.startswith("near:"):  # a rule: open cells next to (4-neighbours of) a type
+            kind = token[len("near:"):]
+            of_kind = self.chars == kind
+            if not of_kind.any():
+                raise MapError(f"{token!r}: no cell of type {kind!r} on the map")
+            near = np.zeros_like(of_kind)
+            near[1:] |= of_kind[:-1]
+            near[:-1] |= of_kind[1:]
+            near[:, 1:] |= of_kind[:, :-1]
+            near[:, :-1] |= of_kind[:, 1:]
+            at = tuple(self.open_cells.T)
+            hit = np.flatnonzero(near[at] & ~of_kind[at])
+            if hit.size == 0:
+                raise MapError(f"{token!r}: no open cell lies next to a {kind!r} cell")
+            return hit
         hit = np.flatnonzero(self.chars[tuple(self.open_cells.T)] == token)
         if hit.size == 0:
             raise MapError(f"no cell of type {token!r} on the map")
@@ -127,7 +160,7 @@ class GridLayout:
 
 
 def build_layout(config: Mapping[str, Any]) -> GridLayout:
-    cfg = {**DEFAULT_CONFIG, **_plain(dict(config))}
+    cfg = {**DEFAULT_CONFIG, **resolve_generated(_plain(dict(config)))}
     legend = {k: {**{"reward": None, "terminal": False, "once": False, "wall": False,
                      "start": False, "cost": 0.0}, **(v or {})} for k, v in cfg["legend"].items()}
     grid = parse_rows(cfg["map"])
@@ -163,6 +196,53 @@ def build_layout(config: Mapping[str, Any]) -> GridLayout:
                       float(cfg["slip"]), int(cfg["horizon"]))
 
 
+def generate_map(rows: int, cols: int | None, wall: float, lava: float, bomb: float,
+                 seed: int, attempts: int = 100) -> list[str]:
+    """A random map: start in the bottom-left corner, goal in the top-right one, each other cell
+    a wall, lava or a bomb with the given densities (i.i.d., from ``seed``). Draws again (from
+    the same seed's stream) until a path of open, non-terminal cells joins start and goal."""
+    cols = rows if cols is None else int(cols)
+    rows = int(rows)
+    if rows < 2 or cols < 2:
+        raise MapError(f"generate: {rows}x{cols} is too small (at least 2x2)")
+    if min(wall, lava, bomb) < 0 or wall + lava + bomb >= 1:
+        raise MapError(f"generate: densities wall={wall}, lava={lava}, bomb={bomb} must be >= 0 "
+                       "and sum to less than 1")
+    rng = np.random.default_rng(int(seed))
+    for _ in range(attempts):
+        u = rng.random((rows, cols))
+        g = np.full((rows, cols), ".")
+        g[u < wall] = "W"
+        g[(u >= wall) & (u < wall + lava)] = "L"
+        g[(u >= wall + lava) & (u < wall + lava + bomb)] = "B"
+        g[rows - 1, 0], g[0, cols - 1] = "S", "G"
+        if _joined(g != "W", g == "B", (rows - 1, 0), (0, cols - 1)):
+            return [" ".join(r) for r in g]
+    raise MapError(f"generate: no map with a path from start to goal in {attempts} draws "
+                   f"(wall={wall}, bomb={bomb} are too dense)")
+
+
+def _joined(open_: np.ndarray, blocked: np.ndarray, a: tuple[int, int], b: tuple[int, int]
+            ) -> bool:
+    """Is ``b`` reachable from ``a`` through open, unblocked cells? (array flood fill)"""
+    free = open_ & ~blocked
+    free[b] = True
+    seen = np.zeros_like(free)
+    seen[a] = True
+    while True:
+        grow = seen.copy()
+        grow[1:] |= seen[:-1]
+        grow[:-1] |= seen[1:]
+        grow[:, 1:] |= seen[:, :-1]
+        grow[:, :-1] |= seen[:, 1:]
+        grow &= free
+        if grow[b]:
+            return True
+        if (grow == seen).all():
+            return False
+        seen = grow
+
+
 def _destinations(layout: GridLayout) -> np.ndarray:
     """``[n_open, 4]`` open-cell index reached by a deterministic move in each direction."""
     h, w = layout.chars.shape
@@ -173,6 +253,27 @@ def _destinations(layout: GridLayout) -> np.ndarray:
     tr, tc = np.clip(target[..., 0], 0, h - 1), np.clip(target[..., 1], 0, w - 1)
     dest = np.where(inside, index[tr, tc], -1)
     return np.where(dest >= 0, dest, np.arange(layout.n_open)[:, None])
+
+
+def _features(layout: GridLayout, kind: str, S: int) -> np.ndarray:
+    """``[S, F]`` IRL features of one kind (the sink's row is zero)."""
+    n, L = layout.n_open, layout.n_layers
+    if kind == "state":  # one-hot per state (cell x collected flags), sparse: O(S) memory
+        from scipy.sparse import eye_array
+
+        return eye_array(S, S - 1, format="csr")
+    if kind == "cell":  # one-hot per open cell, shared by its flag layers
+        of_cell = np.tile(np.arange(n), L)
+    elif kind == "type":  # one-hot per map character: generalises across a large map
+        _, of_cell = np.unique(layout.chars[tuple(layout.open_cells.T)], return_inverse=True)
+        of_cell = np.tile(of_cell, L)
+    else:
+        raise MapError(f"features={kind!r}: expected 'state', 'cell', 'type' or a '+'-joined "
+                       "list of them")
+    from scipy.sparse import csr_array
+
+    return csr_array((np.ones(S - 1), (np.arange(S - 1), of_cell)),
+                     shape=(S, int(of_cell.max()) + 1))
 
 
 def build_model(layout: GridLayout, features: str = "state") -> TabularMDP:
@@ -189,27 +290,26 @@ def build_model(layout: GridLayout, features: str = "state") -> TabularMDP:
     next_layer = layers[:, None] | bit[None, :]  # [L, n]: leaving cell sets its bit
     src = layers[:, None] * n + np.arange(n)[None, :]  # [L, n]
     nxt = next_layer[:, :, None, None] * n + dest[None, :, dirs]  # [L, n, A, 3]
-    P = np.zeros((S, A, S))
-    s_idx = np.broadcast_to(src[:, :, None, None], nxt.shape)
-    a_idx = np.broadcast_to(np.arange(A)[None, None, :, None], nxt.shape)
-    p = np.broadcast_to(probs, nxt.shape)
-    np.add.at(P, (s_idx.ravel(), a_idx.ravel(), nxt.ravel()), p.ravel())
+    # successor lists (three outcomes per action): memory and passes grow with S, not S^2
+    next_states = np.full((S, A, 3), sink, dtype=np.int64)
+    next_states[src.ravel()] = nxt.reshape(L * n, A, 3)
+    p = np.broadcast_to(probs, (S, A, 3)).copy()
     term_state = np.append(np.tile(layout.cell_terminal, L), True)
-    P[term_state] = 0.0
-    P[term_state, :, sink] = 1.0
+    next_states[term_state] = sink
+    p[term_state] = [1.0, 0.0, 0.0]
+    P = SparseTransitions(next_states, p).canonical()
     # arrival reward: one-shot cells pay only in the layer where their bit is still clear
     collected = (layers[:, None] & bit[None, :]) > 0  # [L, n]
     R = np.where(collected, layout.step_penalty, layout.cell_reward[None, :]).ravel()
     R = np.append(R, 0.0)
     start = np.zeros(S)
     start[layout.start_cells] = 1.0 / len(layout.start_cells)
-    if features == "state":
-        phi = np.eye(S)[:, : S - 1]
-    elif features == "cell":
-        phi = np.zeros((S, n))
-        phi[np.arange(S - 1), np.tile(np.arange(n), L)] = 1.0
-    else:
-        raise MapError(f"features={features!r}: expected 'state' or 'cell'")
+    from scipy.sparse import csr_array, hstack
+
+    phi = csr_array(hstack([_features(layout, kind, S) for kind in str(features).split("+")],
+                           format="csr"))
+    if phi.shape[1] <= 64:  # a handful of type columns: dense is smaller and faster
+        phi = phi.toarray()
     labels = tuple(
         [f"({int(layout.open_cells[c][0])},{int(layout.open_cells[c][1])}){'*' * bin(lay).count('1')}" for lay in range(L)
          for c in range(n)] + ["sink"]
@@ -219,10 +319,12 @@ def build_model(layout: GridLayout, features: str = "state") -> TabularMDP:
 
 def reachable(mdp: TabularMDP) -> np.ndarray:
     """``[S]`` bool: states reachable from the start under some policy (array BFS)."""
-    adj = mdp.transitions.sum(1) > 0
+    nxt, cum = mdp.successors()
+    possible = np.diff(cum, axis=-1, prepend=0.0) > 0
     seen = mdp.start > 0
     while True:
-        new = seen | adj[seen].any(0)
+        new = seen.copy()
+        new[nxt[seen][possible[seen]]] = True
         if (new == seen).all():
             return seen
         seen = new
@@ -247,7 +349,7 @@ class GridGameEnv(gym.Env):
     metadata = {"render_modes": ["ansi"]}
 
     def __init__(self, config: Mapping[str, Any] | None = None, render_mode: str | None = None):
-        self.config = {**DEFAULT_CONFIG, **_plain(dict(config or {}))}
+        self.config = {**DEFAULT_CONFIG, **resolve_generated(_plain(dict(config or {})))}
         self.layout = build_layout(self.config)
         self.model = build_model(self.layout, self.config["features"])
         check_solvable(self.layout, self.model)

@@ -75,7 +75,7 @@ def return_distribution(mdp: TabularMDP, policy: np.ndarray, rewards: np.ndarray
     disc = gamma ** np.arange(H)
     groups = None if r.ndim == 1 else _reward_groups(mdp, r)
     paid = r if groups is None else groups[0]
-    masked = [] if groups is None else [mdp.transitions * m for m in groups[1]]
+    masked = [] if groups is None else [np.asarray(mdp.transitions) * m for m in groups[1]]
     step = _lattice(np.concatenate([paid * d for d in disc])) if gamma == 1.0 or np.all(
         np.abs(paid) < 1e-12) else None
     lo, hi = _return_range(mdp, r, disc)
@@ -95,8 +95,7 @@ def return_distribution(mdp: TabularMDP, policy: np.ndarray, rewards: np.ndarray
     for t in range(H):
         pi_t = policy if policy.ndim == 2 else policy[min(t, len(policy) - 1)]
         if groups is None:
-            T = np.einsum("sa,sap->sp", pi_t, mdp.transitions)
-            Y = T.T @ M  # [S', K] mass arriving in s' before its reward
+            Y = mdp.policy_matrix(pi_t).T @ M  # [S', K] mass arriving in s' before its reward
             M = _shifted(Y, r * disc[t] / step, rows, cols, K)
         else:
             M = sum(_shifted(np.einsum("sa,sap->sp", pi_t, Tv).T @ M,
@@ -131,7 +130,7 @@ def _reward_groups(mdp: TabularMDP, r: np.ndarray, most: int = 64
                    ) -> tuple[np.ndarray, list[np.ndarray]]:
     """Distinct transition-reward values (of possible transitions) and their ``[S, A, S]``
     indicator masks."""
-    possible = mdp.transitions > 0
+    possible = np.asarray(mdp.transitions) > 0
     values = np.unique(np.round(r[possible], 12))
     if len(values) > most:
         raise ValueError(f"exact return distributions need at most {most} distinct transition "

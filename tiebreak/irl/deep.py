@@ -48,6 +48,12 @@ def demo_visitation(n_states: int, demos: Episodes, gamma: float) -> np.ndarray:
                        minlength=n_states) / len(demos)
 
 
+def dense_features(mdp: TabularMDP) -> np.ndarray:
+    """``[S, F]`` features as a dense array (a network takes dense inputs)."""
+    f = mdp.features
+    return f.toarray() if hasattr(f, "toarray") else np.asarray(f, float)
+
+
 def make_network(n_features: int, hidden: Sequence[int], seed: int):
     import torch
 
@@ -73,7 +79,7 @@ def deep_maxent_irl(mdp: TabularMDP, demos: Episodes, gamma: float,
     plan = SoftPlanner(mdp.transitions, mdp.terminal, mdp.start, mdp.horizon, gamma, backend)
     net = make_network(mdp.features.shape[1], hidden, seed)
     opt = torch.optim.Adam(net.parameters(), lr=lr, weight_decay=weight_decay)
-    phi = torch.as_tensor(mdp.features, dtype=torch.float64)
+    phi = torch.as_tensor(dense_features(mdp), dtype=torch.float64)
     mask = torch.ones(mdp.n_states, dtype=torch.float64)
     mask[mdp.sink] = 0.0
     losses, norms = [], []
@@ -104,7 +110,7 @@ def dual_objective(mdp: TabularMDP, net, D_demo: np.ndarray, gamma: float) -> fl
     """``p0·V_0(r) - r·D_demo`` for a network (finite-difference checks)."""
     import torch
 
-    phi = torch.as_tensor(mdp.features, dtype=torch.float64)
+    phi = torch.as_tensor(dense_features(mdp), dtype=torch.float64)
     with torch.no_grad():
         r = net(phi).squeeze(-1).numpy().copy()
     r[mdp.sink] = 0.0

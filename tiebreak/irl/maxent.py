@@ -26,13 +26,16 @@ The passes run as numba kernels over the sparse successor lists (a handful of su
 
 from __future__ import annotations
 
-from collections.abc import Callable
-from dataclasses import dataclass
+import dataclasses
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
+from scipy.sparse import issparse
 
 from tiebreak.irl.optim import Adam
-from tiebreak.mdp import TabularMDP
+from tiebreak.mdp import SparseTransitions, TabularMDP
 from tiebreak.trajectories import Episodes
 
 try:
@@ -55,11 +58,22 @@ class MaxEntResult:
     """``[iterations]`` ``||E[mu] - mu_D||_2`` before each step."""
     feature_expectations: np.ndarray
     """``[F]`` demonstrations' discounted feature counts ``mu_D``."""
+    iterations: int = 0
+    """Optimiser steps taken."""
+    converged: bool = False
+    """The stopping rule ``||grad||_2 <= tol`` was met."""
+    l2: float = 0.0
+    """The L2 penalty used (chosen by held-out likelihood when none was given)."""
+    l2_scores: dict[float, float] = field(default_factory=dict)
+    """Mean held-out log-likelihood per demonstration of every candidate penalty."""
 
 
 def soft_passes_numpy(P: np.ndarray, r: np.ndarray, absorbing: np.ndarray, p0: np.ndarray,
-                      H: int, gamma: float) -> tuple[float, np.ndarray]:
-    """Dense reference: returns ``(p0 · V_0, discounted state visitation [S])``."""
+                      H: int, gamma: float, out_pi: np.ndarray | None = None
+                      ) -> tuple[float, np.ndarray]:
+    """Dense reference: returns ``(p0 · V_0, discounted state visitation [S])``; the soft
+    policy ``pi_t(a|s)`` goes to ``out_pi`` (``[H, S, A]``) when given."""
+    P = np.asarray(P)  # a SparseTransitions densifies: this is the reference
     S, A, _ = P.shape
     P2 = P.reshape(S * A, S)
     V = np.zeros(S)
@@ -70,6 +84,8 @@ def soft_passes_numpy(P: np.ndarray, r: np.ndarray, absorbing: np.ndarray, p0: n
         V = np.where(absorbing, 0.0, m + np.log(np.exp(Q - m[:, None]).sum(1)))
         log_pi[t] = Q - V[:, None]
     v0 = float(p0 @ V)
+    if out_pi is not None:
+        out_pi[:] = np.exp(log_pi)
     D = p0.astype(float).copy()
     visits = np.zeros(S)
     for t in range(H):
@@ -182,8 +198,10 @@ if numba is not None:
         return iterations
 
 
-def _sparse(P: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def _sparse(P: np.ndarray | SparseTransitions) -> tuple[np.ndarray, np.ndarray]:
     """Successor lists ``[S, A, K]`` with their probabilities (padding has probability 0)."""
+    if isinstance(P, SparseTransitions):
+        return np.ascontiguousarray(P.next_states), np.ascontiguousarray(P.probs, dtype=float)
     support = P > 0
     K = max(1, int(support.sum(-1).max()))
     order = np.argsort(~support, axis=-1, kind="stable")[..., :K]
@@ -194,24 +212,37 @@ def _sparse(P: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 class SoftPlanner:
     """Evaluates ``(p0 · V_0, visitation)`` for many rewards on fixed dynamics, reusing buffers."""
 
-    def __init__(self, P: np.ndarray, absorbing: np.ndarray, p0: np.ndarray, H: int,
-                 gamma: float, backend: str = "auto"):
+    def __init__(self, P: np.ndarray | SparseTransitions, absorbing: np.ndarray,
+                 p0: np.ndarray, H: int, gamma: float, backend: str = "auto"):
         self.P, self.absorbing, self.p0 = P, np.asarray(absorbing, bool), np.asarray(p0, float)
         self.H, self.gamma = int(H), float(gamma)
         self.backend = ("numba" if numba is not None else "numpy") if backend == "auto" else backend
+        S, A, _ = P.shape
+        if self.backend == "numpy" and isinstance(P, SparseTransitions):
+            self.P = P.toarray()  # the dense reference
+        self.pi = np.empty((self.H, S, A))
+        """``[H, S, A]`` soft policy of the last call (the MaxEnt model's ``pi_t(a|s)``)."""
         if self.backend == "numba":
-            S, A, _ = P.shape
             self.nxt, self.prob = _sparse(P)
-            self.pi = np.empty((self.H, S, A))
             self.V, self.D, self.Dn, self.visits = (np.empty(S) for _ in range(4))
 
     def __call__(self, r: np.ndarray) -> tuple[float, np.ndarray]:
         if self.backend == "numpy":
-            return soft_passes_numpy(self.P, r, self.absorbing, self.p0, self.H, self.gamma)
+            return soft_passes_numpy(self.P, r, self.absorbing, self.p0, self.H, self.gamma,
+                                     self.pi)
         v0 = _soft_passes_sparse(self.nxt, self.prob, np.ascontiguousarray(r, dtype=float),
                                  self.absorbing, self.p0, self.H, self.gamma, self.pi, self.V,
                                  self.D, self.Dn, self.visits)
         return float(v0), self.visits.copy()
+
+
+def hstack_features(blocks: Sequence[Any]) -> Any:
+    """Feature blocks side by side, sparse if any block is."""
+    if any(issparse(b) for b in blocks):
+        from scipy.sparse import csr_array, hstack
+
+        return csr_array(hstack([csr_array(b) for b in blocks], format="csr"))
+    return np.hstack(blocks)
 
 
 def demo_feature_expectations(features: np.ndarray, demos: Episodes,
@@ -219,7 +250,157 @@ def demo_feature_expectations(features: np.ndarray, demos: Episodes,
     """``mu_D = mean_i sum_{t < len_i} gamma^t phi(s^i_{t+1})``."""
     H = demos.actions.shape[1]
     w = (np.arange(H)[None, :] < demos.lengths[:, None]) * gamma ** np.arange(H)[None, :]
-    return np.einsum("nt,ntf->f", w, features[demos.states[:, 1:]]) / len(demos)
+    counts = np.bincount(demos.states[:, 1:].ravel(), weights=w.ravel(),
+                         minlength=features.shape[0])  # discounted arrivals per state
+    return np.asarray(features.T @ counts, float) / len(demos)
+
+
+def demo_log_likelihood(pi: np.ndarray, demos: Episodes) -> float:
+    """Mean over demonstrations of ``sum_t log pi_t(a_t | s_t)``: the max-causal-entropy
+    likelihood (Ziebart 2010, eq. 6.7) of the steps actually taken, under a soft policy
+    ``pi [H, S, A]``."""
+    step = demos.step_mask()
+    t = np.broadcast_to(np.arange(step.shape[1]), step.shape)
+    s = np.where(step, demos.states[:, :-1], 0)
+    p = pi[np.minimum(t, len(pi) - 1), s, np.where(step, demos.actions, 0)]
+    return float(np.where(step, np.log(np.maximum(p, 1e-300)), 0.0).sum(1).mean())
+
+
+@dataclass(frozen=True)
+class _Fit:
+    theta: np.ndarray
+    losses: np.ndarray
+    norms: np.ndarray
+    iterations: int
+
+
+def _fit(plan: SoftPlanner, phi: np.ndarray, mu_D: np.ndarray, l2: float, theta: np.ndarray,
+         iterations: int, lr: float, tol: float, optimizer: str,
+         callback: Callable[[int], None] | None = None, centre: np.ndarray | None = None,
+         scale: float = 1.0) -> _Fit:
+    """Minimise the (regularised) dual ``scale p0·V_0 - theta·mu_D + l2/2 ||theta - centre||^2``
+    from ``theta`` (``centre`` 0 unless a prior is given; ``scale`` < 1 with negative
+    evidence); stop once ``||grad||_2 <= tol`` or after ``iterations`` steps."""
+    theta = np.asarray(theta, float).copy()
+    if centre is not None or scale != 1.0:  # MAP / negative evidence: the Python loop
+        c = np.zeros_like(theta) if centre is None else np.asarray(centre, float)
+        return _fit_general(plan, phi, mu_D, l2, theta, iterations, tol, c, scale)
+    if optimizer == "lbfgs":
+        from scipy.optimize import minimize
+
+        cache: dict[bytes, tuple[float, float]] = {}
+
+        def f(th: np.ndarray) -> tuple[float, np.ndarray]:
+            v0, visits = plan(phi @ th)
+            g = phi.T @ visits - mu_D + l2 * th
+            loss = v0 - th @ mu_D + 0.5 * l2 * th @ th
+            cache[th.tobytes()] = (float(loss), float(np.sqrt(g @ g)))
+            return loss, g
+
+        loss0, n0 = f(theta)[0], cache[theta.tobytes()][1]
+        losses, norms = [loss0], [n0]
+        if n0 <= tol or iterations == 0:
+            return _Fit(theta, np.array(losses), np.array(norms), 0)
+
+        def cb(intermediate_result: Any) -> None:
+            x = intermediate_result.x
+            loss, gn = cache.get(x.tobytes()) or (f(x)[0], cache[x.tobytes()][1])
+            losses.append(loss)
+            norms.append(gn)
+            if callback is not None:
+                callback(len(losses) - 2)
+            if gn <= tol:
+                raise StopIteration
+
+        res = minimize(f, theta, jac=True, method="L-BFGS-B", callback=cb,
+                       options={"maxiter": int(iterations), "ftol": 1e-15, "gtol": 1e-12,
+                                "maxcor": 20})
+        return _Fit(res.x, np.array(losses), np.array(norms), len(losses) - 1)
+    losses, norms = np.empty(iterations), np.empty(iterations)
+    if plan.backend == "numba" and callback is None:
+        dense = phi.toarray() if issparse(phi) else phi
+        steps = _adam_loop(plan.nxt, plan.prob, np.ascontiguousarray(dense), mu_D, plan.absorbing,
+                           plan.p0, plan.H, plan.gamma, theta, int(iterations), float(lr),
+                           float(l2), losses, norms, float(tol))
+        return _Fit(theta, losses[:steps], norms[:steps], steps)
+    opt = Adam(theta, lr)
+    steps = int(iterations)
+    for it in range(iterations):
+        v0, visits = plan(phi @ theta)
+        g = phi.T @ visits - mu_D + l2 * theta
+        losses[it] = v0 - theta @ mu_D + 0.5 * l2 * theta @ theta
+        norms[it] = np.sqrt(g @ g)
+        if norms[it] <= tol:
+            steps = it + 1
+            break
+        opt.step(theta, g)
+        if callback is not None:
+            callback(it)
+    return _Fit(theta, losses[:steps], norms[:steps], steps)
+
+
+def _fit_general(plan: SoftPlanner, phi: np.ndarray, mu: np.ndarray, l2: float,
+                 theta: np.ndarray, iterations: int, tol: float, centre: np.ndarray,
+                 scale: float) -> _Fit:
+    """L-BFGS on ``scale p0·V_0 - theta·mu + l2/2 ||theta - centre||^2`` (convex for
+    ``scale > 0``); gradient ``scale E[mu] - mu + l2 (theta - centre)``."""
+    from scipy.optimize import minimize
+
+    losses: list[float] = []
+    norms: list[float] = []
+    last: dict[str, float] = {}
+
+    def f(th: np.ndarray) -> tuple[float, np.ndarray]:
+        v0, visits = plan(phi @ th)
+        d = th - centre
+        g = scale * (phi.T @ visits) - mu + l2 * d
+        last.update(loss=float(scale * v0 - th @ mu + 0.5 * l2 * d @ d),
+                    norm=float(np.sqrt(g @ g)))
+        return last["loss"], g
+
+    f(theta)
+    losses.append(last["loss"])
+    norms.append(last["norm"])
+
+    def cb(intermediate_result: Any) -> None:
+        f(intermediate_result.x)
+        losses.append(last["loss"])
+        norms.append(last["norm"])
+        if last["norm"] <= tol:
+            raise StopIteration
+
+    if norms[0] > tol and iterations > 0:
+        theta = minimize(f, theta, jac=True, method="L-BFGS-B", callback=cb,
+                         options={"maxiter": int(iterations), "ftol": 1e-15, "gtol": 1e-12}).x
+    return _Fit(theta, np.array(losses), np.array(norms), len(losses) - 1)
+
+
+def select_l2(plan: SoftPlanner, phi: np.ndarray, demos: Episodes, gamma: float,
+              grid: Sequence[float], folds: int, iterations: int, lr: float, tol: float,
+              optimizer: str) -> tuple[float, dict[float, float]]:
+    """The L2 penalty of ``grid`` whose fits give the held-out demonstrations the highest
+    likelihood (``folds``-fold cross-validation, demonstration ``i`` in fold ``i % folds``).
+
+    Each fold is fitted along the grid from the strongest penalty down, warm-started from the
+    previous solution. Returns the chosen penalty and the mean held-out log-likelihood per
+    demonstration of every candidate; ties go to the stronger penalty. With fewer than two
+    demonstrations nothing can be held out and the strongest penalty is returned."""
+    grid = sorted({float(x) for x in grid}, reverse=True)
+    k = min(int(folds), len(demos))
+    if k < 2:
+        return grid[0], {}
+    fold = np.arange(len(demos)) % k
+    scores = {lam: 0.0 for lam in grid}
+    for j in range(k):
+        train, held = demos.subset(fold != j), demos.subset(fold == j)
+        mu = demo_feature_expectations(phi, train, gamma)
+        theta = np.zeros(phi.shape[1])
+        for lam in grid:
+            theta = _fit(plan, phi, mu, lam, theta, iterations, lr, tol, optimizer).theta
+            plan(phi @ theta)
+            scores[lam] += demo_log_likelihood(plan.pi, held) * len(held) / len(demos)
+    best = max(grid, key=lambda lam: (round(scores[lam], 9), lam))
+    return best, scores
 
 
 def maxent_irl(
@@ -234,13 +415,21 @@ def maxent_irl(
     terminal: np.ndarray | None = None,
     iterations: int = 300,
     lr: float = 0.1,
-    l2: float = 0.0,
+    l2: float | None = 0.0,
     theta0: np.ndarray | None = None,
     backend: str = "auto",
     callback: Callable[[int], None] | None = None,
     tol: float = 0.0,
+    optimizer: str = "adam",
+    l2_grid: Sequence[float] = (),
+    folds: int = 5,
+    prior: np.ndarray | None = None,
+    prior_strength: float = 0.0,
+    negative: Episodes | None = None,
+    negative_weight: float = 0.0,
 ) -> MaxEntResult:
-    """MaxEnt IRL on any tabular MDP given as arrays; Adam (Kingma & Ba 2015) on the dual.
+    """MaxEnt IRL on any tabular MDP given as arrays: the dual minimised by Adam (Kingma & Ba
+    2015) or L-BFGS (the dual is convex in ``theta``, and strictly so with ``l2 > 0``).
 
     Args:
         transitions: ``[S, A, S]`` ``P(s'|s,a)``.
@@ -252,11 +441,23 @@ def maxent_irl(
         demo_actions: ``[N, H]`` action indices (-1 after the end).
         demo_lengths: ``[N]`` steps per demonstration; default: up to the first -1 action.
         terminal: ``[S]`` absorbing states (value 0, visitation stops there); default none.
-        iterations, lr, l2: Adam steps (at most), step size and L2 penalty on ``theta``.
+        iterations, lr: optimiser steps (at most) and Adam's step size.
+        l2: L2 penalty on ``theta``; ``None``: chosen from ``l2_grid`` by held-out likelihood
+            (:func:`select_l2` with ``folds`` folds).
         tol: stop once ``||grad||_2 <= tol`` (the regularised dual's gradient; with ``l2 > 0``
             its optimum is finite, so the test is reachable).
+        optimizer: ``adam`` or ``lbfgs``.
+        prior, prior_strength: MAP IRL (Ramachandran & Amir 2007, with a Gaussian prior): the
+            log-posterior of ``N`` demonstrations per demonstration adds
+            ``-(prior_strength / 2N) ||theta - prior||^2``, so the prior's pull falls as
+            demonstrations are added; with no demonstration ``theta = prior``.
+        negative, negative_weight: demonstrations to move away from (IRL from failure,
+            Shiarlis et al. 2016, as a likelihood contrast): maximise
+            ``mean log p(kept) - c mean log p(negative)`` with ``c = negative_weight < 1``, the
+            dual ``(1 - c) p0·V_0 - theta·(mu_D - c mu_F)``, still convex.
     """
-    P = np.asarray(transitions, float)
+    P = transitions if isinstance(transitions, SparseTransitions) else np.asarray(
+        transitions, float)
     S = P.shape[0]
     demo_actions = np.asarray(demo_actions)
     if demo_lengths is None:
@@ -266,33 +467,50 @@ def maxent_irl(
                      np.zeros(len(demo_actions), bool), np.asarray(demo_states))
     demos.validate(P.shape[1], S)
     absorbing = np.zeros(S, bool) if terminal is None else np.asarray(terminal, bool)
-    phi = np.asarray(features, float)
+    # one-hot state features of a large map stay sparse (scipy.sparse): O(S) memory, not S^2
+    phi = features if issparse(features) else np.asarray(features, float)
     mu_D = demo_feature_expectations(phi, demos, gamma)
     plan = SoftPlanner(P, absorbing, start, horizon, gamma, backend)
-    theta = np.zeros(phi.shape[1]) if theta0 is None else np.asarray(theta0, float).copy()
-    losses, norms = np.empty(iterations), np.empty(iterations)
-    steps = int(iterations)
-    if plan.backend == "numba" and callback is None:
-        steps = _adam_loop(plan.nxt, plan.prob, np.ascontiguousarray(phi), mu_D, plan.absorbing,
-                           plan.p0, plan.H, plan.gamma, theta, int(iterations), float(lr),
-                           float(l2), losses, norms, float(tol))
-        iterations = 0  # done
-    opt = Adam(theta, lr)
-    for it in range(iterations):
-        v0, visits = plan(phi @ theta)
-        g = visits @ phi - mu_D + l2 * theta
-        losses[it] = v0 - theta @ mu_D + 0.5 * l2 * theta @ theta
-        norms[it] = np.sqrt(g @ g)
-        if norms[it] <= tol:
-            steps = it + 1
-            break
-        opt.step(theta, g)
-        if callback is not None:
-            callback(it)
-    losses, norms = losses[:steps], norms[:steps]
-    if not np.all(np.isfinite(theta)):
+    scores: dict[float, float] = {}
+    if prior is not None or negative is not None:
+        return _contrast(plan, phi, demos, mu_D, gamma, l2, l2_grid, folds, iterations, lr,
+                         tol, optimizer, prior, prior_strength, negative, negative_weight)
+    if l2 is None:
+        if not l2_grid:
+            raise ValueError("l2=None needs a non-empty l2_grid to choose from")
+        l2, scores = select_l2(plan, phi, demos, gamma, l2_grid, folds, iterations, lr, tol,
+                               optimizer)
+    theta = np.zeros(phi.shape[1]) if theta0 is None else np.asarray(theta0, float)
+    fit = _fit(plan, phi, mu_D, float(l2), theta, int(iterations), float(lr), float(tol),
+               optimizer, callback)
+    if not np.all(np.isfinite(fit.theta)):
         raise FloatingPointError("MaxEnt IRL diverged (non-finite weights); lower irl.lr")
-    return MaxEntResult(theta, phi @ theta, losses, norms, mu_D)
+    return MaxEntResult(fit.theta, phi @ fit.theta, fit.losses, fit.norms, mu_D,
+                        fit.iterations, bool(fit.norms[-1] <= tol), float(l2), scores)
+
+
+def _contrast(plan: SoftPlanner, phi: np.ndarray, demos: Episodes, mu_D: np.ndarray,
+              gamma: float, l2: float | None, l2_grid: Sequence[float], folds: int,
+              iterations: int, lr: float, tol: float, optimizer: str,
+              prior: np.ndarray | None, strength: float, negative: Episodes | None,
+              c: float) -> MaxEntResult:
+    """The MAP / negative-evidence objectives of :func:`maxent_irl`."""
+    n = len(demos)
+    if l2 is None:  # the penalty of the kept demonstrations alone, by held-out likelihood
+        l2 = select_l2(plan, phi, demos, gamma, l2_grid, folds, iterations, lr, tol,
+                       optimizer)[0] if n >= 2 else max(l2_grid)
+    centre = np.zeros(phi.shape[1]) if prior is None else np.asarray(prior, float)
+    lam = float(l2) + (float(strength) / max(n, 1) if prior is not None else 0.0)
+    mu, scale = mu_D, 1.0
+    if negative is not None and len(negative) and c > 0:
+        if not 0.0 <= c < 1.0:
+            raise ValueError(f"negative_weight={c} must be in [0, 1)")
+        mu, scale = mu_D - c * demo_feature_expectations(phi, negative, gamma), 1.0 - c
+    if prior is not None:  # a weighted mean of the two centres: exact for a quadratic penalty
+        centre = (float(strength) / max(n, 1) * centre) / lam if lam > 0 else centre
+    fit = _fit_general(plan, phi, mu, lam, centre.copy(), iterations, tol, centre, scale)
+    return MaxEntResult(fit.theta, phi @ fit.theta, fit.losses, fit.norms, mu_D, fit.iterations,
+                        bool(fit.norms[-1] <= tol), lam, {})
 
 
 def maxent_irl_mdp(mdp: TabularMDP, demos: Episodes, gamma: float, **kwargs
@@ -302,14 +520,12 @@ def maxent_irl_mdp(mdp: TabularMDP, demos: Episodes, gamma: float, **kwargs
                      demos.states, demos.actions, demos.lengths, mdp.terminal, **kwargs)
     rewards = res.rewards.copy()
     rewards[mdp.sink] = 0.0
-    return MaxEntResult(res.theta, rewards, res.loss, res.grad_norm, res.feature_expectations)
+    return dataclasses.replace(res, rewards=rewards)
 
 
 def live_model(mdp: TabularMDP) -> TabularMDP:
     """The model with nothing absorbing: terminal states move to the sink and the sink loops,
     every episode lasts the full horizon, and the sink pays its own (learned) reward."""
-    import dataclasses
-
     return dataclasses.replace(mdp, terminal=np.zeros(mdp.n_states, bool))
 
 
@@ -332,8 +548,13 @@ def maxent_irl_absorbing(mdp: TabularMDP, demos: Episodes, gamma: float, **kwarg
     live = live_model(mdp)
     sink = np.zeros((mdp.n_states, 1))
     sink[mdp.sink] = 1.0
-    phi = np.hstack([mdp.features, sink])
-    actions = np.where(demos.actions >= 0, demos.actions, 0)  # any action: P is the same there
-    res = maxent_irl(live.transitions, phi, live.start, H, gamma, demos.states, actions,
-                     np.full(len(demos), H), None, **kwargs)
-    return res
+    phi = hstack_features([mdp.features, sink])
+    def full(eps: Episodes) -> Episodes:  # any action after the end: P is the same there
+        return Episodes(np.where(eps.actions >= 0, eps.actions, 0), eps.rewards,
+                        np.full(len(eps), H), eps.terminated, eps.states)
+
+    if kwargs.get("negative") is not None:
+        kwargs["negative"] = full(kwargs["negative"])
+    d = full(demos)
+    return maxent_irl(live.transitions, phi, live.start, H, gamma, d.states, d.actions,
+                      d.lengths, None, **kwargs)

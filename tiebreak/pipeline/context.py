@@ -79,7 +79,12 @@ def _check_memory(cfg: DictConfig, needs: dict[str, float]) -> None:
     key, need = max(needs.items(), key=lambda kv: kv[1])
     if need / 2**30 > limit_gb:
         value = OmegaConf.select(cfg, key)
-        shown = f"a {len(value)}-row map" if key == "env.map" else f"{key}={value}"
+        if key == "env.map":
+            gen = cfg.env.get("generate")
+            shown = (f"a generated {gen.rows}-row map" if gen else f"a {len(value)}-row map") + (
+                f" with env.features={cfg.env.features}")
+        else:
+            shown = f"{key}={value}"
         raise ConfigError(f"{shown} needs about {need / 2**30:.1f} GiB, more than the "
                           f"{limit_gb:.1f} GiB limit (limits.memory_gb)")
 

@@ -153,7 +153,8 @@ def evaluate_outputs(ctx: Context) -> Outputs:
                                  "method": str(method.name)}
         unchanged = method.name == "filter" and keep.all()  # nothing removed: the same policy
         relearned = None if unchanged else task.relearn(
-            method, user_arrays, demos.subset(keep) if keep.any() else None, setup)
+            method, user_arrays, demos.subset(keep) if keep.any() else None, setup,
+            demos.subset(~keep) if (~keep).any() else None)
         if unchanged:
             after.update(**judged, mean_return=entry["mean_return"], evd=entry["evd"],
                          **measures, note=_ALL_KEPT, preference_kept=1.0)

@@ -180,9 +180,11 @@ class Task(ABC):
         """Recover a reward from demonstrations and learn the user policy optimal for it."""
 
     def relearn(self, method: DictConfig, user: Mapping[str, np.ndarray], kept: Episodes | None,
-                setup: Mapping[str, np.ndarray]) -> tuple[Any, Recovered] | None:
+                setup: Mapping[str, np.ndarray], removed: Episodes | None = None
+                ) -> tuple[Any, Recovered] | None:
         """The re-learned policy of ``relearn.name`` and what it recovered; None when it has
-        nothing to learn from. ``filter``: IRL on the kept demonstrations."""
+        nothing to learn from. ``filter``: IRL on the kept demonstrations (``removed``: the
+        demonstrations outside the bounds, for methods that use them)."""
         if method.name != "filter":
             raise ConfigError(f"relearn={method.name} does not apply to env={self.cfg.env.name}")
         if kept is None:

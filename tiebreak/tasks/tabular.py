@@ -24,6 +24,8 @@ from tiebreak.mdp import (
     expected_return,
     finite_horizon_vi,
     greedy_policy,
+    q_backup,
+    soft_finite_horizon_vi,
     state_visitation,
     validate_mdp,
 )
@@ -41,32 +43,52 @@ class TabularTask(Task):
     """Shared implementation; subclasses only say how the env is made (:meth:`make_env`)."""
 
     learners: ClassVar[tuple[str, ...]] = ("qlearning", "value_iteration")
-    relearn_methods: ClassVar[tuple[str, ...]] = ("filter", "tiebreak")
-    feature_kinds: ClassVar[tuple[str, ...]] = ("state", "cell")
+    relearn_methods: ClassVar[tuple[str, ...]] = ("filter", "tiebreak", "prior", "failures")
+    feature_kinds: ClassVar[tuple[str, ...]] = ("state", "cell", "type")
     measures: ClassVar[dict[str, str]] = {"risky_visits": "risky visits",
                                           "failure_rate": "failures"}
     exact: ClassVar[bool] = True
     value_method: ClassVar[str] = "exact"
 
     @classmethod
+    def horizon_of(cls, cfg: Any) -> int:
+        gen = cfg.env.get("generate")
+        if cfg.env.horizon is None and gen:
+            return 4 * max(int(gen.rows), int(gen.cols if gen.cols is not None else gen.rows))
+        return int(cfg.env.horizon or 1)
+
+    @classmethod
     def check_config(cls, cfg: Any) -> None:
-        if cfg.env.horizon is None:
+        if cfg.env.horizon is None and not cfg.env.get("generate"):
             raise ConfigError(f"env={cfg.env.name} sets no env.horizon (steps per episode)")
-        if cfg.env.features not in cls.feature_kinds:
+        kinds = str(cfg.env.features).split("+")
+        if not kinds or any(k not in cls.feature_kinds for k in kinds) or len(set(kinds)) < len(
+                kinds):
+            joined = "'+'-joined distinct " if len(cls.feature_kinds) > 1 else ""
             raise ConfigError(f"env.features={cfg.env.features} is unknown: expected "
-                              f"{' or '.join(cls.feature_kinds)}")
+                              f"{joined}{' or '.join(cls.feature_kinds)}")
 
     @classmethod
     def estimate_bytes(cls, cfg: Any) -> dict[str, float]:
         out = super().estimate_bytes(cfg)
+        gen = cfg.env.get("generate")
         rows = [r.split() if " " in r.strip() else list(r.strip()) for r in cfg.env.map or []]
-        if rows:  # a grid map: its dense [S, A, S] model
+        S = None
+        if gen:  # a generated map: every cell but the walls
+            cells = int(gen.rows) * int(gen.cols if gen.cols is not None else gen.rows)
+            S = int(cells * (1 - float(gen.wall))) + 1
+        elif rows:
             chars = [c for r in rows for c in r]
             legend = cfg.env.legend or {}
             walls = sum(1 for c in chars if c in legend and legend[c].wall)
             once_cells = sum(1 for c in chars if c in legend and legend[c].once)
             S = (len(chars) - walls) * 2 ** min(once_cells, 8) + 1
-            out["env.map"] = 3 * 8.0 * S * S * 4  # transitions, rewards, successor tables
+        if S is not None:  # the sparse model (3 successors), features, IRL and policy tables
+            H, A = cls.horizon_of(cfg), 4
+            kinds = str(cfg.env.features).split("+")
+            F = sum(2 if k in ("state", "cell") else 16 for k in kinds)  # one-hots are sparse
+            out["env.map"] = (3 * 16.0 * S * A * 3 + 8.0 * S * F
+                              + 8.0 * H * S * A * (3 + len(cfg.personas)))
         return out
 
     # ----------------------------------------------------------------- model
@@ -122,7 +144,7 @@ class TabularTask(Task):
     def risky(self) -> np.ndarray:
         """``[S]`` live states from which some action can make a failure transition."""
         mdp = self.mdp
-        return ~mdp.terminal & (mdp.transitions * mdp.failures()).sum(-1).max(1).astype(bool)
+        return ~mdp.terminal & (mdp.failure_prob().max(1) > 0)
 
     def preflight(self) -> None:
         for name, p in self.cfg.personas.items():
@@ -235,6 +257,7 @@ class TabularTask(Task):
         the recovered reward under ``irl.planner_gamma``."""
         ic, mdp = self.cfg.irl, self.mdp
         t0 = time.perf_counter()
+        summary: dict[str, Any] = {}
         if ic.name == "deep_maxent":
             from tiebreak.irl.deep import deep_maxent_irl
 
@@ -243,34 +266,49 @@ class TabularTask(Task):
                                   weight_decay=float(ic.weight_decay), patience=ic.patience,
                                   seed=int(ic.seed))
             theta = np.zeros(0)
-        elif ic.absorbing == "learned":
-            from tiebreak.irl.maxent import maxent_irl_absorbing
-
-            res = maxent_irl_absorbing(mdp, demos, float(ic.gamma),
-                                       iterations=int(ic.iterations), lr=float(ic.lr),
-                                       l2=float(ic.l2), tol=float(ic.tolerance or 0.0))
-            theta = res.theta
         else:
-            from tiebreak.irl.maxent import maxent_irl_mdp
+            from tiebreak.irl.maxent import maxent_irl_absorbing, maxent_irl_mdp
 
-            res = maxent_irl_mdp(mdp, demos, float(ic.gamma), iterations=int(ic.iterations),
-                                 lr=float(ic.lr), l2=float(ic.l2),
-                                 tol=float(ic.tolerance or 0.0))
+            fit = maxent_irl_absorbing if ic.absorbing == "learned" else maxent_irl_mdp
+            res = fit(mdp, demos, float(ic.gamma), iterations=int(ic.iterations),
+                      lr=float(ic.lr), l2=None if ic.l2 is None else float(ic.l2),
+                      tol=float(ic.tolerance or 0.0), optimizer=str(ic.optimizer),
+                      l2_grid=list(ic.l2_grid or []), folds=int(ic.folds or 0))
             theta = res.theta
+            summary.update(l2=res.l2, converged=res.converged)
+            if res.l2_scores:
+                summary["l2_heldout_loglik"] = {f"{k:g}": v for k, v in res.l2_scores.items()}
         irl_s = time.perf_counter() - t0
-        # the user policy plans on the model the IRL used (full horizon with a learned sink)
-        _, Q = finite_horizon_vi(self._plan_model(), res.rewards, float(ic.planner_gamma))
+        policy = self._user_policy(res.rewards)
         arrays = {"theta": theta, "rewards": res.rewards, "loss": res.loss,
-                  "grad_norm": res.grad_norm, "policy": greedy_policy(Q)}
-        summary: dict[str, Any] = {"iterations": len(res.loss),
-                                   "final_grad_norm": float(res.grad_norm[-1])}
+                  "grad_norm": res.grad_norm, "policy": policy}
+        steps = int(getattr(res, "iterations", 0) or len(res.loss))
+        summary.update(iterations=steps, final_grad_norm=float(res.grad_norm[-1]))
         tol = float(ic.tolerance or 0.0)
-        if tol > 0 and res.grad_norm[-1] > tol:  # a stopping rule was asked for and not met
-            summary["warning"] = (f"IRL stopped unconverged after {len(res.loss)} iterations: "
+        if ic.name != "deep_maxent" and tol > 0 and res.grad_norm[-1] > tol:
+            summary["warning"] = (f"IRL stopped unconverged after {steps} iterations: "
                                   f"gradient norm {res.grad_norm[-1]:.3g} > irl.tolerance="
                                   f"{tol:g}; raise irl.iterations or irl.l2")
         return Recovered(arrays, summary,
-                         {"irl_s": irl_s, "ms_per_iteration": 1e3 * irl_s / max(1, len(res.loss))})
+                         {"irl_s": irl_s, "ms_per_iteration": 1e3 * irl_s / max(1, steps)})
+
+    def _user_policy(self, rewards: np.ndarray, allowed: np.ndarray | None = None
+                     ) -> np.ndarray:
+        """The user policy for a recovered reward: ``irl.user_policy=mode`` takes the most likely
+        action of the fitted MaxEnt model (soft backward induction), ``greedy`` the hard
+        planner's best action; both on the model the IRL used, under ``irl.planner_gamma``."""
+        plan, pg = self._plan_model(), float(self.cfg.irl.planner_gamma)
+        if self.cfg.irl.user_policy == "greedy":
+            if allowed is None:
+                return greedy_policy(finite_horizon_vi(plan, rewards, pg)[1])
+            rbar = plan.expected_rewards(rewards)
+            V = np.zeros(plan.n_states)
+            Q = np.zeros((plan.horizon, plan.n_states, plan.n_actions))
+            for t in range(plan.horizon - 1, -1, -1):
+                Q[t] = np.where(allowed[t], q_backup(plan, None, V, pg, rbar), -np.inf)
+                V = np.where(plan.terminal, 0.0, Q[t].max(1))
+            return greedy_policy(Q)
+        return greedy_policy(soft_finite_horizon_vi(plan, rewards, pg, allowed=allowed)[1])
 
     def user_policy(self, recovered: Mapping[str, np.ndarray]) -> np.ndarray:
         return recovered["policy"]
@@ -283,33 +321,94 @@ class TabularTask(Task):
         return self.mdp
 
     def relearn(self, method: Any, user: Mapping[str, np.ndarray], kept: Episodes | None,
-                setup: Mapping[str, np.ndarray]) -> tuple[np.ndarray, Recovered] | None:
+                setup: Mapping[str, np.ndarray], removed: Episodes | None = None
+                ) -> tuple[np.ndarray, Recovered] | None:
         """``tiebreak``: the persona's recovered reward (from all its demonstrations) only
         chooses among the actions whose true-reward value ``Q*_t(s, a)`` is within
         ``relearn.epsilon`` of ``V*_t(s)``; backward induction for the recovered reward over
         those actions (docs/method.md: the expected true return falls by at most
         ``sum_t epsilon <= H epsilon``)."""
+        if method.name in ("prior", "failures"):
+            return self._relearn_irl(method, kept, removed)
         if method.name != "tiebreak":
             return super().relearn(method, user, kept, setup)
         eps = float(method.epsilon)
         g, mdp = float(self.cfg.risk.gamma), self.mdp
         V_true, Q_true = finite_horizon_vi(mdp, gamma=g)
         allowed = Q_true >= V_true[:-1, :, None] - eps - 1e-9  # [H, S, A]
-        plan = self._plan_model()
-        rbar = plan.expected_rewards(user["rewards"])
-        H, S = mdp.horizon, mdp.n_states
-        pg = float(self.cfg.irl.planner_gamma)
-        V = np.zeros(S)
-        Q = np.zeros((H, S, mdp.n_actions))
-        for t in range(H - 1, -1, -1):
-            q = rbar + pg * (plan.transitions.reshape(-1, S) @ V).reshape(S, -1)
-            Q[t] = np.where(allowed[t], q, -np.inf)
-            V = np.where(plan.terminal, 0.0, Q[t].max(1))
-        policy = greedy_policy(Q)
+        policy = self._user_policy(user["rewards"], allowed)
+        H = mdp.horizon
         rec = Recovered({"policy": policy, "allowed": allowed.astype(np.uint8),
                          "loss": np.zeros(1), "grad_norm": np.zeros(1)},
                         {"epsilon": eps, "loss_bound": H * eps})
         return policy, rec
+
+    def _irl_kwargs(self) -> dict[str, Any]:
+        ic = self.cfg.irl
+        return {"iterations": int(ic.iterations), "lr": float(ic.lr),
+                "l2": None if ic.l2 is None else float(ic.l2),
+                "tol": float(ic.tolerance or 0.0), "optimizer": str(ic.optimizer),
+                "l2_grid": list(ic.l2_grid or []), "folds": int(ic.folds or 0)}
+
+    def _irl_fit(self) -> Any:
+        from tiebreak.irl.maxent import maxent_irl_absorbing, maxent_irl_mdp
+
+        if self.cfg.irl.name != "maxent":
+            raise ConfigError(f"relearn={self.cfg.relearn.name} needs irl=maxent")
+        return maxent_irl_absorbing if self.cfg.irl.absorbing == "learned" else maxent_irl_mdp
+
+    @cached_property
+    def optimal_theta(self) -> np.ndarray:
+        """The reward MaxEnt IRL recovers from the optimal policy's own trajectories (the
+        prior's centre for ``relearn=prior``): ``relearn.prior_rollouts`` rollouts of the
+        exact optimum, from their own seed stream."""
+        m = self.cfg.relearn
+        seeds = np.random.SeedSequence([int(self.cfg.rollout.seed), 0x7072696F72])  # "prior"
+        eps = sample_rollouts(self.mdp, self.optimum[0], int(m.prior_rollouts), seeds,
+                              record=True).episodes()
+        return self._irl_fit()(self.mdp, eps, float(self.cfg.irl.gamma),
+                               **self._irl_kwargs()).theta
+
+    def _relearn_irl(self, method: Any, kept: Episodes | None, removed: Episodes | None
+                     ) -> tuple[np.ndarray, Recovered] | None:
+        """``prior``: MAP IRL on the kept demonstrations with a Gaussian prior centred on
+        :attr:`optimal_theta`, of strength ``relearn.strength / kept`` (no demonstration kept:
+        the prior's reward). ``failures``: the removed demonstrations as negative evidence
+        with weight ``relearn.weight`` (none kept: nothing to learn from)."""
+        fit, g = self._irl_fit(), float(self.cfg.irl.gamma)
+        summary: dict[str, Any] = {"method": str(method.name)}
+        if method.name == "prior":
+            centre = self.optimal_theta
+            if kept is None:
+                theta, rec_arrays = centre, {"loss": np.zeros(1), "grad_norm": np.zeros(1)}
+                summary.update(iterations=0, kept=0)
+            else:
+                res = fit(self.mdp, kept, g, prior=centre,
+                          prior_strength=float(method.strength), **self._irl_kwargs())
+                theta, rec_arrays = res.theta, {"loss": res.loss, "grad_norm": res.grad_norm}
+                summary.update(iterations=res.iterations, converged=res.converged,
+                               penalty=res.l2, kept=len(kept))
+        else:
+            if kept is None:
+                return None
+            res = fit(self.mdp, kept, g, negative=removed,
+                      negative_weight=float(method.weight), **self._irl_kwargs())
+            theta, rec_arrays = res.theta, {"loss": res.loss, "grad_norm": res.grad_norm}
+            summary.update(iterations=res.iterations, converged=res.converged,
+                           kept=len(kept), removed=0 if removed is None else len(removed))
+        phi = self.mdp.features
+        if len(theta) == phi.shape[1] + 1:  # the learned-sink variant: its own indicator
+            from tiebreak.irl.maxent import hstack_features
+
+            sink = np.zeros((self.mdp.n_states, 1))
+            sink[self.mdp.sink] = 1.0
+            phi = hstack_features([phi, sink])
+        rewards = phi @ theta
+        if self.cfg.irl.absorbing != "learned":
+            rewards[self.mdp.sink] = 0.0
+        policy = self._user_policy(rewards)
+        return policy, Recovered({"theta": theta, "rewards": rewards, "policy": policy,
+                                  **rec_arrays}, summary)
 
     def preference_value(self, user: Mapping[str, np.ndarray], policy: np.ndarray) -> float:
         return expected_return(self._plan_model(), policy, rewards=user["rewards"],
@@ -331,7 +430,7 @@ class TabularTask(Task):
         step = episodes.step_mask()
         s, s2 = episodes.states[:, :-1], episodes.states[:, 1:]
         a = np.where(step, episodes.actions, 0)
-        failed = (self.mdp.failures()[s, a, s2] & step).any(1)
+        failed = (self.mdp.is_failure(s, a, s2) & step).any(1)
         if policy is not None:
             visits = float(state_visitation(self.mdp, policy)[self.risky].sum())
         else:
