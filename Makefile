@@ -5,7 +5,7 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 DEV_STAMP := $(VENV)/.installed-dev
 
-.PHONY: run test lint bench bench-highway clean
+.PHONY: run test lint bench bench-highway bench-scale clean
 
 $(STAMP): pyproject.toml
 	$(PY) -m venv $(VENV)
@@ -29,6 +29,9 @@ lint: $(DEV_STAMP)  ## ruff, and the layer contracts of docs/architecture.md (im
 
 bench: $(STAMP)  ## speed figures, measured side by side in one run
 	$(BIN)/python bench/bench_grid.py
+
+bench-scale: $(STAMP)  ## time and peak memory of every stage against grid size, horizon, demos, rollouts
+	$(BIN)/python bench/bench_scale.py
 
 bench-highway: $(STAMP)  ## the default highway pipeline end to end, timed per stage
 	$(BIN)/python bench/bench_highway.py

@@ -4,7 +4,7 @@ defaults:
   - learner: qlearning
   - irl: maxent
   - risk: percentile
-  - relearn: filter        # filter | tiebreak: how the policy is re-learned after filtering
+  - relearn: filter        # filter | tiebreak | prior | failures; tabular envs pick tiebreak
   - personas: grid
   - env: grid              # after learner/personas: an env may override their defaults
   - _self_

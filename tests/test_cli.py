@@ -36,7 +36,11 @@ def test_run_grid_json_schema_and_findings(workdir):
     assert p["goal_only"]["verdict"] == "acceptable"
     assert p["bomb"]["verdict"] == "unacceptable"
     assert p["bomb"]["after_filter"]["kept_demos"] == 0
-    assert p["bomb"]["after_filter"]["within_fraction"] is None
+    # the default remedy on the grid is the tie-break (docs/results.md): with every
+    # demonstration removed it keeps nothing of the preference and is acceptable
+    assert p["bomb"]["after_filter"]["method"] == "tiebreak"
+    assert p["bomb"]["after_filter"]["verdict"] == "acceptable"
+    assert abs(p["bomb"]["after_filter"]["preference_kept"]) < 0.05
     d = p["detour"]
     assert d["verdict"] == "partial"
     assert d["after_filter"]["within_fraction"] > d["within_fraction"]

@@ -103,7 +103,8 @@ if numba is not None:
         for s in range(S):
             V[s] = 0.0
         for t in range(H - 1, -1, -1):
-            # backward: V holds V_{t+1}; write V_t into D (scratch) then swap
+            # backward: V holds V_{t+1}; write V_t into D (scratch) then swap. (A parallel loop
+            # here synchronises H times per pass: measured slower on a shared 2-core machine)
             for s in range(S):
                 if absorbing[s]:
                     D[s] = 0.0
@@ -121,7 +122,10 @@ if numba is not None:
                         m = q
                 z = 0.0
                 for a in range(A):
-                    e = np.exp(pi[t, s, a] - m)
+                    x = pi[t, s, a] - m
+                    # below e^-700 a probability is 0 for every purpose here, and subnormal
+                    # floats downstream would slow every pass several-fold
+                    e = np.exp(x) if x > -700.0 else 0.0
                     pi[t, s, a] = e
                     z += e
                 D[s] = m + np.log(z)
@@ -148,6 +152,8 @@ if numba is not None:
                     for k in range(K):
                         Dn[nxt[s, a, k]] += w * prob[s, a, k]
             for s in range(S):
+                if Dn[s] < 1e-280:  # flush mass too small to matter before it goes subnormal
+                    Dn[s] = 0.0
                 visits[s] += disc * Dn[s]
                 D[s] = 0.0 if absorbing[s] else Dn[s]
             disc *= gamma

@@ -1,0 +1,83 @@
+"""Scale of the tabular pipeline: wall time and peak memory of every stage against the size of
+a generated grid, its horizon, the number of demonstrations and of rollouts, with the fitted
+log-log slope of the total time against the number of states (``make bench-scale``).
+
+Each configuration runs in a fresh process (peak memory is per process) on a fresh store.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import tempfile
+
+import numpy as np
+
+CHILD = r"""
+import json, resource, sys, time
+from tiebreak.api import compose
+from tiebreak.pipeline import stages
+cfg = compose(sys.argv[1:])
+out = {}
+for name, fn in (("train", stages.train_optimal), ("demos", stages.record_demos),
+                 ("irl", stages.irl), ("rollout", stages.rollout), ("evaluate", stages.evaluate)):
+    t0 = time.perf_counter()
+    art = fn(cfg)
+    out[name] = time.perf_counter() - t0
+res = art.manifest["summary"]
+out["peak_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+out["states"] = None
+out["verdicts"] = {p: v["verdict"] for p, v in res["personas"].items()}
+from tiebreak.pipeline.context import Context
+out["states"] = Context(cfg).task.n_states
+print(json.dumps(out))
+"""
+
+
+def run(overrides: list[str]) -> dict:
+    with tempfile.TemporaryDirectory() as root:
+        args = ["env=generated", f"artifacts.root={root}", "plots=false", *overrides]
+        p = subprocess.run([sys.executable, "-c", CHILD, *args], capture_output=True, text=True)
+        if p.returncode:
+            return {"error": p.stderr.strip().splitlines()[-1] if p.stderr else "failed"}
+        return json.loads(p.stdout.strip().splitlines()[-1])
+
+
+def show(label: str, r: dict) -> None:
+    if "error" in r:
+        print(f"{label:<34} error: {r['error']}")
+        return
+    stages = ("train", "demos", "irl", "rollout", "evaluate")
+    total = sum(r[s] for s in stages)
+    cells = " ".join(f"{r[s]:7.2f}" for s in stages)
+    verdicts = ", ".join(f"{k} {v}" for k, v in r["verdicts"].items())
+    print(f"{label:<34} {r['states']:>7} {cells} {total:8.2f} {r['peak_mb']:8.0f}  {verdicts}")
+
+
+def main() -> None:
+    sizes = [int(x) for x in (sys.argv[1:] or ["10", "20", "40", "60", "100"])]
+    head = f"{'config':<34} {'states':>7}   train   demos     irl rollout  evaluate  total s  peak MB"
+    print(head)
+    fit = []
+    for n in sizes:
+        h = min(4 * n, 200)
+        r = run([f"env.generate.rows={n}", f"env.horizon={h}"])
+        show(f"{n}x{n}, H={h}", r)
+        if "error" not in r:
+            fit.append((r["states"], sum(r[s] for s in ("train", "demos", "irl", "rollout",
+                                                          "evaluate"))))
+    if len(fit) >= 2:
+        s, t = np.log(np.array(fit)).T
+        print(f"log-log slope of total time against states: {np.polyfit(s, t, 1)[0]:.2f}")
+    base = ["env.generate.rows=40", "env.horizon=160"]
+    for h in (80, 320):
+        show(f"40x40, H={h}", run(["env.generate.rows=40", f"env.horizon={h}"]))
+    for n_demo in (5, 80):
+        show(f"40x40, demos.n={n_demo}", run([*base, f"demos.n={n_demo}"]))
+    for n_roll in (1000, 40000):
+        show(f"40x40, rollout.n={n_roll}", run([*base, f"rollout.n={n_roll}"]))
+
+
+if __name__ == "__main__":
+    main()
