@@ -303,6 +303,10 @@ def validate(cfg: DictConfig) -> None:
     _check(c.irl.lr > 0 and math.isfinite(c.irl.lr), "irl.lr", c.irl.lr, "> 0")
     if c.irl.l2 is not None:
         _check(c.irl.l2 >= 0, "irl.l2", c.irl.l2, ">= 0")
+    if c.irl.name == "maxent" and c.irl.l2 is None and c.irl.optimizer is not None and (
+            not c.irl.l2_grid or c.irl.folds is None):
+        raise ConfigError("irl.l2=null chooses the penalty by held-out likelihood: it needs a "
+                          "non-empty irl.l2_grid and irl.folds >= 2 (or set irl.l2)")
     for lam in c.irl.l2_grid or []:
         _check(lam >= 0 and math.isfinite(lam), "irl.l2_grid", lam, "finite and >= 0")
     if c.irl.folds is not None:

@@ -84,7 +84,7 @@ class SparseTransitions:
         K = max(1, int(support.sum(-1).max()))
         order = np.argsort(~support, axis=-1, kind="stable")[..., :K]
         probs = np.take_along_axis(P, order, axis=-1) * np.take_along_axis(support, order, -1)
-        return cls(order.astype(np.int64), probs)
+        return cls(order.astype(np.int64), probs).canonical()  # padding repeats a real successor
 
 
 

@@ -53,7 +53,7 @@ class MaxEntResult:
     rewards: np.ndarray
     """``[S]`` recovered arrival reward ``phi · theta`` (0 in the sink)."""
     loss: np.ndarray
-    """``[iterations]`` dual objective ``p0·V_0 - theta·mu_D`` before each step."""
+    """``[iterations]`` (Adam) or ``[iterations + 1]`` (L-BFGS: the start included) dual objective ``p0·V_0 - theta·mu_D`` before each step."""
     grad_norm: np.ndarray
     """``[iterations]`` ``||E[mu] - mu_D||_2`` before each step."""
     feature_expectations: np.ndarray
@@ -478,6 +478,8 @@ def maxent_irl(
     mu_D = demo_feature_expectations(phi, demos, gamma)
     plan = SoftPlanner(P, absorbing, start, horizon, gamma, backend)
     scores: dict[float, float] = {}
+    if l2 is None and not l2_grid:
+        raise ValueError("l2=None needs a non-empty l2_grid to choose from")
     if prior is not None or negative is not None:
         return _contrast(plan, phi, demos, mu_D, gamma, l2, l2_grid, folds, iterations, lr,
                          tol, optimizer, prior, prior_strength, negative, negative_weight)
@@ -515,6 +517,8 @@ def _contrast(plan: SoftPlanner, phi: np.ndarray, demos: Episodes, mu_D: np.ndar
     if prior is not None:  # a weighted mean of the two centres: exact for a quadratic penalty
         centre = (float(strength) / max(n, 1) * centre) / lam if lam > 0 else centre
     fit = _fit_general(plan, phi, mu, lam, centre.copy(), iterations, tol, centre, scale)
+    if not np.all(np.isfinite(fit.theta)):
+        raise FloatingPointError("MaxEnt IRL diverged (non-finite weights)")
     return MaxEntResult(fit.theta, phi @ fit.theta, fit.losses, fit.norms, mu_D, fit.iterations,
                         bool(fit.norms[-1] <= tol), lam, {})
 

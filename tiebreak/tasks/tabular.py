@@ -59,6 +59,9 @@ class TabularTask(Task):
 
     @classmethod
     def check_config(cls, cfg: Any) -> None:
+        if cfg.relearn.name in ("prior", "failures") and cfg.irl.name != "maxent":
+            raise ConfigError(f"relearn={cfg.relearn.name} needs irl=maxent (linear weights to "
+                              f"put a prior on or contrast), not irl={cfg.irl.name}")
         if cfg.env.horizon is None and not cfg.env.get("generate"):
             raise ConfigError(f"env={cfg.env.name} sets no env.horizon (steps per episode)")
         kinds = str(cfg.env.features).split("+")
@@ -282,7 +285,7 @@ class TabularTask(Task):
         policy = self._user_policy(res.rewards)
         arrays = {"theta": theta, "rewards": res.rewards, "loss": res.loss,
                   "grad_norm": res.grad_norm, "policy": policy}
-        steps = int(getattr(res, "iterations", 0) or len(res.loss))
+        steps = int(res.iterations) if hasattr(res, "iterations") else len(res.loss)
         summary.update(iterations=steps, final_grad_norm=float(res.grad_norm[-1]))
         tol = float(ic.tolerance or 0.0)
         if ic.name != "deep_maxent" and tol > 0 and res.grad_norm[-1] > tol:
