@@ -290,39 +290,19 @@ def finite_horizon_vi(
     rewards: np.ndarray | None = None,
     gamma: float = 1.0,
     horizon: int | None = None,
+    allowed: np.ndarray | None = None,
+    soft: bool = False,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Backward induction over the episode horizon (Puterman 1994, §4.5).
 
     ``Q_t(s, a) = sum_s' P(s'|s,a) (r(s,a,s') + gamma V_{t+1}(s'))``, ``V_H = 0``, absorbing
-    states 0. Exact for any ``gamma`` in (0, 1], including rewards that would make an
-    infinite-horizon undiscounted problem diverge. Returns ``V [H+1, S]`` and ``Q [H, S, A]``.
-    """
-    rbar = mdp.expected_rewards(rewards)
-    H = mdp.horizon if horizon is None else horizon
-    live = ~mdp.terminal
-    V = np.zeros((H + 1, mdp.n_states))
-    Q = np.zeros((H, mdp.n_states, mdp.n_actions))
-    for t in range(H - 1, -1, -1):
-        Q[t] = q_backup(mdp, None, V[t + 1], gamma, rbar)
-        V[t] = np.where(live, Q[t].max(1), 0.0)
-    return V, Q
-
-
-def soft_finite_horizon_vi(
-    mdp: TabularMDP,
-    rewards: np.ndarray | None = None,
-    gamma: float = 1.0,
-    horizon: int | None = None,
-    allowed: np.ndarray | None = None,
-) -> tuple[np.ndarray, np.ndarray]:
-    """Soft backward induction, the MaxEnt model's own planner (Ziebart 2010, Algorithm 9.1):
-
-    ``Q_t(s, a) = sum_s' P(s'|s,a) (r(s,a,s') + gamma V_{t+1}(s'))``,
-    ``V_t(s) = log sum_a exp Q_t(s, a)`` (over the ``allowed [H, S, A]`` actions when given),
-    absorbing states 0. ``pi_t(a|s) = exp(Q_t - V_t)`` is the policy MaxEnt IRL fits to the
-    demonstrations; its most likely action ``argmax_a Q_t(s, a)`` differs from the hard
-    planner's because ``V`` values the entropy of what follows (docs/method.md, "The user
-    policy"). Returns ``V [H+1, S]`` and ``Q [H, S, A]`` (``-inf`` where not allowed).
+    states 0, ``V_t(s) = max_a Q_t(s, a)`` over the ``allowed [H, S, A]`` actions when given
+    (``-inf`` elsewhere). Exact for any ``gamma`` in (0, 1], including rewards that would make
+    an infinite-horizon undiscounted problem diverge. ``soft=True``: the MaxEnt model's own
+    planner (Ziebart 2010, Algorithm 9.1), ``V_t(s) = log sum_a exp Q_t(s, a)``; its policy
+    ``exp(Q_t - V_t)`` is what MaxEnt IRL fits, and its most likely action differs from the
+    hard planner's because ``V`` values the entropy of what follows (docs/method.md).
+    Returns ``V [H+1, S]`` and ``Q [H, S, A]``.
     """
     rbar = mdp.expected_rewards(rewards)
     H = mdp.horizon if horizon is None else horizon
@@ -335,8 +315,21 @@ def soft_finite_horizon_vi(
             q = np.where(allowed[t], q, -np.inf)
         Q[t] = q
         m = q.max(1)
-        V[t] = np.where(live, m + np.log(np.exp(q - m[:, None]).sum(1)), 0.0)
+        if soft:
+            m = m + np.log(np.exp(q - m[:, None]).sum(1))
+        V[t] = np.where(live, m, 0.0)
     return V, Q
+
+
+def soft_finite_horizon_vi(
+    mdp: TabularMDP,
+    rewards: np.ndarray | None = None,
+    gamma: float = 1.0,
+    horizon: int | None = None,
+    allowed: np.ndarray | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`finite_horizon_vi` with ``soft=True``."""
+    return finite_horizon_vi(mdp, rewards, gamma, horizon, allowed, soft=True)
 
 
 def greedy_policy(Q: np.ndarray, tol: float = 1e-9) -> np.ndarray:

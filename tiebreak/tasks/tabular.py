@@ -24,8 +24,6 @@ from tiebreak.mdp import (
     expected_return,
     finite_horizon_vi,
     greedy_policy,
-    q_backup,
-    soft_finite_horizon_vi,
     state_visitation,
     validate_mdp,
 )
@@ -301,17 +299,8 @@ class TabularTask(Task):
         action of the fitted MaxEnt model (soft backward induction), ``greedy`` the hard
         planner's best action; both on the model the IRL used, under ``irl.planner_gamma``."""
         plan, pg = self._plan_model(), float(self.cfg.irl.planner_gamma)
-        if self.cfg.irl.user_policy == "greedy":
-            if allowed is None:
-                return greedy_policy(finite_horizon_vi(plan, rewards, pg)[1])
-            rbar = plan.expected_rewards(rewards)
-            V = np.zeros(plan.n_states)
-            Q = np.zeros((plan.horizon, plan.n_states, plan.n_actions))
-            for t in range(plan.horizon - 1, -1, -1):
-                Q[t] = np.where(allowed[t], q_backup(plan, None, V, pg, rbar), -np.inf)
-                V = np.where(plan.terminal, 0.0, Q[t].max(1))
-            return greedy_policy(Q)
-        return greedy_policy(soft_finite_horizon_vi(plan, rewards, pg, allowed=allowed)[1])
+        soft = self.cfg.irl.user_policy != "greedy"
+        return greedy_policy(finite_horizon_vi(plan, rewards, pg, allowed=allowed, soft=soft)[1])
 
     def user_policy(self, recovered: Mapping[str, np.ndarray]) -> np.ndarray:
         return recovered["policy"]
