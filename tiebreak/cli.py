@@ -421,6 +421,13 @@ def _execute(stage: str, overrides: list[str], show_cfg: bool, multirun: bool,
             if multirun:
                 rets = app.multirun(CONFIG_NAME, functools.partial(_task, stage), overrides)
                 results = [r.return_value for batch in rets for r in batch]
+                if stage in ("run", "evaluate"):  # the verdict of every cell, in one table
+                    from tiebreak.pipeline.records import write_sweep_summary
+
+                    with contextlib.suppress(OSError):
+                        folder = write_sweep_summary(results)
+                        if folder is not None and not as_json:
+                            typer.echo(f"sweep summary: {folder / 'summary.md'}", err=True)
             else:
                 from tiebreak.pipeline import COMMANDS
                 from tiebreak.pipeline.context import take_touched

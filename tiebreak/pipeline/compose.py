@@ -82,7 +82,7 @@ def _refuse_code(cfg: DictConfig) -> None:
             raise ConfigError(f"hydra.{group}._target_={target} is not allowed: only Hydra's own "
                               f"{group}s (hydra/{group}=...)")
     for key in ("setup", "srun_args", "additional_parameters"):  # run as shell commands
-        if key in (hydra_node.get("launcher") or {}):
+        if (hydra_node.get("launcher") or {}).get(key):  # submitit_slurm's empty defaults pass
             raise ConfigError(f"hydra.launcher.{key} is not allowed: a tiebreak config cannot "
                               "run commands")
     for group in ("job_logging", "hydra_logging"):

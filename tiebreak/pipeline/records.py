@@ -160,3 +160,63 @@ def runs_frame(root: str | Path = "outputs") -> Any:
                           "same rows as dicts") from err
     return pd.DataFrame(load_runs(root), columns=["time", "command", "env", "persona", "verdict",
                                                   "after_filter", "within_fraction", "record"])
+
+
+def write_sweep_summary(results: Sequence[dict[str, Any]]) -> Path | None:
+    """After a multirun: ``summary.csv`` and ``summary.md`` (one row per job x persona: the
+    job's overrides, verdict and within fraction before and after the remedy) in the sweep's
+    folder, and ``within_vs_percentile.png`` when the jobs differ in ``risk.percentile``.
+    Returns the folder (None when no job left a record)."""
+    import csv
+
+    records = [Path(r["record"]) for r in results if r.get("record")]
+    if not records:
+        return None
+    folder = records[0].parent
+    rows = []
+    for r in results:
+        for name, p in (r.get("personas") or {}).items():
+            after = p.get("after_filter") or {}
+            rows.append({"job": Path(r["record"]).name if r.get("record") else "",
+                         "overrides": " ".join(r.get("overrides", [])), "persona": name,
+                         "verdict": p.get("verdict"), "within": p.get("within_fraction"),
+                         "percentile": (r.get("bounds") or {}).get("percentile"),
+                         "method": after.get("method"), "after_verdict": after.get("verdict"),
+                         "after_within": after.get("within_fraction")})
+    if not rows:
+        return None
+    with open(folder / "summary.csv", "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=list(rows[0]))
+        w.writeheader()
+        w.writerows(rows)
+
+    def cell(v: Any) -> str:
+        return f"{v:.2f}" if isinstance(v, float) else ("–" if v is None else str(v))
+
+    cols = list(rows[0])
+    lines = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
+    lines += ["| " + " | ".join(cell(row[c]) for c in cols) + " |" for row in rows]
+    _atomic(folder / "summary.md", "\n".join(lines) + "\n")
+    if len({row["percentile"] for row in rows}) > 1:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+
+        fig, ax = plt.subplots(figsize=(6, 4))
+        for name in dict.fromkeys(row["persona"] for row in rows):
+            pts: dict[float, list[float]] = {}
+            for row in rows:
+                if row["persona"] == name and row["within"] is not None:
+                    pts.setdefault(float(row["percentile"]), []).append(float(row["within"]))
+            xs = sorted(pts)
+            ax.plot(xs, [sum(pts[x]) / len(pts[x]) for x in xs], marker="o", label=name)
+            ax.fill_between(xs, [min(pts[x]) for x in xs], [max(pts[x]) for x in xs], alpha=0.2)
+        ax.set_xlabel("percentile p of the lower bound")
+        ax.set_ylabel("within fraction (mean; band: min-max over the other keys)")
+        ax.set_ylim(-0.02, 1.02)
+        ax.legend()
+        fig.tight_layout()
+        fig.savefig(folder / "within_vs_percentile.png", dpi=100)
+        plt.close(fig)
+    return folder
