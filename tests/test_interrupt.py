@@ -11,14 +11,18 @@ import pytest
 
 from tests.conftest import run_cli
 
-ARGS = ["run", "scale=smoke", "irl.iterations=30000", "plots=false"]
+# Adam with no stopping rule and a fixed penalty: an IRL stage that lasts (about 2 s a persona)
+ARGS = ["run", "scale=smoke", "irl.optimizer=adam", "irl.tolerance=0", "irl.l2=0.01",
+        "irl.iterations=30000", "plots=false"]
 
 
 @pytest.mark.parametrize("sig", [signal.SIGKILL, signal.SIGINT])
 def test_kill_mid_stage_then_resume(tmp_path, sig):
     env = {**os.environ, "COLUMNS": "200"}
+    # a suite started in the background inherits SIGINT ignored: give the child the default
     proc = subprocess.Popen([sys.executable, "-m", "tiebreak.cli", *ARGS], cwd=tmp_path, env=env,
-                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     demos = tmp_path / "outputs" / "demos"
     deadline = time.time() + 120
     while not list(demos.glob("*/manifest.json")) and time.time() < deadline:

@@ -233,16 +233,22 @@ def test_keyboard_interrupt_mid_episode(env):
 
 
 def test_ctrl_c_while_saving_is_deferred(env):
+    # a suite started in the background inherits SIGINT ignored: Python's handler, as in a shell
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
     saved = []
 
     def save(ep):
         os.kill(os.getpid(), signal.SIGINT)  # arrives mid-save
         saved.append(ep)  # ... but the save still completes
 
-    res = record_keyboard(env, 3, 0, save, decision_interval_s=0)
+    try:
+        res = record_keyboard(env, 3, 0, save, decision_interval_s=0)
+        handler = signal.getsignal(signal.SIGINT)
+    finally:
+        signal.signal(signal.SIGINT, previous)
     assert len(saved) == 1
     assert res == RecordResult(1, True, "interrupt", 0)
-    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+    assert handler is signal.default_int_handler
 
 
 def test_zero_episodes_and_bad_env(env):
