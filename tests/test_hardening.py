@@ -20,6 +20,8 @@ BAD = [
     (["+foo=bar"], "foo is not a tiebreak config key"),
     (["-m", "seed=0,1", "hydra/launcher=submitit_local", "+hydra.launcher.setup=['touch X']"],
      "hydra.launcher.setup is not allowed"),
+    (["-m", "seed=0,1", "hydra/launcher=slurm", "hydra.launcher.comment='a\ntouch X'"],
+     "hydra.launcher.comment holds a line break"),
     (["+hydra.job_logging.handlers.h={class: logging.FileHandler, filename: evil.pth}"],
      "hydra.job_logging.handlers.h is not allowed"),
     (["hydra.sweep.dir=/tmp/elsewhere"], "hydra.sweep.dir=/tmp/elsewhere is outside"),

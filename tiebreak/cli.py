@@ -100,11 +100,16 @@ def _die_with_parent() -> None:
     """A launcher's worker process (joblib, submitit_local) ends when the tiebreak process that
     started it is gone, instead of writing on for minutes: a daemon thread watches the parent
     pid."""
+    import socket
     import threading
     import time
 
     main = int(os.environ.get("TIEBREAK_MAIN_PID", "0"))
     if _PARENT or not main or os.getpid() == main:
+        return
+    # a cluster job (Slurm passes the environment on) runs on another host: its pids are not ours
+    if os.environ.get("TIEBREAK_MAIN_HOST") != socket.gethostname() or os.environ.get(
+            "SLURM_JOB_ID"):
         return
     _PARENT["pid"] = main  # the tiebreak process, through any launcher's own processes
 
@@ -727,7 +732,10 @@ def show(artifact: str = typer.Argument(..., help="An artifact id (stage/key) or
 
 def main() -> None:
     os.environ.setdefault("HYDRA_FULL_ERROR", "0")
+    import socket
+
     os.environ["TIEBREAK_MAIN_PID"] = str(os.getpid())  # launchers' workers watch it
+    os.environ["TIEBREAK_MAIN_HOST"] = socket.gethostname()  # ... on this host only
     app()
 
 

@@ -315,8 +315,9 @@ def finite_horizon_vi(
             q = np.where(allowed[t], q, -np.inf)
         Q[t] = q
         m = q.max(1)
-        if soft:
-            m = m + np.log(np.exp(q - m[:, None]).sum(1))
+        if soft:  # (a row with no allowed action keeps -inf, without a NaN)
+            ms = np.where(np.isfinite(m), m, 0.0)
+            m = np.where(np.isfinite(m), ms + np.log(np.exp(q - ms[:, None]).sum(1)), m)
         V[t] = np.where(live, m, 0.0)
     return V, Q
 

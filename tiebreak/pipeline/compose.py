@@ -81,6 +81,18 @@ def _refuse_code(cfg: DictConfig) -> None:
         if not target.startswith(("hydra.", "hydra_plugins.")):
             raise ConfigError(f"hydra.{group}._target_={target} is not allowed: only Hydra's own "
                               f"{group}s (hydra/{group}=...)")
+    def lines(node: Any, path: str) -> None:  # a newline in an #SBATCH value starts a command
+        if isinstance(node, dict):
+            for k, v in node.items():
+                lines(k, path)
+                lines(v, f"{path}.{k}")
+        elif isinstance(node, list):
+            for i, v in enumerate(node):
+                lines(v, f"{path}[{i}]")
+        elif isinstance(node, str) and ("\n" in node or "\r" in node):
+            raise ConfigError(f"{path} holds a line break: a tiebreak config cannot run commands")
+
+    lines(dict(hydra_node.get("launcher") or {}), "hydra.launcher")
     for key in ("setup", "srun_args", "additional_parameters"):  # run as shell commands
         if (hydra_node.get("launcher") or {}).get(key):  # submitit_slurm's empty defaults pass
             raise ConfigError(f"hydra.launcher.{key} is not allowed: a tiebreak config cannot "

@@ -175,6 +175,11 @@ def write_sweep_summary(results: Sequence[dict[str, Any]]) -> Path | None:
     folder = records[0].parent
     rows = []
     for r in results:
+        if "error" in r:  # a failed job keeps its row
+            rows.append({"job": Path(r["record"]).name if r.get("record") else "",
+                         "overrides": " ".join(r.get("overrides", [])), "persona": "",
+                         "verdict": "error", "within": None, "percentile": None,
+                         "method": None, "after_verdict": r["error"], "after_within": None})
         for name, p in (r.get("personas") or {}).items():
             after = p.get("after_filter") or {}
             rows.append({"job": Path(r["record"]).name if r.get("record") else "",
@@ -191,23 +196,25 @@ def write_sweep_summary(results: Sequence[dict[str, Any]]) -> Path | None:
         w.writerows(rows)
 
     def cell(v: Any) -> str:
-        return f"{v:.2f}" if isinstance(v, float) else ("–" if v is None else str(v))
+        text = f"{v:.2f}" if isinstance(v, float) else ("–" if v is None else str(v))
+        return text.replace("|", "\\|")
 
     cols = list(rows[0])
     lines = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
     lines += ["| " + " | ".join(cell(row[c]) for c in cols) + " |" for row in rows]
     _atomic(folder / "summary.md", "\n".join(lines) + "\n")
-    if len({row["percentile"] for row in rows}) > 1:
+    if len({row["percentile"] for row in rows if row["percentile"] is not None}) > 1:
         import matplotlib
 
         matplotlib.use("Agg")
         import matplotlib.pyplot as plt
 
         fig, ax = plt.subplots(figsize=(6, 4))
-        for name in dict.fromkeys(row["persona"] for row in rows):
+        for name in dict.fromkeys(row["persona"] for row in rows if row["persona"]):
             pts: dict[float, list[float]] = {}
             for row in rows:
-                if row["persona"] == name and row["within"] is not None:
+                if row["persona"] == name and row["within"] is not None and row[
+                        "percentile"] is not None:
                     pts.setdefault(float(row["percentile"]), []).append(float(row["within"]))
             xs = sorted(pts)
             ax.plot(xs, [sum(pts[x]) / len(pts[x]) for x in xs], marker="o", label=name)
