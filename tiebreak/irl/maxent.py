@@ -206,13 +206,9 @@ if numba is not None:
 
 def _sparse(P: np.ndarray | SparseTransitions) -> tuple[np.ndarray, np.ndarray]:
     """Successor lists ``[S, A, K]`` with their probabilities (padding has probability 0)."""
-    if isinstance(P, SparseTransitions):
-        return np.ascontiguousarray(P.next_states), np.ascontiguousarray(P.probs, dtype=float)
-    support = P > 0
-    K = max(1, int(support.sum(-1).max()))
-    order = np.argsort(~support, axis=-1, kind="stable")[..., :K]
-    return order.astype(np.int64), np.take_along_axis(P, order, axis=-1) * np.take_along_axis(
-        support, order, axis=-1)
+    if not isinstance(P, SparseTransitions):
+        P = SparseTransitions.from_dense(P)
+    return np.ascontiguousarray(P.next_states), np.ascontiguousarray(P.probs, dtype=float)
 
 
 class SoftPlanner:
@@ -286,42 +282,12 @@ def _fit(plan: SoftPlanner, phi: np.ndarray, mu_D: np.ndarray, l2: float, theta:
          scale: float = 1.0) -> _Fit:
     """Minimise the (regularised) dual ``scale p0·V_0 - theta·mu_D + l2/2 ||theta - centre||^2``
     from ``theta`` (``centre`` 0 unless a prior is given; ``scale`` < 1 with negative
-    evidence); stop once ``||grad||_2 <= tol`` or after ``iterations`` steps."""
+    evidence); stop once ``||grad||_2 <= tol`` or after ``iterations`` steps. L-BFGS (convex
+    for ``scale > 0``) or, for the plain dual, Adam."""
     theta = np.asarray(theta, float).copy()
-    if centre is not None or scale != 1.0:  # MAP / negative evidence: the Python loop
+    if optimizer == "lbfgs" or centre is not None or scale != 1.0:
         c = np.zeros_like(theta) if centre is None else np.asarray(centre, float)
-        return _fit_general(plan, phi, mu_D, l2, theta, iterations, tol, c, scale)
-    if optimizer == "lbfgs":
-        from scipy.optimize import minimize
-
-        cache: dict[bytes, tuple[float, float]] = {}
-
-        def f(th: np.ndarray) -> tuple[float, np.ndarray]:
-            v0, visits = plan(phi @ th)
-            g = phi.T @ visits - mu_D + l2 * th
-            loss = v0 - th @ mu_D + 0.5 * l2 * th @ th
-            cache[th.tobytes()] = (float(loss), float(np.sqrt(g @ g)))
-            return loss, g
-
-        loss0, n0 = f(theta)[0], cache[theta.tobytes()][1]
-        losses, norms = [loss0], [n0]
-        if n0 <= tol or iterations == 0:
-            return _Fit(theta, np.array(losses), np.array(norms), 0)
-
-        def cb(intermediate_result: Any) -> None:
-            x = intermediate_result.x
-            loss, gn = cache.get(x.tobytes()) or (f(x)[0], cache[x.tobytes()][1])
-            losses.append(loss)
-            norms.append(gn)
-            if callback is not None:
-                callback(len(losses) - 2)
-            if gn <= tol:
-                raise StopIteration
-
-        res = minimize(f, theta, jac=True, method="L-BFGS-B", callback=cb,
-                       options={"maxiter": int(iterations), "ftol": 1e-15, "gtol": 1e-12,
-                                "maxcor": 20})
-        return _Fit(res.x, np.array(losses), np.array(norms), len(losses) - 1)
+        return _fit_lbfgs(plan, phi, mu_D, l2, theta, iterations, tol, c, scale, callback)
     losses, norms = np.empty(iterations), np.empty(iterations)
     if plan.backend == "numba" and callback is None:
         dense = phi.toarray() if issparse(phi) else phi
@@ -345,39 +311,43 @@ def _fit(plan: SoftPlanner, phi: np.ndarray, mu_D: np.ndarray, l2: float, theta:
     return _Fit(theta, losses[:steps], norms[:steps], steps)
 
 
-def _fit_general(plan: SoftPlanner, phi: np.ndarray, mu: np.ndarray, l2: float,
-                 theta: np.ndarray, iterations: int, tol: float, centre: np.ndarray,
-                 scale: float) -> _Fit:
-    """L-BFGS on ``scale p0·V_0 - theta·mu + l2/2 ||theta - centre||^2`` (convex for
-    ``scale > 0``); gradient ``scale E[mu] - mu + l2 (theta - centre)``."""
+def _fit_lbfgs(plan: SoftPlanner, phi: np.ndarray, mu: np.ndarray, l2: float,
+               theta: np.ndarray, iterations: int, tol: float, centre: np.ndarray,
+               scale: float, callback: Callable[[int], None] | None = None) -> _Fit:
+    """L-BFGS on ``scale p0·V_0 - theta·mu + l2/2 ||theta - centre||^2``; gradient
+    ``scale E[mu] - mu + l2 (theta - centre)``. The loss and gradient norm of every evaluated
+    point are cached, so recording an iteration costs no extra pass."""
     from scipy.optimize import minimize
 
-    losses: list[float] = []
-    norms: list[float] = []
-    last: dict[str, float] = {}
+    cache: dict[bytes, tuple[float, float]] = {}
 
     def f(th: np.ndarray) -> tuple[float, np.ndarray]:
         v0, visits = plan(phi @ th)
         d = th - centre
         g = scale * (phi.T @ visits) - mu + l2 * d
-        last.update(loss=float(scale * v0 - th @ mu + 0.5 * l2 * d @ d),
-                    norm=float(np.sqrt(g @ g)))
-        return last["loss"], g
+        loss = float(scale * v0 - th @ mu + 0.5 * l2 * d @ d)
+        cache[th.tobytes()] = (loss, float(np.sqrt(g @ g)))
+        return loss, g
 
     f(theta)
-    losses.append(last["loss"])
-    norms.append(last["norm"])
+    losses, norms = [cache[theta.tobytes()][0]], [cache[theta.tobytes()][1]]
 
     def cb(intermediate_result: Any) -> None:
-        f(intermediate_result.x)
-        losses.append(last["loss"])
-        norms.append(last["norm"])
-        if last["norm"] <= tol:
+        x = intermediate_result.x
+        if x.tobytes() not in cache:
+            f(x)
+        loss, norm = cache[x.tobytes()]
+        losses.append(loss)
+        norms.append(norm)
+        if callback is not None:
+            callback(len(losses) - 2)
+        if norm <= tol:
             raise StopIteration
 
     if norms[0] > tol and iterations > 0:
         theta = minimize(f, theta, jac=True, method="L-BFGS-B", callback=cb,
-                         options={"maxiter": int(iterations), "ftol": 1e-15, "gtol": 1e-12}).x
+                         options={"maxiter": int(iterations), "ftol": 1e-15, "gtol": 1e-12,
+                                  "maxcor": 20}).x
     return _Fit(theta, np.array(losses), np.array(norms), len(losses) - 1)
 
 
@@ -516,7 +486,7 @@ def _contrast(plan: SoftPlanner, phi: np.ndarray, demos: Episodes, mu_D: np.ndar
         mu, scale = mu_D - c * demo_feature_expectations(phi, negative, gamma), 1.0 - c
     if prior is not None:  # a weighted mean of the two centres: exact for a quadratic penalty
         centre = (float(strength) / max(n, 1) * centre) / lam if lam > 0 else centre
-    fit = _fit_general(plan, phi, mu, lam, centre.copy(), iterations, tol, centre, scale)
+    fit = _fit_lbfgs(plan, phi, mu, lam, centre.copy(), iterations, tol, centre, scale)
     if not np.all(np.isfinite(fit.theta)):
         raise FloatingPointError("MaxEnt IRL diverged (non-finite weights)")
     return MaxEntResult(fit.theta, phi @ fit.theta, fit.losses, fit.norms, mu_D, fit.iterations,

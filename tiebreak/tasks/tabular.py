@@ -268,13 +268,7 @@ class TabularTask(Task):
                                   seed=int(ic.seed))
             theta = np.zeros(0)
         else:
-            from tiebreak.irl.maxent import maxent_irl_absorbing, maxent_irl_mdp
-
-            fit = maxent_irl_absorbing if ic.absorbing == "learned" else maxent_irl_mdp
-            res = fit(mdp, demos, float(ic.gamma), iterations=int(ic.iterations),
-                      lr=float(ic.lr), l2=None if ic.l2 is None else float(ic.l2),
-                      tol=float(ic.tolerance or 0.0), optimizer=str(ic.optimizer),
-                      l2_grid=list(ic.l2_grid or []), folds=int(ic.folds or 0))
+            res = self._irl_fit()(mdp, demos, float(ic.gamma), **self._irl_kwargs())
             theta = res.theta
             summary.update(l2=res.l2, converged=res.converged)
             if res.l2_scores:
@@ -345,12 +339,10 @@ class TabularTask(Task):
     def _irl_fit(self) -> Any:
         from tiebreak.irl.maxent import maxent_irl_absorbing, maxent_irl_mdp
 
-        if self.cfg.irl.name != "maxent":
-            raise ConfigError(f"relearn={self.cfg.relearn.name} needs irl=maxent")
         return maxent_irl_absorbing if self.cfg.irl.absorbing == "learned" else maxent_irl_mdp
 
     @cached_property
-    def optimal_theta(self) -> np.ndarray:
+    def optimal_fit(self) -> Any:
         """The reward MaxEnt IRL recovers from the optimal policy's own trajectories (the
         prior's centre for ``relearn=prior``): ``relearn.prior_rollouts`` rollouts of the
         exact optimum, from their own seed stream."""
@@ -358,49 +350,34 @@ class TabularTask(Task):
         seeds = np.random.SeedSequence([int(self.cfg.rollout.seed), 0x7072696F72])  # "prior"
         eps = sample_rollouts(self.mdp, self.optimum[0], int(m.prior_rollouts), seeds,
                               record=True).episodes()
-        return self._irl_fit()(self.mdp, eps, float(self.cfg.irl.gamma),
-                               **self._irl_kwargs()).theta
+        return self._irl_fit()(self.mdp, eps, float(self.cfg.irl.gamma), **self._irl_kwargs())
 
     def _relearn_irl(self, method: Any, kept: Episodes | None, removed: Episodes | None
                      ) -> tuple[np.ndarray, Recovered] | None:
         """``prior``: MAP IRL on the kept demonstrations with a Gaussian prior centred on
-        :attr:`optimal_theta`, of strength ``relearn.strength / kept`` (no demonstration kept:
+        :attr:`optimal_fit`, of strength ``relearn.strength / kept`` (no demonstration kept:
         the prior's reward). ``failures``: the removed demonstrations as negative evidence
         with weight ``relearn.weight`` (none kept: nothing to learn from)."""
         fit, g = self._irl_fit(), float(self.cfg.irl.gamma)
         summary: dict[str, Any] = {"method": str(method.name)}
-        if method.name == "prior":
-            centre = self.optimal_theta
-            if kept is None:
-                theta, rec_arrays = centre, {"loss": np.zeros(1), "grad_norm": np.zeros(1)}
-                summary.update(iterations=0, kept=0)
-            else:
-                res = fit(self.mdp, kept, g, prior=centre,
-                          prior_strength=float(method.strength), **self._irl_kwargs())
-                theta, rec_arrays = res.theta, {"loss": res.loss, "grad_norm": res.grad_norm}
-                summary.update(iterations=res.iterations, converged=res.converged,
-                               penalty=res.l2, kept=len(kept))
+        if method.name == "prior" and kept is None:  # nothing kept: the prior's own reward
+            res = self.optimal_fit
+            summary.update(iterations=0, kept=0)
+        elif method.name == "prior":
+            res = fit(self.mdp, kept, g, prior=self.optimal_fit.theta,
+                      prior_strength=float(method.strength), **self._irl_kwargs())
+            summary.update(iterations=res.iterations, converged=res.converged,
+                           penalty=res.l2, kept=len(kept))
+        elif kept is None:
+            return None
         else:
-            if kept is None:
-                return None
             res = fit(self.mdp, kept, g, negative=removed,
                       negative_weight=float(method.weight), **self._irl_kwargs())
-            theta, rec_arrays = res.theta, {"loss": res.loss, "grad_norm": res.grad_norm}
             summary.update(iterations=res.iterations, converged=res.converged,
                            kept=len(kept), removed=0 if removed is None else len(removed))
-        phi = self.mdp.features
-        if len(theta) == phi.shape[1] + 1:  # the learned-sink variant: its own indicator
-            from tiebreak.irl.maxent import hstack_features
-
-            sink = np.zeros((self.mdp.n_states, 1))
-            sink[self.mdp.sink] = 1.0
-            phi = hstack_features([phi, sink])
-        rewards = phi @ theta
-        if self.cfg.irl.absorbing != "learned":
-            rewards[self.mdp.sink] = 0.0
-        policy = self._user_policy(rewards)
-        return policy, Recovered({"theta": theta, "rewards": rewards, "policy": policy,
-                                  **rec_arrays}, summary)
+        policy = self._user_policy(res.rewards)
+        return policy, Recovered({"theta": res.theta, "rewards": res.rewards, "policy": policy,
+                                  "loss": res.loss, "grad_norm": res.grad_norm}, summary)
 
     def preference_value(self, user: Mapping[str, np.ndarray], policy: np.ndarray) -> float:
         return expected_return(self._plan_model(), policy, rewards=user["rewards"],
