@@ -5,7 +5,7 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 DEV_STAMP := $(VENV)/.installed-dev
 
-.PHONY: run test lint bench bench-highway bench-scale clean
+.PHONY: run test lint bench bench-highway bench-scale bench-peers clean
 
 $(STAMP): pyproject.toml
 	$(PY) -m venv $(VENV)
@@ -32,6 +32,17 @@ bench: $(STAMP)  ## speed figures, measured side by side in one run
 
 bench-scale: $(STAMP)  ## time and peak memory of every stage against grid size, horizon, demos, rollouts
 	$(BIN)/python bench/bench_scale.py
+
+# imitation 1.0.1 pins gymnasium 0.29 and stable-baselines3 2.2: it gets a venv of its own
+PEERS := .venv-peers
+$(PEERS)/.installed:
+	$(PY) -m venv $(PEERS)
+	$(PEERS)/bin/pip install -q --upgrade pip
+	$(PEERS)/bin/pip install -q "imitation==1.0.1" "torch==2.13.0" "numpy<2"
+	touch $@
+
+bench-peers: $(STAMP) $(PEERS)/.installed  ## tiebreak's MaxEnt IRL vs imitation's MCE IRL on the same MDP and demos
+	$(BIN)/python bench/bench_peers.py --peer-python $(PEERS)/bin/python
 
 bench-highway: $(STAMP)  ## the default highway pipeline end to end, timed per stage
 	$(BIN)/python bench/bench_highway.py

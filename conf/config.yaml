@@ -5,6 +5,7 @@ defaults:
   - irl: maxent
   - risk: percentile
   - relearn: filter        # filter | tiebreak | prior | failures; tabular envs pick tiebreak
+  - runner: local          # local (process pool) | ray: where simulator episodes run
   - personas: grid
   - env: grid              # after learner/personas: an env may override their defaults
   - _self_

@@ -58,7 +58,7 @@ def test_the_true_return_loss_is_at_most_horizon_times_epsilon(results):
 def test_relearn_methods_are_validated(tmp_path):
     from tests.conftest import run_cli
 
-    bad = run_cli("run", "env=highway", "relearn=tiebreak", cwd=tmp_path)
-    assert bad.returncode == 2 and "relearn=tiebreak does not apply to env=highway" in bad.stderr
+    bad = run_cli("run", "env=highway", "relearn=prior", cwd=tmp_path)  # tabular only
+    assert bad.returncode == 2 and "relearn=prior does not apply to env=highway" in bad.stderr
     bad = run_cli("run", "relearn=tiebreak", "relearn.epsilon=-1", cwd=tmp_path)
     assert bad.returncode == 2 and "relearn.epsilon=-1.0 is out of range" in bad.stderr

@@ -226,11 +226,15 @@ def _render(stage: str, payload: dict[str, Any], console: Any, Table: Any) -> No
         def fmt(x: float | None) -> str:
             return "–" if x is None else f"{x:.2f}"
 
+        sequential = bool(b.get("sequential"))
+
         def ci(entry: dict[str, Any]) -> str:
             iv = entry.get("within_ci")
             if not iv:
                 return ""
-            return f"\n[{iv[0]:.2f},{iv[1]:.2f}]" if narrow else f" [{iv[0]:.2f}, {iv[1]:.2f}]"
+            used = f" n={entry['rollouts']}" if sequential and entry.get("rollouts") else ""
+            return (f"\n[{iv[0]:.2f},{iv[1]:.2f}]{used}" if narrow
+                    else f" [{iv[0]:.2f}, {iv[1]:.2f}]{used}")
 
         def side(entry: dict[str, Any]) -> str:
             if entry.get("below_fraction") is None:

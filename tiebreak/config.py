@@ -133,6 +133,9 @@ class RiskConfig:
     bootstrap: int = MISSING  # bootstrap resamples (0: no intervals)
     bootstrap_seed: int = MISSING
     upper: str = MISSING  # max: two-sided bounds (the thesis's) | none: only the lower tail
+    sequential: bool = False  # roll user policies out in batches until the verdict settles
+    batch: int = 50  # sequential: rollouts per policy between two looks
+    max_rollouts: int | None = None  # sequential: cap per policy (null: rollout.n)
 
 
 @dataclass
@@ -194,6 +197,16 @@ class ArtifactsConfig:
 
 
 @dataclass
+class RunnerConfig:
+    name: str = MISSING  # local (process pool) | ray
+    workers: int | None = None  # local: processes (null: the CPU count)
+    chunk: int = MISSING  # episodes per task sent to a worker
+    address: str | None = None  # ray: null (start a local instance) | auto | ray://host:port
+    num_cpus: int | None = None  # ray: CPUs of a local instance (null: all)
+    object_store_mb: float | None = None  # ray: object store of a local instance, MiB
+
+
+@dataclass
 class LimitsConfig:
     memory_gb: float | None = None  # refuse runs estimated to need more (null: 80 % of RAM)
 
@@ -211,6 +224,7 @@ class TiebreakConfig:
     artifacts: ArtifactsConfig = MISSING
     sweep: SweepConfig = MISSING
     limits: LimitsConfig = MISSING
+    runner: RunnerConfig = MISSING
     seed: int = MISSING
     plots: bool = MISSING
 
@@ -333,6 +347,21 @@ def validate(cfg: DictConfig) -> None:
         raise ConfigError(f"risk.method={c.risk.method} is unknown: expected monte_carlo or exact")
     _check(0.0 < c.risk.confidence < 1.0, "risk.confidence", c.risk.confidence, "in (0, 1)")
     _check(c.risk.bootstrap >= 0, "risk.bootstrap", c.risk.bootstrap, ">= 0")
+    _check(c.risk.batch >= 1, "risk.batch", c.risk.batch, ">= 1")
+    if c.runner.name not in ("local", "ray"):
+        raise ConfigError(f"runner={c.runner.name} is unknown: expected local or ray")
+    _check(c.runner.chunk >= 1, "runner.chunk", c.runner.chunk, ">= 1")
+    if c.runner.workers is not None:
+        _check(c.runner.workers >= 1, "runner.workers", c.runner.workers, ">= 1")
+    if c.runner.num_cpus is not None:
+        _check(c.runner.num_cpus >= 1, "runner.num_cpus", c.runner.num_cpus, ">= 1")
+    if c.runner.name == "ray":
+        import importlib.util
+
+        if importlib.util.find_spec("ray") is None:
+            raise ConfigError("runner=ray needs Ray: pip install 'tiebreak[ray]'")
+    if c.risk.max_rollouts is not None:
+        _check(c.risk.max_rollouts >= 1, "risk.max_rollouts", c.risk.max_rollouts, ">= 1")
     if c.irl.name not in ("maxent", "deep_maxent"):
         raise ConfigError(f"irl.name={c.irl.name} is unknown: expected maxent or deep_maxent")
     if c.irl.weight_decay is not None:

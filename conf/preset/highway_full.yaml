@@ -3,3 +3,6 @@
 # defaults list, so these win over them (an env file's global values do not: _self_ follows it).
 rollout:
   n: 500           # rollouts per policy (the issue's default; the grid's 10,000 are cheap)
+risk:
+  sequential: true # user and re-learned policies: batches until the verdict settles (<= 500)
+  batch: 50        # rollouts per look (10 chunks of 5 episodes over the worker processes)

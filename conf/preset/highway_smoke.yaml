@@ -9,3 +9,6 @@ learner:
 irl:
   iterations: 200
   background_per_policy: 3
+risk:
+  sequential: true
+  batch: 6

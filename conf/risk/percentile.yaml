@@ -8,3 +8,7 @@ confidence: 0.95    # level of the bootstrap intervals
 bootstrap: 1000     # bootstrap resamples (0: no intervals)
 bootstrap_seed: 3
 upper: max          # max: upper bound = the best optimal return (two-sided) | none: lower only
+sequential: false   # true: roll user policies out in batches until the verdict's time-uniform
+                    # interval clears the thresholds (docs/method.md, "Sequential verdicts")
+batch: 50           # sequential: rollouts per policy between two looks
+max_rollouts: null  # sequential: cap per policy (null: rollout.n); unsettled at the cap: uncertain

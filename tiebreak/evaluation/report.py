@@ -97,17 +97,20 @@ def _evaluation(evaluate: Any, figures: Any | None) -> list[str]:
     measures = res.get("measures", {})
     for name, p in res["personas"].items():
         a = p["after_filter"]
-        rows.append([name, p["verdict"], p["within_fraction"], p.get("within_ci"),
+        rows.append([name, p["verdict"], p.get("rollouts"), p["within_fraction"],
+                     p.get("within_ci"),
                      p.get("below_fraction"), p.get("above_fraction"), p["evd"],
                      *(p.get(k) for k in measures),
-                     f"{a['kept_demos']}/{a['total_demos']}", a["verdict"],
+                     f"{a['kept_demos']}/{a['total_demos']}", a["verdict"], a.get("rollouts"),
                      a["within_fraction"], a.get("within_ci"), a.get("below_fraction"),
                      a.get("above_fraction"), a.get("method"), a.get("preference_kept"),
+                     a.get("preference_kept_ci"),
                      *(a.get(k) for k in measures)])
-    parts.append(_table(["persona", "verdict", "within", "interval", "below", "above", "EVD",
-                         *measures.values(), "kept demos", "after: verdict", "after: within",
+    parts.append(_table(["persona", "verdict", "rollouts", "within", "interval", "below",
+                         "above", "EVD", *measures.values(), "kept demos", "after: verdict",
+                         "after: rollouts", "after: within",
                          "after: interval", "after: below", "after: above", "re-learning",
-                         "preference kept",
+                         "preference kept", "preference kept interval",
                          *(f"after: {m}" for m in measures.values())], rows))
     stat_rows = [[n, *(p["statistics"][k] for k in ("ks", "wasserstein1", "cvar_user",
                                                      "cvar_optimal"))]

@@ -13,7 +13,7 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from tiebreak.evaluation import stats
+from tiebreak.evaluation import sequential, stats
 from tiebreak.evaluation.stats import tolerance
 
 ACCEPTABLE, PARTIAL, UNACCEPTABLE = "acceptable", "partial", "unacceptable"
@@ -49,6 +49,14 @@ def risk_bounds(optimal_returns: np.ndarray, percentile: float) -> Bounds:
     if abs(delta) <= tolerance(x):
         delta = 0.0
     return Bounds(lower, float(x.max()), float(percentile), delta, mean)
+
+
+def sample_bounds(optimal_returns: np.ndarray, percentile: float, upper: str = "max") -> Bounds:
+    """:func:`risk_bounds` under ``risk.upper`` (``none``: no upper bound, only the lower tail
+    is risk)."""
+    b = risk_bounds(optimal_returns, percentile)
+    return b if upper == "max" else Bounds(b.lower, np.inf, b.percentile, b.delta,
+                                           b.optimal_mean)
 
 
 def _tol(bounds: Bounds) -> float:
@@ -93,7 +101,9 @@ def judge(user: np.ndarray, optimal: np.ndarray, bounds: Bounds, rc: object,
 
     ``fraction`` overrides the Monte Carlo within/below/above fractions (exact ones, from
     :func:`sides`' keys); a Monte Carlo verdict whose interval straddles a threshold is
-    ``uncertain`` and says how many rollouts would settle it.
+    ``uncertain`` and says how many rollouts would settle it. With ``risk.sequential`` the
+    interval is the time-uniform one of :mod:`tiebreak.evaluation.sequential` (valid at the
+    look the sequential rollouts stopped at) and an unsettled verdict is ``uncertain``.
     """
     exact = fraction is not None
     side = sides(user, bounds) if fraction is None else dict(fraction)
@@ -101,8 +111,15 @@ def judge(user: np.ndarray, optimal: np.ndarray, bounds: Bounds, rc: object,
     out: dict[str, object] = {**side,
                               "verdict": verdict(frac, rc.acceptable, rc.unacceptable),
                               "within_ci": None, "settle_rollouts": None,
+                              "rollouts": len(user),
                               "statistics": stats.two_sample(user, optimal,
                                                              bounds.percentile / 100.0)}
+    if not exact and rc.get("sequential"):
+        ci = sequential_interval(user, optimal, bounds, rc)
+        out["within_ci"] = list(ci)
+        if not sequential.settled(ci, float(rc.acceptable), float(rc.unacceptable)):
+            out["verdict"] = UNCERTAIN
+        return out
     if not exact and int(rc.bootstrap) > 0:
         _, ci = stats.bootstrap(optimal, user, bounds.percentile, float(rc.confidence),
                                 int(rc.bootstrap), int(rc.bootstrap_seed), bounds.upper)
@@ -115,6 +132,15 @@ def judge(user: np.ndarray, optimal: np.ndarray, bounds: Bounds, rc: object,
 
 
 UNCERTAIN = "uncertain"
+
+
+def sequential_interval(user: np.ndarray, optimal: np.ndarray, bounds: Bounds,
+                        rc: object) -> tuple[float, float]:
+    """The time-uniform interval of a user policy's within-bounds fraction
+    (:func:`tiebreak.evaluation.sequential.within_cs`) at level ``risk.confidence``."""
+    alpha = 1.0 - float(rc.confidence)
+    lower = sequential.percentile_interval(optimal, bounds.percentile, alpha / 2)
+    return sequential.within_cs(user, bounds.upper, lower, alpha, _tol(bounds))
 
 
 def state_risk(states: np.ndarray, out_of_bounds: np.ndarray, groups: np.ndarray,

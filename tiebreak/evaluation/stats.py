@@ -104,3 +104,32 @@ def cvar(x: np.ndarray, alpha: float) -> float:
 def two_sample(user: np.ndarray, optimal: np.ndarray, alpha: float) -> dict[str, float]:
     return {"ks": ks_statistic(user, optimal), "wasserstein1": wasserstein1_samples(user, optimal),
             "cvar_user": cvar(user, alpha), "cvar_optimal": cvar(optimal, alpha)}
+
+
+def kept_ratio(optimal: np.ndarray, user: np.ndarray, relearned: np.ndarray,
+               level: float = 0.95, B: int = 1000, seed: int = 0
+               ) -> tuple[float | None, Interval | None]:
+    """``(mean(relearned) - mean(optimal)) / (mean(user) - mean(optimal))`` of per-episode
+    returns under a persona's recovered reward (``preference_kept`` estimated from rollouts),
+    with a percentile bootstrap interval resampling each policy's episodes (None where the
+    user policy gains nothing over the optimum in the sample)."""
+    o, u, r = (np.asarray(x, float) for x in (optimal, user, relearned))
+    gain = u.mean() - o.mean()
+    if abs(gain) < 1e-9 * max(1.0, abs(o.mean())):
+        return None, None
+    point = float((r.mean() - o.mean()) / gain)
+    if B <= 0:
+        return point, None
+    rng = np.random.default_rng(seed)
+
+    def means(x: np.ndarray) -> np.ndarray:
+        return x[rng.integers(0, len(x), (B, len(x)))].mean(1)
+
+    mo, mu, mr = means(o), means(u), means(r)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ratios = (mr - mo) / (mu - mo)
+    ratios = ratios[np.isfinite(ratios)]
+    if not ratios.size:
+        return point, None
+    a = (1 - level) / 2
+    return point, Interval(*(float(v) for v in np.quantile(ratios, [a, 1 - a])))

@@ -124,3 +124,75 @@ class LookaheadPlanner:
         s = self.scores(env)
         best = np.flatnonzero(s >= s.max() - 1e-9)
         return int(best[0]) if IDLE not in best else IDLE  # prefer IDLE on ties
+
+
+class TieBreakPlanner(LookaheadPlanner):
+    """The thesis's definition of a preference, enforced on the lookahead planner
+    (``relearn=tiebreak`` on simulator tasks): the user's recovered reward chooses among the
+    first actions whose *true-reward* lookahead score is within ``epsilon`` of the best.
+
+    Both rewards are scored on the same simulator copies (one noise sample serves both), so the
+    planner costs one lookahead per candidate as before. Extra samples go to the
+    ``resample_top`` candidates the rule would pick first (the allowed actions by the user's
+    score, then the rest by the true score), so the chosen action's safety is checked as the
+    plain planner checks its own. The loss bound is per decision and in lookahead units: the
+    chosen action's estimated true score is within ``epsilon`` of the best estimate.
+    """
+
+    def __init__(self, true_fn: RewardFn, user_fn: RewardFn, epsilon: float,
+                 true_bonus: float = 0.0, **kw: Any):
+        super().__init__(true_fn, leaf_bonus=true_bonus, **kw)
+        self.user_fn, self.epsilon = user_fn, float(epsilon)
+
+    def _lookahead_pair(self, env: Any, a: int) -> np.ndarray:
+        """One noise sample of ``[true, user]`` lookahead returns of first action ``a``."""
+        sim = self._copy(env)
+        total, disc, act = np.zeros(2), 1.0, a
+        r = np.zeros(2)
+        for _j in range(self.depth + 1):
+            self._simulate(sim, act)
+            r = np.array([self.reward_fn(sim, act), self.user_fn(sim, act)])
+            total += disc * r
+            if sim.vehicle.crashed:
+                return total
+            disc *= self.gamma
+            act = self.continuation
+        left = (sim.config["duration"] - sim.time) * sim.config["policy_frequency"]
+        tail = min(max(left, 0.0), self.leaf_horizon) * r
+        tail[0] += self.leaf_bonus if left > 0 else 0.0  # the true reward's completion bonus
+        return total + disc * tail
+
+    def _order(self, true: np.ndarray, user: np.ndarray, actions: list[int]) -> list[int]:
+        """Candidates in the rule's order: allowed by the user's score, then the rest by the
+        true score (stable, so ties keep the action order)."""
+        best = max(true[a] for a in actions)
+        allowed = [a for a in actions if true[a] >= best - self.epsilon - 1e-9]
+        rest = [a for a in actions if a not in allowed]
+        return (sorted(allowed, key=lambda a: -user[a])
+                + sorted(rest, key=lambda a: -true[a]))
+
+    def pair_scores(self, env: Any) -> tuple[np.ndarray, np.ndarray, list[int]]:
+        """Mean ``(true, user)`` scores of every candidate and the candidates."""
+        total = np.zeros((2, self.n_actions))
+        count = np.zeros(self.n_actions)
+        skip = self._no_ops(env)
+        actions = [a for a in range(self.n_actions) if a not in skip]
+        for k in range(self.samples):
+            if k > 0 and self.resample_top:
+                mean = total / np.maximum(count, 1)
+                todo = self._order(mean[0], mean[1], actions)[: self.resample_top]
+            else:
+                todo = actions
+            for a in todo:
+                total[:, a] += self._lookahead_pair(env, a)
+                count[a] += 1
+        mean = total / np.maximum(count, 1)
+        return mean[0], mean[1], actions
+
+    def act(self, env: Any) -> int:
+        true, user, actions = self.pair_scores(env)
+        order = self._order(true, user, actions)
+        top = [a for a in order if a in order[:1] or (
+            true[a] >= max(true[b] for b in actions) - self.epsilon - 1e-9
+            and user[a] >= user[order[0]] - 1e-9)]
+        return IDLE if IDLE in top else int(top[0])  # prefer IDLE on ties, as the planner does

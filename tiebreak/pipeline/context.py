@@ -59,6 +59,9 @@ def validate(cfg: DictConfig) -> None:
     if cfg.risk.method == "exact" and not cls.exact:
         raise ConfigError(f"risk.method=exact needs a tabular task; env={cfg.env.name} has "
                           "continuous states: use risk.method=monte_carlo")
+    if cfg.risk.sequential and cfg.risk.method == "exact":
+        raise ConfigError("risk.sequential=true needs sampled returns; risk.method=exact has "
+                          "no sampling error to stop on: use one of them")
     if cfg.relearn.name not in cls.relearn_methods:
         raise ConfigError(f"relearn={cfg.relearn.name} does not apply to env={cfg.env.name}: "
                           f"use relearn={' or relearn='.join(cls.relearn_methods)}")
@@ -138,6 +141,8 @@ class Context:
             inputs = {s: self.key(s) for s in self.task.irl_inputs}
         elif stage == "rollout":
             config = self.sub("env", "rollout")
+            if self.cfg.risk.sequential:  # the users' rollouts stop on the verdicts' intervals
+                config["risk"] = plain(self.cfg.risk)
             inputs = {"train": self.key("train"), "irl": self.key("irl")}
         elif stage == "evaluate":
             config = self.sub("env", "risk", "irl", "rollout", "learner.gamma", "relearn")

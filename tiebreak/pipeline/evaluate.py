@@ -10,7 +10,9 @@ reported number"):
 * ``evd``: ``J(optimal) - J(user)`` under the true reward, ``J`` from :meth:`Task.value`
   (exact on tabular tasks, the paired rollouts' mean on simulators: ``value_method``);
 * re-learned policies are rolled out on the rollout stage's seeds (paired with the user
-  policy they replace); when every demonstration is kept the user policy stands unchanged.
+  policy they replace); when every demonstration is kept the user policy stands unchanged;
+* with ``risk.sequential`` user and re-learned policies are rolled out in batches until their
+  verdict settles (:mod:`tiebreak.pipeline.sequential`); ``rollouts`` says how many each got.
 """
 
 from __future__ import annotations
@@ -21,6 +23,7 @@ import numpy as np
 
 from tiebreak.evaluation import risk as riskmod
 from tiebreak.pipeline.context import Context
+from tiebreak.pipeline.sequential import roll_until_settled
 from tiebreak.pipeline.tblog import log_dir, write_scalars
 from tiebreak.store import Outputs
 from tiebreak.tasks.base import rollout_seeds
@@ -44,8 +47,13 @@ def _bounds(ctx: Context, optimal: np.ndarray, opt_policy: Any
         bounds = riskmod.risk_bounds(optimal, p)
         if not two_sided:
             bounds = riskmod.Bounds(bounds.lower, np.inf, p, bounds.delta, bounds.optimal_mean)
-    out: dict[str, Any] = {**bounds.to_dict(), "method": str(rc.method), "lower_ci": None}
-    if rc.method != "exact" and int(rc.bootstrap) > 0:
+    out: dict[str, Any] = {**bounds.to_dict(), "method": str(rc.method), "lower_ci": None,
+                           "sequential": bool(rc.sequential)}
+    if rc.sequential:  # the order-statistic interval the sequential verdicts rest on
+        from tiebreak.evaluation.sequential import percentile_interval
+
+        out["lower_ci"] = list(percentile_interval(optimal, p, (1.0 - float(rc.confidence)) / 2))
+    elif rc.method != "exact" and int(rc.bootstrap) > 0:
         from tiebreak.evaluation import stats
 
         ci, _ = stats.bootstrap(optimal, None, p, float(rc.confidence), int(rc.bootstrap),
@@ -71,18 +79,23 @@ def _state_risk(groups: Any, states: np.ndarray, out: np.ndarray) -> tuple[np.nd
     return riskmod.state_risk(states, out, groups.of_state, len(groups.labels))
 
 
+def _exact_preference(task: Any, user: Any, opt_policy: Any) -> bool:
+    return task.preference_value(user, opt_policy) is not None
+
+
 def _preference_kept(task: Any, user: Any, relearned: Any, user_policy: Any,
-                     opt_policy: Any) -> float | None:
+                     opt_policy: Any) -> tuple[float | None, None]:
     """``(U(relearned) - U(optimal)) / (U(user) - U(optimal))`` with ``U`` the value under the
     persona's recovered reward: 1 keeps the whole preference, 0 none of it (None where the task
-    cannot value policies under that reward, or the user policy gains nothing from it)."""
+    cannot value policies under that reward exactly, or the user policy gains nothing from it;
+    simulator tasks then estimate it from rollouts, with an interval)."""
     u_opt = task.preference_value(user, opt_policy)
     if u_opt is None:
-        return None
+        return None, None
     gain = task.preference_value(user, user_policy) - u_opt
     if abs(gain) < 1e-9:
-        return None
-    return float((task.preference_value(user, relearned) - u_opt) / gain)
+        return None, None
+    return float((task.preference_value(user, relearned) - u_opt) / gain), None
 
 
 def evaluate_outputs(ctx: Context) -> Outputs:
@@ -108,6 +121,11 @@ def evaluate_outputs(ctx: Context) -> Outputs:
             f"the lower bound rests on {len(optimal)} optimal rollouts, about {tail:.1f} of "
             f"them below it: raise rollout.n (>= {int(np.ceil(1000 / float(rc.percentile)))} "
             f"for 10 in the tail at p = {float(rc.percentile):g}) or use risk.method=exact")
+    if rc.sequential and not all(np.isfinite(bounds_out["lower_ci"])):
+        warnings.append(
+            f"{len(optimal)} optimal rollouts cannot bound the {float(rc.percentile):g}th "
+            f"percentile at confidence {float(rc.confidence):g} from both sides: sequential "
+            "verdicts cannot settle; raise rollout.n")
     reach = task.return_range(g)
     if reach is not None and riskmod.within_mask(np.array(reach), bounds).all():
         warnings.append(
@@ -157,17 +175,30 @@ def evaluate_outputs(ctx: Context) -> Outputs:
             demos.subset(~keep) if (~keep).any() else None)
         if unchanged:
             after.update(**judged, mean_return=entry["mean_return"], evd=entry["evd"],
-                         **measures, note=_ALL_KEPT, preference_kept=1.0)
+                         **measures, note=_ALL_KEPT, preference_kept=1.0,
+                         preference_kept_ci=None)
         elif relearned is not None:
             policy, rec = relearned
-            eps: Episodes = task.rollout(policy, n, seeds, f"re-learned: {name}")
+            eps: Episodes = (roll_until_settled(ctx, {f"re-learned: {name}": policy}, optimal)[
+                f"re-learned: {name}"] if rc.sequential
+                else task.rollout(policy, n, seeds, f"re-learned: {name}"))
             returns = eps.returns(g)
+            kept_value, kept_ci = _preference_kept(task, user_arrays, policy, user_policy,
+                                                   opt_policy)
+            if kept_value is None and not _exact_preference(task, user_arrays, opt_policy):
+                samples = [task.preference_returns(user_arrays, e)
+                           for e in (opt_eps, user_eps, eps)]
+                if all(x is not None for x in samples):
+                    from tiebreak.evaluation import stats
+
+                    kept_value, ci = stats.kept_ratio(*samples, float(rc.confidence),
+                                                      int(rc.bootstrap), int(rc.bootstrap_seed))
+                    kept_ci = None if ci is None else ci.to_list()
             after.update(**riskmod.judge(returns, optimal, bounds, rc, exact_fraction(policy)),
                          mean_return=float(returns.mean()),
                          evd=j_opt - task.value(policy, eps), **task.measure(policy, eps),
-                         recovered=rec.summary,
-                         preference_kept=_preference_kept(task, user_arrays, policy,
-                                                          user_policy, opt_policy))
+                         recovered=rec.summary, preference_kept=kept_value,
+                         preference_kept_ci=kept_ci)
             arrays[f"after_{name}"] = eps.arrays()
             arrays[f"relearned_{name}"] = rec.arrays
             saved["returns_after"] = returns
@@ -175,7 +206,8 @@ def evaluate_outputs(ctx: Context) -> Outputs:
         else:
             after.update(verdict=riskmod.UNACCEPTABLE, within_fraction=None, below_fraction=None,
                          above_fraction=None, mean_return=None, evd=None, within_ci=None,
-                         settle_rollouts=None, note=_NONE_KEPT, preference_kept=None,
+                         settle_rollouts=None, rollouts=0, note=_NONE_KEPT, preference_kept=None,
+                         preference_kept_ci=None,
                          **dict.fromkeys(task.measures))
         entry["after_filter"] = after
         if groups is not None:  # excess P(out of bounds | cell visited) over the optimal's

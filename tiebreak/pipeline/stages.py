@@ -100,13 +100,29 @@ def _rollout(ctx: Context) -> Outputs:
     for name in ctx.personas:
         policies[f"user_{name}"] = task.user_policy(irl_art.arrays(f"user_{name}"))
     arrays, summary = {}, {}
+    sequential = bool(ctx.cfg.risk.sequential)
     for label, policy in policies.items():
+        if sequential and label != "optimal":
+            break  # rolled out in batches below, against the optimal policy's bounds
         t0 = time.perf_counter()
         known = task.known_episodes(train_art) if label == "optimal" else None
         eps = task.rollout(policy, n, seeds, label, known)
         dt = time.perf_counter() - t0
         arrays[label] = eps.arrays()
         summary[label] = {**episode_summary(ctx, eps), "rollouts_per_s": n / max(dt, 1e-9)}
+    if sequential:
+        from tiebreak.pipeline.sequential import roll_until_settled
+
+        users = {k: v for k, v in policies.items() if k != "optimal"}
+        optimal = Episodes.from_arrays(arrays["optimal"]).returns(float(ctx.cfg.risk.gamma))
+        t0 = time.perf_counter()
+        rolled = roll_until_settled(ctx, users, optimal)
+        dt = time.perf_counter() - t0
+        total = sum(len(e) for e in rolled.values())
+        for label, eps in rolled.items():
+            arrays[label] = eps.arrays()
+            summary[label] = {**episode_summary(ctx, eps), "rollouts_per_s": total / max(
+                dt, 1e-9)}
     return Outputs(arrays=arrays, summary=summary)
 
 

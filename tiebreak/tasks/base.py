@@ -197,6 +197,13 @@ class Task(ABC):
         tasks; None where the task cannot say): the scale of ``preference_kept``."""
         return None
 
+    def preference_returns(self, user: Mapping[str, np.ndarray], episodes: Episodes
+                           ) -> np.ndarray | None:
+        """``[N]`` return of each episode under the persona's recovered reward, where the task
+        cannot value policies exactly (:meth:`preference_value` is None): ``preference_kept``
+        is then estimated from rollouts, with a bootstrap interval. None: not reported."""
+        return None
+
     @abstractmethod
     def user_policy(self, recovered: Mapping[str, np.ndarray]) -> Any:
         """The user policy of saved :attr:`Recovered.arrays`."""
@@ -253,3 +260,12 @@ def rollout_seeds(cfg: DictConfig) -> np.random.SeedSequence:
     from tiebreak.seeds import stream
 
     return stream(int(cfg.rollout.seed), "rollout")
+
+
+def sequential_seeds(cfg: DictConfig, batch: int) -> np.random.SeedSequence:
+    """The stream of sequential batch ``batch`` (``risk.sequential``): every user and
+    re-learned policy gets the same batches (paired), disjoint from the optimal policy's
+    rollout stream, which sets the bounds."""
+    from tiebreak.seeds import stream
+
+    return stream(int(cfg.rollout.seed), "rollout", "sequential", str(int(batch)))

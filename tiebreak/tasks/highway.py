@@ -40,6 +40,7 @@ class HighwayTask(Task):
     measures: ClassVar[dict[str, str]] = {"collision_rate": "collisions",
                                           "lane_changes": "lane changes"}
     irl_inputs: ClassVar[tuple[str, ...]] = ("demos", "train")
+    relearn_methods: ClassVar[tuple[str, ...]] = ("filter", "tiebreak")
 
     @classmethod
     def check_config(cls, cfg: DictConfig) -> None:
@@ -137,7 +138,7 @@ class HighwayTask(Task):
 
     def episodes(self, spec: Mapping[str, Any], seeds: Any, label: str) -> Episodes:
         with progress(label, len(seeds)) as advance:
-            return run_parallel(self.env_config, spec, seeds, progress=advance)
+            return run_parallel(self.env_config, spec, seeds, plain(self.cfg.runner), advance)
 
     def rollout_seed_list(self, n: int) -> np.ndarray:
         return episode_seeds(rollout_seeds(self.cfg), n)
@@ -248,6 +249,35 @@ class HighwayTask(Task):
 
     def user_policy(self, recovered: Mapping[str, np.ndarray]) -> dict[str, Any]:
         return self.planner_spec(reward_spec(recovered))
+
+    def relearn(self, method: DictConfig, user: Mapping[str, np.ndarray], kept: Episodes | None,
+                setup: Mapping[str, np.ndarray], removed: Episodes | None = None
+                ) -> tuple[Any, Recovered] | None:
+        """``tiebreak``: the planner for the persona's recovered reward (from all its
+        demonstrations) choosing only among first actions whose true-reward lookahead score is
+        within ``relearn.epsilon`` of the best (:class:`TieBreakPlanner`); ``filter``: IRL on
+        the kept demonstrations."""
+        if method.name != "tiebreak":
+            return super().relearn(method, user, kept, setup, removed)
+        eps = float(method.epsilon)
+        spec = {**self.user_policy(user), "tiebreak": {"epsilon": eps}}
+        return spec, Recovered({"loss": np.zeros(1), "grad_norm": np.zeros(1)},
+                               {"epsilon": eps})
+
+    def preference_returns(self, user: Mapping[str, np.ndarray], episodes: Episodes
+                           ) -> np.ndarray | None:
+        """Per-episode return under the persona's recovered reward: the reward of the features
+        after every step (what the user's planner maximises), summed over the episode."""
+        from tiebreak.irl.sampled import mlp_reward
+
+        phi = episodes.features[:, 1:]  # [N, T, F]: after each step
+        if "theta" in user:
+            r = phi @ np.asarray(user["theta"], float)
+        else:
+            weights = {k[4:]: np.asarray(v, float) for k, v in user.items()
+                       if k.startswith("net_")}
+            r = mlp_reward(weights, phi.reshape(-1, phi.shape[-1])).reshape(phi.shape[:2])
+        return (r * episodes.step_mask()).sum(1)
 
     # ----------------------------------------------------------------- rollouts and measures
 

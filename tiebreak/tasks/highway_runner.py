@@ -12,6 +12,10 @@ Policies travel to workers as small picklable *specs* (plain dicts) and are buil
   zips contain pickles; tiebreak loads them only from its own artifact store);
 * ``{"kind": "random"}``.
 
+A planner spec with ``"tiebreak": {"epsilon": e}`` is the tie-break planner
+(:class:`~tiebreak.learners.planner.TieBreakPlanner`): its ``reward`` only chooses among the
+first actions within ``e`` of the best true-reward lookahead score.
+
 A planner spec with ``"rationality": beta`` samples ``a ∝ exp(beta * score(a))`` instead of
 the best action (a Boltzmann-rational, soft-optimal driver).
 
@@ -22,8 +26,6 @@ sample-based IRL needs for importance weights.
 
 from __future__ import annotations
 
-import multiprocessing as mp
-import os
 from collections.abc import Callable, Mapping, Sequence
 from typing import Any
 
@@ -47,14 +49,21 @@ class _Policy:
                 from tiebreak.envs.highway import resolve_config
 
                 bonus = float(resolve_config(env_cfg)["reward"]["completion"])
-            self.impl = LookaheadPlanner(reward_fn(spec["reward"], env_cfg),
-                                         depth=int(spec["depth"]),
-                                         gamma=float(spec["gamma"]),
-                                         prune=tuple(spec["prune"]),
-                                         samples=int(spec["samples"]),
-                                         leaf_horizon=float(spec.get("leaf_horizon", 10.0)),
-                                         leaf_bonus=bonus,
-                                         resample_top=int(spec["resample_top"]))
+            kw = {"depth": int(spec["depth"]), "gamma": float(spec["gamma"]),
+                  "prune": tuple(spec["prune"]), "samples": int(spec["samples"]),
+                  "leaf_horizon": float(spec.get("leaf_horizon", 10.0)),
+                  "resample_top": int(spec["resample_top"])}
+            if "tiebreak" in spec:  # relearn=tiebreak: the user's reward breaks true-reward ties
+                from tiebreak.envs.highway import resolve_config
+                from tiebreak.learners.planner import TieBreakPlanner
+
+                self.impl = TieBreakPlanner(
+                    reward_fn({"kind": "true"}, env_cfg), reward_fn(spec["reward"], env_cfg),
+                    float(spec["tiebreak"]["epsilon"]),
+                    true_bonus=float(resolve_config(env_cfg)["reward"]["completion"]), **kw)
+            else:
+                self.impl = LookaheadPlanner(reward_fn(spec["reward"], env_cfg),
+                                             leaf_bonus=bonus, **kw)
         elif self.kind == "scripted":
             from tiebreak.demos.drivers import DriverParams, ScriptedDriver
 
@@ -178,19 +187,24 @@ def _worker(args: tuple) -> Episodes:
 
 
 def run_parallel(env_cfg: Mapping[str, Any], spec: Mapping[str, Any], seeds: Sequence[int],
-                 workers: int | None = None, chunk: int = 5,
+                 runner: Mapping[str, Any] | None = None,
                  progress: Callable[[int], None] | None = None) -> Episodes:
-    """:func:`run_episodes` split over ``workers`` processes (default: the CPU count)."""
+    """:func:`run_episodes` over chunks of ``runner.chunk`` seeds on the configured runner
+    (:mod:`tiebreak.runners`: a local process pool or Ray); episodes in seed order."""
+    from tiebreak.runners import chunk_size, run_chunks
+
     seeds = list(seeds)
-    workers = min(workers or os.cpu_count() or 1, max(1, len(seeds) // chunk))
-    if workers <= 1:
-        return run_episodes(env_cfg, spec, seeds, progress)
+    chunk = chunk_size(runner)
+    if len(seeds) <= chunk and (runner or {}).get("name", "local") == "local":
+        return run_episodes(env_cfg, spec, seeds, progress)  # no pool for one chunk
     parts = [seeds[i:i + chunk] for i in range(0, len(seeds), chunk)]
-    done, batches = 0, []
-    with mp.get_context("fork").Pool(workers) as pool:
-        for b in pool.imap(_worker, [(dict(env_cfg), dict(spec), p) for p in parts]):
-            batches.append(b)
-            done += len(b)
-            if progress is not None:
-                progress(done - 1)
+    done = [0]
+
+    def advance(batch: Episodes) -> None:
+        done[0] += len(batch)
+        if progress is not None:
+            progress(done[0] - 1)
+
+    batches = run_chunks(_worker, [(dict(env_cfg), dict(spec), p) for p in parts], runner,
+                         advance)
     return Episodes.concat(batches)
