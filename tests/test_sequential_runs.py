@@ -50,6 +50,17 @@ def test_an_unsettled_verdict_at_the_cap_is_uncertain(tmp_path, config_dir):  # 
     assert reckless["verdict"] == "uncertain" and reckless["rollouts"] == 20
 
 
+def test_too_few_optimal_rollouts_say_which_verdicts_cannot_settle(tmp_path, config_dir):  # noqa: F811
+    cfg = compose(["env=coin", "personas=coin", "rollout.n=40", "demos.n=20", *SEQ,
+                   f"artifacts.root={tmp_path}"], config_dir)
+    res = pipeline.run(cfg).summary
+    lo, hi = res["bounds"]["lower_ci"]
+    assert lo is None and hi is not None  # 40 rollouts: 0.95^40 > 0.0125
+    assert any("partial and unacceptable verdicts cannot settle" in w for w in res["warnings"])
+    # an unsettled verdict is uncertain, never a side of the threshold it cannot clear
+    assert res["personas"]["reckless"]["verdict"] in ("uncertain", "acceptable")
+
+
 def test_sequential_results_do_not_depend_on_the_other_personas(tmp_path):
     root = f"artifacts.root={tmp_path}"
     full = pipeline.run(compose([*SEQ, root])).summary

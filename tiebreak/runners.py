@@ -66,7 +66,8 @@ def _ray(fn: Callable[[Any], Any], chunks: Sequence[Any], runner: Mapping[str, A
         address = runner.get("address")
         kw: dict[str, Any] = {"include_dashboard": False, "log_to_driver": False,
                               "configure_logging": False}
-        if address is None:  # a local instance owned by this process
+        if address is None:  # a local instance owned by this process, even where a cluster
+            address = "local"  # runs (None would join it, and refuse the memory setting)
             cpus = runner.get("num_cpus")
             kw.update(num_cpus=int(cpus) if cpus else None,
                       object_store_memory=int(float(runner.get("object_store_mb") or 256)

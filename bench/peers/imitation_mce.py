@@ -49,6 +49,11 @@ def main() -> None:
         steps[0] += 1
         return step(*a, **k)
 
+    warm = mce_irl.MCEIRL(om, env, reward_nets.BasicRewardNet(
+        env.observation_space, env.action_space, use_action=False, use_next_state=False,
+        use_done=False, hid_sizes=[]), discount=g, log_interval=None,
+        rng=np.random.default_rng(0))
+    warm.train(max_iter=2)  # warm-up, as the tiebreak side's: imports and first allocations
     algo._train_step = counted
     base = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
     t0 = time.perf_counter()

@@ -29,8 +29,8 @@ def _fmt(x: Any) -> str:
         return "–"
     if isinstance(x, float):
         return f"{x:.3f}"
-    if isinstance(x, list) and len(x) == 2 and all(isinstance(v, float) for v in x):
-        return f"[{x[0]:.3f}, {x[1]:.3f}]"
+    if isinstance(x, list) and len(x) == 2 and all(isinstance(v, float | None) for v in x):
+        return "[" + ", ".join("–" if v is None else f"{v:.3f}" for v in x) + "]"
     return str(x)
 
 

@@ -10,9 +10,9 @@ Three pieces, their miscoverage adding up to ``alpha = 1 - risk.confidence``:
 1. **The lower bound's percentile** from the optimal policy's fixed sample of ``m`` rollouts:
    the distribution-free order-statistic interval (Thompson 1936; e.g. Hahn & Meeker,
    *Statistical Intervals*, §5.2): ``L`` lies in ``[X_(k), X_(j)]`` with probability at least
-   ``1 - alpha/2``, ``k`` and ``j`` from Binomial(m, p) tails of ``alpha/4`` each. It holds for
-   discrete return distributions too (the counts below ``L`` are stochastically bounded by
-   Binomial(m, p)). The sample is fixed in advance, so no time-uniformity is needed here.
+   ``1 - alpha/2``, ``k`` and ``j`` from Binomial(m, p) tails of ``alpha/4`` each. It holds,
+   conservatively, for discrete return distributions too (the counts below ``L`` are
+   stochastically bounded by Binomial(m, p)). The sample is fixed in advance, so no time-uniformity is needed here.
 2. **The user's fraction** ``w`` at those two fixed thresholds: a confidence sequence for a
    Bernoulli mean, valid uniformly over time (Howard, Ramdas, McAuliffe & Sekhon 2021,
    "Time-uniform, nonparametric, nonasymptotic confidence sequences", §3, the conjugate
@@ -24,7 +24,8 @@ Three pieces, their miscoverage adding up to ``alpha = 1 - risk.confidence``:
    is a nonnegative martingale with ``M_0 = 1`` when the successes ``S_t`` are Bernoulli(mu),
    so by Ville's inequality ``P(exists t: M_t(mu) >= 1/alpha') <= alpha'``; the sequence is
    ``{mu: M_t(mu) < 1/alpha'}``. ``r`` (:data:`PRIOR_COUNT` pseudo-observations) sets where it
-   is tightest; at 500 rollouts it is as narrow as a fixed-``n`` 95 % bootstrap interval.
+   is tightest; at 500 rollouts and ``alpha' = 0.0125`` it is about 1.8 times as wide as a
+   fixed-``n`` 95 % interval (the price of holding at every look).
    ``S_t`` counts returns in ``[L_hi, U]`` for the lower end and in ``[L_lo, U]`` for the
    upper end (``w`` is monotone in ``L``), ``alpha/4`` each.
 3. **Independence.** The user's rollouts use seed batches disjoint from the optimal sample's

@@ -111,8 +111,9 @@ def kept_ratio(optimal: np.ndarray, user: np.ndarray, relearned: np.ndarray,
                ) -> tuple[float | None, Interval | None]:
     """``(mean(relearned) - mean(optimal)) / (mean(user) - mean(optimal))`` of per-episode
     returns under a persona's recovered reward (``preference_kept`` estimated from rollouts),
-    with a percentile bootstrap interval resampling each policy's episodes (None where the
-    user policy gains nothing over the optimum in the sample)."""
+    with a percentile bootstrap interval resampling each policy's episodes independently (None
+    where the user policy gains nothing over the optimum in the sample; no interval where the
+    gain's own interval holds 0)."""
     o, u, r = (np.asarray(x, float) for x in (optimal, user, relearned))
     gain = u.mean() - o.mean()
     if abs(gain) < 1e-9 * max(1.0, abs(o.mean())):
@@ -126,10 +127,9 @@ def kept_ratio(optimal: np.ndarray, user: np.ndarray, relearned: np.ndarray,
         return x[rng.integers(0, len(x), (B, len(x)))].mean(1)
 
     mo, mu, mr = means(o), means(u), means(r)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        ratios = (mr - mo) / (mu - mo)
-    ratios = ratios[np.isfinite(ratios)]
-    if not ratios.size:
-        return point, None
     a = (1 - level) / 2
+    gains = np.quantile(mu - mo, [a, 1 - a])
+    if gains[0] <= 0 <= gains[1]:  # the denominator's interval holds 0: the ratio is unbounded
+        return point, None         # (Fieller 1954), so no finite interval is reported
+    ratios = (mr - mo) / (mu - mo)
     return point, Interval(*(float(v) for v in np.quantile(ratios, [a, 1 - a])))

@@ -142,7 +142,9 @@ class Context:
         elif stage == "rollout":
             config = self.sub("env", "rollout")
             if self.cfg.risk.sequential:  # the users' rollouts stop on the verdicts' intervals
-                config["risk"] = plain(self.cfg.risk)
+                config["risk"] = {k: plain(self.cfg.risk[k]) for k in (
+                    "sequential", "percentile", "upper", "gamma", "confidence", "acceptable",
+                    "unacceptable", "batch", "max_rollouts")}
             inputs = {"train": self.key("train"), "irl": self.key("irl")}
         elif stage == "evaluate":
             config = self.sub("env", "risk", "irl", "rollout", "learner.gamma", "relearn")

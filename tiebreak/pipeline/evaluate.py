@@ -52,7 +52,8 @@ def _bounds(ctx: Context, optimal: np.ndarray, opt_policy: Any
     if rc.sequential:  # the order-statistic interval the sequential verdicts rest on
         from tiebreak.evaluation.sequential import percentile_interval
 
-        out["lower_ci"] = list(percentile_interval(optimal, p, (1.0 - float(rc.confidence)) / 2))
+        out["lower_ci"] = [v if np.isfinite(v) else None for v in  # JSON: null, not -Infinity
+                           percentile_interval(optimal, p, (1.0 - float(rc.confidence)) / 2)]
     elif rc.method != "exact" and int(rc.bootstrap) > 0:
         from tiebreak.evaluation import stats
 
@@ -121,10 +122,13 @@ def evaluate_outputs(ctx: Context) -> Outputs:
             f"the lower bound rests on {len(optimal)} optimal rollouts, about {tail:.1f} of "
             f"them below it: raise rollout.n (>= {int(np.ceil(1000 / float(rc.percentile)))} "
             f"for 10 in the tail at p = {float(rc.percentile):g}) or use risk.method=exact")
-    if rc.sequential and not all(np.isfinite(bounds_out["lower_ci"])):
+    if rc.sequential and None in bounds_out["lower_ci"]:
+        lo_none, hi_none = (v is None for v in bounds_out["lower_ci"])
+        lost = ("no" if lo_none and hi_none else "partial and unacceptable" if lo_none
+                else "acceptable and partial")
         warnings.append(
             f"{len(optimal)} optimal rollouts cannot bound the {float(rc.percentile):g}th "
-            f"percentile at confidence {float(rc.confidence):g} from both sides: sequential "
+            f"percentile at confidence {float(rc.confidence):g} from both sides: {lost} "
             "verdicts cannot settle; raise rollout.n")
     reach = task.return_range(g)
     if reach is not None and riskmod.within_mask(np.array(reach), bounds).all():

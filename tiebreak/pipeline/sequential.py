@@ -5,6 +5,7 @@ is ``uncertain``). Written once against the task protocol: any task's ``rollout`
 
 from __future__ import annotations
 
+import time
 from typing import Any
 
 import numpy as np
@@ -22,11 +23,12 @@ def cap(ctx: Context) -> int:
     return int(rc.max_rollouts if rc.max_rollouts is not None else ctx.cfg.rollout.n)
 
 
-def roll_until_settled(ctx: Context, policies: dict[str, Any], optimal: np.ndarray
-                       ) -> dict[str, Episodes]:
+def roll_until_settled(ctx: Context, policies: dict[str, Any], optimal: np.ndarray,
+                       seconds: dict[str, float] | None = None) -> dict[str, Episodes]:
     """Episodes of every policy, each stopped at the first look whose interval settles its
     verdict against the bounds of the optimal returns ``optimal``. Every policy gets the same
-    batch seeds, so a policy's episodes do not depend on which others are rolled out."""
+    batch seeds, so a policy's episodes do not depend on which others are rolled out.
+    ``seconds`` (if given) receives each policy's rollout time."""
     rc, task = ctx.cfg.risk, ctx.task
     g = float(rc.gamma)
     bounds = riskmod.sample_bounds(optimal, float(rc.percentile), str(rc.upper))
@@ -37,7 +39,10 @@ def roll_until_settled(ctx: Context, policies: dict[str, Any], optimal: np.ndarr
         b = min(batch, most - done)
         seeds = sequential_seeds(ctx.cfg, j)
         for k in open_:
+            t0 = time.perf_counter()
             parts[k].append(task.rollout(policies[k], b, seeds, f"{k} (batch {j + 1})"))
+            if seconds is not None:
+                seconds[k] = seconds.get(k, 0.0) + time.perf_counter() - t0
         done, j = done + b, j + 1
         open_ = [k for k in open_ if not seq.settled(
             riskmod.sequential_interval(Episodes.concat(parts[k]).returns(g), optimal, bounds,

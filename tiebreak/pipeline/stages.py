@@ -115,14 +115,12 @@ def _rollout(ctx: Context) -> Outputs:
 
         users = {k: v for k, v in policies.items() if k != "optimal"}
         optimal = Episodes.from_arrays(arrays["optimal"]).returns(float(ctx.cfg.risk.gamma))
-        t0 = time.perf_counter()
-        rolled = roll_until_settled(ctx, users, optimal)
-        dt = time.perf_counter() - t0
-        total = sum(len(e) for e in rolled.values())
+        spent: dict[str, float] = {}
+        rolled = roll_until_settled(ctx, users, optimal, spent)
         for label, eps in rolled.items():
             arrays[label] = eps.arrays()
-            summary[label] = {**episode_summary(ctx, eps), "rollouts_per_s": total / max(
-                dt, 1e-9)}
+            summary[label] = {**episode_summary(ctx, eps),
+                              "rollouts_per_s": len(eps) / max(spent[label], 1e-9)}
     return Outputs(arrays=arrays, summary=summary)
 
 
