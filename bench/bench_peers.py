@@ -110,6 +110,9 @@ def main() -> None:
             res = run_side(python, script, arrays, mode)
             rows[label] = res
             res["evd"] = evd(ctx, np.asarray(res["rewards"]))
+            console.print(f"{name} · {label}: {res['iterations']} iterations, "  # as it comes
+                          f"{res['seconds']:.2f} s, peak {res['peak_mb']:.0f} MB, "
+                          f"EVD {res['evd']:.3f}")
         fixed_ratio = (rows["imitation, Adam"]["ms_per_iteration"]
                        / rows["tiebreak, Adam"]["ms_per_iteration"])
         for label, res in rows.items():

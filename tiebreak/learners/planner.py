@@ -145,7 +145,9 @@ class TieBreakPlanner(LookaheadPlanner):
         self.user_fn, self.epsilon = user_fn, float(epsilon)
 
     def _lookahead_pair(self, env: Any, a: int) -> np.ndarray:
-        """One noise sample of ``[true, user]`` lookahead returns of first action ``a``."""
+        """One noise sample of ``[true, user]`` lookahead returns of first action ``a`` (the
+        loop of :meth:`LookaheadPlanner._lookahead` for two rewards; the plain planner keeps
+        its own scalar loop, so its decisions stay bit-identical)."""
         sim = self._copy(env)
         total, disc, act = np.zeros(2), 1.0, a
         r = np.zeros(2)
