@@ -46,6 +46,9 @@ def test_highway_tiebreak_remedy_reports_preference_kept_with_an_interval(tmp_pa
         a = p["after_filter"]
         assert a["method"] == "tiebreak" and a["recovered"]["epsilon"] == 1.0
         assert a["rollouts"] >= 1 and a["collision_rate"] is not None
-        if a["preference_kept"] is not None:
+        if a["preference_kept_ci"] is not None:  # none where the gain's interval holds 0
             lo, hi = a["preference_kept_ci"]
-            assert lo <= hi
+            assert lo <= hi and a["preference_kept"] is not None
+    # estimated from rollouts: some persona's gain over the optimum is clear even at this scale
+    assert any(p["after_filter"]["preference_kept"] is not None
+               for p in out["personas"].values())
