@@ -59,6 +59,11 @@ def sample_bounds(optimal_returns: np.ndarray, percentile: float, upper: str = "
                                            b.optimal_mean)
 
 
+def bound_tolerance(bounds: Bounds) -> float:
+    """The comparison tolerance of returns against these bounds."""
+    return _tol(bounds)
+
+
 def _tol(bounds: Bounds) -> float:
     return tolerance(np.array([v for v in (bounds.lower, bounds.upper) if math.isfinite(v)]))
 

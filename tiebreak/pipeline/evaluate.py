@@ -80,23 +80,19 @@ def _state_risk(groups: Any, states: np.ndarray, out: np.ndarray) -> tuple[np.nd
     return riskmod.state_risk(states, out, groups.of_state, len(groups.labels))
 
 
-def _exact_preference(task: Any, user: Any, opt_policy: Any) -> bool:
-    return task.preference_value(user, opt_policy) is not None
-
-
 def _preference_kept(task: Any, user: Any, relearned: Any, user_policy: Any,
-                     opt_policy: Any) -> tuple[float | None, None]:
+                     opt_policy: Any) -> float | None:
     """``(U(relearned) - U(optimal)) / (U(user) - U(optimal))`` with ``U`` the value under the
     persona's recovered reward: 1 keeps the whole preference, 0 none of it (None where the task
     cannot value policies under that reward exactly, or the user policy gains nothing from it;
     simulator tasks then estimate it from rollouts, with an interval)."""
     u_opt = task.preference_value(user, opt_policy)
     if u_opt is None:
-        return None, None
+        return None
     gain = task.preference_value(user, user_policy) - u_opt
     if abs(gain) < 1e-9:
-        return None, None
-    return float((task.preference_value(user, relearned) - u_opt) / gain), None
+        return None
+    return float((task.preference_value(user, relearned) - u_opt) / gain)
 
 
 def evaluate_outputs(ctx: Context) -> Outputs:
@@ -187,9 +183,9 @@ def evaluate_outputs(ctx: Context) -> Outputs:
                 f"re-learned: {name}"] if rc.sequential
                 else task.rollout(policy, n, seeds, f"re-learned: {name}"))
             returns = eps.returns(g)
-            kept_value, kept_ci = _preference_kept(task, user_arrays, policy, user_policy,
-                                                   opt_policy)
-            if kept_value is None and not _exact_preference(task, user_arrays, opt_policy):
+            kept_value = _preference_kept(task, user_arrays, policy, user_policy, opt_policy)
+            kept_ci = None
+            if kept_value is None and task.preference_value(user_arrays, opt_policy) is None:
                 samples = [task.preference_returns(user_arrays, e)
                            for e in (opt_eps, user_eps, eps)]
                 if all(x is not None for x in samples):

@@ -32,6 +32,9 @@ def roll_until_settled(ctx: Context, policies: dict[str, Any], optimal: np.ndarr
     rc, task = ctx.cfg.risk, ctx.task
     g = float(rc.gamma)
     bounds = riskmod.sample_bounds(optimal, float(rc.percentile), str(rc.upper))
+    alpha = 1.0 - float(rc.confidence)  # the percentile's interval: once, not at every look
+    lower = seq.percentile_interval(optimal, bounds.percentile, alpha / 2)
+    tol = riskmod.bound_tolerance(bounds)
     most, batch = cap(ctx), int(rc.batch)
     parts: dict[str, list[Episodes]] = {k: [] for k in policies}
     open_, done, j = list(policies), 0, 0
@@ -45,6 +48,6 @@ def roll_until_settled(ctx: Context, policies: dict[str, Any], optimal: np.ndarr
                 seconds[k] = seconds.get(k, 0.0) + time.perf_counter() - t0
         done, j = done + b, j + 1
         open_ = [k for k in open_ if not seq.settled(
-            riskmod.sequential_interval(Episodes.concat(parts[k]).returns(g), optimal, bounds,
-                                        rc), float(rc.acceptable), float(rc.unacceptable))]
+            seq.within_cs(Episodes.concat(parts[k]).returns(g), bounds.upper, lower, alpha,
+                          tol), float(rc.acceptable), float(rc.unacceptable))]
     return {k: Episodes.concat(v) for k, v in parts.items()}

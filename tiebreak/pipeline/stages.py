@@ -101,9 +101,8 @@ def _rollout(ctx: Context) -> Outputs:
         policies[f"user_{name}"] = task.user_policy(irl_art.arrays(f"user_{name}"))
     arrays, summary = {}, {}
     sequential = bool(ctx.cfg.risk.sequential)
-    for label, policy in policies.items():
-        if sequential and label != "optimal":
-            break  # rolled out in batches below, against the optimal policy's bounds
+    fixed = {"optimal": policies["optimal"]} if sequential else policies  # users: below
+    for label, policy in fixed.items():
         t0 = time.perf_counter()
         known = task.known_episodes(train_art) if label == "optimal" else None
         eps = task.rollout(policy, n, seeds, label, known)
