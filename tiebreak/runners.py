@@ -6,7 +6,8 @@ the chunk (episodes are a function of their policy spec and reset seed), so the 
 the same episodes on every runner and any number of workers.
 
 * ``runner=local``: ``multiprocessing`` with the fork start method, ``runner.workers``
-  processes (null: the CPU count).
+  processes (null: the CPU count). The same count caps the threads of in-process work
+  (:func:`threads`: MaxEnt IRL's cross-validation folds) on every runner.
 * ``runner=ray``: Ray tasks (``pip install 'tiebreak[ray]'``). ``runner.address=null`` starts a
   local instance in this process (``runner.num_cpus`` CPUs), ``auto`` joins the cluster this
   machine belongs to (``ray start``), ``ray://host:10001`` a remote one through Ray Client.
@@ -26,6 +27,12 @@ DEFAULT: dict[str, Any] = {"name": "local", "workers": None, "chunk": 5}
 
 def chunk_size(runner: Mapping[str, Any] | None) -> int:
     return int((runner or DEFAULT).get("chunk") or DEFAULT["chunk"])
+
+
+def threads(runner: Mapping[str, Any] | None) -> int:
+    """Threads for in-process parallel work (MaxEnt IRL's cross-validation folds):
+    ``runner.workers``, or the CPU count."""
+    return max(1, int((runner or DEFAULT).get("workers") or os.cpu_count() or 1))
 
 
 def run_chunks(fn: Callable[[Any], Any], chunks: Sequence[Any],

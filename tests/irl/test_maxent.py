@@ -35,6 +35,34 @@ def test_numba_matches_numpy(grid_mdp):
     assert np.isclose(a[0], b[0]) and np.allclose(a[1], b[1])
 
 
+def test_only_reachable_states_are_planned_and_nothing_else_changes(grid_mdp):
+    """The numba passes skip ``(t, s)`` no episode can occupy; the soft policy everywhere an
+    episode can be matches the dense reference's, and elsewhere it is left uniform."""
+    m, H = grid_mdp, 30
+    r = np.random.default_rng(2).normal(size=m.n_states)
+    ref = np.empty((H, m.n_states, m.n_actions))
+    soft_passes_numpy(m.transitions, r, m.terminal, m.start, H, 1.0, ref)
+    plan = SoftPlanner(m.transitions, m.terminal, m.start, H, 1.0)
+    plan(r)
+    reach = plan.reach.astype(bool)
+    assert reach[0].sum() == 1 and not reach[:3].all()  # one start: early steps are sparse
+    live = reach & ~m.terminal[None, :]  # (the policy of an absorbing state is never used)
+    assert np.allclose(plan.pi[live], ref[live])
+    assert np.all(plan.pi[~reach] == 1.0 / m.n_actions)
+
+
+def test_folds_fitted_in_threads_choose_the_same_penalty(grid_mdp):
+    """Cross-validation folds fitted on several threads give the same scores, penalty and
+    weights as one after the other."""
+    m = grid_mdp
+    demos = Persona("expert", 5.0, ()).demonstrate(m, m.rewards, 12, seed=3)
+    kw = dict(iterations=200, tol=1e-4, optimizer="lbfgs", l2=None,
+              l2_grid=[1.0, 0.1, 0.01], folds=4)
+    one, three = (maxent_irl_mdp(m, demos, 1.0, workers=w, **kw) for w in (1, 3))
+    assert one.l2_scores and one.l2_scores == three.l2_scores and one.l2 == three.l2
+    assert np.array_equal(one.theta, three.theta)
+
+
 @pytest.mark.parametrize("gamma", [1.0, 0.9])
 def test_recovers_a_known_reward(grid_mdp, grid_env, gamma):
     """Demonstrations of a soft-optimal expert: the user policy has EVD near 0."""

@@ -26,8 +26,11 @@ The passes run as numba kernels over the sparse successor lists (a handful of su
 
 from __future__ import annotations
 
+import copy
 import dataclasses
+import queue
 from collections.abc import Callable, Sequence
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -97,15 +100,43 @@ def soft_passes_numpy(P: np.ndarray, r: np.ndarray, absorbing: np.ndarray, p0: n
 
 if numba is not None:
 
-    @numba.njit(cache=True, fastmath=False)
-    def _soft_passes_sparse(nxt, prob, r, absorbing, p0, H, gamma, pi, V, D, Dn, visits):
+    @numba.njit(cache=True)
+    def _reachable(nxt, prob, absorbing, p0, H):
+        """``[H, S]`` 1 where state ``s`` can be occupied at step ``t`` (``p0`` support, then
+        positive-probability successors of live states). Only these ``(t, s)`` need ``V_t`` and
+        ``pi_t``: a reachable state's successors are reachable one step later."""
+        S, A, K = nxt.shape
+        reach = np.zeros((H, S), np.uint8)
+        for s in range(S):
+            if p0[s] > 0.0:
+                reach[0, s] = 1
+        for t in range(H - 1):
+            for s in range(S):
+                if reach[t, s] == 0 or absorbing[s]:
+                    continue
+                for a in range(A):
+                    for k in range(K):
+                        if prob[s, a, k] > 0.0:
+                            reach[t + 1, nxt[s, a, k]] = 1
+        return reach
+
+    @numba.njit(cache=True, fastmath=False, nogil=True)
+    def _soft_passes_sparse(nxt, prob, r, absorbing, p0, H, gamma, reach, pi, V, D, Dn, visits):
         S, A, K = nxt.shape
         for s in range(S):
             V[s] = 0.0
         for t in range(H - 1, -1, -1):
-            # backward: V holds V_{t+1}; write V_t into D (scratch) then swap. (A parallel loop
-            # here synchronises H times per pass: measured slower on a shared 2-core machine)
+            # backward: V holds V_{t+1}; W = r + gamma V_{t+1} once per state, then V_t goes to
+            # D (scratch) and is swapped in. Only states reachable at t are computed (exact: no
+            # reachable state reads another's V_t); the rest hold 0, and their pi_t stays as
+            # initialised. (A parallel loop here synchronises H times per pass: measured slower
+            # on a shared 2-core machine)
             for s in range(S):
+                Dn[s] = r[s] + gamma * V[s]
+            for s in range(S):
+                if reach[t, s] == 0:
+                    D[s] = 0.0
+                    continue
                 if absorbing[s]:
                     D[s] = 0.0
                     for a in range(A):
@@ -115,8 +146,7 @@ if numba is not None:
                 for a in range(A):
                     q = 0.0
                     for k in range(K):
-                        sp = nxt[s, a, k]
-                        q += prob[s, a, k] * (r[sp] + gamma * V[sp])
+                        q += prob[s, a, k] * Dn[nxt[s, a, k]]
                     pi[t, s, a] = q
                     if q > m:
                         m = q
@@ -125,7 +155,8 @@ if numba is not None:
                     x = pi[t, s, a] - m
                     # below e^-700 a probability is 0 for every purpose here, and subnormal
                     # floats downstream would slow every pass several-fold
-                    e = np.exp(x) if x > -700.0 else 0.0
+                    # (exp(0) = 1 exactly: the best action's costs no call)
+                    e = 1.0 if x == 0.0 else (np.exp(x) if x > -700.0 else 0.0)
                     pi[t, s, a] = e
                     z += e
                 D[s] = m + np.log(z)
@@ -162,14 +193,15 @@ if numba is not None:
 
 if numba is not None:
 
-    @numba.njit(cache=True)
+    @numba.njit(cache=True, nogil=True)
     def _adam_loop(nxt, prob, phi, mu_D, absorbing, p0, H, gamma, theta, iterations, lr, l2,
                    losses, norms, tol):
         """The whole Adam optimisation in one compiled loop (same maths as the Python loop);
         stops once the gradient norm is at most ``tol``. Returns the steps taken."""
         S, A, _ = nxt.shape
         F = phi.shape[1]
-        pi = np.empty((H, S, A))
+        pi = np.full((H, S, A), 1.0 / A)
+        reach = _reachable(nxt, prob, absorbing, p0, H)
         V, D, Dn, visits = np.empty(S), np.empty(S), np.empty(S), np.empty(S)
         m, v = np.zeros(F), np.zeros(F)
         r = np.empty(S)
@@ -181,8 +213,8 @@ if numba is not None:
                 for f in range(F):
                     acc += phi[s, f] * theta[f]
                 r[s] = acc
-            v0 = _soft_passes_sparse(nxt, prob, r, absorbing, p0, H, gamma, pi, V, D, Dn,
-                                     visits)
+            v0 = _soft_passes_sparse(nxt, prob, r, absorbing, p0, H, gamma, reach, pi, V, D,
+                                     Dn, visits)
             loss, gn = v0, 0.0
             for f in range(F):
                 acc = 0.0
@@ -222,18 +254,29 @@ class SoftPlanner:
         S, A, _ = P.shape
         if self.backend == "numpy" and isinstance(P, SparseTransitions):
             self.P = P.toarray()  # the dense reference
-        self.pi = np.empty((self.H, S, A))
-        """``[H, S, A]`` soft policy of the last call (the MaxEnt model's ``pi_t(a|s)``)."""
+        self.pi = np.full((self.H, S, A), 1.0 / A)
+        """``[H, S, A]`` soft policy of the last call (the MaxEnt model's ``pi_t(a|s)``; with
+        numba, uniform where state ``s`` cannot be occupied at step ``t``)."""
         if self.backend == "numba":
             self.nxt, self.prob = _sparse(P)
+            self.reach = _reachable(self.nxt, self.prob, self.absorbing, self.p0, self.H)
             self.V, self.D, self.Dn, self.visits = (np.empty(S) for _ in range(4))
+
+    def clone(self) -> SoftPlanner:
+        """The same dynamics (shared, read-only) with buffers of its own, for another thread."""
+        c = copy.copy(self)
+        c.pi = np.full_like(self.pi, 1.0 / self.pi.shape[2])
+        if self.backend == "numba":
+            c.V, c.D, c.Dn, c.visits = (np.empty_like(self.V) for _ in range(4))
+        return c
 
     def __call__(self, r: np.ndarray) -> tuple[float, np.ndarray]:
         if self.backend == "numpy":
             return soft_passes_numpy(self.P, r, self.absorbing, self.p0, self.H, self.gamma,
                                      self.pi)
         v0 = _soft_passes_sparse(self.nxt, self.prob, np.ascontiguousarray(r, dtype=float),
-                                 self.absorbing, self.p0, self.H, self.gamma, self.pi, self.V,
+                                 self.absorbing, self.p0, self.H, self.gamma, self.reach,
+                                 self.pi, self.V,
                                  self.D, self.Dn, self.visits)
         return float(v0), self.visits.copy()
 
@@ -353,28 +396,54 @@ def _fit_lbfgs(plan: SoftPlanner, phi: np.ndarray, mu: np.ndarray, l2: float,
 
 def select_l2(plan: SoftPlanner, phi: np.ndarray, demos: Episodes, gamma: float,
               grid: Sequence[float], folds: int, iterations: int, lr: float, tol: float,
-              optimizer: str) -> tuple[float, dict[float, float]]:
+              optimizer: str, workers: int = 1) -> tuple[float, dict[float, float]]:
     """The L2 penalty of ``grid`` whose fits give the held-out demonstrations the highest
     likelihood (``folds``-fold cross-validation, demonstration ``i`` in fold ``i % folds``).
 
     Each fold is fitted along the grid from the strongest penalty down, warm-started from the
-    previous solution. Returns the chosen penalty and the mean held-out log-likelihood per
-    demonstration of every candidate; ties go to the stronger penalty. With fewer than two
-    demonstrations nothing can be held out and the strongest penalty is returned."""
+    previous solution. The folds are independent: up to ``workers`` threads fit them at once,
+    each on its own copy of the planner's buffers (the passes release the GIL), and the scores
+    are summed in fold order, so the result does not depend on ``workers``. Returns the chosen
+    penalty and the mean held-out log-likelihood per demonstration of every candidate; ties go
+    to the stronger penalty. With fewer than two demonstrations nothing can be held out and the
+    strongest penalty is returned."""
     grid = sorted({float(x) for x in grid}, reverse=True)
     k = min(int(folds), len(demos))
     if k < 2:
         return grid[0], {}
     fold = np.arange(len(demos)) % k
-    scores = {lam: 0.0 for lam in grid}
-    for j in range(k):
+
+    def path(j: int, p: SoftPlanner) -> list[float]:
         train, held = demos.subset(fold != j), demos.subset(fold == j)
         mu = demo_feature_expectations(phi, train, gamma)
-        theta = np.zeros(phi.shape[1])
+        theta, out = np.zeros(phi.shape[1]), []
         for lam in grid:
-            theta = _fit(plan, phi, mu, lam, theta, iterations, lr, tol, optimizer).theta
-            plan(phi @ theta)
-            scores[lam] += demo_log_likelihood(plan.pi, held) * len(held) / len(demos)
+            theta = _fit(p, phi, mu, lam, theta, iterations, lr, tol, optimizer).theta
+            p(phi @ theta)
+            out.append(demo_log_likelihood(p.pi, held) * len(held) / len(demos))
+        return out
+
+    n = max(1, min(int(workers), k))
+    if n == 1:
+        per_fold = [path(j, plan) for j in range(k)]
+    else:
+        free: queue.SimpleQueue[SoftPlanner] = queue.SimpleQueue()
+        for p in [plan, *(plan.clone() for _ in range(n - 1))]:
+            free.put(p)
+
+        def task(j: int) -> list[float]:
+            p = free.get()
+            try:
+                return path(j, p)
+            finally:
+                free.put(p)
+
+        with ThreadPoolExecutor(n) as pool:
+            per_fold = list(pool.map(task, range(k)))
+    scores = {lam: 0.0 for lam in grid}
+    for row in per_fold:
+        for lam, v in zip(grid, row, strict=True):
+            scores[lam] += v
     best = max(grid, key=lambda lam: (round(scores[lam], 9), lam))
     return best, scores
 
@@ -403,6 +472,7 @@ def maxent_irl(
     prior_strength: float = 0.0,
     negative: Episodes | None = None,
     negative_weight: float = 0.0,
+    workers: int = 1,
 ) -> MaxEntResult:
     """MaxEnt IRL on any tabular MDP given as arrays: the dual minimised by Adam (Kingma & Ba
     2015) or L-BFGS (the dual is convex in ``theta``, and strictly so with ``l2 > 0``).
@@ -431,6 +501,7 @@ def maxent_irl(
             Shiarlis et al. 2016, as a likelihood contrast): maximise
             ``mean log p(kept) - c mean log p(negative)`` with ``c = negative_weight < 1``, the
             dual ``(1 - c) p0·V_0 - theta·(mu_D - c mu_F)``, still convex.
+        workers: threads fitting the cross-validation folds at once (the result is the same).
     """
     P = transitions if isinstance(transitions, SparseTransitions) else np.asarray(
         transitions, float)
@@ -452,12 +523,13 @@ def maxent_irl(
         raise ValueError("l2=None needs a non-empty l2_grid to choose from")
     if prior is not None or negative is not None:
         return _contrast(plan, phi, demos, mu_D, gamma, l2, l2_grid, folds, iterations, lr,
-                         tol, optimizer, prior, prior_strength, negative, negative_weight)
+                         tol, optimizer, prior, prior_strength, negative, negative_weight,
+                         workers)
     if l2 is None:
         if not l2_grid:
             raise ValueError("l2=None needs a non-empty l2_grid to choose from")
         l2, scores = select_l2(plan, phi, demos, gamma, l2_grid, folds, iterations, lr, tol,
-                               optimizer)
+                               optimizer, workers)
     theta = np.zeros(phi.shape[1]) if theta0 is None else np.asarray(theta0, float)
     fit = _fit(plan, phi, mu_D, float(l2), theta, int(iterations), float(lr), float(tol),
                optimizer, callback)
@@ -471,12 +543,12 @@ def _contrast(plan: SoftPlanner, phi: np.ndarray, demos: Episodes, mu_D: np.ndar
               gamma: float, l2: float | None, l2_grid: Sequence[float], folds: int,
               iterations: int, lr: float, tol: float, optimizer: str,
               prior: np.ndarray | None, strength: float, negative: Episodes | None,
-              c: float) -> MaxEntResult:
+              c: float, workers: int = 1) -> MaxEntResult:
     """The MAP / negative-evidence objectives of :func:`maxent_irl`."""
     n = len(demos)
     if l2 is None:  # the penalty of the kept demonstrations alone, by held-out likelihood
         l2 = select_l2(plan, phi, demos, gamma, l2_grid, folds, iterations, lr, tol,
-                       optimizer)[0] if n >= 2 else max(l2_grid)
+                       optimizer, workers)[0] if n >= 2 else max(l2_grid)
     centre = np.zeros(phi.shape[1]) if prior is None else np.asarray(prior, float)
     lam = float(l2) + (float(strength) / max(n, 1) if prior is not None else 0.0)
     mu, scale = mu_D, 1.0

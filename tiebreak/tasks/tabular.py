@@ -28,6 +28,7 @@ from tiebreak.mdp import (
     validate_mdp,
 )
 from tiebreak.progress import progress
+from tiebreak.runners import threads
 from tiebreak.store import Artifact, Outputs
 from tiebreak.tasks.base import Recovered, StateGroups, Task, plain
 from tiebreak.trajectories import Episodes
@@ -88,8 +89,9 @@ class TabularTask(Task):
             H, A = cls.horizon_of(cfg), 4
             kinds = str(cfg.env.features).split("+")
             F = sum(2 if k in ("state", "cell") else 16 for k in kinds)  # one-hots are sparse
-            out["env.map"] = (3 * 16.0 * S * A * 3 + 8.0 * S * F
-                              + 8.0 * H * S * A * (3 + len(cfg.personas)))
+            # (one soft-policy table per thread fitting the IRL folds)
+            tables = 2 + len(cfg.personas) + threads(cfg.get("runner"))
+            out["env.map"] = 3 * 16.0 * S * A * 3 + 8.0 * S * F + 8.0 * H * S * A * tables
         return out
 
     # ----------------------------------------------------------------- model
@@ -334,7 +336,8 @@ class TabularTask(Task):
         return {"iterations": int(ic.iterations), "lr": float(ic.lr),
                 "l2": None if ic.l2 is None else float(ic.l2),
                 "tol": float(ic.tolerance or 0.0), "optimizer": str(ic.optimizer),
-                "l2_grid": list(ic.l2_grid or []), "folds": int(ic.folds or 0)}
+                "l2_grid": list(ic.l2_grid or []), "folds": int(ic.folds or 0),
+                "workers": threads(self.cfg.get("runner"))}
 
     def _irl_fit(self) -> Any:
         from tiebreak.irl.maxent import maxent_irl_absorbing, maxent_irl_mdp
