@@ -9,6 +9,7 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from tests.conftest import run_cli
@@ -212,3 +213,17 @@ def test_multirun_workers_die_with_the_main_process(tmp_path):
     while session() and time.time() < deadline:
         time.sleep(0.3)
     assert session() == []
+
+
+def test_a_300x300_generated_map_is_estimated_to_fit_a_workstation():
+    """Deterministic policies are uint8 one-hots and the estimate counts the peak stage, not
+    every table at once: a 300x300 map (horizon 1,200) is estimated below 12 GiB."""
+    from tiebreak.api import compose
+    from tiebreak.mdp import greedy_policy
+    from tiebreak.tasks.tabular import GridTask
+
+    pi = greedy_policy(np.array([[[0.0, 1.0, 1.0], [2.0, 0.0, 0.0]]]))
+    assert pi.dtype == np.uint8 and pi.tolist() == [[[0, 1, 0], [1, 0, 0]]]
+    cfg = compose(["env=generated", "env.generate.rows=300", "runner.workers=2"])
+    need = max(GridTask.estimate_bytes(cfg).values()) / 2**30
+    assert 5 < need < 12, need

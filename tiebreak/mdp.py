@@ -335,9 +335,10 @@ def soft_finite_horizon_vi(
 
 def greedy_policy(Q: np.ndarray, tol: float = 1e-9) -> np.ndarray:
     """Deterministic one-hot policy over the last axis of ``Q`` (``[S, A]`` or ``[H, S, A]``);
-    ties go to the lowest action index."""
+    ties go to the lowest action index. The one-hot is ``uint8`` (exact, and an eighth of a
+    float table: a 300x300 map's ``[H, S, A]`` policy is 0.4 GB, not 3.1)."""
     best = Q >= Q.max(-1, keepdims=True) - tol
-    return np.eye(Q.shape[-1])[best.argmax(-1)]
+    return np.eye(Q.shape[-1], dtype=np.uint8)[best.argmax(-1)]
 
 
 def boltzmann_policy(Q: np.ndarray, rationality: float) -> np.ndarray:

@@ -60,8 +60,6 @@ def sample_rollouts(
     H = mdp.horizon
     nxt, cum = mdp.successors()
     rk = mdp.successor_rewards(rewards)  # [S, A, K]: r(s, a, s') of each successor
-    cum_pi = np.cumsum(policy, axis=-1)
-    cum_pi[..., -1] = 1.0
     s = rng.choice(mdp.n_states, size=n, p=mdp.start)
     alive = ~mdp.terminal[s]
     returns = np.zeros(n)
@@ -78,8 +76,11 @@ def sample_rollouts(
             if record:
                 states[:, t + 1 :] = np.where(alive[:, None], 0, mdp.sink)
             break
-        cp = cum_pi if policy.ndim == 2 else cum_pi[min(t, len(policy) - 1)]
-        a = (cp[s] < rng.random(n)[:, None]).sum(1)
+        # the action CDF of the current states only: no [H, S, A] float copy of the policy
+        cp = np.cumsum((policy if policy.ndim == 2 else policy[min(t, len(policy) - 1)])[s],
+                       axis=-1, dtype=float)
+        cp[:, -1] = 1.0
+        a = (cp < rng.random(n)[:, None]).sum(1)
         k = (cum[s, a] < rng.random(n)[:, None]).sum(1)
         s_next = nxt[s, a, k]
         r_t = np.where(alive, rk[s, a, k], 0.0)

@@ -89,9 +89,13 @@ class TabularTask(Task):
             H, A = cls.horizon_of(cfg), 4
             kinds = str(cfg.env.features).split("+")
             F = sum(2 if k in ("state", "cell") else 16 for k in kinds)  # one-hots are sparse
-            # (one soft-policy table per thread fitting the IRL folds)
-            tables = 2 + len(cfg.personas) + threads(cfg.get("runner"))
-            out["env.map"] = 3 * 16.0 * S * A * 3 + 8.0 * S * F + 8.0 * H * S * A * tables
+            hsa = float(H) * S * A
+            # at the peak, either one float [H, S, A] soft policy per thread fitting IRL folds,
+            # or two backward inductions' Q at once (relearn=tiebreak) with their masks; the
+            # uint8 one-hot policies (optimal, each persona's user and re-learned) are all kept
+            transient = 8.0 * hsa * max(threads(cfg.get("runner")), 2) + 3.0 * hsa
+            kept = hsa * (1 + 2 * len(cfg.personas)) + 2 * 8.0 * H * S
+            out["env.map"] = 3 * 16.0 * S * A * 3 + 8.0 * S * F + transient + kept
         return out
 
     # ----------------------------------------------------------------- model
