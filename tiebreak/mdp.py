@@ -341,11 +341,15 @@ def greedy_policy(Q: np.ndarray, tol: float = 1e-9) -> np.ndarray:
     return np.eye(Q.shape[-1], dtype=np.uint8)[best.argmax(-1)]
 
 
-def boltzmann_policy(Q: np.ndarray, rationality: float) -> np.ndarray:
-    """Boltzmann-rational policy ``pi(a|s) ∝ exp(beta Q(s, a))`` (Ziebart 2010; Baker 2009)."""
-    z = rationality * (Q - Q.max(-1, keepdims=True))
-    e = np.exp(z)
-    return e / e.sum(-1, keepdims=True)
+def boltzmann_policy(Q: np.ndarray, rationality: float, out: np.ndarray | None = None
+                     ) -> np.ndarray:
+    """Boltzmann-rational policy ``pi(a|s) ∝ exp(beta Q(s, a))`` (Ziebart 2010; Baker 2009).
+    ``out=Q`` computes it in place (no temporary tables the size of ``Q``)."""
+    out = np.subtract(Q, Q.max(-1, keepdims=True), out=out)
+    out *= rationality
+    np.exp(out, out=out)
+    out /= out.sum(-1, keepdims=True)
+    return out
 
 
 def state_visitation(

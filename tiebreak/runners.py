@@ -32,7 +32,15 @@ def chunk_size(runner: Mapping[str, Any] | None) -> int:
 def threads(runner: Mapping[str, Any] | None) -> int:
     """Threads for in-process parallel work (MaxEnt IRL's cross-validation folds):
     ``runner.workers``, or the CPU count."""
-    return max(1, int((runner or DEFAULT).get("workers") or os.cpu_count() or 1))
+    return max(1, int((runner or DEFAULT).get("workers") or cpus()))
+
+
+def cpus() -> int:
+    """CPUs this process may run on (its affinity: a container's or ``taskset``'s limit)."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):  # not Linux
+        return os.cpu_count() or 1
 
 
 def run_chunks(fn: Callable[[Any], Any], chunks: Sequence[Any],
@@ -46,7 +54,7 @@ def run_chunks(fn: Callable[[Any], Any], chunks: Sequence[Any],
         return _ray(fn, chunks, runner, progress)
     if name != "local":
         raise ConfigError(f"runner={name} is unknown: expected local or ray")
-    workers = min(int(runner.get("workers") or os.cpu_count() or 1), len(chunks))
+    workers = min(int(runner.get("workers") or cpus()), len(chunks))
     if workers <= 1:
         out = []
         for c in chunks:

@@ -63,6 +63,55 @@ def test_folds_fitted_in_threads_choose_the_same_penalty(grid_mdp):
     assert np.array_equal(one.theta, three.theta)
 
 
+def test_a_demonstration_the_model_cannot_produce_is_scored_as_before():
+    """Demonstrations from a dataset may start where the model's start distribution does not:
+    their steps are planned too, so held-out scores equal the full passes' (the dense
+    reference, which plans every state)."""
+    S, A, H = 6, 2, 8
+    P = np.zeros((S, A, S))
+    for s in range(S):
+        P[s, 0, max(s - 1, 0)] = 1.0
+        P[s, 1, min(s + 1, S - 1)] = 1.0
+    start = np.eye(S)[0]
+    states = np.tile(np.minimum(np.arange(H + 1) + 2, S - 1), (6, 1))  # they start in state 2
+    actions = np.ones((6, H), dtype=int)
+    kw = dict(iterations=200, tol=1e-6, optimizer="lbfgs", l2=None, l2_grid=[1.0, 0.1, 0.01],
+              folds=3)
+    fast, ref = (maxent_irl(P, np.eye(S), start, H, 1.0, states, actions, backend=b, **kw)
+                 for b in ("numba", "numpy"))
+    assert fast.l2 == ref.l2
+    assert all(np.isclose(fast.l2_scores[k], ref.l2_scores[k]) for k in ref.l2_scores)
+
+
+def test_a_failing_fold_stops_the_others_at_their_next_pass(grid_mdp, monkeypatch):
+    """An error (or Ctrl-C) in one fold thread reaches the caller at once; the other folds are
+    abandoned at their next pass instead of running to the end."""
+    import tiebreak.irl.maxent as M
+
+    m = grid_mdp
+    demos = Persona("expert", 5.0, ()).demonstrate(m, m.rewards, 12, seed=3)
+    calls, real = [], M.SoftPlanner.__call__
+
+    def flaky(self, r):
+        calls.append(1)
+        if len(calls) == 5:
+            raise RuntimeError("fold failed")
+        return real(self, r)
+
+    monkeypatch.setattr(M.SoftPlanner, "__call__", flaky)
+    with pytest.raises(RuntimeError, match="fold failed"):
+        maxent_irl_mdp(m, demos, 1.0, iterations=200, tol=1e-4, optimizer="lbfgs", l2=None,
+                       l2_grid=[1.0, 0.1, 0.01], folds=4, workers=2)
+    done = len(calls)
+    monkeypatch.setattr(M.SoftPlanner, "__call__", real)
+    full = []
+    monkeypatch.setattr(M.SoftPlanner, "__call__", lambda self, r: (full.append(1),
+                                                                     real(self, r))[1])
+    maxent_irl_mdp(m, demos, 1.0, iterations=200, tol=1e-4, optimizer="lbfgs", l2=None,
+                   l2_grid=[1.0, 0.1, 0.01], folds=4, workers=2)
+    assert done < len(full) / 2
+
+
 @pytest.mark.parametrize("gamma", [1.0, 0.9])
 def test_recovers_a_known_reward(grid_mdp, grid_env, gamma):
     """Demonstrations of a soft-optimal expert: the user policy has EVD near 0."""

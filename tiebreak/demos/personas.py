@@ -63,7 +63,7 @@ class Persona:
     def policy(self, mdp: TabularMDP, reward: np.ndarray) -> np.ndarray:
         """Time-indexed ``[H, S, A]`` Boltzmann policy over the finite-horizon optimal Q."""
         _, Q = finite_horizon_vi(mdp, reward, self.gamma)
-        return boltzmann_policy(Q, self.rationality)
+        return boltzmann_policy(Q, self.rationality, out=Q)  # (Q is ours: no second table)
 
     def demonstrate(self, mdp: TabularMDP, reward: np.ndarray, n: int,
                     seed: int | np.random.SeedSequence) -> Episodes:

@@ -29,6 +29,7 @@ from __future__ import annotations
 import copy
 import dataclasses
 import queue
+import threading
 from collections.abc import Callable, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
@@ -101,18 +102,17 @@ def soft_passes_numpy(P: np.ndarray, r: np.ndarray, absorbing: np.ndarray, p0: n
 if numba is not None:
 
     @numba.njit(cache=True)
-    def _reachable(nxt, prob, absorbing, p0, H):
-        """``[H, S]`` 1 where state ``s`` can be occupied at step ``t`` (``p0`` support, then
-        positive-probability successors of live states). Only these ``(t, s)`` need ``V_t`` and
-        ``pi_t``: a reachable state's successors are reachable one step later."""
+    def _reachable(nxt, prob, absorbing, reach):
+        """Completes ``reach [H, S]`` (1 where state ``s`` can be occupied at step ``t``; seeded
+        with the start's support at ``t = 0`` and any demonstrated ``(t, s)``) forward: the
+        positive-probability successors of a marked state are marked one step later (an
+        absorbing state's mass stops after step 0, as in the forward pass). Only these
+        ``(t, s)`` need ``V_t`` and ``pi_t``."""
         S, A, K = nxt.shape
-        reach = np.zeros((H, S), np.uint8)
-        for s in range(S):
-            if p0[s] > 0.0:
-                reach[0, s] = 1
+        H = reach.shape[0]
         for t in range(H - 1):
             for s in range(S):
-                if reach[t, s] == 0 or absorbing[s]:
+                if reach[t, s] == 0 or (absorbing[s] and t > 0):
                     continue
                 for a in range(A):
                     for k in range(K):
@@ -201,7 +201,11 @@ if numba is not None:
         S, A, _ = nxt.shape
         F = phi.shape[1]
         pi = np.full((H, S, A), 1.0 / A)
-        reach = _reachable(nxt, prob, absorbing, p0, H)
+        reach = np.zeros((H, S), np.uint8)
+        for s in range(S):
+            if p0[s] > 0.0:
+                reach[0, s] = 1
+        _reachable(nxt, prob, absorbing, reach)
         V, D, Dn, visits = np.empty(S), np.empty(S), np.empty(S), np.empty(S)
         m, v = np.zeros(F), np.zeros(F)
         r = np.empty(S)
@@ -243,6 +247,10 @@ def _sparse(P: np.ndarray | SparseTransitions) -> tuple[np.ndarray, np.ndarray]:
     return np.ascontiguousarray(P.next_states), np.ascontiguousarray(P.probs, dtype=float)
 
 
+class _Abandoned(Exception):
+    """A fold thread's work was abandoned because another fold failed or was interrupted."""
+
+
 class SoftPlanner:
     """Evaluates ``(p0 · V_0, visitation)`` for many rewards on fixed dynamics, reusing buffers."""
 
@@ -259,8 +267,30 @@ class SoftPlanner:
         numba, uniform where state ``s`` cannot be occupied at step ``t``)."""
         if self.backend == "numba":
             self.nxt, self.prob = _sparse(P)
-            self.reach = _reachable(self.nxt, self.prob, self.absorbing, self.p0, self.H)
+            self.reach = np.zeros((self.H, S), np.uint8)
+            self.reach[0, self.p0 > 0] = 1
+            _reachable(self.nxt, self.prob, self.absorbing, self.reach)
             self.V, self.D, self.Dn, self.visits = (np.empty(S) for _ in range(4))
+        self.stop: threading.Event | None = None
+        """Set by another thread to abandon this planner's work (the next call raises)."""
+
+    def cover(self, *episodes: Episodes | None) -> None:
+        """Also plan every demonstrated ``(t, s)`` and what can follow it, so that a
+        demonstration the model could not produce (a dataset's) is scored under the fitted
+        policy rather than the uniform one the passes leave elsewhere."""
+        if self.backend != "numba":
+            return
+        marked = False
+        for eps in episodes:
+            if eps is None or not len(eps):
+                continue
+            step = eps.step_mask()[:, : self.H]
+            t = np.broadcast_to(np.arange(step.shape[1]), step.shape)[step]
+            new = eps.states[:, : step.shape[1]][step]
+            marked |= not self.reach[t, new].all()
+            self.reach[t, new] = 1
+        if marked:
+            _reachable(self.nxt, self.prob, self.absorbing, self.reach)
 
     def clone(self) -> SoftPlanner:
         """The same dynamics (shared, read-only) with buffers of its own, for another thread."""
@@ -271,6 +301,8 @@ class SoftPlanner:
         return c
 
     def __call__(self, r: np.ndarray) -> tuple[float, np.ndarray]:
+        if self.stop is not None and self.stop.is_set():
+            raise _Abandoned
         if self.backend == "numpy":
             return soft_passes_numpy(self.P, r, self.absorbing, self.p0, self.H, self.gamma,
                                      self.pi)
@@ -427,8 +459,11 @@ def select_l2(plan: SoftPlanner, phi: np.ndarray, demos: Episodes, gamma: float,
     if n == 1:
         per_fold = [path(j, plan) for j in range(k)]
     else:
+        stop = threading.Event()
+        planners = [plan, *(plan.clone() for _ in range(n - 1))]
         free: queue.SimpleQueue[SoftPlanner] = queue.SimpleQueue()
-        for p in [plan, *(plan.clone() for _ in range(n - 1))]:
+        for p in planners:
+            p.stop = stop
             free.put(p)
 
         def task(j: int) -> list[float]:
@@ -438,8 +473,18 @@ def select_l2(plan: SoftPlanner, phi: np.ndarray, demos: Episodes, gamma: float,
             finally:
                 free.put(p)
 
-        with ThreadPoolExecutor(n) as pool:
-            per_fold = list(pool.map(task, range(k)))
+        pool = ThreadPoolExecutor(n)
+        try:
+            futures = [pool.submit(task, j) for j in range(k)]
+            per_fold = [f.result() for f in futures]
+        except BaseException:
+            # a failed fold or Ctrl-C: the running folds stop at their next pass, queued ones
+            # never start, and the caller sees the error now, not after every fold has run
+            stop.set()
+            pool.shutdown(wait=False, cancel_futures=True)
+            raise
+        pool.shutdown()
+        plan.stop = None
     scores = {lam: 0.0 for lam in grid}
     for row in per_fold:
         for lam, v in zip(grid, row, strict=True):
@@ -518,6 +563,7 @@ def maxent_irl(
     phi = features if issparse(features) else np.asarray(features, float)
     mu_D = demo_feature_expectations(phi, demos, gamma)
     plan = SoftPlanner(P, absorbing, start, horizon, gamma, backend)
+    plan.cover(demos)  # (a no-op for demonstrations the model can produce)
     scores: dict[float, float] = {}
     if l2 is None and not l2_grid:
         raise ValueError("l2=None needs a non-empty l2_grid to choose from")

@@ -90,13 +90,25 @@ class TabularTask(Task):
             kinds = str(cfg.env.features).split("+")
             F = sum(2 if k in ("state", "cell") else 16 for k in kinds)  # one-hots are sparse
             hsa = float(H) * S * A
-            # at the peak, either one float [H, S, A] soft policy per thread fitting IRL folds,
-            # or two backward inductions' Q at once (relearn=tiebreak) with their masks; the
-            # uint8 one-hot policies (optimal, each persona's user and re-learned) are all kept
-            transient = 8.0 * hsa * max(threads(cfg.get("runner")), 2) + 3.0 * hsa
+            # bytes per (t, s, a) at the peak stage: one float soft policy per thread fitting
+            # IRL folds, or two backward inductions' Q at once (relearn=tiebreak) with their
+            # masks and the greedy policy's temporaries; the uint8 one-hot policies (optimal,
+            # each persona's user and re-learned) are all kept
+            transient = hsa * max(8.0 * cls.irl_threads(cfg) + 8.0, 24.0)
             kept = hsa * (1 + 2 * len(cfg.personas)) + 2 * 8.0 * H * S
             out["env.map"] = 3 * 16.0 * S * A * 3 + 8.0 * S * F + transient + kept
         return out
+
+    @staticmethod
+    def irl_threads(cfg: Any) -> int:
+        """Threads fitting MaxEnt IRL's cross-validation folds at once (each holds a float
+        ``[H, S, A]`` soft policy): ``min(runner.workers, irl.folds)`` when the penalty is
+        chosen by held-out likelihood, else 1."""
+        ic = cfg.irl
+        if ic.name != "maxent" or ic.get("l2") is not None or not ic.get("l2_grid") or (
+                int(ic.get("folds") or 0) < 2):
+            return 1
+        return min(threads(cfg.get("runner")), int(ic.folds))
 
     # ----------------------------------------------------------------- model
 
@@ -341,7 +353,7 @@ class TabularTask(Task):
                 "l2": None if ic.l2 is None else float(ic.l2),
                 "tol": float(ic.tolerance or 0.0), "optimizer": str(ic.optimizer),
                 "l2_grid": list(ic.l2_grid or []), "folds": int(ic.folds or 0),
-                "workers": threads(self.cfg.get("runner"))}
+                "workers": self.irl_threads(self.cfg)}
 
     def _irl_fit(self) -> Any:
         from tiebreak.irl.maxent import maxent_irl_absorbing, maxent_irl_mdp
