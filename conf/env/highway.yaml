@@ -4,6 +4,7 @@
 defaults:
   - override /learner: planner
   - override /personas: highway
+  - override /relearn: tiebreak   # the measured remedy on demo seeds 2 and 3 (docs/results.md)
 
 env:
   name: highway
@@ -43,3 +44,7 @@ irl:
   user_policy: null  # the user policy is the lookahead planner for the recovered reward
   background_per_policy: 20   # sample-based IRL: episodes per background policy
   background_epsilon: 0.3     # uniform-action probability of the background policies
+
+relearn:
+  epsilon: 1.0     # lookahead (true-reward) units per decision: admits no first action the
+                   # planner expects to crash (a crash forfeits at least the completion bonus)

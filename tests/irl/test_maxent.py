@@ -51,9 +51,12 @@ def test_only_reachable_states_are_planned_and_nothing_else_changes(grid_mdp):
     assert np.all(plan.pi[~reach] == 1.0 / m.n_actions)
 
 
-def test_folds_fitted_in_threads_choose_the_same_penalty(grid_mdp):
+def test_folds_fitted_in_threads_choose_the_same_penalty(grid_mdp, monkeypatch):
     """Cross-validation folds fitted on several threads give the same scores, penalty and
     weights as one after the other."""
+    import tiebreak.irl.maxent as M
+
+    monkeypatch.setattr(M, "THREADS_FROM", 0)  # threads on the small grid too
     m = grid_mdp
     demos = Persona("expert", 5.0, ()).demonstrate(m, m.rewards, 12, seed=3)
     kw = dict(iterations=200, tol=1e-4, optimizer="lbfgs", l2=None,
@@ -88,6 +91,7 @@ def test_a_failing_fold_stops_the_others_at_their_next_pass(grid_mdp, monkeypatc
     abandoned at their next pass instead of running to the end."""
     import tiebreak.irl.maxent as M
 
+    monkeypatch.setattr(M, "THREADS_FROM", 0)
     m = grid_mdp
     demos = Persona("expert", 5.0, ()).demonstrate(m, m.rewards, 12, seed=3)
     calls, real = [], M.SoftPlanner.__call__

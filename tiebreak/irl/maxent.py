@@ -247,6 +247,11 @@ def _sparse(P: np.ndarray | SparseTransitions) -> tuple[np.ndarray, np.ndarray]:
     return np.ascontiguousarray(P.next_states), np.ascontiguousarray(P.probs, dtype=float)
 
 
+THREADS_FROM = 1 << 20
+"""Fit folds on several threads only from this many ``(t, s, a)`` (a pass of about 10 ms):
+below it the threads' hand-offs cost more than they save (measured on a 10x10 map)."""
+
+
 class _Abandoned(Exception):
     """A fold thread's work was abandoned because another fold failed or was interrupted."""
 
@@ -456,6 +461,8 @@ def select_l2(plan: SoftPlanner, phi: np.ndarray, demos: Episodes, gamma: float,
         return out
 
     n = max(1, min(int(workers), k))
+    if plan.pi.size < THREADS_FROM:  # a pass too short to pay for the threads' hand-offs
+        n = 1
     if n == 1:
         per_fold = [path(j, plan) for j in range(k)]
     else:
