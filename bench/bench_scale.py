@@ -70,6 +70,9 @@ def main() -> None:
     if len(fit) >= 2:
         s, t = np.log(np.array(fit)).T
         print(f"log-log slope of total time against states: {np.polyfit(s, t, 1)[0]:.2f}")
+    if 100 in sizes:  # the IRL folds' threads, side by side with the default row above
+        show("100x100, H=200, runner.workers=1",
+             run(["env.generate.rows=100", "env.horizon=200", "runner.workers=1"]))
     base = ["env.generate.rows=40", "env.horizon=160"]
     for h in (80, 320):
         show(f"40x40, H={h}", run(["env.generate.rows=40", f"env.horizon={h}"]))
