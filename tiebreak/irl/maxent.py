@@ -31,7 +31,7 @@ import dataclasses
 import queue
 import threading
 from collections.abc import Callable, Sequence
-from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import FIRST_EXCEPTION, ThreadPoolExecutor, wait
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -194,18 +194,13 @@ if numba is not None:
 if numba is not None:
 
     @numba.njit(cache=True, nogil=True)
-    def _adam_loop(nxt, prob, phi, mu_D, absorbing, p0, H, gamma, theta, iterations, lr, l2,
-                   losses, norms, tol):
+    def _adam_loop(nxt, prob, phi, mu_D, absorbing, p0, H, gamma, reach, theta, iterations, lr,
+                   l2, losses, norms, tol):
         """The whole Adam optimisation in one compiled loop (same maths as the Python loop);
         stops once the gradient norm is at most ``tol``. Returns the steps taken."""
         S, A, _ = nxt.shape
         F = phi.shape[1]
-        pi = np.full((H, S, A), 1.0 / A)
-        reach = np.zeros((H, S), np.uint8)
-        for s in range(S):
-            if p0[s] > 0.0:
-                reach[0, s] = 1
-        _reachable(nxt, prob, absorbing, reach)
+        pi = np.full((H, S, A), 1.0 / A)  # (``reach``: the planner's, demonstrations included)
         V, D, Dn, visits = np.empty(S), np.empty(S), np.empty(S), np.empty(S)
         m, v = np.zeros(F), np.zeros(F)
         r = np.empty(S)
@@ -313,8 +308,7 @@ class SoftPlanner:
                                      self.pi)
         v0 = _soft_passes_sparse(self.nxt, self.prob, np.ascontiguousarray(r, dtype=float),
                                  self.absorbing, self.p0, self.H, self.gamma, self.reach,
-                                 self.pi, self.V,
-                                 self.D, self.Dn, self.visits)
+                                 self.pi, self.V, self.D, self.Dn, self.visits)
         return float(v0), self.visits.copy()
 
 
@@ -372,7 +366,8 @@ def _fit(plan: SoftPlanner, phi: np.ndarray, mu_D: np.ndarray, l2: float, theta:
     if plan.backend == "numba" and callback is None:
         dense = phi.toarray() if issparse(phi) else phi
         steps = _adam_loop(plan.nxt, plan.prob, np.ascontiguousarray(dense), mu_D, plan.absorbing,
-                           plan.p0, plan.H, plan.gamma, theta, int(iterations), float(lr),
+                           plan.p0, plan.H, plan.gamma, plan.reach, theta, int(iterations),
+                           float(lr),
                            float(l2), losses, norms, float(tol))
         return _Fit(theta, losses[:steps], norms[:steps], steps)
     opt = Adam(theta, lr)
@@ -483,6 +478,10 @@ def select_l2(plan: SoftPlanner, phi: np.ndarray, demos: Episodes, gamma: float,
         pool = ThreadPoolExecutor(n)
         try:
             futures = [pool.submit(task, j) for j in range(k)]
+            done, _ = wait(futures, return_when=FIRST_EXCEPTION)
+            for f in futures:  # the first error, whichever fold, before waiting for the rest
+                if f in done and f.exception() is not None:
+                    raise f.exception()
             per_fold = [f.result() for f in futures]
         except BaseException:
             # a failed fold or Ctrl-C: the running folds stop at their next pass, queued ones
