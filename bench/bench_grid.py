@@ -52,7 +52,7 @@ def linear_vs_deep() -> Table:
 
     t = Table(title="linear vs deep MaxEnt IRL on the grid (default personas, seeds)")
     for col in ("IRL", "persona", "verdict", "within", "EVD", "after filter", "iterations",
-                "IRL time", "ms/iteration"):
+                "IRL time", "passes", "ms/pass"):
         t.add_column(col)
     with tempfile.TemporaryDirectory() as d:
         for irl in ("maxent", "deep_maxent"):
@@ -67,7 +67,8 @@ def linear_vs_deep() -> Table:
                 s = irl_summary[name]
                 t.add_row(irl, name, p["verdict"], f"{p['within_fraction']:.2f}",
                           f"{p['evd']:.2f}", p["after_filter"]["verdict"], str(s["iterations"]),
-                          f"{s['irl_s'] * 1e3:.0f} ms", f"{s['ms_per_iteration']:.3f}")
+                          f"{s['irl_s'] * 1e3:.0f} ms", str(s["passes"]),
+                          f"{s['ms_per_pass']:.3f}")
     return t
 
 

@@ -25,6 +25,8 @@ for name, fn in (("train", stages.train_optimal), ("demos", stages.record_demos)
     t0 = time.perf_counter()
     art = fn(cfg)
     out[name] = time.perf_counter() - t0
+    if name == "irl":  # soft passes of every persona's MaxEnt IRL, selection included
+        out["passes"] = sum(v.get("passes", 0) for v in art.manifest["summary"].values())
 res = art.manifest["summary"]
 out["peak_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
 out["states"] = None
@@ -52,12 +54,14 @@ def show(label: str, r: dict) -> None:
     total = sum(r[s] for s in stages)
     cells = " ".join(f"{r[s]:7.2f}" for s in stages)
     verdicts = ", ".join(f"{k} {v}" for k, v in r["verdicts"].items())
-    print(f"{label:<34} {r['states']:>7} {cells} {total:8.2f} {r['peak_mb']:8.0f}  {verdicts}")
+    print(f"{label:<34} {r['states']:>7} {cells} {total:8.2f} {r['peak_mb']:8.0f} "
+          f"{r.get('passes', 0):6d}  {verdicts}")
 
 
 def main() -> None:
     sizes = [int(x) for x in (sys.argv[1:] or ["10", "20", "40", "60", "100"])]
-    head = f"{'config':<34} {'states':>7}   train   demos     irl rollout  evaluate  total s  peak MB"
+    head = (f"{'config':<34} {'states':>7}   train   demos     irl rollout  evaluate  total s  "
+            "peak MB passes")
     print(head)
     fit = []
     for n in sizes:
@@ -70,9 +74,10 @@ def main() -> None:
     if len(fit) >= 2:
         s, t = np.log(np.array(fit)).T
         print(f"log-log slope of total time against states: {np.polyfit(s, t, 1)[0]:.2f}")
-    if 100 in sizes:  # the IRL folds' threads, side by side with the default row above
-        show("100x100, H=200, runner.workers=1",
-             run(["env.generate.rows=100", "env.horizon=200", "runner.workers=1"]))
+    if 100 in sizes:  # the IRL folds' threads and Newton's method, beside the default row
+        big = ["env.generate.rows=100", "env.horizon=200"]
+        show("100x100, H=200, runner.workers=1", run([*big, "runner.workers=1"]))
+        show("100x100, H=200, irl.optimizer=lbfgs", run([*big, "irl.optimizer=lbfgs"]))
     base = ["env.generate.rows=40", "env.horizon=160"]
     for h in (80, 320):
         show(f"40x40, H={h}", run(["env.generate.rows=40", f"env.horizon={h}"]))

@@ -32,7 +32,7 @@ def test_two_runs_are_byte_identical(tmp_path):
             m.pop("created"), m.pop("timings"), m.pop("manifest_sha256")
             for v in m["summary"].values() if isinstance(m["summary"], dict) else []:
                 if isinstance(v, dict):
-                    for k in ("irl_s", "ms_per_iteration", "rollouts_per_s"):
+                    for k in ("irl_s", "ms_per_pass", "rollouts_per_s"):
                         v.pop(k, None)
             m["summary"].pop("train_s", None)
         assert ma == mb, mf

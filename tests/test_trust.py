@@ -34,14 +34,14 @@ def test_an_unconverged_learner_stops_the_run_or_warns_when_allowed(tmp_path):
 
 def test_bounds_from_few_rollouts_and_unconverged_irl_are_warned(tmp_path):
     out = json.loads(run_cli("run", "scale=smoke", "rollout.n=20", "irl.tolerance=1e-6",
-                             "irl.iterations=20", "plots=false", "--json", cwd=tmp_path,
+                             "irl.iterations=2", "plots=false", "--json", cwd=tmp_path,
                              check=True).stdout)
     w = " ".join(out["warnings"])
     assert "rests on 20 optimal rollouts" in w
-    assert "goal_only: IRL stopped unconverged after 20 iterations" in w
-    irl = json.loads(run_cli("irl", "scale=smoke", "irl.tolerance=1e-6", "irl.iterations=20",
+    assert "goal_only: IRL stopped unconverged after 2 iterations" in w
+    irl = json.loads(run_cli("irl", "scale=smoke", "irl.tolerance=1e-6", "irl.iterations=2",
                              "--json", cwd=tmp_path, check=True).stdout)
-    assert irl["summary"]["detour"]["iterations"] == 20
+    assert irl["summary"]["detour"]["iterations"] == 2
 
 
 def test_irl_stops_when_its_gradient_is_small(tmp_path):

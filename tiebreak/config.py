@@ -108,7 +108,7 @@ class IRLConfig:
     l2: float | None = None  # maxent: L2 penalty on the reward weights
     absorbing: str | None = None  # maxent: zero (terminals absorb at 0) | learned (docs/method)
     tolerance: float | None = None  # maxent: stop once the dual's gradient norm is at most this
-    optimizer: str | None = None  # maxent: lbfgs | adam
+    optimizer: str | None = None  # maxent: newton | lbfgs | adam
     l2_grid: list[float] | None = None  # maxent with l2=null: candidates for held-out selection
     folds: int | None = None  # maxent with l2=null: cross-validation folds over demonstrations
     user_policy: str | None = None  # tabular: mode (of the MaxEnt model) | greedy (hard planner)
@@ -325,8 +325,9 @@ def validate(cfg: DictConfig) -> None:
         _check(lam >= 0 and math.isfinite(lam), "irl.l2_grid", lam, "finite and >= 0")
     if c.irl.folds is not None:
         _check(c.irl.folds >= 2, "irl.folds", c.irl.folds, ">= 2")
-    if c.irl.optimizer not in (None, "lbfgs", "adam"):
-        raise ConfigError(f"irl.optimizer={c.irl.optimizer} is unknown: expected lbfgs or adam")
+    if c.irl.optimizer not in (None, "newton", "lbfgs", "adam"):
+        raise ConfigError(f"irl.optimizer={c.irl.optimizer} is unknown: expected newton, lbfgs "
+                          "or adam")
     if c.irl.user_policy not in (None, "mode", "greedy"):
         raise ConfigError(f"irl.user_policy={c.irl.user_policy} is unknown: expected mode (the "
                           "MaxEnt model's most likely action) or greedy (the hard planner's)")

@@ -51,7 +51,8 @@ def test_only_reachable_states_are_planned_and_nothing_else_changes(grid_mdp):
     assert np.all(plan.pi[~reach] == 1.0 / m.n_actions)
 
 
-def test_folds_fitted_in_threads_choose_the_same_penalty(grid_mdp, monkeypatch):
+@pytest.mark.parametrize("optimizer", ["lbfgs", "newton"])
+def test_folds_fitted_in_threads_choose_the_same_penalty(grid_mdp, monkeypatch, optimizer):
     """Cross-validation folds fitted on several threads give the same scores, penalty and
     weights as one after the other."""
     import tiebreak.irl.maxent as M
@@ -59,14 +60,15 @@ def test_folds_fitted_in_threads_choose_the_same_penalty(grid_mdp, monkeypatch):
     monkeypatch.setattr(M, "THREADS_FROM", 0)  # threads on the small grid too
     m = grid_mdp
     demos = Persona("expert", 5.0, ()).demonstrate(m, m.rewards, 12, seed=3)
-    kw = dict(iterations=200, tol=1e-4, optimizer="lbfgs", l2=None,
+    kw = dict(iterations=200, tol=1e-4, optimizer=optimizer, l2=None,
               l2_grid=[1.0, 0.1, 0.01], folds=4)
     one, three = (maxent_irl_mdp(m, demos, 1.0, workers=w, **kw) for w in (1, 3))
     assert one.l2_scores and one.l2_scores == three.l2_scores and one.l2 == three.l2
     assert np.array_equal(one.theta, three.theta)
 
 
-def test_a_demonstration_the_model_cannot_produce_is_scored_as_before():
+@pytest.mark.parametrize("optimizer", ["lbfgs", "newton"])
+def test_a_demonstration_the_model_cannot_produce_is_scored_as_before(optimizer):
     """Demonstrations from a dataset may start where the model's start distribution does not:
     their steps are planned too, so held-out scores equal the full passes' (the dense
     reference, which plans every state)."""
@@ -78,7 +80,7 @@ def test_a_demonstration_the_model_cannot_produce_is_scored_as_before():
     start = np.eye(S)[0]
     states = np.tile(np.minimum(np.arange(H + 1) + 2, S - 1), (6, 1))  # they start in state 2
     actions = np.ones((6, H), dtype=int)
-    kw = dict(iterations=200, tol=1e-6, optimizer="lbfgs", l2=None, l2_grid=[1.0, 0.1, 0.01],
+    kw = dict(iterations=200, tol=1e-6, optimizer=optimizer, l2=None, l2_grid=[1.0, 0.1, 0.01],
               folds=3)
     fast, ref = (maxent_irl(P, np.eye(S), start, H, 1.0, states, actions, backend=b, **kw)
                  for b in ("numba", "numpy"))
@@ -86,7 +88,8 @@ def test_a_demonstration_the_model_cannot_produce_is_scored_as_before():
     assert all(np.isclose(fast.l2_scores[k], ref.l2_scores[k]) for k in ref.l2_scores)
 
 
-def test_a_failing_fold_stops_the_others_at_their_next_pass(grid_mdp, monkeypatch):
+@pytest.mark.parametrize("optimizer", ["lbfgs", "newton"])
+def test_a_failing_fold_stops_the_others_at_their_next_pass(grid_mdp, monkeypatch, optimizer):
     """An error (or Ctrl-C) in one fold thread reaches the caller at once; the other folds are
     abandoned at their next pass instead of running to the end."""
     import tiebreak.irl.maxent as M
@@ -104,16 +107,81 @@ def test_a_failing_fold_stops_the_others_at_their_next_pass(grid_mdp, monkeypatc
 
     monkeypatch.setattr(M.SoftPlanner, "__call__", flaky)
     with pytest.raises(RuntimeError, match="fold failed"):
-        maxent_irl_mdp(m, demos, 1.0, iterations=200, tol=1e-4, optimizer="lbfgs", l2=None,
+        maxent_irl_mdp(m, demos, 1.0, iterations=200, tol=1e-4, optimizer=optimizer, l2=None,
                        l2_grid=[1.0, 0.1, 0.01], folds=4, workers=2)
     done = len(calls)
     monkeypatch.setattr(M.SoftPlanner, "__call__", real)
     full = []
     monkeypatch.setattr(M.SoftPlanner, "__call__", lambda self, r: (full.append(1),
                                                                      real(self, r))[1])
-    maxent_irl_mdp(m, demos, 1.0, iterations=200, tol=1e-4, optimizer="lbfgs", l2=None,
+    maxent_irl_mdp(m, demos, 1.0, iterations=200, tol=1e-4, optimizer=optimizer, l2=None,
                    l2_grid=[1.0, 0.1, 0.01], folds=4, workers=2)
     assert done < len(full) / 2
+
+
+def test_hessian_is_the_jacobian_of_the_feature_counts():
+    """``_hessian`` (forward differences of ``E[mu]``) is symmetric positive semi-definite and
+    agrees with central differences along random directions."""
+    import tiebreak.irl.maxent as M
+
+    m = tiny_mdp(3, S=7, A=3, H=6, F=4)
+    plan = SoftPlanner(m.transitions, m.terminal, m.start, m.horizon, 1.0)
+    rng = np.random.default_rng(0)
+    theta = rng.normal(size=4)
+    mu = lambda th: m.features.T @ plan(m.features @ th)[1]  # noqa: E731
+    J = M._hessian(plan, m.features, theta, mu(theta))
+    assert np.allclose(J, J.T) and np.linalg.eigvalsh(J).min() > -1e-8
+    for u in rng.normal(size=(3, 4)):
+        central = (mu(theta + 1e-5 * u) - mu(theta - 1e-5 * u)) / 2e-5
+        assert np.allclose(J @ u, central, atol=1e-5)
+
+
+@pytest.mark.parametrize("scale", [1.0, 0.6])
+def test_newton_reaches_the_lbfgs_optimum(scale):
+    """Newton's method (Hessian from passes, BFGS-updated) and L-BFGS minimise the same
+    regularised dual, with a prior centre and a negative-evidence scale too."""
+    import tiebreak.irl.maxent as M
+
+    m = tiny_mdp(4, S=8, A=3, H=7, F=5)
+    plan = SoftPlanner(m.transitions, m.terminal, m.start, m.horizon, 1.0)
+    rng = np.random.default_rng(1)
+    mu, centre = rng.normal(size=5), rng.normal(size=5)
+    newton = M._fit_newton(plan, m.features, mu, 0.1, np.zeros(5), 100, 1e-9, centre, scale)
+    lbfgs = M._fit_lbfgs(plan, m.features, mu, 0.1, np.zeros(5), 500, 1e-9, centre, scale)
+    assert newton.norms[-1] <= 1e-9 and np.allclose(newton.theta, lbfgs.theta, atol=1e-7)
+    # the last pass is at the returned weights: the planner's policy is theirs
+    ref = np.empty_like(plan.pi)
+    soft_passes_numpy(m.transitions, m.features @ newton.theta, m.terminal, m.start,
+                      m.horizon, 1.0, ref)
+    live = plan.reach.astype(bool) & ~m.terminal[None, :]
+    assert np.allclose(plan.pi[live], ref[live])
+
+
+def test_newton_cross_validation_scores_exact_fits(grid_mdp):
+    """The Newton path (full fits shared by their folds, each fold solved from one Newton step
+    away) gives the scores and the choice of exact per-fold L-BFGS fits, and its final weights
+    are the fit at the chosen penalty."""
+    m = grid_mdp
+    demos = Persona("expert", 5.0, ()).demonstrate(m, m.rewards, 15, seed=4)
+    kw = dict(iterations=500, tol=1e-7, l2=None, l2_grid=[1.0, 0.1, 0.01, 0.001], folds=5)
+    newton, lbfgs = (maxent_irl_mdp(m, demos, 1.0, optimizer=o, **kw)
+                     for o in ("newton", "lbfgs"))
+    assert newton.l2 == lbfgs.l2 and newton.converged and lbfgs.converged
+    for lam, v in lbfgs.l2_scores.items():
+        assert np.isclose(newton.l2_scores[lam], v, atol=1e-6)
+    assert np.allclose(newton.theta, lbfgs.theta, atol=1e-5)
+
+
+def test_newton_with_many_features_is_lbfgs():
+    """Above ``NEWTON_MAX_FEATURES`` (one-hot state features of a large map) the Hessian
+    would cost too many passes: ``newton`` runs L-BFGS, with identical results."""
+    import tiebreak.irl.maxent as M
+
+    m = tiny_mdp(5, S=8, A=3, H=6, F=M.NEWTON_MAX_FEATURES + 1)
+    demos = Persona("expert", 5.0, ()).demonstrate(m, m.rewards, 6, seed=0)
+    kw = dict(iterations=100, tol=1e-5, l2=None, l2_grid=[1.0, 0.1], folds=3)
+    a, b = (maxent_irl_mdp(m, demos, 1.0, optimizer=o, **kw) for o in ("newton", "lbfgs"))
+    assert a.l2_scores == b.l2_scores and np.array_equal(a.theta, b.theta)
 
 
 @pytest.mark.parametrize("gamma", [1.0, 0.9])

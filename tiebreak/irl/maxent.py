@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import copy
 import dataclasses
+import functools
 import queue
 import threading
 from collections.abc import Callable, Sequence
@@ -70,6 +71,8 @@ class MaxEntResult:
     """The L2 penalty used (chosen by held-out likelihood when none was given)."""
     l2_scores: dict[float, float] = field(default_factory=dict)
     """Mean held-out log-likelihood per demonstration of every candidate penalty."""
+    passes: int = 0
+    """Soft backward + forward passes spent, the penalty's selection and Hessians included."""
 
 
 def soft_passes_numpy(P: np.ndarray, r: np.ndarray, absorbing: np.ndarray, p0: np.ndarray,
@@ -273,6 +276,8 @@ class SoftPlanner:
             self.V, self.D, self.Dn, self.visits = (np.empty(S) for _ in range(4))
         self.stop: threading.Event | None = None
         """Set by another thread to abandon this planner's work (the next call raises)."""
+        self.passes = 0
+        """Calls so far (each a backward and a forward pass)."""
 
     def cover(self, *episodes: Episodes | None) -> None:
         """Also plan every demonstrated ``(t, s)`` and what can follow it, so that a
@@ -296,6 +301,7 @@ class SoftPlanner:
         """The same dynamics (shared, read-only) with buffers of its own, for another thread."""
         c = copy.copy(self)
         c.pi = np.full_like(self.pi, 1.0 / self.pi.shape[2])
+        c.passes = 0
         if self.backend == "numba":
             c.V, c.D, c.Dn, c.visits = (np.empty_like(self.V) for _ in range(4))
         return c
@@ -303,6 +309,7 @@ class SoftPlanner:
     def __call__(self, r: np.ndarray) -> tuple[float, np.ndarray]:
         if self.stop is not None and self.stop.is_set():
             raise _Abandoned
+        self.passes += 1
         if self.backend == "numpy":
             return soft_passes_numpy(self.P, r, self.absorbing, self.p0, self.H, self.gamma,
                                      self.pi)
@@ -348,6 +355,15 @@ class _Fit:
     losses: np.ndarray
     norms: np.ndarray
     iterations: int
+    hessian: np.ndarray | None = None
+    """``[F, F]`` Hessian of ``p0·V_0`` (Newton only; at ``theta`` when ``expected`` is set)."""
+    expected: np.ndarray | None = None
+    """``[F]`` model feature counts ``E[mu]`` at ``theta`` (Newton only)."""
+
+
+NEWTON_MAX_FEATURES = 64
+"""Newton's method needs the ``F x F`` Hessian (``F`` extra passes): above this many features
+L-BFGS is used instead (one-hot state features of a large map)."""
 
 
 def _fit(plan: SoftPlanner, phi: np.ndarray, mu_D: np.ndarray, l2: float, theta: np.ndarray,
@@ -359,7 +375,11 @@ def _fit(plan: SoftPlanner, phi: np.ndarray, mu_D: np.ndarray, l2: float, theta:
     evidence); stop once ``||grad||_2 <= tol`` or after ``iterations`` steps. L-BFGS (convex
     for ``scale > 0``) or, for the plain dual, Adam."""
     theta = np.asarray(theta, float).copy()
-    if optimizer == "lbfgs" or centre is not None or scale != 1.0:
+    if optimizer == "newton" and phi.shape[1] <= NEWTON_MAX_FEATURES:
+        c = np.zeros_like(theta) if centre is None else np.asarray(centre, float)
+        return _fit_newton(plan, phi, mu_D, l2, theta, iterations, tol, c, scale,
+                           callback=callback)
+    if optimizer in ("lbfgs", "newton") or centre is not None or scale != 1.0:
         c = np.zeros_like(theta) if centre is None else np.asarray(centre, float)
         return _fit_lbfgs(plan, phi, mu_D, l2, theta, iterations, tol, c, scale, callback)
     losses, norms = np.empty(iterations), np.empty(iterations)
@@ -426,77 +446,212 @@ def _fit_lbfgs(plan: SoftPlanner, phi: np.ndarray, mu: np.ndarray, l2: float,
     return _Fit(theta, np.array(losses), np.array(norms), len(losses) - 1)
 
 
-def select_l2(plan: SoftPlanner, phi: np.ndarray, demos: Episodes, gamma: float,
-              grid: Sequence[float], folds: int, iterations: int, lr: float, tol: float,
-              optimizer: str, workers: int = 1) -> tuple[float, dict[float, float]]:
-    """The L2 penalty of ``grid`` whose fits give the held-out demonstrations the highest
-    likelihood (``folds``-fold cross-validation, demonstration ``i`` in fold ``i % folds``).
+def _hessian(plan: SoftPlanner, phi: Any, theta: np.ndarray, expected: np.ndarray,
+             step: float = 1e-6) -> np.ndarray:
+    """``[F, F]`` Hessian of ``p0·V_0`` at ``theta``, the Jacobian of ``E[mu]``, by forward
+    differences (``F`` passes): column ``f`` is ``(E[mu](theta + h e_f) - E[mu](theta)) / h``
+    (``E[mu]`` at ``theta`` given). Symmetrised: it is the covariance-like Fisher matrix of the
+    MaxEnt model, symmetric positive semi-definite."""
+    F = len(theta)
+    J = np.empty((F, F))
+    for f in range(F):
+        h = step * max(1.0, abs(float(theta[f])))
+        th = theta.copy()
+        th[f] += h
+        J[:, f] = (np.asarray(phi.T @ plan(phi @ th)[1], float) - expected) / h
+    return 0.5 * (J + J.T)
 
-    Each fold is fitted along the grid from the strongest penalty down, warm-started from the
-    previous solution. The folds are independent: up to ``workers`` threads fit them at once,
-    each on its own copy of the planner's buffers (the passes release the GIL), and the scores
-    are summed in fold order, so the result does not depend on ``workers``. Returns the chosen
-    penalty and the mean held-out log-likelihood per demonstration of every candidate; ties go
-    to the stronger penalty. With fewer than two demonstrations nothing can be held out and the
-    strongest penalty is returned."""
-    grid = sorted({float(x) for x in grid}, reverse=True)
-    k = min(int(folds), len(demos))
-    if k < 2:
-        return grid[0], {}
-    fold = np.arange(len(demos)) % k
 
-    def path(j: int, p: SoftPlanner) -> list[float]:
-        train, held = demos.subset(fold != j), demos.subset(fold == j)
-        mu = demo_feature_expectations(phi, train, gamma)
-        theta, out = np.zeros(phi.shape[1]), []
-        for lam in grid:
-            theta = _fit(p, phi, mu, lam, theta, iterations, lr, tol, optimizer).theta
-            p(phi @ theta)
-            out.append(demo_log_likelihood(p.pi, held) * len(held) / len(demos))
-        return out
+def _fit_newton(plan: SoftPlanner, phi: Any, mu: np.ndarray, l2: float, theta: np.ndarray,
+                iterations: int, tol: float, centre: np.ndarray, scale: float = 1.0,
+                hessian: np.ndarray | None = None,
+                callback: Callable[[int], None] | None = None) -> _Fit:
+    """Newton's method on ``scale p0·V_0 - theta·mu + l2/2 ||theta - centre||^2`` (convex; the
+    step solves ``B d = -g`` with ``B = scale J + l2 I`` and ``J`` the Hessian of ``p0·V_0``),
+    with Armijo backtracking on the dual. An exact ``J`` costs ``F`` passes, so between
+    recomputations ``B`` is carried forward by BFGS updates from the gradients already
+    evaluated (Nocedal & Wright 2006, eq. 6.19), which keep the convergence superlinear; it is
+    recomputed when a step from the updated ``B`` fails the Armijo test or the gradient norm
+    falls less than 10 % in a step. A ``hessian`` given (a nearby problem's ``J``) is the first
+    one used. Stops once ``||grad||_2 <= tol``; the last pass is at the returned ``theta``, so
+    ``plan.pi`` is its soft policy. Returns the current ``J`` estimate and ``E[mu]`` with the
+    fit, for warm starts."""
+    F = len(theta)
+    eye = np.eye(F)
 
-    n = max(1, min(int(workers), k))
+    def evaluate(th: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
+        v0, visits = plan(phi @ th)
+        expected = np.asarray(phi.T @ visits, float)
+        d = th - centre
+        return (float(scale * v0 - th @ mu + 0.5 * l2 * d @ d), expected,
+                scale * expected - mu + l2 * d)
+
+    def estimate(B: np.ndarray | None) -> np.ndarray | None:
+        return None if B is None else (B - l2 * eye) / scale
+
+    loss, expected, g = evaluate(theta)
+    losses, norms = [loss], [float(np.sqrt(g @ g))]
+    B = None if hessian is None else scale * np.asarray(hessian, float) + l2 * eye
+    fresh = False
+    while len(norms) <= int(iterations):  # (a retried step is not counted: at most one each)
+        it = len(norms) - 1
+        if norms[-1] <= tol:
+            break
+        if B is None:
+            B, fresh = scale * _hessian(plan, phi, theta, expected) + l2 * eye, True
+        d = -np.linalg.solve(B + 1e-12 * eye, g)
+        slope, a = float(g @ d), 1.0
+        # a decrease below the loss's rounding cannot be seen: there the gradient must fall
+        flat = -slope <= 1e-12 * (1.0 + abs(loss))
+        while True:
+            th = theta + a * d
+            new_loss, new_expected, new_g = evaluate(th)
+            new_norm = float(np.sqrt(new_g @ new_g))
+            ok = (new_norm < norms[-1]) if flat else new_loss <= loss + 1e-4 * a * slope
+            if ok or not fresh:
+                break  # (an updated B's step that fails is retried from an exact one)
+            a *= 0.5
+            if a < 1e-10:  # no descent along an exact Newton direction: at rounding level
+                plan(phi @ theta)  # (plan.pi back at theta)
+                return _Fit(theta, np.array(losses), np.array(norms), it, estimate(B),
+                            expected)
+        if not ok:
+            B = None
+            continue
+        s_, y_ = th - theta, new_g - g
+        sy = float(s_ @ y_)
+        if new_norm > 0.9 * norms[-1]:
+            B = None  # slow progress: the next step recomputes the Hessian
+        elif sy > 1e-12 * np.linalg.norm(s_) * np.linalg.norm(y_):  # (convex: sy > 0)
+            Bs = B @ s_
+            B = B - np.outer(Bs, Bs) / float(s_ @ Bs) + np.outer(y_, y_) / sy
+        fresh = False
+        theta, loss, expected, g = th, new_loss, new_expected, new_g
+        losses.append(loss)
+        norms.append(new_norm)
+        if callback is not None:
+            callback(it)
+    return _Fit(theta, np.array(losses), np.array(norms), len(losses) - 1, estimate(B),
+                expected)
+
+
+def _on_threads(plan: SoftPlanner, tasks: Sequence[Callable[[SoftPlanner], Any]],
+                workers: int) -> list[Any]:
+    """Runs every task (a function of a planner) on up to ``workers`` threads, each with its
+    own copy of the planner's buffers (the passes release the GIL), and returns the results in
+    task order. The first failure is raised at once: the running tasks stop at their next pass
+    and queued ones never start."""
+    n = max(1, min(int(workers), len(tasks)))
     if plan.pi.size < THREADS_FROM:  # a pass too short to pay for the threads' hand-offs
         n = 1
     if n == 1:
-        per_fold = [path(j, plan) for j in range(k)]
-    else:
-        stop = threading.Event()
-        planners = [plan, *(plan.clone() for _ in range(n - 1))]
-        free: queue.SimpleQueue[SoftPlanner] = queue.SimpleQueue()
-        for p in planners:
-            p.stop = stop
+        return [task(plan) for task in tasks]
+    stop = threading.Event()
+    free: queue.SimpleQueue[SoftPlanner] = queue.SimpleQueue()
+    clones = [plan.clone() for _ in range(n - 1)]
+    for p in [plan, *clones]:
+        p.stop = stop
+        free.put(p)
+
+    def run(task: Callable[[SoftPlanner], Any]) -> Any:
+        p = free.get()
+        try:
+            return task(p)
+        finally:
             free.put(p)
 
-        def task(j: int) -> list[float]:
-            p = free.get()
-            try:
-                return path(j, p)
-            finally:
-                free.put(p)
+    pool = ThreadPoolExecutor(n)
+    try:
+        futures = [pool.submit(run, task) for task in tasks]
+        done, _ = wait(futures, return_when=FIRST_EXCEPTION)
+        for f in futures:  # the first error, whichever task, before waiting for the rest
+            if f in done and f.exception() is not None:
+                raise f.exception()
+        out = [f.result() for f in futures]
+    except BaseException:
+        # a failed task or Ctrl-C: the caller sees the error now, not after every task has run
+        stop.set()
+        pool.shutdown(wait=False, cancel_futures=True)
+        raise
+    pool.shutdown()
+    plan.stop = None
+    plan.passes += sum(c.passes for c in clones)
+    return out
 
-        pool = ThreadPoolExecutor(n)
-        try:
-            futures = [pool.submit(task, j) for j in range(k)]
-            done, _ = wait(futures, return_when=FIRST_EXCEPTION)
-            for f in futures:  # the first error, whichever fold, before waiting for the rest
-                if f in done and f.exception() is not None:
-                    raise f.exception()
-            per_fold = [f.result() for f in futures]
-        except BaseException:
-            # a failed fold or Ctrl-C: the running folds stop at their next pass, queued ones
-            # never start, and the caller sees the error now, not after every fold has run
-            stop.set()
-            pool.shutdown(wait=False, cancel_futures=True)
-            raise
-        pool.shutdown()
-        plan.stop = None
-    scores = {lam: 0.0 for lam in grid}
-    for row in per_fold:
-        for lam, v in zip(grid, row, strict=True):
-            scores[lam] += v
+
+def select_l2(plan: SoftPlanner, phi: np.ndarray, demos: Episodes, gamma: float,
+              grid: Sequence[float], folds: int, iterations: int, lr: float, tol: float,
+              optimizer: str, workers: int = 1
+              ) -> tuple[float, dict[float, float], _Fit | None]:
+    """The L2 penalty of ``grid`` whose fits give the held-out demonstrations the highest
+    likelihood (``folds``-fold cross-validation, demonstration ``i`` in fold ``i % folds``).
+
+    With ``optimizer="newton"`` (and at most :data:`NEWTON_MAX_FEATURES` features) every
+    candidate is first fitted on all demonstrations, from the strongest penalty down, each
+    warm-started from the last; that fit's Hessian estimate ``J`` is shared by its folds. A fold
+    changes only the linear term of the dual (``mu_D``; ``E[mu]`` depends on ``theta`` alone),
+    so it starts from one Newton step away from the full fit,
+    ``theta_full - (J + l2 I)^-1 (mu_all - mu_fold)`` (the approximate cross-validation step of
+    Beirami et al. 2017), and is then solved to the same tolerance by Newton's method: the
+    folds' scores are those of exact fits, at a fraction of the passes. The full fit of the
+    chosen penalty is returned, so nothing is fitted twice.
+
+    With ``lbfgs`` or ``adam`` each fold is fitted along the grid from the strongest penalty
+    down, warm-started from its previous solution, and ``None`` is returned for the fit.
+
+    Either way the folds (or one penalty's folds) run on up to ``workers`` threads and their
+    scores are summed in fold order, so the result does not depend on ``workers``. Returns the
+    chosen penalty, the mean held-out log-likelihood per demonstration of every candidate (ties
+    go to the stronger penalty), and the full fit. With fewer than two demonstrations nothing
+    can be held out and the strongest penalty is returned."""
+    grid = sorted({float(x) for x in grid}, reverse=True)
+    k = min(int(folds), len(demos))
+    if k < 2:
+        return grid[0], {}, None
+    fold = np.arange(len(demos)) % k
+    held = [demos.subset(fold == j) for j in range(k)]
+    mus = [demo_feature_expectations(phi, demos.subset(fold != j), gamma) for j in range(k)]
+
+    def score(p: SoftPlanner, j: int) -> float:  # p.pi: the fold's fitted policy
+        return demo_log_likelihood(p.pi, held[j]) * len(held[j]) / len(demos)
+
+    F = phi.shape[1]
+    zero = np.zeros(F)
+    scores: dict[float, float] = {}
+    full: dict[float, _Fit] = {}
+    if optimizer == "newton" and F <= NEWTON_MAX_FEATURES:
+        mu_all = demo_feature_expectations(phi, demos, gamma)
+        theta, J = zero, None
+        for lam in grid:
+            fit = _fit_newton(plan, phi, mu_all, lam, theta, iterations, tol, zero, hessian=J)
+            full[lam], theta = fit, fit.theta
+            J = fit.hessian if fit.hessian is not None else _hessian(
+                plan, phi, theta, fit.expected)
+            g = fit.expected - mu_all + lam * theta  # ~0 at the full fit
+            step = np.linalg.inv(J + lam * np.eye(F) + 1e-12 * np.eye(F))
+
+            def solve(p: SoftPlanner, j: int, lam: float = lam, th: np.ndarray = theta,
+                      J: np.ndarray = J, g: np.ndarray = g, step: np.ndarray = step) -> float:
+                start = th - step @ (g + mu_all - mus[j])
+                _fit_newton(p, phi, mus[j], lam, start, iterations, tol, zero, hessian=J)
+                return score(p, j)
+
+            row = _on_threads(plan, [functools.partial(solve, j=j) for j in range(k)], workers)
+            scores[lam] = float(sum(row))
+    else:
+        def path(p: SoftPlanner, j: int) -> list[float]:
+            theta, out = zero, []
+            for lam in grid:
+                theta = _fit(p, phi, mus[j], lam, theta, iterations, lr, tol, optimizer).theta
+                p(phi @ theta)
+                out.append(score(p, j))
+            return out
+
+        per_fold = _on_threads(plan, [functools.partial(path, j=j) for j in range(k)], workers)
+        for i, lam in enumerate(grid):
+            scores[lam] = float(sum(row[i] for row in per_fold))
     best = max(grid, key=lambda lam: (round(scores[lam], 9), lam))
-    return best, scores
+    return best, scores, full.get(best)
 
 
 def maxent_irl(
@@ -543,7 +698,8 @@ def maxent_irl(
             (:func:`select_l2` with ``folds`` folds).
         tol: stop once ``||grad||_2 <= tol`` (the regularised dual's gradient; with ``l2 > 0``
             its optimum is finite, so the test is reachable).
-        optimizer: ``adam`` or ``lbfgs``.
+        optimizer: ``newton`` (few features; more than :data:`NEWTON_MAX_FEATURES`: L-BFGS),
+            ``lbfgs`` or ``adam``.
         prior, prior_strength: MAP IRL (Ramachandran & Amir 2007, with a Gaussian prior): the
             log-posterior of ``N`` demonstrations per demonstration adds
             ``-(prior_strength / 2N) ||theta - prior||^2``, so the prior's pull falls as
@@ -571,6 +727,7 @@ def maxent_irl(
     plan = SoftPlanner(P, absorbing, start, horizon, gamma, backend)
     plan.cover(demos)  # (a no-op for demonstrations the model can produce)
     scores: dict[float, float] = {}
+    fit: _Fit | None = None
     if l2 is None and not l2_grid:
         raise ValueError("l2=None needs a non-empty l2_grid to choose from")
     if prior is not None or negative is not None:
@@ -580,15 +737,17 @@ def maxent_irl(
     if l2 is None:
         if not l2_grid:
             raise ValueError("l2=None needs a non-empty l2_grid to choose from")
-        l2, scores = select_l2(plan, phi, demos, gamma, l2_grid, folds, iterations, lr, tol,
-                               optimizer, workers)
-    theta = np.zeros(phi.shape[1]) if theta0 is None else np.asarray(theta0, float)
-    fit = _fit(plan, phi, mu_D, float(l2), theta, int(iterations), float(lr), float(tol),
-               optimizer, callback)
+        l2, scores, fit = select_l2(plan, phi, demos, gamma, l2_grid, folds, iterations, lr,
+                                    tol, optimizer, workers)
+    if fit is None or theta0 is not None or callback is not None:
+        theta = np.zeros(phi.shape[1]) if theta0 is None else np.asarray(theta0, float)
+        fit = _fit(plan, phi, mu_D, float(l2), theta, int(iterations), float(lr), float(tol),
+                   optimizer, callback)
     if not np.all(np.isfinite(fit.theta)):
         raise FloatingPointError("MaxEnt IRL diverged (non-finite weights); lower irl.lr")
     return MaxEntResult(fit.theta, phi @ fit.theta, fit.losses, fit.norms, mu_D,
-                        fit.iterations, bool(fit.norms[-1] <= tol), float(l2), scores)
+                        fit.iterations, bool(fit.norms[-1] <= tol), float(l2), scores,
+                        plan.passes)
 
 
 def _contrast(plan: SoftPlanner, phi: np.ndarray, demos: Episodes, mu_D: np.ndarray,
@@ -614,7 +773,7 @@ def _contrast(plan: SoftPlanner, phi: np.ndarray, demos: Episodes, mu_D: np.ndar
     if not np.all(np.isfinite(fit.theta)):
         raise FloatingPointError("MaxEnt IRL diverged (non-finite weights)")
     return MaxEntResult(fit.theta, phi @ fit.theta, fit.losses, fit.norms, mu_D, fit.iterations,
-                        bool(fit.norms[-1] <= tol), lam, {})
+                        bool(fit.norms[-1] <= tol), lam, {}, plan.passes)
 
 
 def maxent_irl_mdp(mdp: TabularMDP, demos: Episodes, gamma: float, **kwargs

@@ -296,14 +296,15 @@ class TabularTask(Task):
         arrays = {"theta": theta, "rewards": res.rewards, "loss": res.loss,
                   "grad_norm": res.grad_norm, "policy": policy}
         steps = int(res.iterations) if hasattr(res, "iterations") else len(res.loss)
-        summary.update(iterations=steps, final_grad_norm=float(res.grad_norm[-1]))
+        passes = int(getattr(res, "passes", 0)) or steps  # (deep: one pass per iteration)
+        summary.update(iterations=steps, passes=passes, final_grad_norm=float(res.grad_norm[-1]))
         tol = float(ic.tolerance or 0.0)
         if ic.name != "deep_maxent" and tol > 0 and res.grad_norm[-1] > tol:
             summary["warning"] = (f"IRL stopped unconverged after {steps} iterations: "
                                   f"gradient norm {res.grad_norm[-1]:.3g} > irl.tolerance="
                                   f"{tol:g}; raise irl.iterations or irl.l2")
         return Recovered(arrays, summary,
-                         {"irl_s": irl_s, "ms_per_iteration": 1e3 * irl_s / max(1, steps)})
+                         {"irl_s": irl_s, "ms_per_pass": 1e3 * irl_s / max(1, passes)})
 
     def _user_policy(self, rewards: np.ndarray, allowed: np.ndarray | None = None
                      ) -> np.ndarray:
