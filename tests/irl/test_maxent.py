@@ -7,6 +7,16 @@ from tiebreak.irl.maxent import SoftPlanner, maxent_irl, maxent_irl_mdp, soft_pa
 from tiebreak.mdp import expected_return, finite_horizon_vi, greedy_policy
 
 
+def few_features(m, F=6):
+    """The grid's model with ``F`` dense features (a type-like reward space: Newton's method
+    applies; the one-hot state features have more than ``NEWTON_MAX_FEATURES``)."""
+    import dataclasses
+
+    phi = np.random.default_rng(7).normal(size=(m.n_states, F))
+    phi[m.sink] = 0.0
+    return dataclasses.replace(m, features=phi)
+
+
 def _dual(m, theta, mu_D, gamma, backend):
     plan = SoftPlanner(m.transitions, m.terminal, m.start, m.horizon, gamma, backend)
     v0, visits = plan(m.features @ theta)
@@ -58,7 +68,7 @@ def test_folds_fitted_in_threads_choose_the_same_penalty(grid_mdp, monkeypatch, 
     import tiebreak.irl.maxent as M
 
     monkeypatch.setattr(M, "THREADS_FROM", 0)  # threads on the small grid too
-    m = grid_mdp
+    m = few_features(grid_mdp) if optimizer == "newton" else grid_mdp
     demos = Persona("expert", 5.0, ()).demonstrate(m, m.rewards, 12, seed=3)
     kw = dict(iterations=200, tol=1e-4, optimizer=optimizer, l2=None,
               l2_grid=[1.0, 0.1, 0.01], folds=4)
@@ -95,7 +105,7 @@ def test_a_failing_fold_stops_the_others_at_their_next_pass(grid_mdp, monkeypatc
     import tiebreak.irl.maxent as M
 
     monkeypatch.setattr(M, "THREADS_FROM", 0)
-    m = grid_mdp
+    m = few_features(grid_mdp) if optimizer == "newton" else grid_mdp
     demos = Persona("expert", 5.0, ()).demonstrate(m, m.rewards, 12, seed=3)
     calls, real = [], M.SoftPlanner.__call__
 
@@ -161,7 +171,7 @@ def test_newton_cross_validation_scores_exact_fits(grid_mdp):
     """The Newton path (full fits shared by their folds, each fold solved from one Newton step
     away) gives the scores and the choice of exact per-fold L-BFGS fits, and its final weights
     are the fit at the chosen penalty."""
-    m = grid_mdp
+    m = few_features(grid_mdp)
     demos = Persona("expert", 5.0, ()).demonstrate(m, m.rewards, 15, seed=4)
     kw = dict(iterations=500, tol=1e-7, l2=None, l2_grid=[1.0, 0.1, 0.01, 0.001], folds=5)
     newton, lbfgs = (maxent_irl_mdp(m, demos, 1.0, optimizer=o, **kw)

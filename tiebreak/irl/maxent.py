@@ -58,7 +58,7 @@ class MaxEntResult:
     rewards: np.ndarray
     """``[S]`` recovered arrival reward ``phi · theta`` (0 in the sink)."""
     loss: np.ndarray
-    """``[iterations]`` (Adam) or ``[iterations + 1]`` (L-BFGS: the start included) dual objective ``p0·V_0 - theta·mu_D`` before each step."""
+    """``[iterations]`` (Adam) or ``[iterations + 1]`` (Newton, L-BFGS: the start included) dual objective ``p0·V_0 - theta·mu_D`` before each step (with the penalty chosen by Newton's cross-validation: of the final fit, warm-started from the next stronger penalty's)."""
     grad_norm: np.ndarray
     """``[iterations]`` ``||E[mu] - mu_D||_2`` before each step."""
     feature_expectations: np.ndarray
@@ -356,14 +356,17 @@ class _Fit:
     norms: np.ndarray
     iterations: int
     hessian: np.ndarray | None = None
-    """``[F, F]`` Hessian of ``p0·V_0`` (Newton only; at ``theta`` when ``expected`` is set)."""
+    """``[F, F]`` estimate of the Hessian of ``p0·V_0`` near ``theta`` (Newton only: measured,
+    then BFGS-updated)."""
     expected: np.ndarray | None = None
     """``[F]`` model feature counts ``E[mu]`` at ``theta`` (Newton only)."""
 
 
-NEWTON_MAX_FEATURES = 64
-"""Newton's method needs the ``F x F`` Hessian (``F`` extra passes): above this many features
-L-BFGS is used instead (one-hot state features of a large map)."""
+NEWTON_MAX_FEATURES = 16
+"""Newton's method measures the ``F x F`` Hessian with ``F`` extra passes: above this many
+features L-BFGS is used instead. Measured (passes per persona, penalty by cross-validation):
+Newton 2.9x fewer on generated maps (5 type features), about even on FrozenLake (17 one-hot
+states), 3-4x more on the grid and CliffWalking (46 and 49)."""
 
 
 def _fit(plan: SoftPlanner, phi: np.ndarray, mu_D: np.ndarray, l2: float, theta: np.ndarray,
@@ -373,7 +376,7 @@ def _fit(plan: SoftPlanner, phi: np.ndarray, mu_D: np.ndarray, l2: float, theta:
     """Minimise the (regularised) dual ``scale p0·V_0 - theta·mu_D + l2/2 ||theta - centre||^2``
     from ``theta`` (``centre`` 0 unless a prior is given; ``scale`` < 1 with negative
     evidence); stop once ``||grad||_2 <= tol`` or after ``iterations`` steps. L-BFGS (convex
-    for ``scale > 0``) or, for the plain dual, Adam."""
+    for ``scale > 0``), Newton's method (few features) or, for the plain dual, Adam."""
     theta = np.asarray(theta, float).copy()
     if optimizer == "newton" and phi.shape[1] <= NEWTON_MAX_FEATURES:
         c = np.zeros_like(theta) if centre is None else np.asarray(centre, float)
@@ -389,6 +392,7 @@ def _fit(plan: SoftPlanner, phi: np.ndarray, mu_D: np.ndarray, l2: float, theta:
                            plan.p0, plan.H, plan.gamma, plan.reach, theta, int(iterations),
                            float(lr),
                            float(l2), losses, norms, float(tol))
+        plan.passes += int(steps)  # (the compiled loop runs its passes itself)
         return _Fit(theta, losses[:steps], norms[:steps], steps)
     opt = Adam(theta, lr)
     steps = int(iterations)
@@ -501,6 +505,11 @@ def _fit_newton(plan: SoftPlanner, phi: Any, mu: np.ndarray, l2: float, theta: n
             B, fresh = scale * _hessian(plan, phi, theta, expected) + l2 * eye, True
         d = -np.linalg.solve(B + 1e-12 * eye, g)
         slope, a = float(g @ d), 1.0
+        if slope >= 0.0:  # not a descent direction (B indefinite by rounding)
+            if not fresh:
+                B = None
+                continue
+            d, slope = -g, -float(g @ g)  # an exact B that fails: steepest descent
         # a decrease below the loss's rounding cannot be seen: there the gradient must fall
         flat = -slope <= 1e-12 * (1.0 + abs(loss))
         while True:
@@ -591,7 +600,7 @@ def select_l2(plan: SoftPlanner, phi: np.ndarray, demos: Episodes, gamma: float,
     warm-started from the last; that fit's Hessian estimate ``J`` is shared by its folds. A fold
     changes only the linear term of the dual (``mu_D``; ``E[mu]`` depends on ``theta`` alone),
     so it starts from one Newton step away from the full fit,
-    ``theta_full - (J + l2 I)^-1 (mu_all - mu_fold)`` (the approximate cross-validation step of
+    ``theta_full - (J + l2 I)^-1 grad L_fold(theta_full)`` (the approximate cross-validation step of
     Beirami et al. 2017), and is then solved to the same tolerance by Newton's method: the
     folds' scores are those of exact fits, at a fraction of the passes. The full fit of the
     chosen penalty is returned, so nothing is fitted twice.
@@ -680,8 +689,9 @@ def maxent_irl(
     negative_weight: float = 0.0,
     workers: int = 1,
 ) -> MaxEntResult:
-    """MaxEnt IRL on any tabular MDP given as arrays: the dual minimised by Adam (Kingma & Ba
-    2015) or L-BFGS (the dual is convex in ``theta``, and strictly so with ``l2 > 0``).
+    """MaxEnt IRL on any tabular MDP given as arrays: the dual minimised by Newton's method,
+    L-BFGS or Adam (Kingma & Ba 2015); the dual is convex in ``theta``, and strictly so with
+    ``l2 > 0``.
 
     Args:
         transitions: ``[S, A, S]`` ``P(s'|s,a)``.
