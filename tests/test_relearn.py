@@ -55,6 +55,27 @@ def test_the_true_return_loss_is_at_most_horizon_times_epsilon(results):
             assert rec.summary["loss_bound"] == pytest.approx(task.mdp.horizon * eps)
 
 
+def test_epsilon_counts_the_maps_step_cost(tmp_path):
+    """On grid tasks ``relearn.epsilon`` is in units of the thesis grid's step cost (0.3): a
+    generated map scales its step penalty to its size, and epsilon with it; the loss bound
+    still holds in the map's own reward units."""
+    import numpy as np
+
+    from tiebreak.pipeline.context import Context
+
+    grid = Context(compose([f"artifacts.root={tmp_path}"])).task
+    assert grid.epsilon_unit == 1.0
+    cfg = compose(["env=generated", "env.generate.rows=12", f"artifacts.root={tmp_path}"])
+    task = Context(cfg).task
+    assert task.epsilon_unit == pytest.approx((3.0 / 24) / 0.3)
+    rewards = np.random.default_rng(0).normal(size=task.mdp.n_states)  # any user reward
+    policy, rec = task.relearn(cfg.relearn, {"rewards": rewards}, None, {})
+    eps = float(cfg.relearn.epsilon) * task.epsilon_unit
+    assert rec.summary["epsilon"] == pytest.approx(eps)
+    loss = task.optimum[1] - expected_return(task.mdp, policy)
+    assert -1e-9 <= loss <= task.mdp.horizon * eps + 1e-9
+
+
 def test_relearn_methods_are_validated(tmp_path):
     from tests.conftest import run_cli
 

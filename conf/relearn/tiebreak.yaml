@@ -2,4 +2,4 @@
 # all demonstrations only breaks ties among actions whose true-reward value is within epsilon
 # of the best; the expected true return falls by at most horizon x epsilon (docs/method.md).
 name: tiebreak
-epsilon: 0.5      # true-reward units per decision
+epsilon: 0.5      # per decision, true-reward units (grid tasks: thesis grid step costs of 0.3)

@@ -325,6 +325,12 @@ class TabularTask(Task):
             return live_model(self.mdp)
         return self.mdp
 
+    @property
+    def epsilon_unit(self) -> float:
+        """True-reward value of one unit of ``relearn.epsilon`` (1: epsilon is in the task's
+        own reward units)."""
+        return 1.0
+
     def relearn(self, method: Any, user: Mapping[str, np.ndarray], kept: Episodes | None,
                 setup: Mapping[str, np.ndarray], removed: Episodes | None = None
                 ) -> tuple[np.ndarray, Recovered] | None:
@@ -337,7 +343,7 @@ class TabularTask(Task):
             return self._relearn_irl(method, kept, removed)
         if method.name != "tiebreak":
             return super().relearn(method, user, kept, setup)
-        eps = float(method.epsilon)
+        eps = float(method.epsilon) * self.epsilon_unit
         g, mdp = float(self.cfg.risk.gamma), self.mdp
         V_true, Q_true = finite_horizon_vi(mdp, gamma=g)
         allowed = Q_true >= V_true[:-1, :, None] - eps - 1e-9  # [H, S, A]
@@ -508,6 +514,19 @@ class GridTask(TabularTask):
             return GridGameEnv(self.env_params())
         except MapError as err:
             raise ConfigError(f"env={self.cfg.env.name}: {err}") from err
+
+    STEP_COST = 0.3
+    """The thesis grid's step cost (reward units): ``relearn.epsilon`` is given in its units."""
+
+    @property
+    def epsilon_unit(self) -> float:
+        """``relearn.epsilon`` counts the thesis grid's step cost (0.3): a map whose step
+        penalty differs (a generated map's is ``-3 / (rows + cols)``, scaled to its size)
+        scales epsilon with it, so the tie-break admits the same loss in steps on every size.
+        (A fixed 0.5 is 20 steps' worth on a 60x60 map: there the bomb-lover's re-learned
+        policy failed in 47 % of its episodes.) A map without a step cost: 1."""
+        step = abs(float(self.env.unwrapped.layout.step_penalty))
+        return step / self.STEP_COST if step > 0 else 1.0
 
     def state_groups(self) -> StateGroups:
         lay = self.env.unwrapped.layout
