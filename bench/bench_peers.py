@@ -117,7 +117,8 @@ def main() -> None:
                        / rows["tiebreak, Adam"]["ms_per_iteration"])
         for label, res in rows.items():
             ms = res["ms_per_iteration"]
-            table.add_row(name, label, str(res["iterations"]), "–" if ms is None else f"{ms:.3f}",
+            its = str(res["iterations"]) + (f" ({res['passes']})" if "passes" in res else "")
+            table.add_row(name, label, its, "–" if ms is None else f"{ms:.3f}",
                           f"{res['seconds']:.2f} s", f"{res['peak_mb']:.0f} MB",
                           f"{res['evd']:.3f}",
                           f"{fixed_ratio:.1f}x" if label == "imitation, Adam" else "",
@@ -126,8 +127,9 @@ def main() -> None:
     console.print("sizes (states x actions, horizon): " + "; ".join(sizes))
     console.print(f"Adam: {FIXED} plain gradient steps each (tiebreak lr 0.1, no penalty; "
                   "imitation lr 0.01, its default), timed per iteration. defaults: tiebreak's "
-                  "L-BFGS to a gradient norm of 1e-4 with the L2 penalty chosen by 5-fold "
-                  "held-out likelihood (iterations: the final fit); imitation's Adam until its "
+                  "Newton (<= 16 features) or L-BFGS to a gradient norm of 1e-4 with the L2 "
+                  "penalty chosen by 5-fold held-out likelihood (iterations: the final fit's; "
+                  "passes in brackets: all, the selection's included); imitation's Adam until its "
                   "occupancy gap is below 1e-3 or 1000 iterations. EVD: the greedy policy for "
                   "each recovered reward, exact, under the true reward. Peak memory: the "
                   "resident set's rise during the fit.")

@@ -21,7 +21,7 @@ def main() -> None:
     if mode == "fixed":  # plain Adam steps, no penalty, no stopping rule
         kw = {"optimizer": "adam", "iterations": fixed, "lr": 0.1, "l2": 0.0, "tol": 0.0}
     else:  # the shipped defaults (conf/irl/maxent.yaml)
-        kw = {"optimizer": "lbfgs", "iterations": 1000, "l2": None,
+        kw = {"optimizer": "newton", "iterations": 1000, "l2": None,
               "l2_grid": (1.0, 0.1, 0.01, 0.001), "folds": 5, "tol": 1e-4}
     args = (z["transitions"], z["features"], z["start"], int(z["horizon"]), float(z["gamma"]),
             z["demo_states"], z["demo_actions"], z["demo_lengths"], z["terminal"])
@@ -33,7 +33,8 @@ def main() -> None:
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
     rewards = np.asarray(res.rewards, float)
     iterations = int(res.iterations)  # of the final fit (the penalty's search fits more)
-    json.dump({"rewards": rewards.tolist(), "iterations": iterations, "seconds": seconds,
+    json.dump({"rewards": rewards.tolist(), "iterations": iterations, "passes": res.passes,
+               "seconds": seconds,
                "ms_per_iteration": 1e3 * seconds / max(1, iterations) if mode == "fixed"
                else None,
                "peak_mb": (peak - base) / 1024}, open(out, "w"))
