@@ -129,21 +129,26 @@ def test_a_failing_fold_stops_the_others_at_their_next_pass(grid_mdp, monkeypatc
     assert done < len(full) / 2
 
 
-def test_hessian_is_the_jacobian_of_the_feature_counts():
-    """``_hessian`` (forward differences of ``E[mu]``) is symmetric positive semi-definite and
-    agrees with central differences along random directions."""
+@pytest.mark.parametrize("gamma", [1.0, 0.9])
+def test_hessian_is_the_jacobian_of_the_feature_counts(gamma):
+    """The exact Hessian (one sweep over the soft policy: the covariance of the actions' future
+    feature counts) is symmetric positive semi-definite, agrees with central differences of
+    ``E[mu]`` along random directions, and with the numpy reference's forward differences."""
     import tiebreak.irl.maxent as M
 
     m = tiny_mdp(3, S=7, A=3, H=6, F=4)
-    plan = SoftPlanner(m.transitions, m.terminal, m.start, m.horizon, 1.0)
+    plan = SoftPlanner(m.transitions, m.terminal, m.start, m.horizon, gamma)
     rng = np.random.default_rng(0)
     theta = rng.normal(size=4)
     mu = lambda th: m.features.T @ plan(m.features @ th)[1]  # noqa: E731
     J = M._hessian(plan, m.features, theta, mu(theta))
-    assert np.allclose(J, J.T) and np.linalg.eigvalsh(J).min() > -1e-8
+    assert np.allclose(J, J.T) and np.linalg.eigvalsh(J).min() > -1e-10
     for u in rng.normal(size=(3, 4)):
         central = (mu(theta + 1e-5 * u) - mu(theta - 1e-5 * u)) / 2e-5
-        assert np.allclose(J @ u, central, atol=1e-5)
+        assert np.allclose(J @ u, central, atol=1e-8)
+    ref = SoftPlanner(m.transitions, m.terminal, m.start, m.horizon, gamma, "numpy")
+    fd = M._hessian(ref, m.features, theta, m.features.T @ ref(m.features @ theta)[1])
+    assert np.allclose(J, fd, atol=1e-5)
 
 
 @pytest.mark.parametrize("scale", [1.0, 0.6])

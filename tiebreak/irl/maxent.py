@@ -238,6 +238,83 @@ if numba is not None:
         return iterations
 
 
+if numba is not None:
+
+    @numba.njit(cache=True, nogil=True)
+    def _hessian_sparse(nxt, prob, phi, absorbing, p0, H, gamma, reach, pi, Dall, Psi, Psin,
+                        Phi, out):
+        """The exact Jacobian of ``E[mu]`` (the Hessian of ``p0·V_0``) under the soft policy
+        ``pi`` of the last pass::
+
+            J = sum_t gamma^t sum_s D_t(s) Cov_{a ~ pi_t(.|s)} [Phi_t(s, a)]
+
+        with ``D_t`` the state distribution before step ``t`` (as the forward pass moves it)
+        and ``Phi_t(s, a) = sum_s' P(s'|s,a) (phi(s') + gamma Psi_{t+1}(s'))`` the gradient of
+        ``Q_t(s, a)``, ``Psi_t(s) = sum_a pi_t(a|s) Phi_t(s, a)`` that of ``V_t(s)`` (0 in
+        absorbing states): since ``d pi = pi (dQ - dV)``, differentiating the forward pass
+        gives the covariance of the actions' future feature counts. One forward sweep and one
+        backward sweep, no exponential; fills the upper triangle of ``out`` and mirrors it."""
+        S, A, K = nxt.shape
+        F = phi.shape[1]
+        for s in range(S):
+            Dall[0, s] = p0[s]
+        for t in range(H - 1):
+            for s in range(S):
+                Dall[t + 1, s] = 0.0
+            for s in range(S):
+                d = Dall[t, s]
+                if d == 0.0:
+                    continue
+                for a in range(A):
+                    w = d * pi[t, s, a]
+                    for k in range(K):
+                        Dall[t + 1, nxt[s, a, k]] += w * prob[s, a, k]
+            for s in range(S):
+                if absorbing[s] or Dall[t + 1, s] < 1e-280:
+                    Dall[t + 1, s] = 0.0
+        for i in range(F):
+            for j in range(F):
+                out[i, j] = 0.0
+        for s in range(S):
+            for f in range(F):
+                Psi[s, f] = 0.0
+        for t in range(H - 1, -1, -1):
+            disc = gamma ** t
+            for s in range(S):
+                for f in range(F):
+                    Psin[s, f] = 0.0
+                if reach[t, s] == 0 or absorbing[s]:
+                    continue
+                for a in range(A):
+                    for f in range(F):
+                        Phi[a, f] = 0.0
+                    for k in range(K):
+                        p = prob[s, a, k]
+                        if p == 0.0:
+                            continue
+                        j = nxt[s, a, k]
+                        for f in range(F):
+                            Phi[a, f] += p * (phi[j, f] + gamma * Psi[j, f])
+                    for f in range(F):
+                        Psin[s, f] += pi[t, s, a] * Phi[a, f]
+                d = Dall[t, s]
+                if d == 0.0:
+                    continue
+                for a in range(A):
+                    w = disc * d * pi[t, s, a]
+                    if w == 0.0:
+                        continue
+                    for i in range(F):
+                        wx = w * (Phi[a, i] - Psin[s, i])
+                        for j in range(i, F):
+                            out[i, j] += wx * (Phi[a, j] - Psin[s, j])
+            Psi, Psin = Psin, Psi
+        for i in range(F):
+            for j in range(i):
+                out[i, j] = out[j, i]
+        return out
+
+
 def _sparse(P: np.ndarray | SparseTransitions) -> tuple[np.ndarray, np.ndarray]:
     """Successor lists ``[S, A, K]`` with their probabilities (padding has probability 0)."""
     if not isinstance(P, SparseTransitions):
@@ -277,7 +354,8 @@ class SoftPlanner:
         self.stop: threading.Event | None = None
         """Set by another thread to abandon this planner's work (the next call raises)."""
         self.passes = 0
-        """Calls so far (each a backward and a forward pass)."""
+        """Calls so far (each a backward and a forward pass; an exact Hessian counts as one)."""
+        self._hbuf: tuple[np.ndarray, ...] | None = None
 
     def cover(self, *episodes: Episodes | None) -> None:
         """Also plan every demonstrated ``(t, s)`` and what can follow it, so that a
@@ -301,10 +379,26 @@ class SoftPlanner:
         """The same dynamics (shared, read-only) with buffers of its own, for another thread."""
         c = copy.copy(self)
         c.pi = np.full_like(self.pi, 1.0 / self.pi.shape[2])
-        c.passes = 0
+        c.passes, c._hbuf = 0, None
         if self.backend == "numba":
             c.V, c.D, c.Dn, c.visits = (np.empty_like(self.V) for _ in range(4))
         return c
+
+    def hessian(self, phi: Any) -> np.ndarray:
+        """``[F, F]`` exact Jacobian of ``E[mu]`` at the reward of the *last call* (numba
+        backend; :func:`_hessian_sparse`). Costs about one pass (counted as one)."""
+        if self.stop is not None and self.stop.is_set():
+            raise _Abandoned
+        S, A = self.pi.shape[1:]
+        dense = np.ascontiguousarray(phi.toarray() if issparse(phi) else phi, dtype=float)
+        F = dense.shape[1]
+        if self._hbuf is None or self._hbuf[1].shape[1] != F:
+            self._hbuf = (np.empty((self.H, S)), np.empty((S, F)), np.empty((S, F)),
+                          np.empty((A, F)))
+        self.passes += 1
+        return _hessian_sparse(self.nxt, self.prob, dense, self.absorbing, self.p0, self.H,
+                               self.gamma, self.reach, self.pi, *self._hbuf,
+                               np.empty((F, F)))
 
     def __call__(self, r: np.ndarray) -> tuple[float, np.ndarray]:
         if self.stop is not None and self.stop.is_set():
@@ -362,11 +456,12 @@ class _Fit:
     """``[F]`` model feature counts ``E[mu]`` at ``theta`` (Newton only)."""
 
 
-NEWTON_MAX_FEATURES = 16
-"""Newton's method measures the ``F x F`` Hessian with ``F`` extra passes: above this many
-features L-BFGS is used instead. Measured (passes per persona, penalty by cross-validation):
-Newton 2.9x fewer on generated maps (5 type features), about even on FrozenLake (17 one-hot
-states), 3-4x more on the grid and CliffWalking (46 and 49)."""
+NEWTON_MAX_FEATURES = 32
+"""Newton's method needs the ``F x F`` Hessian; its exact sweep costs about one pass at a few
+features but its covariance grows with ``F^2``: above this many features L-BFGS is used
+instead. Measured (penalty by cross-validation, per persona, against L-BFGS): 2.9x fewer
+passes on generated maps (5 type features), 1.7-12x less time on FrozenLake (17 one-hot
+states), fewer passes but about the same time or more on the grid and CliffWalking (46, 49)."""
 
 
 def _fit(plan: SoftPlanner, phi: np.ndarray, mu_D: np.ndarray, l2: float, theta: np.ndarray,
@@ -451,11 +546,16 @@ def _fit_lbfgs(plan: SoftPlanner, phi: np.ndarray, mu: np.ndarray, l2: float,
 
 
 def _hessian(plan: SoftPlanner, phi: Any, theta: np.ndarray, expected: np.ndarray,
-             step: float = 1e-6) -> np.ndarray:
-    """``[F, F]`` Hessian of ``p0·V_0`` at ``theta``, the Jacobian of ``E[mu]``, by forward
-    differences (``F`` passes): column ``f`` is ``(E[mu](theta + h e_f) - E[mu](theta)) / h``
-    (``E[mu]`` at ``theta`` given). Symmetrised: it is the covariance-like Fisher matrix of the
-    MaxEnt model, symmetric positive semi-definite."""
+             step: float = 1e-6, at_theta: bool = False) -> np.ndarray:
+    """``[F, F]`` Hessian of ``p0·V_0`` at ``theta``, the Jacobian of ``E[mu]``, symmetric
+    positive semi-definite (a sum of covariances). With numba exact, from the soft policy at
+    ``theta`` (:meth:`SoftPlanner.hessian`; a pass first unless ``at_theta`` says the last one
+    was there); with the numpy reference by forward differences (``F`` passes): column ``f`` is
+    ``(E[mu](theta + h e_f) - E[mu](theta)) / h`` (``E[mu]`` at ``theta`` given), symmetrised."""
+    if plan.backend == "numba":
+        if not at_theta:
+            plan(phi @ theta)
+        return plan.hessian(phi)
     F = len(theta)
     J = np.empty((F, F))
     for f in range(F):
@@ -472,7 +572,8 @@ def _fit_newton(plan: SoftPlanner, phi: Any, mu: np.ndarray, l2: float, theta: n
                 callback: Callable[[int], None] | None = None) -> _Fit:
     """Newton's method on ``scale p0·V_0 - theta·mu + l2/2 ||theta - centre||^2`` (convex; the
     step solves ``B d = -g`` with ``B = scale J + l2 I`` and ``J`` the Hessian of ``p0·V_0``),
-    with Armijo backtracking on the dual. An exact ``J`` costs ``F`` passes, so between
+    with Armijo backtracking on the dual. An exact ``J`` costs about a pass (``F`` passes with
+    the numpy reference), so between
     recomputations ``B`` is carried forward by BFGS updates from the gradients already
     evaluated (Nocedal & Wright 2006, eq. 6.19), which keep the convergence superlinear; it is
     recomputed when a step from the updated ``B`` fails the Armijo test or the gradient norm
@@ -496,13 +597,14 @@ def _fit_newton(plan: SoftPlanner, phi: Any, mu: np.ndarray, l2: float, theta: n
     loss, expected, g = evaluate(theta)
     losses, norms = [loss], [float(np.sqrt(g @ g))]
     B = None if hessian is None else scale * np.asarray(hessian, float) + l2 * eye
-    fresh = False
+    fresh, at_theta = False, True  # (at_theta: the planner's last pass was at theta)
     while len(norms) <= int(iterations):  # (a retried step is not counted: at most one each)
         it = len(norms) - 1
         if norms[-1] <= tol:
             break
         if B is None:
-            B, fresh = scale * _hessian(plan, phi, theta, expected) + l2 * eye, True
+            B = scale * _hessian(plan, phi, theta, expected, at_theta=at_theta) + l2 * eye
+            fresh = at_theta = True
         d = -np.linalg.solve(B + 1e-12 * eye, g)
         slope, a = float(g @ d), 1.0
         if slope >= 0.0:  # not a descent direction (B indefinite by rounding)
@@ -515,6 +617,7 @@ def _fit_newton(plan: SoftPlanner, phi: Any, mu: np.ndarray, l2: float, theta: n
         while True:
             th = theta + a * d
             new_loss, new_expected, new_g = evaluate(th)
+            at_theta = False
             new_norm = float(np.sqrt(new_g @ new_g))
             ok = (new_norm < norms[-1]) if flat else new_loss <= loss + 1e-4 * a * slope
             if ok or not fresh:
@@ -536,6 +639,7 @@ def _fit_newton(plan: SoftPlanner, phi: Any, mu: np.ndarray, l2: float, theta: n
             B = B - np.outer(Bs, Bs) / float(s_ @ Bs) + np.outer(y_, y_) / sy
         fresh = False
         theta, loss, expected, g = th, new_loss, new_expected, new_g
+        at_theta = True
         losses.append(loss)
         norms.append(new_norm)
         if callback is not None:
@@ -597,7 +701,7 @@ def select_l2(plan: SoftPlanner, phi: np.ndarray, demos: Episodes, gamma: float,
 
     With ``optimizer="newton"`` (and at most :data:`NEWTON_MAX_FEATURES` features) every
     candidate is first fitted on all demonstrations, from the strongest penalty down, each
-    warm-started from the last; that fit's Hessian estimate ``J`` is shared by its folds. A fold
+    warm-started from the last; the exact Hessian ``J`` at that fit is shared by its folds. A fold
     changes only the linear term of the dual (``mu_D``; ``E[mu]`` depends on ``theta`` alone),
     so it starts from one Newton step away from the full fit,
     ``theta_full - (J + l2 I)^-1 grad L_fold(theta_full)`` (the approximate cross-validation step of
@@ -634,8 +738,7 @@ def select_l2(plan: SoftPlanner, phi: np.ndarray, demos: Episodes, gamma: float,
         for lam in grid:
             fit = _fit_newton(plan, phi, mu_all, lam, theta, iterations, tol, zero, hessian=J)
             full[lam], theta = fit, fit.theta
-            J = fit.hessian if fit.hessian is not None else _hessian(
-                plan, phi, theta, fit.expected)
+            J = _hessian(plan, phi, theta, fit.expected, at_theta=True)  # (its last pass)
             g = fit.expected - mu_all + lam * theta  # ~0 at the full fit
             step = np.linalg.inv(J + lam * np.eye(F) + 1e-12 * np.eye(F))
 
