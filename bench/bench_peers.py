@@ -127,7 +127,7 @@ def main() -> None:
     console.print("sizes (states x actions, horizon): " + "; ".join(sizes))
     console.print(f"Adam: {FIXED} plain gradient steps each (tiebreak lr 0.1, no penalty; "
                   "imitation lr 0.01, its default), timed per iteration. defaults: tiebreak's "
-                  "Newton (<= 16 features) or L-BFGS to a gradient norm of 1e-4 with the L2 "
+                  "Newton (<= 32 features) or L-BFGS to a gradient norm of 1e-4 with the L2 "
                   "penalty chosen by 5-fold held-out likelihood (iterations: the final fit's; "
                   "passes in brackets: all, the selection's included); imitation's Adam until its "
                   "occupancy gap is below 1e-3 or 1000 iterations. EVD: the greedy policy for "

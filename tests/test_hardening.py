@@ -217,7 +217,9 @@ def test_multirun_workers_die_with_the_main_process(tmp_path):
 
 def test_a_300x300_generated_map_is_estimated_to_fit_a_workstation():
     """Deterministic policies are uint8 one-hots and the estimate counts the peak stage, not
-    every table at once: a 300x300 map (horizon 1,200) is estimated below 14 GiB."""
+    every table at once: a 300x300 map (horizon 1,200) is estimated below 16 GiB, a 16 GB
+    workstation's memory (14.2 GiB on two fold threads, each with its soft policy and, for
+    Newton's exact Hessian, its ``[H, S]`` state distributions; 12.7 GiB before the Hessian)."""
     from tiebreak.api import compose
     from tiebreak.mdp import greedy_policy
     from tiebreak.tasks.tabular import GridTask
@@ -226,7 +228,7 @@ def test_a_300x300_generated_map_is_estimated_to_fit_a_workstation():
     assert pi.dtype == np.uint8 and pi.tolist() == [[[0, 1, 0], [1, 0, 0]]]
     cfg = compose(["env=generated", "env.generate.rows=300", "runner.workers=2"])
     need = max(GridTask.estimate_bytes(cfg).values()) / 2**30
-    assert 5 < need < 14, need
+    assert 5 < need < 16, need
     # more cores do not add fold tables beyond the folds, and a fixed penalty needs none
     big = ["env=generated", "env.generate.rows=300", "runner.workers=64",
            "limits.memory_gb=1000"]

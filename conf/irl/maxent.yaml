@@ -1,7 +1,7 @@
 # Linear MaxEnt IRL (Ziebart 2008), exact soft value iteration + visitation; docs/method.md.
 name: maxent
 gamma: 1.0          # discount of soft planning AND of the visitation counts
-optimizer: newton   # newton (exact Hessian, BFGS-updated; L-BFGS above 32 features) | lbfgs | adam
+optimizer: newton   # newton (exact Hessian, BFGS-updated; L-BFGS above 20 features) | lbfgs | adam
 iterations: 1000    # optimiser steps at most; the stopping rule below usually ends sooner
 tolerance: 1.0e-4   # converged once ||gradient of the regularised dual||_2 <= tolerance
 lr: 0.1             # Adam's step size (optimizer=adam)

@@ -151,6 +151,25 @@ def test_hessian_is_the_jacobian_of_the_feature_counts(gamma):
     assert np.allclose(J, fd, atol=1e-5)
 
 
+def test_hessian_on_a_grid_with_unreachable_states_and_sparse_features(grid_mdp):
+    """The exact Hessian where the backward sweep skips unreachable ``(t, s)`` and absorbing
+    states, from sparse features: central differences of ``E[mu]`` agree."""
+    from scipy.sparse import csr_array
+
+    import tiebreak.irl.maxent as M
+
+    m = few_features(grid_mdp, F=4)
+    phi = csr_array(np.where(np.abs(m.features) > 0.8, m.features, 0.0))
+    plan = SoftPlanner(m.transitions, m.terminal, m.start, 12, 0.95)
+    assert not plan.reach[:3].all()  # some (t, s) are skipped
+    theta = np.random.default_rng(1).normal(size=4)
+    mu = lambda th: phi.T @ plan(phi @ th)[1]  # noqa: E731
+    J = M._hessian(plan, phi, theta, mu(theta))
+    central = np.array([(mu(theta + 1e-5 * u) - mu(theta - 1e-5 * u)) / 2e-5
+                        for u in np.eye(4)]).T
+    assert np.allclose(J, central, atol=1e-7)
+
+
 @pytest.mark.parametrize("scale", [1.0, 0.6])
 def test_newton_reaches_the_lbfgs_optimum(scale):
     """Newton's method (Hessian from passes, BFGS-updated) and L-BFGS minimise the same

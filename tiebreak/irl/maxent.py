@@ -72,7 +72,10 @@ class MaxEntResult:
     l2_scores: dict[float, float] = field(default_factory=dict)
     """Mean held-out log-likelihood per demonstration of every candidate penalty."""
     passes: int = 0
-    """Soft backward + forward passes spent, the penalty's selection and Hessians included."""
+    """Soft backward + forward passes spent, the penalty's selection included."""
+    hessians: int = 0
+    """Exact Hessians computed (Newton's method; each about three passes' time at five
+    features)."""
 
 
 def soft_passes_numpy(P: np.ndarray, r: np.ndarray, absorbing: np.ndarray, p0: np.ndarray,
@@ -90,6 +93,8 @@ def soft_passes_numpy(P: np.ndarray, r: np.ndarray, absorbing: np.ndarray, p0: n
         m = Q.max(1)
         V = np.where(absorbing, 0.0, m + np.log(np.exp(Q - m[:, None]).sum(1)))
         log_pi[t] = Q - V[:, None]
+        log_pi[t, absorbing] = -np.log(A)  # (uniform, as the numba passes: an absorbing
+        # start state's mass moves at t = 0 by a policy that sums to 1)
     v0 = float(p0 @ V)
     if out_pi is not None:
         out_pi[:] = np.exp(log_pi)
@@ -354,7 +359,9 @@ class SoftPlanner:
         self.stop: threading.Event | None = None
         """Set by another thread to abandon this planner's work (the next call raises)."""
         self.passes = 0
-        """Calls so far (each a backward and a forward pass; an exact Hessian counts as one)."""
+        """Calls so far (each a backward and a forward pass)."""
+        self.hessians = 0
+        """Exact Hessians computed so far (:meth:`hessian`)."""
         self._hbuf: tuple[np.ndarray, ...] | None = None
 
     def cover(self, *episodes: Episodes | None) -> None:
@@ -379,14 +386,15 @@ class SoftPlanner:
         """The same dynamics (shared, read-only) with buffers of its own, for another thread."""
         c = copy.copy(self)
         c.pi = np.full_like(self.pi, 1.0 / self.pi.shape[2])
-        c.passes, c._hbuf = 0, None
+        c.passes, c.hessians, c._hbuf = 0, 0, None
         if self.backend == "numba":
             c.V, c.D, c.Dn, c.visits = (np.empty_like(self.V) for _ in range(4))
         return c
 
     def hessian(self, phi: Any) -> np.ndarray:
         """``[F, F]`` exact Jacobian of ``E[mu]`` at the reward of the *last call* (numba
-        backend; :func:`_hessian_sparse`). Costs about one pass (counted as one)."""
+        backend; :func:`_hessian_sparse`): about three passes' time at five features, growing
+        with ``F^2`` (counted in :attr:`hessians`, not in :attr:`passes`)."""
         if self.stop is not None and self.stop.is_set():
             raise _Abandoned
         S, A = self.pi.shape[1:]
@@ -395,7 +403,7 @@ class SoftPlanner:
         if self._hbuf is None or self._hbuf[1].shape[1] != F:
             self._hbuf = (np.empty((self.H, S)), np.empty((S, F)), np.empty((S, F)),
                           np.empty((A, F)))
-        self.passes += 1
+        self.hessians += 1
         return _hessian_sparse(self.nxt, self.prob, dense, self.absorbing, self.p0, self.H,
                                self.gamma, self.reach, self.pi, *self._hbuf,
                                np.empty((F, F)))
@@ -456,12 +464,13 @@ class _Fit:
     """``[F]`` model feature counts ``E[mu]`` at ``theta`` (Newton only)."""
 
 
-NEWTON_MAX_FEATURES = 32
-"""Newton's method needs the ``F x F`` Hessian; its exact sweep costs about one pass at a few
-features but its covariance grows with ``F^2``: above this many features L-BFGS is used
-instead. Measured (penalty by cross-validation, per persona, against L-BFGS): 2.9x fewer
-passes on generated maps (5 type features), 1.7-12x less time on FrozenLake (17 one-hot
-states), fewer passes but about the same time or more on the grid and CliffWalking (46, 49)."""
+NEWTON_MAX_FEATURES = 20
+"""Newton's method needs the ``F x F`` Hessian; its exact sweep costs about three passes at
+five features and its covariance grows with ``F^2``: above this many features L-BFGS is used
+instead. Measured (penalty by cross-validation, per persona, against L-BFGS): 2.6x less IRL
+time on generated maps (5 type features), 1.7-12x less on FrozenLake (17 one-hot states),
+about the same or more on the grid and CliffWalking (46, 49); the tie-break task's 24 were
+not measured and stay with L-BFGS."""
 
 
 def _fit(plan: SoftPlanner, phi: np.ndarray, mu_D: np.ndarray, l2: float, theta: np.ndarray,
@@ -689,6 +698,7 @@ def _on_threads(plan: SoftPlanner, tasks: Sequence[Callable[[SoftPlanner], Any]]
     pool.shutdown()
     plan.stop = None
     plan.passes += sum(c.passes for c in clones)
+    plan.hessians += sum(c.hessians for c in clones)
     return out
 
 
@@ -860,7 +870,7 @@ def maxent_irl(
         raise FloatingPointError("MaxEnt IRL diverged (non-finite weights); lower irl.lr")
     return MaxEntResult(fit.theta, phi @ fit.theta, fit.losses, fit.norms, mu_D,
                         fit.iterations, bool(fit.norms[-1] <= tol), float(l2), scores,
-                        plan.passes)
+                        plan.passes, plan.hessians)
 
 
 def _contrast(plan: SoftPlanner, phi: np.ndarray, demos: Episodes, mu_D: np.ndarray,
@@ -886,7 +896,7 @@ def _contrast(plan: SoftPlanner, phi: np.ndarray, demos: Episodes, mu_D: np.ndar
     if not np.all(np.isfinite(fit.theta)):
         raise FloatingPointError("MaxEnt IRL diverged (non-finite weights)")
     return MaxEntResult(fit.theta, phi @ fit.theta, fit.losses, fit.norms, mu_D, fit.iterations,
-                        bool(fit.norms[-1] <= tol), lam, {}, plan.passes)
+                        bool(fit.norms[-1] <= tol), lam, {}, plan.passes, plan.hessians)
 
 
 def maxent_irl_mdp(mdp: TabularMDP, demos: Episodes, gamma: float, **kwargs

@@ -96,6 +96,7 @@ class TabularTask(Task):
             # each persona's user and re-learned) are all kept
             transient = hsa * max(8.0 * cls.irl_threads(cfg) + 8.0, 24.0)
             kept = hsa * (1 + 2 * len(cfg.personas)) + 2 * 8.0 * H * S
+            transient += 8.0 * H * S * cls.irl_threads(cfg)  # Newton's Hessian: D_t per thread
             out["env.map"] = 3 * 16.0 * S * A * 3 + 8.0 * S * F + transient + kept
         return out
 
@@ -298,6 +299,8 @@ class TabularTask(Task):
         steps = int(res.iterations) if hasattr(res, "iterations") else len(res.loss)
         passes = int(getattr(res, "passes", 0)) or steps  # (deep: one pass per iteration)
         summary.update(iterations=steps, passes=passes, final_grad_norm=float(res.grad_norm[-1]))
+        if getattr(res, "hessians", 0):
+            summary["hessians"] = int(res.hessians)
         tol = float(ic.tolerance or 0.0)
         if ic.name != "deep_maxent" and tol > 0 and res.grad_norm[-1] > tol:
             summary["warning"] = (f"IRL stopped unconverged after {steps} iterations: "
@@ -336,7 +339,7 @@ class TabularTask(Task):
                 ) -> tuple[np.ndarray, Recovered] | None:
         """``tiebreak``: the persona's recovered reward (from all its demonstrations) only
         chooses among the actions whose true-reward value ``Q*_t(s, a)`` is within
-        ``relearn.epsilon`` of ``V*_t(s)``; backward induction for the recovered reward over
+        ``relearn.epsilon x epsilon_unit`` of ``V*_t(s)``; backward induction for the recovered reward over
         those actions (docs/method.md: the expected true return falls by at most
         ``sum_t epsilon <= H epsilon``)."""
         if method.name in ("prior", "failures"):
@@ -527,6 +530,13 @@ class GridTask(TabularTask):
         policy failed in 47 % of its episodes.) A map without a step cost: 1."""
         step = abs(float(self.env.unwrapped.layout.step_penalty))
         return step / self.STEP_COST if step > 0 else 1.0
+
+    def key_config(self, stage: str) -> dict[str, Any]:
+        # the slack's unit defines the re-learned policies: a store written before the unit
+        # existed (or for another unit) must not serve them
+        if stage == "evaluate" and self.epsilon_unit != 1.0:
+            return {**super().key_config(stage), "epsilon_unit": self.epsilon_unit}
+        return super().key_config(stage)
 
     def state_groups(self) -> StateGroups:
         lay = self.env.unwrapped.layout
