@@ -581,9 +581,9 @@ def _fit_newton(plan: SoftPlanner, phi: Any, mu: np.ndarray, l2: float, theta: n
                 callback: Callable[[int], None] | None = None) -> _Fit:
     """Newton's method on ``scale p0·V_0 - theta·mu + l2/2 ||theta - centre||^2`` (convex; the
     step solves ``B d = -g`` with ``B = scale J + l2 I`` and ``J`` the Hessian of ``p0·V_0``),
-    with Armijo backtracking on the dual. An exact ``J`` costs about a pass (``F`` passes with
-    the numpy reference), so between
-    recomputations ``B`` is carried forward by BFGS updates from the gradients already
+    with Armijo backtracking on the dual. An exact ``J`` costs about three passes' time at five
+    features (``F`` passes with the numpy reference), so between recomputations ``B`` is
+    carried forward by BFGS updates from the gradients already
     evaluated (Nocedal & Wright 2006, eq. 6.19), which keep the convergence superlinear; it is
     recomputed when a step from the updated ``B`` fails the Armijo test or the gradient norm
     falls less than 10 % in a step. A ``hessian`` given (a nearby problem's ``J``) is the first
