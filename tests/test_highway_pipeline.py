@@ -4,6 +4,7 @@ import json
 import os
 
 import numpy as np
+import pytest
 
 from tests.conftest import run_cli
 
@@ -38,6 +39,7 @@ def test_run_highway_smoke_json(tmp_path):
     assert train["reused"] and 0.0 <= ev["collision_rate"] <= 1.0 and ev["episodes"] == 6
 
 
+@pytest.mark.slow  # SB3 DQN is an option, not the default learner: 75 s of the suite
 def test_dqn_learner_trains_checkpoints_and_evaluates(tmp_path):
     proc = run_cli("train-optimal", *SMOKE, "learner=dqn", "learner.timesteps=300",
                    "learner.checkpoint_freq=100", "learner.eval_episodes=2", "--json",
@@ -96,6 +98,7 @@ def test_keyboard_session_feeds_the_pipeline(tmp_path, monkeypatch):
     assert os.path.isdir(directory) and len(os.listdir(directory)) == 2
 
 
+@pytest.mark.slow  # SB3 DQN is an option, not the default learner: 75 s of the suite
 def test_interrupted_dqn_training_resumes_from_its_checkpoint(tmp_path):
     import signal
     import subprocess
@@ -121,6 +124,7 @@ def test_interrupted_dqn_training_resumes_from_its_checkpoint(tmp_path):
     assert out["summary"]["timesteps"] == 700
 
 
+@pytest.mark.slow  # SB3 DQN is an option, not the default learner: 75 s of the suite
 def test_seeded_dqn_is_reproducible(tmp_path):
     args = ["train-optimal", *SMOKE, "learner=dqn", "learner.timesteps=300",
             "learner.eval_episodes=2", "--json"]
