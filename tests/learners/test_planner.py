@@ -52,8 +52,8 @@ def test_extra_samples_go_to_the_best_actions_only():
         planner = LookaheadPlanner(reward_fn({"kind": "true"}, CFG), depth=1, samples=3,
                                    resample_top=top)
         planner._no_ops = lambda env: []  # noqa: ARG005 — every action simulated
-        inner = planner._lookahead
-        planner._lookahead = lambda env, a, inner=inner: calls.append(a) or inner(env, a)
+        inner = planner._returns  # one noise sample of each first action in a round
+        planner._returns = lambda env, todo, inner=inner: calls.extend(todo) or inner(env, todo)
         calls.clear()
         scores = planner.scores(env)
         assert len(calls) == expected and np.isfinite(scores).all()

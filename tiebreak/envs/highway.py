@@ -66,9 +66,11 @@ __all__ = [
     "NoisyMDPVehicle",
     "TrueRewardWrapper",
     "features",
+    "features_batch",
     "lane_gaps",
     "make_highway_env",
     "true_reward_terms",
+    "true_terms_batch",
 ]
 
 N_LANES = 3
@@ -367,6 +369,41 @@ def true_reward_terms(env: gym.Env, action: Any, truncated: bool,
         "collision": float(crashed),
         "completion": float(bool(truncated) and not crashed),
     }
+
+
+def true_terms_batch(raw: np.ndarray, actions: np.ndarray,
+                     params: Mapping | None = None) -> np.ndarray:
+    """:func:`true_reward_terms` (not truncated, so ``completion`` is 0) of a batch of the raw
+    observables :func:`tiebreak.envs.batchsim.simulate` returns: ``raw`` ``[..., N_RAW]``,
+    ``actions`` broadcastable to ``raw[..., 0]``; ``[..., 5]`` in :data:`REWARD_TERMS` order."""
+    from tiebreak.envs import batchsim as bs
+
+    p = {**DEFAULT_CONFIG["reward"], **_plain(params or {})}
+    lo, hi = p["speed_range"]
+    speed = np.clip(0.0 + (raw[..., bs.R_VFWD] - lo) * (1.0 - 0.0) / (hi - lo), 0.0, 1.0)
+    safe = p["safe_distance"] + p["safe_time_gap"] * np.maximum(raw[..., bs.R_SPEED], 0.0)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        distance = np.where(safe > 0, np.clip(1.0 - raw[..., bs.R_AHEAD] / safe, 0.0, 1.0), 0.0)
+    lane_change = np.isin(actions, LANE_CHANGE_ACTIONS).astype(float)
+    lane_change = np.broadcast_to(lane_change, speed.shape)
+    crashed = raw[..., bs.R_CRASHED]
+    return np.stack([speed, distance, lane_change, crashed, np.zeros_like(speed)], axis=-1)
+
+
+def features_batch(raw: np.ndarray, params: Mapping | None = None) -> np.ndarray:
+    """:func:`features` of a batch of raw observables (``[..., N_RAW]`` -> ``[..., 9]``)."""
+    from tiebreak.envs import batchsim as bs
+
+    p = {**DEFAULT_CONFIG["features"], **_plain(params or {})}
+    g = raw[..., bs.R_GAPS:bs.R_GAPS + 2 * N_LANES]
+    phi_gap = np.where(np.isnan(g), 0.0, np.minimum(g, p["max_gap"]) / p["max_gap"])
+    v = raw[..., bs.R_VFWD]
+    lo, hi = p["speed_range"]
+    outside = np.maximum(np.maximum(lo - v, v - hi), 0.0)
+    phi_speed = np.maximum(1.0 - outside / p["speed_decay"], 0.0)
+    phi_heading = 1.0 - np.minimum(np.abs(raw[..., bs.R_HEADING]) / p["max_heading"], 1.0)
+    return np.concatenate([phi_gap, phi_speed[..., None], phi_heading[..., None],
+                           raw[..., bs.R_CRASHED, None]], axis=-1)
 
 
 class TrueRewardWrapper(gym.Wrapper):

@@ -16,6 +16,11 @@ Two details matter:
   never sees the real episode's future noise (a deep copy would be clairvoyant);
 * vehicles far from the ego vehicle are dropped from the copy (they cannot interact within the
   lookahead), which halves the cost of a simulated step.
+
+Where :mod:`tiebreak.envs.batchsim` models the env exactly (the noisy highway) and every reward
+has a ``batch`` form (a function of the raw observables), the copies of one round of samples are
+simulated together in one compiled call, with the same seeds, noise and returns as the deep
+copies (tests compare them); anything else is simulated on deep copies.
 """
 
 from __future__ import annotations
@@ -37,11 +42,12 @@ class LookaheadPlanner:
                  continuation: int = IDLE, samples: int = 1, prune: tuple[float, float] = (
                      -80.0, 150.0), seed: int = 0, n_actions: int = 5,
                  leaf_horizon: float = 10.0, leaf_bonus: float = 0.0,
-                 resample_top: int = 0):
+                 resample_top: int = 0, batched: bool = True):
         self.reward_fn, self.depth, self.gamma = reward_fn, int(depth), float(gamma)
         self.leaf_horizon, self.leaf_bonus = float(leaf_horizon), float(leaf_bonus)
         self.continuation, self.samples, self.prune = int(continuation), int(samples), prune
         self.n_actions, self.resample_top = int(n_actions), int(resample_top)
+        self.batched = bool(batched)
         self.rng = np.random.default_rng(seed)
 
     def reseed(self, seed: int) -> None:
@@ -86,6 +92,50 @@ class LookaheadPlanner:
         return total + disc * (min(max(left, 0.0), self.leaf_horizon) * r + (
             self.leaf_bonus if left > 0 else 0.0))
 
+    def _batch_returns(self, env: Any, todo: list[int], fns: list[Any],
+                       bonuses: list[float]) -> np.ndarray | None:
+        """``[len(fns), len(todo)]`` lookahead returns of first actions ``todo`` under each
+        reward (one noise sample each, all rewards on the same copies) from one
+        :func:`tiebreak.envs.batchsim.simulate` call; ``None`` where it does not apply."""
+        if not self.batched or not all(hasattr(f, "batch") for f in fns):
+            return None
+        from tiebreak.envs import batchsim
+
+        state = batchsim.extract(env, self.prune, self.depth)
+        if state is None:
+            return None
+        D = self.depth + 1
+        seeds = [self.rng.integers(2**63) for _ in todo]  # one per copy, as _copy draws them
+        m = batchsim.draws_per_copy(state, D)
+        noise = np.stack([np.random.default_rng(s).normal(size=m) for s in seeds])
+        raw, done = batchsim.simulate(state, np.asarray(todo), self.continuation, D, noise)
+        actions = np.full((len(todo), D), self.continuation)
+        actions[:, 0] = todo
+        cfg = env.unwrapped.config
+        time = state.time
+        for _j in range(D):
+            time += 1 / cfg["policy_frequency"]
+        left = (cfg["duration"] - time) * cfg["policy_frequency"]
+        survived = (done == D) & (raw[:, D - 1, batchsim.R_CRASHED] == 0)
+        out = np.zeros((len(fns), len(todo)))
+        for q, (fn, bonus) in enumerate(zip(fns, bonuses, strict=True)):
+            r = np.asarray(fn.batch(raw, actions), float)
+            total, disc = np.zeros(len(todo)), 1.0
+            for j in range(D):  # the scalar loop's order of additions
+                total = np.where(j < done, total + disc * r[:, j], total)
+                disc *= self.gamma
+            tail = min(max(left, 0.0), self.leaf_horizon) * r[:, D - 1] + (
+                bonus if left > 0 else 0.0)
+            out[q] = np.where(survived, total + disc * tail, total)
+        return out
+
+    def _returns(self, env: Any, todo: list[int]) -> np.ndarray:
+        """One noise sample of the lookahead return of each first action in ``todo``."""
+        batch = self._batch_returns(env, todo, [self.reward_fn], [self.leaf_bonus])
+        if batch is not None:
+            return batch[0]
+        return np.array([self._lookahead(env, a) for a in todo])
+
     def scores(self, env: Any) -> np.ndarray:
         """``[n_actions]`` mean lookahead return of each first action.
 
@@ -104,9 +154,8 @@ class LookaheadPlanner:
                 todo = [actions[i] for i in order]
             else:
                 todo = actions
-            for a in todo:
-                total[a] += self._lookahead(env, a)
-                count[a] += 1
+            total[todo] += self._returns(env, todo)
+            count[todo] += 1
         out = np.full(self.n_actions, -np.inf)  # no-ops: equivalent to IDLE, not simulated
         out[actions] = total[actions] / count[actions]
         return out
@@ -185,9 +234,12 @@ class TieBreakPlanner(LookaheadPlanner):
                 todo = self._order(mean[0], mean[1], actions)[: self.resample_top]
             else:
                 todo = actions
-            for a in todo:
-                total[:, a] += self._lookahead_pair(env, a)
-                count[a] += 1
+            batch = self._batch_returns(env, todo, [self.reward_fn, self.user_fn],
+                                        [self.leaf_bonus, 0.0])
+            if batch is None:
+                batch = np.stack([self._lookahead_pair(env, a) for a in todo], axis=1)
+            total[:, todo] += batch
+            count[todo] += 1
         mean = total / np.maximum(count, 1)
         return mean[0], mean[1], actions
 

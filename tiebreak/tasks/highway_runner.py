@@ -112,17 +112,35 @@ class _Policy:
 
 
 def reward_fn(spec: Mapping[str, Any], env_cfg: Mapping[str, Any]) -> Callable[[Any, int], float]:
-    """The planner's objective: the true reward, or a linear reward ``theta · phi(s)``."""
-    from tiebreak.envs.highway import REWARD_TERMS, features, resolve_config, true_reward_terms
+    """The planner's objective: the true reward, or a linear reward ``theta · phi(s)``, or a
+    network of the features. Each has a ``batch(raw, actions)`` form over the raw observables of
+    :mod:`tiebreak.envs.batchsim`, so the planner can score all its copies at once."""
+    from tiebreak.envs.highway import (
+        REWARD_TERMS,
+        features,
+        features_batch,
+        resolve_config,
+        true_reward_terms,
+        true_terms_batch,
+    )
 
     cfg = resolve_config(env_cfg)
     if spec["kind"] == "true":
         w = cfg["reward"]
+        weights = [float(w[k]) for k in REWARD_TERMS]
 
         def true(env: Any, action: int) -> float:
             raw = true_reward_terms(env, action, False, w)
             return float(sum(w[k] * raw[k] for k in REWARD_TERMS))
 
+        def true_batch(raw: np.ndarray, actions: np.ndarray) -> np.ndarray:
+            terms = true_terms_batch(raw, actions, w)
+            total = np.zeros(terms.shape[:-1])
+            for k, wk in enumerate(weights):  # the scalar sum's order
+                total = total + wk * terms[..., k]
+            return total
+
+        true.batch = true_batch
         return true
     if spec["kind"] == "network":  # deep IRL reward: a small MLP on the features
         from tiebreak.irl.sampled import mlp_reward
@@ -132,12 +150,21 @@ def reward_fn(spec: Mapping[str, Any], env_cfg: Mapping[str, Any]) -> Callable[[
         def network(env: Any, action: int) -> float:
             return float(mlp_reward(weights, features(env, cfg["features"])[None, :])[0])
 
+        def network_batch(raw: np.ndarray, actions: np.ndarray) -> np.ndarray:
+            phi = features_batch(raw, cfg["features"])
+            return mlp_reward(weights, phi.reshape(-1, phi.shape[-1])).reshape(phi.shape[:-1])
+
+        network.batch = network_batch
         return network
     theta = np.asarray(spec["theta"], float)
 
     def linear(env: Any, action: int) -> float:
         return float(theta @ features(env, cfg["features"]))
 
+    def linear_batch(raw: np.ndarray, actions: np.ndarray) -> np.ndarray:
+        return features_batch(raw, cfg["features"]) @ theta
+
+    linear.batch = linear_batch
     return linear
 
 

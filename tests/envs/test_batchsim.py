@@ -1,0 +1,137 @@
+"""The compiled lookahead (tiebreak.envs.batchsim) against the planner's deep copies of the env
+(highway-env's classes with tiebreak's fastsim code paths): same seeds, same returns."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from tiebreak.envs import batchsim
+from tiebreak.envs.highway import (
+    REWARD_TERMS,
+    features,
+    features_batch,
+    make_highway_env,
+    true_reward_terms,
+    true_terms_batch,
+)
+from tiebreak.learners.planner import LookaheadPlanner, TieBreakPlanner
+from tiebreak.tasks.highway_runner import reward_fn
+
+KW = {"depth": 5, "samples": 2, "resample_top": 2, "prune": (-60.0, 100.0)}
+THETA = [0.5, -0.2, 0.3, 0.1, -0.4, 0.2, 1.0, 0.5, -5.0]
+
+
+def _rewards():
+    rng = np.random.default_rng(0)
+    net = {"w0": rng.normal(size=(4, 9)), "b0": rng.normal(size=4),
+           "w1": rng.normal(size=(1, 4)), "b1": rng.normal(size=1)}
+    return {"true": reward_fn({"kind": "true"}, {}),
+            "linear": reward_fn({"kind": "linear", "theta": THETA}, {}),
+            "network": reward_fn({"kind": "network",
+                                  "weights": {k: v.tolist() for k, v in net.items()}}, {})}
+
+
+def _states(env, seeds, steps, rng):
+    """Env states along seeded episodes driven by random meta-actions (lane and speed
+    changes exercise MOBIL's and the controller's branches)."""
+    for seed in seeds:
+        env.reset(seed=seed)
+        for _t in range(steps):
+            yield env
+            _, _, term, trunc, _ = env.step(int(rng.integers(5)))
+            if term or trunc:
+                break
+
+
+def test_a_block_of_normals_is_the_stream_drawn_two_at_a_time():
+    a = np.random.default_rng(123).normal(size=40)
+    g = np.random.default_rng(123)
+    b = np.concatenate([g.normal(size=2) for _ in range(20)])
+    assert np.array_equal(a, b)
+
+
+@pytest.mark.parametrize("kind", ["true", "linear", "network"])
+def test_batched_lookahead_scores_equal_the_deep_copies(kind):
+    fn = _rewards()[kind]
+    env = make_highway_env({})
+    rng = np.random.default_rng(2)
+    n = 0
+    for e in _states(env, [0, 11], 8, rng):
+        a = LookaheadPlanner(fn, batched=False, seed=n, leaf_bonus=10.0, **KW)
+        b = LookaheadPlanner(fn, batched=True, seed=n, leaf_bonus=10.0, **KW)
+        assert batchsim.extract(e, KW["prune"], KW["depth"]) is not None
+        sa, sb = a.scores(e), b.scores(e)
+        assert np.array_equal(np.isfinite(sa), np.isfinite(sb))
+        assert np.allclose(sa[np.isfinite(sa)], sb[np.isfinite(sb)], rtol=0, atol=1e-9)
+        n += 1
+    assert n >= 10
+
+
+def test_tiebreak_planner_pair_scores_equal_the_deep_copies():
+    fns = _rewards()
+    env = make_highway_env({})
+    rng = np.random.default_rng(3)
+    for i, e in enumerate(_states(env, [5], 6, rng)):
+        a = TieBreakPlanner(fns["true"], fns["linear"], 1.0, true_bonus=10.0, batched=False,
+                            seed=i, **KW)
+        b = TieBreakPlanner(fns["true"], fns["linear"], 1.0, true_bonus=10.0, batched=True,
+                            seed=i, **KW)
+        for x, y in zip(a.pair_scores(e)[:2], b.pair_scores(e)[:2], strict=True):
+            assert np.allclose(x, y, rtol=0, atol=1e-9)
+
+
+def test_crashing_copies_equal_the_deep_copies():
+    """Dense traffic and hard lane changes: copies crash, and the crash, its impact and what
+    follows match the deep copies."""
+    import copy
+
+    env = make_highway_env({"highway": {"vehicles_count": 40, "vehicles_density": 2.5}})
+    rng = np.random.default_rng(4)
+    crashed = 0
+    for e in _states(env, [1, 2, 3], 6, rng):
+        state = batchsim.extract(e, (-60.0, 100.0), 5)
+        first = np.array([0, 2, 3, 4, 1])
+        seeds = rng.integers(2**63, size=len(first))
+        m = batchsim.draws_per_copy(state, 6)
+        noise = np.stack([np.random.default_rng(s).normal(size=m) for s in seeds])
+        raw, done = batchsim.simulate(state, first, 3, 6, noise)  # FASTER after the first
+        for c, a in enumerate(first):
+            base = e.unwrapped
+            vehicles = base.road.vehicles
+            x = base.vehicle.position[0]
+            base.road.vehicles = [v for v in vehicles
+                                  if v is base.vehicle or -60 <= v.position[0] - x <= 100]
+            try:
+                sim = copy.deepcopy(base)
+            finally:
+                base.road.vehicles = vehicles
+            sim.road.np_random = np.random.default_rng(seeds[c])
+            act = int(a)
+            for d in range(6):
+                sim.time += 1
+                sim._simulate(act)
+                terms = true_reward_terms(sim, act, False)
+                assert np.allclose(true_terms_batch(raw[c, d], np.array(act)),
+                                   [terms[k] for k in REWARD_TERMS], atol=1e-9)
+                assert np.allclose(features_batch(raw[c, d]), features(sim), atol=1e-9)
+                act = 3
+                if sim.vehicle.crashed:
+                    break
+            assert done[c] == d + 1
+            crashed += int(sim.vehicle.crashed)
+    assert crashed >= 3
+
+
+def test_what_the_kernel_does_not_model_falls_back_to_copies():
+    env = make_highway_env({"highway": {"fast_sim": False}})
+    env.reset(seed=0)
+    assert batchsim.extract(env, (-60.0, 100.0), 5) is None
+    planner = LookaheadPlanner(_rewards()["true"], seed=0, **KW)
+    assert np.isfinite(planner.scores(env)).any()
+    # a reward without a batch form is scored on copies too
+    plain = LookaheadPlanner(lambda env, a: 1.0, seed=0, **KW)
+    fast = make_highway_env({})
+    fast.reset(seed=0)
+    assert np.isfinite(plain.scores(fast)).any()
+    assert not hasattr(plain.reward_fn, "batch")
