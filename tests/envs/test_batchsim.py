@@ -18,6 +18,7 @@ from tiebreak.envs.highway import (
 from tiebreak.learners.planner import LookaheadPlanner, TieBreakPlanner
 from tiebreak.tasks.highway_runner import reward_fn
 
+PY = {"highway": {"compiled_sim": False}}  # env steps in highway-env's own loop (the reference)
 KW = {"depth": 5, "samples": 2, "resample_top": 2, "prune": (-60.0, 100.0)}
 THETA = [0.5, -0.2, 0.3, 0.1, -0.4, 0.2, 1.0, 0.5, -5.0]
 
@@ -54,7 +55,7 @@ def test_a_block_of_normals_is_the_stream_drawn_two_at_a_time():
 @pytest.mark.parametrize("kind", ["true", "linear", "network"])
 def test_batched_lookahead_scores_equal_the_deep_copies(kind):
     fn = _rewards()[kind]
-    env = make_highway_env({})
+    env = make_highway_env(PY)
     rng = np.random.default_rng(2)
     n = 0
     for e in _states(env, [0, 11], 8, rng):
@@ -70,7 +71,7 @@ def test_batched_lookahead_scores_equal_the_deep_copies(kind):
 
 def test_tiebreak_planner_pair_scores_equal_the_deep_copies():
     fns = _rewards()
-    env = make_highway_env({})
+    env = make_highway_env(PY)
     rng = np.random.default_rng(3)
     for i, e in enumerate(_states(env, [5], 6, rng)):
         a = TieBreakPlanner(fns["true"], fns["linear"], 1.0, true_bonus=10.0, batched=False,
@@ -86,7 +87,8 @@ def test_crashing_copies_equal_the_deep_copies():
     follows match the deep copies."""
     import copy
 
-    env = make_highway_env({"highway": {"vehicles_count": 40, "vehicles_density": 2.5}})
+    env = make_highway_env({"highway": {"vehicles_count": 40, "vehicles_density": 2.5,
+                                        "compiled_sim": False}})
     rng = np.random.default_rng(4)
     crashed = 0
     for e in _states(env, [1, 2, 3], 6, rng):
@@ -135,3 +137,45 @@ def test_what_the_kernel_does_not_model_falls_back_to_copies():
     fast.reset(seed=0)
     assert np.isfinite(plain.scores(fast)).any()
     assert not hasattr(plain.reward_fn, "batch")
+
+
+def _vehicle_state(env):
+    return [(v.position.tolist(), float(v.heading), float(v.speed), float(v.target_speed),
+             v.lane_index, v.target_lane_index, bool(v.crashed),
+             None if v.impact is None else v.impact.tolist(), float(getattr(v, "timer", 0.0)),
+             float(v.action["steering"]), float(v.action["acceleration"]),
+             getattr(v, "speed_index", None)) for v in env.unwrapped.road.vehicles]
+
+
+@pytest.mark.parametrize("density", [1.0, 2.5])
+def test_compiled_env_steps_equal_highway_envs_loop(density):
+    """Whole episodes (random meta-actions, crashes in dense traffic): every vehicle's state,
+    the observation, reward, info and the road's generator agree after every step."""
+    hw = {"vehicles_count": 30, "vehicles_density": density}
+    ref = make_highway_env({"highway": {**hw, "compiled_sim": False}})
+    fast = make_highway_env({"highway": hw})
+    rng = np.random.default_rng(5)
+    crashes = 0
+    for seed in range(4):
+        oa, _ = ref.reset(seed=seed)
+        ob, _ = fast.reset(seed=seed)
+        for _t in range(30):
+            a = int(rng.integers(5))
+            oa, ra, ta, ua, ia = ref.step(a)
+            ob, rb, tb, ub, ib = fast.step(a)
+            for va, vb in zip(_vehicle_state(ref), _vehicle_state(fast), strict=True):
+                assert va[4:8] == vb[4:8] and va[11] == vb[11]
+                np.testing.assert_allclose(np.array(va[0] + list(va[1:4]) + list(va[8:11])),
+                                           np.array(vb[0] + list(vb[1:4]) + list(vb[8:11])),
+                                           rtol=0, atol=1e-9)
+            np.testing.assert_allclose(oa, ob, rtol=0, atol=1e-6)
+            assert ra == pytest.approx(rb, abs=1e-9) and (ta, ua) == (tb, ub)
+            assert ia["true_rewards"] == pytest.approx(ib["true_rewards"], abs=1e-9)
+            assert (ref.unwrapped.road.np_random.bit_generator.state
+                    == fast.unwrapped.road.np_random.bit_generator.state)
+            assert ref.unwrapped.steps == fast.unwrapped.steps
+            if ta or ua:
+                crashes += int(ta)
+                break
+    if density > 2:
+        assert crashes >= 1

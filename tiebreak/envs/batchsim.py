@@ -562,30 +562,80 @@ def _observe(xs, ii, P, L, ego, raw):
 
 
 @_jit
+def _decision(xs, ii, P, L, act, ego, ts, a_std, s_std, dt, frames, meta, noise, ptr):
+    """``AbstractEnv._simulate(meta)``: the frames of one decision; returns the noise pointer."""
+    n = xs.shape[0]
+    pa, pb = np.zeros((5, 2)), np.zeros((5, 2))
+    for f in range(frames):
+        if f == 0:  # the action type forwards the meta-action first
+            _ego_act(xs, ii, P, L, act, ego, meta, ts)
+            ptr = _noise(xs, ii, P, act, ego, a_std, s_std, noise, ptr)
+        for k in range(n):  # Road.act
+            if k == ego:
+                _ego_act(xs, ii, P, L, act, k, -1, ts)
+            else:
+                _idm_act(xs, ii, P, L, act, k)
+            ptr = _noise(xs, ii, P, act, k, a_std, s_std, noise, ptr)
+        for k in range(n):  # Road.step
+            _step(xs, ii, P, L, act, k, dt)
+        _collisions(xs, ii, P, dt, pa, pb)
+    return ptr
+
+
+@_jit
 def _simulate(x0, i0, P, L, ego, ts, a_std, s_std, dt, frames, first, continuation, decisions,
               noise, raw, done):
-    n = x0.shape[0]
-    act = np.zeros((n, 2))
-    pa, pb = np.zeros((5, 2)), np.zeros((5, 2))
+    act = np.zeros((x0.shape[0], 2))
     for c in range(first.shape[0]):
         xs, ii = x0.copy(), i0.copy()
         ptr = 0
         for d in range(decisions):
             meta = first[c] if d == 0 else continuation
-            for f in range(frames):
-                if f == 0:  # the action type forwards the meta-action first
-                    _ego_act(xs, ii, P, L, act, ego, meta, ts)
-                    ptr = _noise(xs, ii, P, act, ego, a_std, s_std, noise[c], ptr)
-                for k in range(n):  # Road.act
-                    if k == ego:
-                        _ego_act(xs, ii, P, L, act, k, -1, ts)
-                    else:
-                        _idm_act(xs, ii, P, L, act, k)
-                    ptr = _noise(xs, ii, P, act, k, a_std, s_std, noise[c], ptr)
-                for k in range(n):  # Road.step
-                    _step(xs, ii, P, L, act, k, dt)
-                _collisions(xs, ii, P, dt, pa, pb)
+            ptr = _decision(xs, ii, P, L, act, ego, ts, a_std, s_std, dt, frames, meta,
+                            noise[c], ptr)
             _observe(xs, ii, P, L, ego, raw[c, d])
             done[c] = d + 1
             if ii[ego, CRASHED] != 0:
                 break
+
+
+def advance(env: Any, action: int) -> bool:
+    """``env.unwrapped._simulate(action)`` through the kernel, written back into the env's
+    vehicles (positions, headings, speeds, lanes, targets, timers, actions, crashes, impacts)
+    and drawing from the road's generator exactly what the simulator would; ``False`` (nothing
+    changed) where the kernel does not model the env."""
+    base = getattr(env, "unwrapped", env)
+    state = extract(base, (-math.inf, math.inf), 0)
+    if state is None:
+        return False
+    road = base.road
+    m = draws_per_copy(state, 1)
+    probe = np.random.Generator(type(road.np_random.bit_generator)())
+    probe.bit_generator.state = road.np_random.bit_generator.state
+    noise = probe.normal(size=m)
+    xs, ii = state.x.copy(), state.i.copy()
+    act = np.zeros((len(xs), 2))
+    ptr = _decision(xs, ii, state.p, state.lanes, act, state.ego, state.target_speeds,
+                    state.noise[0], state.noise[1], state.dt, state.frames, int(action), noise, 0)
+    if ptr:
+        road.np_random.normal(size=ptr)  # consume what the simulator would have drawn
+    graph = road.network.graph
+    _from = next(iter(graph))
+    _to = next(iter(graph[_from]))
+    lanes = graph[_from][_to]
+    for k, v in enumerate(road.vehicles):
+        v.position[0], v.position[1] = xs[k, X], xs[k, Y]
+        v.heading, v.speed, v.target_speed = float(xs[k, H]), float(xs[k, V]), float(xs[k, TS])
+        if ii[k, IDM]:
+            v.timer = float(xs[k, TIMER])
+        v.lane_index = (_from, _to, int(ii[k, LANE]))
+        v.lane = lanes[int(ii[k, LANE])]
+        v.target_lane_index = (_from, _to, int(ii[k, TLANE]))
+        v.crashed = bool(ii[k, CRASHED])
+        v.impact = np.array([xs[k, IX], xs[k, IY]]) if ii[k, HASIMP] else None
+        v.action = {"steering": float(act[k, 0]), "acceleration": float(act[k, 1])}
+    ego = road.vehicles[state.ego]
+    if int(action) in (3, 4):  # MDPVehicle.speed_index follows the target speed
+        ego.speed_index = int(np.argmin(np.abs(state.target_speeds - ego.target_speed)))
+    base.steps += state.frames
+    return True

@@ -98,6 +98,7 @@ DEFAULT_CONFIG: dict[str, Any] = {
         "initial_lane_id": None,  # None: random lane
         "other_vehicles_type": "tiebreak.envs.highway.NoisyIDMVehicle",
         "fast_sim": True,  # tiebreak.envs.fastsim code paths (same model; README: 6x env steps)
+        "compiled_sim": True,  # with fast_sim: env steps in tiebreak.envs.batchsim's kernel
     },
     # Gaussian control noise on all vehicles, redrawn every simulation frame
     "noise": {
@@ -246,6 +247,19 @@ class NoisyHighwayEnv(HighwayEnvFast):
 
     def _fast(self) -> bool:
         return bool(self.config.get("fast_sim", False)) and fastsim_supported()
+
+    def _simulate(self, action: Any = None) -> None:
+        """Steps through :func:`tiebreak.envs.batchsim.advance` (the same model compiled) when
+        ``compiled_sim`` is on and nothing is rendered; anything it does not model, and every
+        intermediate frame a viewer would draw, runs highway-env's own loop."""
+        if (action is not None and self.config.get("compiled_sim", False) and self._fast()
+                and self.render_mode is None and getattr(self, "viewer", None) is None
+                and not self.road.record_history and not self.config.get("manual_control")):
+            from tiebreak.envs import batchsim
+
+            if batchsim.advance(self, action):
+                return
+        super()._simulate(action)
 
     def _create_vehicles(self) -> None:
         super()._create_vehicles()
