@@ -1,6 +1,7 @@
-"""Highway benchmark: simulator speed side by side (highway-env's code paths vs
-tiebreak.envs.fastsim, planner with and without top-2 resampling), then the wall time of
-`tiebreak run env=highway` and per-stage timings.
+"""Highway benchmark: simulator speed side by side (highway-env's code paths, the
+tiebreak.envs.fastsim code paths and the compiled kernel of tiebreak.envs.batchsim; planner with
+and without top-2 resampling), then the wall time of `tiebreak run env=highway` and per-stage
+timings.
 
     make bench-highway                      # the default config (see README)
     python bench/bench_highway.py rollout.n=60 learner.eval_episodes=60   # a shorter run
@@ -19,11 +20,17 @@ from pathlib import Path
 from rich.console import Console
 from rich.table import Table
 
+MODES = {  # highway config and planner batching of each code path
+    "highway-env": ({"fast_sim": False, "compiled_sim": False}, False),
+    "fastsim": ({"fast_sim": True, "compiled_sim": False}, False),
+    "compiled": ({"fast_sim": True, "compiled_sim": True}, True),
+}
 
-def _env_steps_per_s(fast: bool, episodes: int = 8) -> float:
+
+def _env_steps_per_s(mode: str, episodes: int = 8) -> float:
     from tiebreak.envs.highway import make_highway_env
 
-    env = make_highway_env({"highway": {"fast_sim": fast}})
+    env = make_highway_env({"highway": MODES[mode][0]})
     n, t0 = 0, time.perf_counter()
     for ep in range(episodes):
         env.reset(seed=ep)
@@ -35,15 +42,17 @@ def _env_steps_per_s(fast: bool, episodes: int = 8) -> float:
     return n / (time.perf_counter() - t0)
 
 
-def _planner_s_per_decision(fast: bool, top: int, decisions: int = 40, depth: int = 5) -> float:
+def _planner_s_per_decision(mode: str, top: int, decisions: int = 40, depth: int = 5) -> float:
     from tiebreak.envs.highway import make_highway_env
     from tiebreak.tasks.highway_runner import _Policy
 
-    cfg = {"highway": {"fast_sim": fast}}
+    cfg = {"highway": MODES[mode][0]}
     env = make_highway_env(cfg)
     policy = _Policy({"kind": "planner", "reward": {"kind": "true"}, "samples": 2,
                       "resample_top": top, "depth": depth, "prune": [-60.0, 100.0],
                       "gamma": 1.0}, cfg)
+    policy.impl.batched = MODES[mode][1]
+    policy.act(env, env.reset(seed=10_000)[0])  # compile once, outside the timing
     n, t, seed = 0, 0.0, 0
     while n < decisions:
         obs, _ = env.reset(seed=seed)
@@ -60,21 +69,46 @@ def _planner_s_per_decision(fast: bool, top: int, decisions: int = 40, depth: in
     return t / n
 
 
+def _episode_s(mode: str, episodes: int = 6) -> float:
+    """Wall time of one default planner episode (decisions and env steps), one process."""
+    import tiebreak.learners.planner as planner
+    from tiebreak.tasks.highway_runner import run_episodes
+
+    spec = {"kind": "planner", "reward": {"kind": "true"}, "samples": 2, "resample_top": 2,
+            "depth": 5, "prune": [-60.0, 100.0], "gamma": 1.0}
+    cfg = {"highway": MODES[mode][0]}
+    batch = planner.LookaheadPlanner._batch_returns
+    if not MODES[mode][1]:
+        planner.LookaheadPlanner._batch_returns = lambda *a, **k: None
+    try:
+        run_episodes(cfg, spec, [10_000])  # compile once
+        t0 = time.perf_counter()
+        run_episodes(cfg, spec, list(range(episodes)))
+        return (time.perf_counter() - t0) / episodes
+    finally:
+        planner.LookaheadPlanner._batch_returns = batch
+
+
 def sim_speed() -> None:
     """One process, one core, same episodes: figures and ratios side by side."""
     table = Table(title="highway simulator speed (one core)")
-    for col in ("measure", "highway-env code paths", "fastsim", "ratio"):
+    for col in ("measure", *MODES, "compiled vs fastsim", "compiled vs highway-env"):
         table.add_column(col)
-    slow, fast = _env_steps_per_s(False), _env_steps_per_s(True)
-    table.add_row("env steps/s (1 Hz decisions, 5 frames each)", f"{slow:.0f}", f"{fast:.0f}",
-                  f"{fast / slow:.1f}x")
-    p0, p1 = _planner_s_per_decision(False, 0), _planner_s_per_decision(True, 0)
-    table.add_row("planner (depth 5) s/decision, 2 samples to all actions", f"{p0:.3f}", f"{p1:.3f}",
-                  f"{p0 / p1:.1f}x")
-    p2 = _planner_s_per_decision(True, 2)
-    table.add_row("planner (depth 5) s/decision, 2nd sample to the top 2 (default)", "", f"{p2:.3f}",
-                  f"{p0 / p2:.1f}x vs stock, {p1 / p2:.1f}x vs all")
-    Console(width=140).print(table)
+
+    def row(name: str, values: dict[str, float], fmt: str, higher_better: bool) -> None:
+        r = [values["compiled"] / values[m] if higher_better else values[m] / values["compiled"]
+             for m in ("fastsim", "highway-env")]
+        table.add_row(name, *(format(values[m], fmt) for m in MODES), *(f"{x:.1f}x" for x in r))
+
+    row("env steps/s (1 Hz decisions, 5 frames each)",
+        {m: _env_steps_per_s(m) for m in MODES}, ".0f", True)
+    row("planner (depth 5) s/decision, 2 samples to all actions",
+        {m: _planner_s_per_decision(m, 0) for m in MODES}, ".4f", False)
+    row("planner (depth 5) s/decision, 2nd sample to the top 2 (default)",
+        {m: _planner_s_per_decision(m, 2) for m in MODES}, ".4f", False)
+    row("default planner episode s (decisions + env steps)",
+        {m: _episode_s(m) for m in MODES}, ".3f", False)
+    Console(width=160).print(table)
 
 
 def main(overrides: list[str]) -> None:
