@@ -4,5 +4,7 @@
 rollout:
   n: 500           # rollouts per policy (the issue's default; the grid's 10,000 are cheap)
 risk:
-  sequential: true # user and re-learned policies: batches until the verdict settles (<= 500)
+  sequential: true # user and re-learned policies: batches until the verdict settles
   batch: 50        # rollouts per look (10 chunks of 5 episodes over the worker processes)
+  max_rollouts: 2000  # a within fraction near a threshold needs more than 500 to settle
+                      # (docs/results.md: aggressive, 0.27, settles partial after 750)
