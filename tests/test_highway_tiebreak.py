@@ -52,3 +52,46 @@ def test_highway_tiebreak_remedy_reports_preference_kept_with_an_interval(tmp_pa
     # estimated from rollouts: some persona's gain over the optimum is clear even at this scale
     assert any(p["after_filter"]["preference_kept"] is not None
                for p in out["personas"].values())
+
+
+def test_guided_rounds_and_a_learned_absorbing_weight():
+    """irl.rounds adds the ε-soft planner of each fit to the background (guided cost learning);
+    irl.absorbing=learned gives the steps after a crash a weight of their own, which the user
+    planner, the preference returns and the batched and copied lookaheads all use."""
+    from tiebreak.tasks.highway import HighwayTask, reward_spec
+    from tiebreak.trajectories import Episodes
+
+    task = HighwayTask(compose([*SHORT, "irl.rounds=3", "irl.absorbing=learned",
+                                "irl.background_per_policy=2"]))
+    T, rng = 5, np.random.default_rng(0)
+
+    def episodes(n, crash):  # features after each step; crashes end after 2 steps
+        phi = rng.uniform(size=(n, T + 1, 9))
+        lengths = np.where(crash, 2, T)
+        phi[np.arange(n), lengths, 8] = crash
+        return Episodes(np.zeros((n, T), np.int64), np.zeros((n, T)), lengths, crash,
+                        features=phi, extras={"logq": np.full(n, -T * np.log(5.0))})
+
+    safe = episodes(10, np.zeros(10, bool))
+    bg = Episodes.concat([episodes(10, np.arange(10) % 2 == 0), episodes(10, np.zeros(10, bool))])
+    rec = task.recover(safe, bg.arrays())
+    assert rec.summary["rounds"] == 3 and rec.summary["background"] == len(bg) + 2 * 2
+    assert set(rec.summary["theta"]) >= {"collision", "absorbing"}
+    spec = reward_spec(rec.arrays)
+    assert spec["absorbing"] == rec.summary["theta"]["absorbing"]
+    # crash-free demonstrations against crashing background: the steps after a crash cost
+    assert rec.summary["theta"]["absorbing"] < 0
+    # the persona's return of a crashed episode counts its absorbed steps
+    crash = episodes(4, np.ones(4, bool))
+    base = task.preference_returns({"theta": rec.arrays["theta"]}, crash)
+    full = task.preference_returns(rec.arrays, crash)
+    np.testing.assert_allclose(full - base, spec["absorbing"] * crash.absorbed_sums())
+
+
+def test_absorbed_sums_count_the_steps_after_a_termination():
+    from tiebreak.trajectories import Episodes
+
+    eps = Episodes(np.zeros((3, 5), np.int64), np.zeros((3, 5)), np.array([2, 5, 3]),
+                   np.array([True, False, False]))
+    np.testing.assert_allclose(eps.absorbed_sums(), [3.0, 0.0, 0.0])
+    np.testing.assert_allclose(eps.absorbed_sums(0.5), [0.25 + 0.125 + 0.0625, 0.0, 0.0])

@@ -120,6 +120,8 @@ class IRLConfig:
     # sample-based IRL (highway): background trajectories from ε-soft policies
     background_per_policy: int | None = None  # episodes per background policy
     background_epsilon: float | None = None  # uniform-action probability of those policies
+    rounds: int | None = None  # sample-based IRL: fits, each after sampling the last fit's
+                               # ε-soft planner (guided cost learning; 1: background only)
 
 
 @dataclass

@@ -56,6 +56,13 @@ class Episodes:
         w = self.step_mask() * gamma ** np.arange(self.horizon)[None, :]
         return np.einsum("nt,ntf->nf", w, self.features[:, 1:])
 
+    def absorbed_sums(self, gamma: float = 1.0) -> np.ndarray:
+        """``[N]`` ``sum_{len<=t<T} gamma^t`` for terminated episodes (0 for the rest): the
+        discounted steps an episode spends in the absorbing state after it terminates, up to
+        the horizon (Kostrikov et al. 2019's absorbing transitions)."""
+        after = ~self.step_mask() & self.terminated[:, None]
+        return (after * gamma ** np.arange(self.horizon)[None, :]).sum(1)
+
     def subset(self, keep: np.ndarray) -> Episodes:
         def cut(a: np.ndarray | None) -> np.ndarray | None:
             return None if a is None else a[keep]

@@ -29,6 +29,7 @@ def _rewards():
            "w1": rng.normal(size=(1, 4)), "b1": rng.normal(size=1)}
     return {"true": reward_fn({"kind": "true"}, {}),
             "linear": reward_fn({"kind": "linear", "theta": THETA}, {}),
+            "absorbing": reward_fn({"kind": "linear", "theta": THETA, "absorbing": -2.0}, {}),
             "network": reward_fn({"kind": "network",
                                   "weights": {k: v.tolist() for k, v in net.items()}}, {})}
 
@@ -52,13 +53,19 @@ def test_a_block_of_normals_is_the_stream_drawn_two_at_a_time():
     assert np.array_equal(a, b)
 
 
-@pytest.mark.parametrize("kind", ["true", "linear", "network"])
-def test_batched_lookahead_scores_equal_the_deep_copies(kind):
+DENSE = {"highway": {"vehicles_count": 40, "vehicles_density": 2.5, "compiled_sim": False}}
+
+
+@pytest.mark.parametrize(("kind", "cfg"), [("true", PY), ("linear", PY), ("network", PY),
+                                           ("absorbing", DENSE), ("true", DENSE)])
+def test_batched_lookahead_scores_equal_the_deep_copies(kind, cfg):
     fn = _rewards()[kind]
-    env = make_highway_env(PY)
+    env = make_highway_env(cfg)
     rng = np.random.default_rng(2)
     n = 0
-    for e in _states(env, [0, 11], 8, rng):
+    for e in _states(env, [0, 11, 12, 13, 14], 8, rng):
+        if n == 12:
+            break
         a = LookaheadPlanner(fn, batched=False, seed=n, leaf_bonus=10.0, **KW)
         b = LookaheadPlanner(fn, batched=True, seed=n, leaf_bonus=10.0, **KW)
         assert batchsim.extract(e, KW["prune"], KW["depth"]) is not None
@@ -71,12 +78,12 @@ def test_batched_lookahead_scores_equal_the_deep_copies(kind):
 
 def test_tiebreak_planner_pair_scores_equal_the_deep_copies():
     fns = _rewards()
-    env = make_highway_env(PY)
+    env = make_highway_env(DENSE)
     rng = np.random.default_rng(3)
-    for i, e in enumerate(_states(env, [5], 6, rng)):
-        a = TieBreakPlanner(fns["true"], fns["linear"], 1.0, true_bonus=10.0, batched=False,
+    for i, e in enumerate(_states(env, [5, 6], 5, rng)):
+        a = TieBreakPlanner(fns["true"], fns["absorbing"], 1.0, true_bonus=10.0, batched=False,
                             seed=i, **KW)
-        b = TieBreakPlanner(fns["true"], fns["linear"], 1.0, true_bonus=10.0, batched=True,
+        b = TieBreakPlanner(fns["true"], fns["absorbing"], 1.0, true_bonus=10.0, batched=True,
                             seed=i, **KW)
         for x, y in zip(a.pair_scores(e)[:2], b.pair_scores(e)[:2], strict=True):
             assert np.allclose(x, y, rtol=0, atol=1e-9)

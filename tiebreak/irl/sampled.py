@@ -44,12 +44,14 @@ class SampledMaxEntResult:
 
 def sampled_maxent_irl(demo_features: np.ndarray, background_features: np.ndarray,
                        background_logq: np.ndarray | None = None, iterations: int = 300,
-                       lr: float = 0.05, l2: float = 0.0) -> SampledMaxEntResult:
+                       lr: float = 0.05, l2: float = 0.0,
+                       theta0: np.ndarray | None = None) -> SampledMaxEntResult:
     """Args:
         demo_features: ``[N, F]`` discounted feature sums of the demonstrations.
         background_features: ``[M, F]`` the same for background trajectories.
         background_logq: ``[M]`` log-probability of each background trajectory's actions under
             the policy that sampled it (None: uniform, i.e. all equal).
+        theta0: ``[F]`` starting weights (None: zero), e.g. the previous round's fit.
     """
     fD = np.asarray(demo_features, float)
     fB = np.asarray(background_features, float)
@@ -60,7 +62,7 @@ def sampled_maxent_irl(demo_features: np.ndarray, background_features: np.ndarra
         raise ValueError("demonstration or background features contain NaN/inf")
     logq = np.zeros(len(fB)) if background_logq is None else np.asarray(background_logq, float)
     mu_D = fD.mean(0)
-    theta = np.zeros(fD.shape[1])
+    theta = np.zeros(fD.shape[1]) if theta0 is None else np.array(theta0, float)
     opt = Adam(theta, lr)
     losses, norms, ess = (np.empty(iterations) for _ in range(3))
     for it in range(iterations):

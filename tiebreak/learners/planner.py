@@ -85,12 +85,22 @@ class LookaheadPlanner:
             r = self.reward_fn(sim, act)
             total += disc * r
             if sim.vehicle.crashed:
-                return total
+                return self._absorbed(total, sim, disc * self.gamma, self.reward_fn)
             disc *= self.gamma
             act = self.continuation
         left = (sim.config["duration"] - sim.time) * sim.config["policy_frequency"]
         return total + disc * (min(max(left, 0.0), self.leaf_horizon) * r + (
             self.leaf_bonus if left > 0 else 0.0))
+
+    def _absorbed(self, total: float, sim: Any, disc: float, fn: Any) -> float:
+        """``total`` plus the steps after a crash, for a reward that values them (``absorbing``:
+        reward per step in the absorbing state, held like a survivor's leaf for at most
+        ``leaf_horizon`` decisions); unchanged for any other reward."""
+        rate = getattr(fn, "absorbing", None)
+        if rate is None:
+            return total
+        left = (sim.config["duration"] - sim.time) * sim.config["policy_frequency"]
+        return total + disc * min(max(left, 0.0), self.leaf_horizon) * rate
 
     def _batch_returns(self, env: Any, todo: list[int], fns: list[Any],
                        bonuses: list[float]) -> np.ndarray | None:
@@ -112,21 +122,27 @@ class LookaheadPlanner:
         actions = np.full((len(todo), D), self.continuation)
         actions[:, 0] = todo
         cfg = env.unwrapped.config
-        time = state.time
-        for _j in range(D):
+        times, discs, time, disc = np.zeros(D), np.zeros(D + 1), state.time, 1.0
+        for j in range(D):  # the copies' clocks and discounts, accumulated as they are
             time += 1 / cfg["policy_frequency"]
-        left = (cfg["duration"] - time) * cfg["policy_frequency"]
+            disc *= self.gamma
+            times[j], discs[j + 1] = time, disc
+        discs[0] = 1.0
+        lefts = (cfg["duration"] - times) * cfg["policy_frequency"]  # after each decision
+        left = lefts[D - 1]
         survived = (done == D) & (raw[:, D - 1, batchsim.R_CRASHED] == 0)
+        held = np.minimum(np.maximum(lefts[done - 1], 0.0), self.leaf_horizon)  # at a crash
         out = np.zeros((len(fns), len(todo)))
         for q, (fn, bonus) in enumerate(zip(fns, bonuses, strict=True)):
             r = np.asarray(fn.batch(raw, actions), float)
-            total, disc = np.zeros(len(todo)), 1.0
+            total = np.zeros(len(todo))
             for j in range(D):  # the scalar loop's order of additions
-                total = np.where(j < done, total + disc * r[:, j], total)
-                disc *= self.gamma
+                total = np.where(j < done, total + discs[j] * r[:, j], total)
             tail = min(max(left, 0.0), self.leaf_horizon) * r[:, D - 1] + (
                 bonus if left > 0 else 0.0)
-            out[q] = np.where(survived, total + disc * tail, total)
+            rate = getattr(fn, "absorbing", None)
+            crashed = total if rate is None else total + discs[done] * held * rate
+            out[q] = np.where(survived, total + discs[D] * tail, crashed)
         return out
 
     def _returns(self, env: Any, todo: list[int]) -> np.ndarray:
@@ -205,6 +221,7 @@ class TieBreakPlanner(LookaheadPlanner):
             r = np.array([self.reward_fn(sim, act), self.user_fn(sim, act)])
             total += disc * r
             if sim.vehicle.crashed:
+                total[1] = self._absorbed(total[1], sim, disc * self.gamma, self.user_fn)
                 return total
             disc *= self.gamma
             act = self.continuation

@@ -66,7 +66,14 @@ class HighwayTask(Task):
             check(lc.timesteps >= 1, "learner.timesteps", ">= 1")
         check(lc.eval_episodes >= 1, "learner.eval_episodes", ">= 1")
         check(ic.background_per_policy >= 1, "irl.background_per_policy", ">= 1")
+        if ic.get("absorbing") not in (None, "zero", "learned"):
+            raise ConfigError(f"irl.absorbing={ic.absorbing} is unknown: expected zero or learned")
+        if ic.get("absorbing") == "learned" and ic.name == "deep_maxent":
+            raise ConfigError("irl.absorbing=learned needs irl=maxent on highway (a weight of "
+                              "its own for the steps after a crash)")
         check(0.0 < ic.background_epsilon <= 1.0, "irl.background_epsilon", "in (0, 1]")
+        if ic.get("rounds") is not None:
+            check(ic.rounds >= 1, "irl.rounds", ">= 1")
 
     def key_config(self, stage: str) -> dict[str, Any]:
         if stage == "train":  # its evaluation episodes are the first rollout seeds
@@ -232,20 +239,55 @@ class HighwayTask(Task):
                                            float(ic.weight_decay), int(ic.seed))
             arrays = {**{f"net_{k}": v for k, v in deep.weights.items()}, "loss": deep.loss,
                       "grad_norm": deep.grad_norm, "ess": deep.ess}
-            theta = None
+            theta, extra_summary = None, {"background": len(bg)}
         else:
             from tiebreak.irl.sampled import sampled_maxent_irl
 
-            res = sampled_maxent_irl(demos.feature_sums(g), bg.feature_sums(g),
-                                     bg.extras["logq"], iterations=int(ic.iterations),
-                                     lr=float(ic.lr), l2=float(ic.l2))
-            arrays = {"theta": res.theta, "loss": res.loss, "grad_norm": res.grad_norm,
-                      "ess": res.ess}
-            theta = dict(zip(FEATURE_NAMES, res.theta.tolist(), strict=True))
+            learned = ic.get("absorbing") == "learned"  # the steps after a crash: a weight
+
+            def sums(eps: Episodes) -> np.ndarray:
+                f = eps.feature_sums(g)
+                return np.column_stack([f, eps.absorbed_sums(g)]) if learned else f
+
+            names = [*FEATURE_NAMES, *(["absorbing"] if learned else [])]
+            fD, fB, logq = sums(demos), sums(bg), bg.extras["logq"]
+            res, rounds = None, int(ic.get("rounds") or 1)
+            for k in range(rounds):
+                if k:  # guided cost learning: sample where the last fit's planner drives
+                    extra = self._round_samples(res.theta, k)
+                    fB = np.concatenate([fB, sums(extra)])
+                    logq = np.concatenate([logq, extra.extras["logq"]])
+                res = sampled_maxent_irl(fD, fB, logq, iterations=int(ic.iterations),
+                                         lr=float(ic.lr), l2=float(ic.l2),
+                                         theta0=None if res is None else res.theta)
+            arrays = {"theta": res.theta[:len(FEATURE_NAMES)], "loss": res.loss,
+                      "grad_norm": res.grad_norm, "ess": res.ess}
+            if learned:
+                arrays["absorbing"] = res.theta[len(FEATURE_NAMES):]
+            theta = dict(zip(names, res.theta.tolist(), strict=True))
+            extra_summary = {"rounds": rounds, "background": len(fB)}
         return Recovered(arrays, {"theta": theta, "iterations": len(arrays["loss"]),
                                   "final_ess": float(arrays["ess"][-1]),
-                                  "final_grad_norm": float(arrays["grad_norm"][-1])},
+                                  "final_grad_norm": float(arrays["grad_norm"][-1]),
+                                  **extra_summary},
                          {"irl_s": time.perf_counter() - t0})
+
+    def _round_samples(self, theta: np.ndarray, k: int) -> Episodes:
+        """``irl.background_per_policy`` episodes of the ε-soft planner for weights ``theta``
+        (round ``k`` of guided cost learning, Finn et al. 2016): background samples where the
+        current model drives. Seeded by the round alone: every persona's planner meets the same
+        traffic, and nothing depends on who else is in the run."""
+        from tiebreak.envs.highway import FEATURE_NAMES
+
+        ic = self.cfg.irl
+        out = {"theta": theta[:len(FEATURE_NAMES)]}
+        if len(theta) > len(FEATURE_NAMES):
+            out["absorbing"] = theta[len(FEATURE_NAMES):]
+        spec = {**self.planner_spec(reward_spec(out)),
+                "epsilon": float(ic.background_epsilon)}
+        seeds = episode_seeds(stream(int(ic.seed), "background", f"round{k}"),
+                              int(ic.background_per_policy))
+        return self.episodes(spec, seeds.tolist(), f"IRL round {k + 1}")
 
     def user_policy(self, recovered: Mapping[str, np.ndarray]) -> dict[str, Any]:
         return self.planner_spec(reward_spec(recovered))
@@ -277,7 +319,10 @@ class HighwayTask(Task):
             weights = {k[4:]: np.asarray(v, float) for k, v in user.items()
                        if k.startswith("net_")}
             r = mlp_reward(weights, phi.reshape(-1, phi.shape[-1])).reshape(phi.shape[:2])
-        return (r * episodes.step_mask()).sum(1)
+        out = (r * episodes.step_mask()).sum(1)
+        if "absorbing" in user:  # irl.absorbing=learned: the steps after a crash
+            out = out + float(np.asarray(user["absorbing"]).ravel()[0]) * episodes.absorbed_sums()
+        return out
 
     # ----------------------------------------------------------------- rollouts and measures
 
@@ -446,7 +491,10 @@ def _has_tqdm() -> bool:
 def reward_spec(out: Mapping[str, Any]) -> dict[str, Any]:
     """The planner reward of a recovered user: linear weights or the network's."""
     if "theta" in out:
-        return {"kind": "linear", "theta": [float(x) for x in out["theta"]]}
+        spec = {"kind": "linear", "theta": [float(x) for x in out["theta"]]}
+        if "absorbing" in out:  # irl.absorbing=learned: reward per step after a crash
+            spec["absorbing"] = float(np.asarray(out["absorbing"]).ravel()[0])
+        return spec
     return {"kind": "network", "weights": {k[4:]: np.asarray(v).tolist()
                                            for k, v in out.items() if k.startswith("net_")}}
 

@@ -3,7 +3,8 @@ rollout engine; it sits above the envs, learners, demos and irl whose policies i
 
 Policies travel to workers as small picklable *specs* (plain dicts) and are built there:
 
-* ``{"kind": "planner", "reward": {"kind": "true"} | {"kind": "linear", "theta": [...]}
+* ``{"kind": "planner", "reward": {"kind": "true"} | {"kind": "linear", "theta": [...],
+  "absorbing": a (optional: reward per step after a crash)}
   | {"kind": "network", "weights": {...}},
   "depth": 5, "samples": 2, "resample_top": 2, "prune": [-60, 100], "gamma": 1}`` — lookahead on
   simulator copies (every key required: the values live in ``conf/learner/planner.yaml``);
@@ -165,6 +166,8 @@ def reward_fn(spec: Mapping[str, Any], env_cfg: Mapping[str, Any]) -> Callable[[
         return features_batch(raw, cfg["features"]) @ theta
 
     linear.batch = linear_batch
+    if "absorbing" in spec:  # the planner scores the steps after a crash with this reward
+        linear.absorbing = float(spec["absorbing"])
     return linear
 
 
