@@ -81,6 +81,7 @@ def test_tiebreak_planner_pair_scores_equal_the_deep_copies():
     env = make_highway_env(DENSE)
     rng = np.random.default_rng(3)
     for i, e in enumerate(_states(env, [5, 6], 5, rng)):
+        assert batchsim.extract(e, KW["prune"], KW["depth"]) is not None
         a = TieBreakPlanner(fns["true"], fns["absorbing"], 1.0, true_bonus=10.0, batched=False,
                             seed=i, **KW)
         b = TieBreakPlanner(fns["true"], fns["absorbing"], 1.0, true_bonus=10.0, batched=True,
@@ -155,14 +156,22 @@ def _vehicle_state(env):
 
 
 @pytest.mark.parametrize("density", [1.0, 2.5])
-def test_compiled_env_steps_equal_highway_envs_loop(density):
+def test_compiled_env_steps_equal_highway_envs_loop(density, monkeypatch):
     """Whole episodes (random meta-actions, crashes in dense traffic): every vehicle's state,
     the observation, reward, info and the road's generator agree after every step."""
     hw = {"vehicles_count": 30, "vehicles_density": density}
     ref = make_highway_env({"highway": {**hw, "compiled_sim": False}})
     fast = make_highway_env({"highway": hw})
     rng = np.random.default_rng(5)
-    crashes = 0
+    crashes, compiled, steps = 0, [0, 0], 0
+    advance = batchsim.advance
+
+    def counted(env, action):
+        done = advance(env, action)
+        compiled[int(done)] += 1
+        return done
+
+    monkeypatch.setattr(batchsim, "advance", counted)
     for seed in range(4):
         oa, _ = ref.reset(seed=seed)
         ob, _ = fast.reset(seed=seed)
@@ -170,6 +179,7 @@ def test_compiled_env_steps_equal_highway_envs_loop(density):
             a = int(rng.integers(5))
             oa, ra, ta, ua, ia = ref.step(a)
             ob, rb, tb, ub, ib = fast.step(a)
+            steps += 1
             for va, vb in zip(_vehicle_state(ref), _vehicle_state(fast), strict=True):
                 assert va[4:8] == vb[4:8] and va[11] == vb[11]
                 np.testing.assert_allclose(np.array(va[0] + list(va[1:4]) + list(va[8:11])),
@@ -186,3 +196,8 @@ def test_compiled_env_steps_equal_highway_envs_loop(density):
                 break
     if density > 2:
         assert crashes >= 1
+    assert compiled == [0, steps]  # every step of the fast env was compiled
+    # an action highway-env does not know is its own code's error
+    fast.reset(seed=0)
+    with pytest.raises(KeyError):
+        fast.step(7)

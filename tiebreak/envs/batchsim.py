@@ -97,11 +97,11 @@ def extract(env: Any, prune: tuple[float, float], depth: int) -> State | None:
     from highway_env.envs.common.action import DiscreteMetaAction
 
     from tiebreak.envs.fastsim import FastRoad, FastStraightLane
-    from tiebreak.envs.highway import NoisyHighwayEnv, NoisyIDMVehicle, NoisyMDPVehicle
 
     base = getattr(env, "unwrapped", env)
     road = getattr(base, "road", None)
-    if not isinstance(base, NoisyHighwayEnv) or type(road) is not FastRoad or road.objects \
+    if not isinstance(getattr(base, "config", None), dict) or _model(base) != "env" \
+            or type(road) is not FastRoad or road.objects \
             or getattr(road, "neighbour_vehicles_connected_lanes", False):
         return None
     cfg = base.config
@@ -134,10 +134,10 @@ def extract(env: Any, prune: tuple[float, float], depth: int) -> State | None:
     ego = -1
     for k, v in enumerate(kept):
         if v is ego_v:
-            if type(v) is not NoisyMDPVehicle:
+            if _model(v) != "mdp":
                 return None
             ego = k
-        elif type(v) is not NoisyIDMVehicle or v.route:
+        elif _model(v) != "idm" or v.route:
             return None
         li, ti = v.lane_index, v.target_lane_index
         if li[:2] != segments[0] or ti[:2] != segments[0]:
@@ -167,6 +167,13 @@ def extract(env: Any, prune: tuple[float, float], depth: int) -> State | None:
         return None
     return State(xs, ints, ps, L, ego, ts, tuple(float(s) for s in road.noise_std), dt, frames,
                  float(base.time))
+
+
+def _model(obj: Any) -> str | None:
+    """What the kernel models ``obj`` as: the ``BATCHSIM_MODEL`` its own class declares
+    (``env``, ``mdp``, ``idm``: :mod:`tiebreak.envs.highway`'s noisy env and vehicles); a
+    subclass that does not declare it again may behave otherwise and is not modelled."""
+    return type(obj).__dict__.get("BATCHSIM_MODEL")
 
 
 def draws_per_copy(state: State, decisions: int) -> int:
@@ -605,6 +612,8 @@ def advance(env: Any, action: int) -> bool:
     and drawing from the road's generator exactly what the simulator would; ``False`` (nothing
     changed) where the kernel does not model the env."""
     base = getattr(env, "unwrapped", env)
+    if not isinstance(action, int | np.integer) or not 0 <= int(action) < 5:
+        return False  # highway-env's own code raises on it
     state = extract(base, (-math.inf, math.inf), 0)
     if state is None:
         return False

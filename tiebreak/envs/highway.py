@@ -48,6 +48,7 @@ from highway_env.road.lane import StraightLane
 from highway_env.vehicle.behavior import IDMVehicle
 from highway_env.vehicle.controller import ControlledVehicle, MDPVehicle
 
+from tiebreak.envs import batchsim
 from tiebreak.envs.fastsim import (
     FastIDMMixin,
     FastKinematicObservation,
@@ -188,6 +189,8 @@ def _add_noise(vehicle: ControlledVehicle) -> None:
 class NoisyIDMVehicle(FastIDMMixin, IDMVehicle):
     """IDM/MOBIL vehicle whose commanded acceleration and steering get Gaussian noise."""
 
+    BATCHSIM_MODEL = "idm"  # tiebreak.envs.batchsim's kernel models exactly this class
+
     def act(self, action: dict | str | None = None) -> None:
         if isinstance(self.road, FastRoad):
             self._idm_act()
@@ -205,6 +208,8 @@ class NoisyIDMVehicle(FastIDMMixin, IDMVehicle):
 
 class NoisyMDPVehicle(FastSteeringMixin, MDPVehicle):
     """The ego vehicle (meta-action ``MDPVehicle``) with the same control noise."""
+
+    BATCHSIM_MODEL = "mdp"
 
     def act(self, action: dict | str | None = None) -> None:
         super().act(action)
@@ -224,6 +229,8 @@ class NoisyHighwayEnv(HighwayEnvFast):
     ego vehicle highway-env creates is replaced by a :class:`NoisyMDPVehicle` at the same state
     (no RNG draws, so noise 0 reproduces the plain env).
     """
+
+    BATCHSIM_MODEL = "env"
 
     @classmethod
     def default_config(cls) -> dict:
@@ -255,8 +262,6 @@ class NoisyHighwayEnv(HighwayEnvFast):
         if (action is not None and self.config.get("compiled_sim", False) and self._fast()
                 and self.render_mode is None and getattr(self, "viewer", None) is None
                 and not self.road.record_history and not self.config.get("manual_control")):
-            from tiebreak.envs import batchsim
-
             if batchsim.advance(self, action):
                 return
         super()._simulate(action)
@@ -390,34 +395,31 @@ def true_terms_batch(raw: np.ndarray, actions: np.ndarray,
     """:func:`true_reward_terms` (not truncated, so ``completion`` is 0) of a batch of the raw
     observables :func:`tiebreak.envs.batchsim.simulate` returns: ``raw`` ``[..., N_RAW]``,
     ``actions`` broadcastable to ``raw[..., 0]``; ``[..., 5]`` in :data:`REWARD_TERMS` order."""
-    from tiebreak.envs import batchsim as bs
-
     p = {**DEFAULT_CONFIG["reward"], **_plain(params or {})}
     lo, hi = p["speed_range"]
-    speed = np.clip(0.0 + (raw[..., bs.R_VFWD] - lo) * (1.0 - 0.0) / (hi - lo), 0.0, 1.0)
-    safe = p["safe_distance"] + p["safe_time_gap"] * np.maximum(raw[..., bs.R_SPEED], 0.0)
+    speed = np.clip(0.0 + (raw[..., batchsim.R_VFWD] - lo) * (1.0 - 0.0) / (hi - lo), 0.0, 1.0)
+    safe = p["safe_distance"] + p["safe_time_gap"] * np.maximum(raw[..., batchsim.R_SPEED], 0.0)
     with np.errstate(divide="ignore", invalid="ignore"):
-        distance = np.where(safe > 0, np.clip(1.0 - raw[..., bs.R_AHEAD] / safe, 0.0, 1.0), 0.0)
+        distance = np.where(safe > 0,
+                            np.clip(1.0 - raw[..., batchsim.R_AHEAD] / safe, 0.0, 1.0), 0.0)
     lane_change = np.isin(actions, LANE_CHANGE_ACTIONS).astype(float)
     lane_change = np.broadcast_to(lane_change, speed.shape)
-    crashed = raw[..., bs.R_CRASHED]
+    crashed = raw[..., batchsim.R_CRASHED]
     return np.stack([speed, distance, lane_change, crashed, np.zeros_like(speed)], axis=-1)
 
 
 def features_batch(raw: np.ndarray, params: Mapping | None = None) -> np.ndarray:
     """:func:`features` of a batch of raw observables (``[..., N_RAW]`` -> ``[..., 9]``)."""
-    from tiebreak.envs import batchsim as bs
-
     p = {**DEFAULT_CONFIG["features"], **_plain(params or {})}
-    g = raw[..., bs.R_GAPS:bs.R_GAPS + 2 * N_LANES]
+    g = raw[..., batchsim.R_GAPS:batchsim.R_GAPS + 2 * N_LANES]
     phi_gap = np.where(np.isnan(g), 0.0, np.minimum(g, p["max_gap"]) / p["max_gap"])
-    v = raw[..., bs.R_VFWD]
+    v = raw[..., batchsim.R_VFWD]
     lo, hi = p["speed_range"]
     outside = np.maximum(np.maximum(lo - v, v - hi), 0.0)
     phi_speed = np.maximum(1.0 - outside / p["speed_decay"], 0.0)
-    phi_heading = 1.0 - np.minimum(np.abs(raw[..., bs.R_HEADING]) / p["max_heading"], 1.0)
+    phi_heading = 1.0 - np.minimum(np.abs(raw[..., batchsim.R_HEADING]) / p["max_heading"], 1.0)
     return np.concatenate([phi_gap, phi_speed[..., None], phi_heading[..., None],
-                           raw[..., bs.R_CRASHED, None]], axis=-1)
+                           raw[..., batchsim.R_CRASHED, None]], axis=-1)
 
 
 class TrueRewardWrapper(gym.Wrapper):

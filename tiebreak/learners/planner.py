@@ -221,7 +221,8 @@ class TieBreakPlanner(LookaheadPlanner):
             r = np.array([self.reward_fn(sim, act), self.user_fn(sim, act)])
             total += disc * r
             if sim.vehicle.crashed:
-                total[1] = self._absorbed(total[1], sim, disc * self.gamma, self.user_fn)
+                for q, fn in enumerate((self.reward_fn, self.user_fn)):
+                    total[q] = self._absorbed(total[q], sim, disc * self.gamma, fn)
                 return total
             disc *= self.gamma
             act = self.continuation

@@ -74,6 +74,9 @@ class HighwayTask(Task):
         check(0.0 < ic.background_epsilon <= 1.0, "irl.background_epsilon", "in (0, 1]")
         if ic.get("rounds") is not None:
             check(ic.rounds >= 1, "irl.rounds", ">= 1")
+            if ic.rounds > 1 and ic.name == "deep_maxent":
+                raise ConfigError("irl.rounds > 1 needs irl=maxent on highway (the rounds refit "
+                                  "the linear reward)")
 
     def key_config(self, stage: str) -> dict[str, Any]:
         if stage == "train":  # its evaluation episodes are the first rollout seeds
