@@ -20,8 +20,8 @@ $(DEV_STAMP): $(STAMP)
 run: $(STAMP)  ## the whole pipeline on the embedded default (env=grid)
 	$(BIN)/tiebreak run env=grid
 
-test: $(DEV_STAMP)  ## the default test suite
-	$(BIN)/python -m pytest -q
+test: $(DEV_STAMP)  ## the default test suite, on 2 worker processes (pytest-xdist)
+	$(BIN)/python -m pytest -q -n 2
 
 lint: $(DEV_STAMP)  ## ruff, and the layer contracts of docs/architecture.md (import-linter)
 	$(BIN)/ruff check tiebreak tests bench
