@@ -1,5 +1,5 @@
 # @package _global_
-# scale=smoke on env=highway: a run of about 2-3 minutes on 2 cores.
+# scale=smoke on env=highway: a run of well under a minute on 2 cores.
 demos:
   n: 4
 rollout:
