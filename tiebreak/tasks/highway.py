@@ -263,10 +263,8 @@ class HighwayTask(Task):
                 res = sampled_maxent_irl(fD, fB, logq, iterations=int(ic.iterations),
                                          lr=float(ic.lr), l2=float(ic.l2),
                                          theta0=None if res is None else res.theta)
-            arrays = {"theta": res.theta[:len(FEATURE_NAMES)], "loss": res.loss,
-                      "grad_norm": res.grad_norm, "ess": res.ess}
-            if learned:
-                arrays["absorbing"] = res.theta[len(FEATURE_NAMES):]
+            arrays = {**_weights(res.theta), "loss": res.loss, "grad_norm": res.grad_norm,
+                      "ess": res.ess}
             theta = dict(zip(names, res.theta.tolist(), strict=True))
             extra_summary = {"rounds": rounds, "background": len(fB)}
         return Recovered(arrays, {"theta": theta, "iterations": len(arrays["loss"]),
@@ -280,13 +278,8 @@ class HighwayTask(Task):
         (round ``k`` of guided cost learning, Finn et al. 2016): background samples where the
         current model drives. Seeded by the round alone: every persona's planner meets the same
         traffic, and nothing depends on who else is in the run."""
-        from tiebreak.envs.highway import FEATURE_NAMES
-
         ic = self.cfg.irl
-        out = {"theta": theta[:len(FEATURE_NAMES)]}
-        if len(theta) > len(FEATURE_NAMES):
-            out["absorbing"] = theta[len(FEATURE_NAMES):]
-        spec = {**self.planner_spec(reward_spec(out)),
+        spec = {**self.planner_spec(reward_spec(_weights(theta))),
                 "epsilon": float(ic.background_epsilon)}
         seeds = episode_seeds(stream(int(ic.seed), "background", f"round{k}"),
                               int(ic.background_per_policy))
@@ -489,6 +482,15 @@ def _has_tqdm() -> bool:
     except ImportError:
         return False
 
+
+
+def _weights(theta: np.ndarray) -> dict[str, np.ndarray]:
+    """Fitted weights as saved: the features' ``theta`` and, with ``irl.absorbing=learned``,
+    the ``absorbing`` weight that follows them."""
+    from tiebreak.envs.highway import FEATURE_NAMES
+
+    F = len(FEATURE_NAMES)
+    return {"theta": theta[:F], **({"absorbing": theta[F:]} if len(theta) > F else {})}
 
 
 def reward_spec(out: Mapping[str, Any]) -> dict[str, Any]:
