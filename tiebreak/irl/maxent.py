@@ -128,9 +128,55 @@ if numba is not None:
                             reach[t + 1, nxt[s, a, k]] = 1
         return reach
 
+    # exp(x) for x <= 0 in loops LLVM vectorises (this machine's libm exp is scalar and numpy
+    # has no SIMD double exp for AVX2): the Cody-Waite reduction x = k ln2 + r, |r| <= ln2/2,
+    # e^r by its Taylor polynomial of degree 13 (truncation below 5e-18), 2^k from the exponent
+    # bits; within 1 ulp of the exact value (tested against libm's)
+    _SHIFT = 6755399441055744.0  # 1.5 * 2^52: adding it rounds to an integer in the low bits
+    _SHIFT_BITS = 0x4338000000000000  # its bit pattern
+    _LOG2E = 1.4426950408889634
+    _LN2_HI = 6.93147180369123816490e-01  # ln 2 in two parts: k * _LN2_HI is exact
+    _LN2_LO = 1.90821492927058770002e-10
+
+    @numba.njit(cache=True, nogil=True)
+    def _exp_nonpositive(x, n, fb, ib):
+        """``x[:n] <- exp(x[:n])`` for ``x <= 0``; 0 at or below ``-700`` (a probability of 0
+        for every purpose here, and subnormal floats downstream would slow every pass
+        several-fold). ``fb``, ``ib``: one scratch buffer seen as float64 and as int64.
+        ``exp(0) = 1`` exactly."""
+        for i in range(n):  # (clamped: 2^k stays a normal float where the result is 0)
+            fb[i] = max(x[i], -708.0) * _LOG2E + _SHIFT
+        for i in range(n):
+            k = fb[i] - _SHIFT
+            r = (max(x[i], -708.0) - k * _LN2_HI) - k * _LN2_LO
+            p = 1.0 / 6227020800.0
+            p = p * r + 1.0 / 479001600.0
+            p = p * r + 1.0 / 39916800.0
+            p = p * r + 1.0 / 3628800.0
+            p = p * r + 1.0 / 362880.0
+            p = p * r + 1.0 / 40320.0
+            p = p * r + 1.0 / 5040.0
+            p = p * r + 1.0 / 720.0
+            p = p * r + 1.0 / 120.0
+            p = p * r + 1.0 / 24.0
+            p = p * r + 1.0 / 6.0
+            p = p * r + 0.5
+            p = p * r + 1.0
+            p = p * r + 1.0
+            x[i] = p if x[i] > -700.0 else 0.0
+        for i in range(n):  # 2^k: k + 1023 in the exponent field (k >= -1021)
+            ib[i] = (ib[i] - _SHIFT_BITS + 1023) << 52
+        for i in range(n):
+            x[i] *= fb[i]
+
     @numba.njit(cache=True, fastmath=False, nogil=True)
     def _soft_passes_sparse(nxt, prob, r, absorbing, p0, H, gamma, reach, pi, V, D, Dn, visits):
         S, A, K = nxt.shape
+        X = np.empty(S * A)  # Q_t - max_a Q_t of the states computed at t, packed, then exp
+        M = np.empty(S)  # their max_a Q_t
+        idx = np.empty(S, np.int64)  # and their indices
+        fb = np.empty(S * A)
+        ib = fb.view(np.int64)
         for s in range(S):
             V[s] = 0.0
         for t in range(H - 1, -1, -1):
@@ -141,6 +187,7 @@ if numba is not None:
             # on a shared 2-core machine)
             for s in range(S):
                 Dn[s] = r[s] + gamma * V[s]
+            n = 0
             for s in range(S):
                 if reach[t, s] == 0:
                     D[s] = 0.0
@@ -151,26 +198,30 @@ if numba is not None:
                         pi[t, s, a] = 1.0 / A
                     continue
                 m = -np.inf
+                base = n * A
                 for a in range(A):
                     q = 0.0
                     for k in range(K):
                         q += prob[s, a, k] * Dn[nxt[s, a, k]]
-                    pi[t, s, a] = q
+                    X[base + a] = q
                     if q > m:
                         m = q
+                for a in range(A):
+                    X[base + a] -= m
+                M[n] = m
+                idx[n] = s
+                n += 1
+            _exp_nonpositive(X, n * A, fb, ib)  # all of step t's at once: vectorised
+            for j in range(n):
+                s = idx[j]
+                base = j * A
                 z = 0.0
                 for a in range(A):
-                    x = pi[t, s, a] - m
-                    # below e^-700 a probability is 0 for every purpose here, and subnormal
-                    # floats downstream would slow every pass several-fold
-                    # (exp(0) = 1 exactly: the best action's costs no call)
-                    e = 1.0 if x == 0.0 else (np.exp(x) if x > -700.0 else 0.0)
-                    pi[t, s, a] = e
-                    z += e
-                D[s] = m + np.log(z)
+                    z += X[base + a]
+                D[s] = M[j] + np.log(z)
                 inv = 1.0 / z
                 for a in range(A):
-                    pi[t, s, a] *= inv
+                    pi[t, s, a] = X[base + a] * inv
             for s in range(S):
                 V[s] = D[s]
         v0 = 0.0
