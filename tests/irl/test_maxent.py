@@ -53,8 +53,8 @@ def test_vectorised_exponential_matches_libm():
 
     rng = np.random.default_rng(0)
     x = np.concatenate([-rng.exponential(3.0, 10_001), -rng.uniform(0, 800, 10_001),
-                        [0.0, -0.0, -5e-324, -1e-9, -699.999, -700.0, -708.0, -709.0, -745.0,
-                         -1e4, -1e300, -np.inf]])
+                        [0.0, -0.0, -5e-324, -1e-9, -699.999, -700.0, -708.0, -709.0, -710.5,
+                         -720.0, -745.0, -1e4, -1e300, -np.inf]])
     ref = np.where(x > -700, np.exp(x), 0.0)
     buf = np.empty_like(x)
     for n in (len(x), len(x) - 3, 1):
@@ -65,6 +65,7 @@ def test_vectorised_exponential_matches_libm():
     y = x.copy()
     _exp_nonpositive(y, len(y), buf, buf.view(np.int64))
     assert np.all(y[x == 0] == 1.0) and np.all(y[x <= -700] == 0.0)
+    assert not np.signbit(y).any()  # +0, not the -0 an unclamped 2^k would give below -708
 
 
 def test_only_reachable_states_are_planned_and_nothing_else_changes(grid_mdp):
@@ -222,8 +223,9 @@ def test_newton_cross_validation_scores_exact_fits(grid_mdp):
     kw = dict(iterations=500, tol=1e-7, l2=None, l2_grid=[1.0, 0.1, 0.01, 0.001], folds=5)
     newton, lbfgs = (maxent_irl_mdp(m, demos, 1.0, optimizer=o, **kw)
                      for o in ("newton", "lbfgs"))
-    # (L-BFGS's final fit may stop a little above 1e-7: its line search cannot see a decrease
-    # below the loss's rounding, about 1e-13 here; Newton's rule for that flat region goes on)
+    # (L-BFGS's final fit may stop a little above 1e-7, here at 1.38e-7: its last steps lower
+    # the loss by less than its rounding (1 ulp of 39.4 is 7e-15), so scipy's line search stops;
+    # Newton's rule for that flat region goes on. Weights and scores are still compared tightly)
     assert newton.l2 == lbfgs.l2 and newton.converged and lbfgs.grad_norm[-1] <= 1e-6
     for lam, v in lbfgs.l2_scores.items():
         assert np.isclose(newton.l2_scores[lam], v, atol=1e-6)

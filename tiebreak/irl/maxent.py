@@ -131,7 +131,7 @@ if numba is not None:
     # exp(x) for x <= 0 in loops LLVM vectorises (this machine's libm exp is scalar and numpy
     # has no SIMD double exp for AVX2): the Cody-Waite reduction x = k ln2 + r, |r| <= ln2/2,
     # e^r by its Taylor polynomial of degree 13 (truncation below 5e-18), 2^k from the exponent
-    # bits; within 1 ulp of the exact value (tested against libm's)
+    # bits; within 1 ulp of libm's (tested), about 1.15 ulp of the exact value at worst
     _SHIFT = 6755399441055744.0  # 1.5 * 2^52: adding it rounds to an integer in the low bits
     _SHIFT_BITS = 0x4338000000000000  # its bit pattern
     _LOG2E = 1.4426950408889634
