@@ -483,7 +483,6 @@ def _has_tqdm() -> bool:
         return False
 
 
-
 def _weights(theta: np.ndarray) -> dict[str, np.ndarray]:
     """Fitted weights as saved: the features' ``theta`` and, with ``irl.absorbing=learned``,
     the ``absorbing`` weight that follows them."""
