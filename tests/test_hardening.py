@@ -52,6 +52,10 @@ BAD = [
     (["env=highway", "env.highway.lanes_count=0"], "env.highway.lanes_count=0 is out of range"),
     (["env=highway", "env.highway.policy_frequency=0"], "policy_frequency=0 is out of range"),
     (["artifacts.root="], "artifacts.root is empty"),
+    (["irl=boltzmann", "irl.tau=0"], "irl.tau=0.0 is out of range: must be > 0"),
+    (["irl=boltzmann", "irl.user_policy=mode"], "irl=boltzmann plans with the hard backup"),
+    (["irl.absorbing=sometimes"], "irl.absorbing=sometimes is unknown"),
+    (["env=highway", "irl=boltzmann"], "irl=boltzmann needs a tabular task"),
 ]
 
 

@@ -100,10 +100,11 @@ class LearnerConfig:
 
 @dataclass
 class IRLConfig:
-    name: str = MISSING  # maxent (linear) | deep_maxent (torch network, Wulfmeier 2016)
+    name: str = MISSING  # maxent (linear) | deep_maxent (torch network, Wulfmeier 2016) |
+                         # boltzmann (linear, hard backup: Boltzmann-rational likelihood)
     gamma: float = MISSING  # discount of soft planning and of the visitation counts
     iterations: int = MISSING  # optimiser steps
-    lr: float = MISSING  # Adam step size
+    lr: float | None = None  # Adam step size (maxent with optimizer=adam, deep_maxent)
     planner_gamma: float = MISSING  # discount of the user policy's planner
     l2: float | None = None  # maxent: L2 penalty on the reward weights
     absorbing: str | None = None  # maxent: zero (terminals absorb at 0) | learned (docs/method)
@@ -112,6 +113,8 @@ class IRLConfig:
     l2_grid: list[float] | None = None  # maxent with l2=null: candidates for held-out selection
     folds: int | None = None  # maxent with l2=null: cross-validation folds over demonstrations
     user_policy: str | None = None  # tabular: mode (of the MaxEnt model) | greedy (hard planner)
+    tau: float | None = None  # boltzmann: temperature of the backup (0 < tau; -> 0: hard max)
+    anchor: bool | None = None  # boltzmann: the true reward as a feature outside the penalty
     # deep_maxent
     hidden: list[int] | None = None  # widths of sigmoid hidden layers
     weight_decay: float | None = None  # Adam weight decay
@@ -316,10 +319,15 @@ def validate(cfg: DictConfig) -> None:
         v = OmegaConf.select(c, key)
         if v is not None:
             _check(v >= 1, key, v, ">= 1")
-    _check(c.irl.lr > 0 and math.isfinite(c.irl.lr), "irl.lr", c.irl.lr, "> 0")
+    if c.irl.lr is not None or c.irl.name == "deep_maxent" or c.irl.optimizer == "adam":
+        _check(c.irl.lr is not None and c.irl.lr > 0 and math.isfinite(c.irl.lr), "irl.lr",
+               c.irl.lr, "> 0")
+    if c.irl.tau is not None or c.irl.name == "boltzmann":
+        _check(c.irl.tau is not None and c.irl.tau > 0 and math.isfinite(c.irl.tau), "irl.tau",
+               c.irl.tau, "> 0")
     if c.irl.l2 is not None:
         _check(c.irl.l2 >= 0, "irl.l2", c.irl.l2, ">= 0")
-    if c.irl.name == "maxent" and c.irl.l2 is None and c.irl.optimizer is not None and (
+    if c.irl.name in ("maxent", "boltzmann") and c.irl.l2 is None and (
             not c.irl.l2_grid or c.irl.folds is None):
         raise ConfigError("irl.l2=null chooses the penalty by held-out likelihood: it needs a "
                           "non-empty irl.l2_grid and irl.folds >= 2 (or set irl.l2)")
@@ -365,8 +373,14 @@ def validate(cfg: DictConfig) -> None:
             raise ConfigError("runner=ray needs Ray: pip install 'tiebreak[ray]'")
     if c.risk.max_rollouts is not None:
         _check(c.risk.max_rollouts >= 1, "risk.max_rollouts", c.risk.max_rollouts, ">= 1")
-    if c.irl.name not in ("maxent", "deep_maxent"):
-        raise ConfigError(f"irl.name={c.irl.name} is unknown: expected maxent or deep_maxent")
+    if c.irl.name not in ("maxent", "deep_maxent", "boltzmann"):
+        raise ConfigError(f"irl.name={c.irl.name} is unknown: expected maxent, deep_maxent or "
+                          "boltzmann")
+    if c.irl.name == "boltzmann" and (c.irl.user_policy not in (None, "greedy")
+                                      or c.irl.absorbing not in (None, "zero")):
+        raise ConfigError("irl=boltzmann plans with the hard backup: its user policy is the hard "
+                          "planner's (irl.user_policy=greedy) and terminals absorb at 0 "
+                          "(irl.absorbing=zero)")
     if c.irl.weight_decay is not None:
         _check(c.irl.weight_decay >= 0, "irl.weight_decay", c.irl.weight_decay, ">= 0")
     if any(h < 1 for h in c.irl.hidden or []):

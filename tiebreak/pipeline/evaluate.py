@@ -95,6 +95,11 @@ def _preference_kept(task: Any, user: Any, relearned: Any, user_policy: Any,
     return float((task.preference_value(user, relearned) - u_opt) / gain)
 
 
+FIDELITY_GAP = 0.25
+"""A user policy failing in this share of episodes more than its demonstrations is warned
+about: it is not what was demonstrated (docs/method.md, 'The termination bias')."""
+
+
 def evaluate_outputs(ctx: Context) -> Outputs:
     task, cfg, rc = ctx.task, ctx.cfg, ctx.cfg.risk
     g = float(rc.gamma)
@@ -163,6 +168,13 @@ def evaluate_outputs(ctx: Context) -> Outputs:
             "evd": j_opt - task.value(user_policy, user_eps), **measures,
             "demos": {"n": len(demos), "mean_return": float(demo_returns.mean()),
                       **riskmod.sides(demo_returns, bounds), **task.measure(None, demos)}}
+        fm = task.failure_measure
+        if fm and entry.get(fm) is not None and entry["demos"].get(fm) is not None and (
+                entry[fm] >= entry["demos"][fm] + FIDELITY_GAP):
+            warnings.append(
+                f"{name}: its user policy fails in {entry[fm]:.0%} of its episodes, its "
+                f"demonstrations in {entry['demos'][fm]:.0%}: the recovered reward does not "
+                "explain them (docs/method.md, 'The termination bias')")
         saved: dict[str, np.ndarray] = {
             "true_returns": demo_returns, "kept": keep, "returns_before": before,
             **{f"{k}_before": v for k, v in task.policy_arrays(user_policy).items()}}

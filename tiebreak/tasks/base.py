@@ -78,6 +78,9 @@ class Task(ABC):
     measures: ClassVar[dict[str, str]]
     """Task-specific measures of a policy's episodes: key -> column label. The first is shown
     in the verdict table before and after filtering; all go to ``--json`` and the report."""
+    failure_measure: ClassVar[str | None] = None
+    """The :attr:`measures` key that is a fraction of failed episodes (a bomb, a crash), if
+    any: a user policy that fails far more often than its demonstrations is warned about."""
     relearn_methods: ClassVar[tuple[str, ...]] = ("filter",)
     """``relearn.name`` values this task implements in :meth:`relearn`."""
     exact: ClassVar[bool] = False

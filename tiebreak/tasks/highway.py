@@ -39,6 +39,7 @@ class HighwayTask(Task):
     learners: ClassVar[tuple[str, ...]] = ("planner", "dqn")
     measures: ClassVar[dict[str, str]] = {"collision_rate": "collisions",
                                           "lane_changes": "lane changes"}
+    failure_measure: ClassVar[str | None] = "collision_rate"
     irl_inputs: ClassVar[tuple[str, ...]] = ("demos", "train")
     relearn_methods: ClassVar[tuple[str, ...]] = ("filter", "tiebreak")
 
@@ -50,6 +51,9 @@ class HighwayTask(Task):
                                   f"{rule}")
 
         lc, ic = cfg.learner, cfg.irl
+        if ic.name == "boltzmann":
+            raise ConfigError("irl=boltzmann needs a tabular task (exact backward induction); "
+                              "highway's IRL is sample-based: irl=maxent or irl=deep_maxent")
         hw = cfg.env.highway or {}
         for key, low in (("lanes_count", 1), ("vehicles_count", 0), ("duration", 1),
                          ("policy_frequency", 1), ("simulation_frequency", 1)):

@@ -46,6 +46,7 @@ class TabularTask(Task):
     feature_kinds: ClassVar[tuple[str, ...]] = ("state", "cell", "type")
     measures: ClassVar[dict[str, str]] = {"risky_visits": "risky visits",
                                           "failure_rate": "failures"}
+    failure_measure: ClassVar[str | None] = "failure_rate"
     exact: ClassVar[bool] = True
     value_method: ClassVar[str] = "exact"
 
@@ -61,6 +62,12 @@ class TabularTask(Task):
         if cfg.relearn.name in ("prior", "failures") and cfg.irl.name != "maxent":
             raise ConfigError(f"relearn={cfg.relearn.name} needs irl=maxent (linear weights to "
                               f"put a prior on or contrast), not irl={cfg.irl.name}")
+        if cfg.irl.name == "boltzmann" and cfg.irl.user_policy != "greedy":
+            raise ConfigError("irl=boltzmann plans with the hard backup: its user policy is the "
+                              "hard planner's (irl.user_policy=greedy)")
+        if cfg.irl.name != "deep_maxent" and cfg.irl.absorbing not in (None, "zero", "learned"):
+            raise ConfigError(f"irl.absorbing={cfg.irl.absorbing} is unknown: expected zero or "
+                              "learned")
         if cfg.env.horizon is None and not cfg.env.get("generate"):
             raise ConfigError(f"env={cfg.env.name} sets no env.horizon (steps per episode)")
         kinds = str(cfg.env.features).split("+")
@@ -359,16 +366,29 @@ class TabularTask(Task):
 
     def _irl_kwargs(self) -> dict[str, Any]:
         ic = self.cfg.irl
-        return {"iterations": int(ic.iterations), "lr": float(ic.lr),
-                "l2": None if ic.l2 is None else float(ic.l2),
-                "tol": float(ic.tolerance or 0.0), "optimizer": str(ic.optimizer),
-                "l2_grid": list(ic.l2_grid or []), "folds": int(ic.folds or 0),
-                "workers": self.irl_threads(self.cfg)}
+        out = {"iterations": int(ic.iterations), "lr": float(ic.lr or 0.0),
+               "l2": None if ic.l2 is None else float(ic.l2),
+               "tol": float(ic.tolerance or 0.0), "optimizer": str(ic.optimizer),
+               "l2_grid": list(ic.l2_grid or []), "folds": int(ic.folds or 0),
+               "workers": self.irl_threads(self.cfg)}
+        if ic.get("tau") is not None:
+            out["tau"] = float(ic.tau)
+        if ic.get("anchor"):  # (toy-text tasks, whose reward is per transition, refuse it)
+            if np.ndim(self.mdp.rewards) != 1:
+                raise ConfigError(f"irl.anchor=true needs a true reward paid on arrival in a "
+                                  f"state; env={self.cfg.env.name} pays it per transition: set "
+                                  "irl.anchor=false")
+            out["anchor"] = np.asarray(self.mdp.rewards, float)
+        return out
 
     def _irl_fit(self) -> Any:
+        """The linear IRL of ``irl.name`` (and ``irl.absorbing``) on this task's model."""
+        from tiebreak.irl.boltzmann import boltzmann_irl_mdp
         from tiebreak.irl.maxent import maxent_irl_absorbing, maxent_irl_mdp
 
-        return maxent_irl_absorbing if self.cfg.irl.absorbing == "learned" else maxent_irl_mdp
+        fits = {("maxent", "zero"): maxent_irl_mdp, ("maxent", "learned"): maxent_irl_absorbing,
+                ("boltzmann", "zero"): boltzmann_irl_mdp}
+        return fits[(str(self.cfg.irl.name), str(self.cfg.irl.absorbing or "zero"))]
 
     @cached_property
     def optimal_fit(self) -> Any:

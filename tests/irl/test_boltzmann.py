@@ -1,0 +1,153 @@
+import numpy as np
+import pytest
+
+from tests.conftest import tiny_mdp
+from tiebreak.demos.personas import Persona
+from tiebreak.irl.boltzmann import BoltzmannModel, _steps, boltzmann_irl_mdp
+from tiebreak.irl.maxent import SoftPlanner, demo_log_likelihood
+from tiebreak.mdp import boltzmann_policy, expected_return, finite_horizon_vi, greedy_policy
+
+
+def _nll(model, m, theta, demos):
+    return model.nll(m.features @ theta, _steps(demos, m.horizon))
+
+
+@pytest.mark.parametrize("gamma", [1.0, 0.9])
+@pytest.mark.parametrize("tau", [1.0, 0.05])
+def test_gradient_matches_finite_differences(gamma, tau):
+    m = tiny_mdp(2, S=6, A=3, H=7, F=4)
+    demos = Persona("x", 2.0, ()).demonstrate(m, m.rewards, 30, seed=1)
+    model = BoltzmannModel(m, gamma, tau, demos)
+    theta = np.random.default_rng(0).normal(size=4)
+    _, rbar = _nll(model, m, theta, demos)
+    grad = m.features.T @ rbar
+    h = 1e-6
+    num = np.array([(_nll(model, m, theta + e, demos)[0] - _nll(model, m, theta - e, demos)[0])
+                    / (2 * h) for e in np.eye(4) * h])
+    np.testing.assert_allclose(grad, num, atol=1e-7)
+    assert np.abs(grad).max() > 1e-3  # (a real gradient, not a zero one)
+
+
+def test_small_temperature_is_the_boltzmann_rational_likelihood_and_one_is_maxent():
+    """tau -> 0: the likelihood of pi ∝ exp Q* (hard backward induction) the personas act by;
+    tau = 1: MaxEnt IRL's soft policy."""
+    m = tiny_mdp(3, S=6, A=3, H=7)
+    demos = Persona("x", 2.0, ()).demonstrate(m, m.rewards, 30, seed=1)
+    r = 2.0 * m.rewards
+    step = demos.step_mask()
+    t = np.broadcast_to(np.arange(step.shape[1]), step.shape)
+    s, a = np.where(step, demos.states[:, :-1], 0), np.where(step, demos.actions, 0)
+
+    hard = BoltzmannModel(m, 1.0, 1e-4, demos).nll(r, _steps(demos, m.horizon))[0]
+    pi = boltzmann_policy(finite_horizon_vi(m, r)[1], 1.0)
+    expected = -np.where(step, np.log(pi[t, s, a]), 0.0).sum(1).mean()
+    assert hard == pytest.approx(expected, rel=1e-9)
+
+    soft = BoltzmannModel(m, 1.0, 1.0, demos).nll(r, _steps(demos, m.horizon))[0]
+    plan = SoftPlanner(m.transitions, m.terminal, m.start, m.horizon, 1.0, "numpy")
+    plan(r)
+    assert soft == pytest.approx(-demo_log_likelihood(plan.pi, demos), rel=1e-9)
+
+
+def test_recovers_a_boltzmann_rational_demonstrator(grid_mdp):
+    """On the thesis grid (one-hot state features) the hard planner for the recovered reward
+    is near the true optimum, and the fit reports its penalty, scores and convergence."""
+    m = grid_mdp
+    demos = Persona("expert", 10.0, ()).demonstrate(m, m.rewards, 40, seed=0)
+    res = boltzmann_irl_mdp(m, demos, 1.0, tol=1e-4)
+    assert res.converged and res.grad_norm[-1] <= 1e-4
+    assert res.l2 in res.l2_scores and len(res.l2_scores) == 4 and res.passes > 0
+    _, Qu = finite_horizon_vi(m, res.rewards)
+    _, Qo = finite_horizon_vi(m)
+    evd = expected_return(m, greedy_policy(Qo)) - expected_return(m, greedy_policy(Qu))
+    assert evd < 0.4
+    assert res.rewards[m.sink] == 0.0
+
+
+def test_rejects_a_non_positive_temperature(grid_mdp):
+    demos = Persona("x", 2.0, ()).demonstrate(grid_mdp, grid_mdp.rewards, 3, seed=0)
+    with pytest.raises(ValueError, match="tau"):
+        boltzmann_irl_mdp(grid_mdp, demos, 1.0, tau=0.0)
+
+
+def test_no_termination_bias_at_a_long_horizon():
+    """A bomb inside a walled pocket, the goal behind it, and a horizon of 80 for a 15-step
+    route: MaxEnt IRL's entropy credit pushes the live rewards down and its hard planner loses
+    over a point of true return; the Boltzmann-rational fit's planner is the optimum."""
+    from tiebreak.envs.grid import GridGameEnv
+    from tiebreak.irl.maxent import maxent_irl_mdp
+
+    m = GridGameEnv({
+        "map": ["S . . . . . . .", ". W W W W W W .", ". W B . . . W .", ". W . W W . W .",
+                ". . . W G . . ."],
+        "horizon": 80, "step_penalty": -0.3, "slip": 0.2, "features": "state",
+        "legend": {".": {}, "S": {"start": True}, "G": {"reward": 20.0, "terminal": True},
+                   "B": {"reward": -3.0, "terminal": True}, "W": {"wall": True}},
+    }).tabular_model()
+    demos = Persona("careful", 10.0, ()).demonstrate(m, m.rewards, 20, seed=0)
+    optimum = expected_return(m, greedy_policy(finite_horizon_vi(m)[1]))
+
+    def planner_value(res):
+        return expected_return(m, greedy_policy(finite_horizon_vi(m, res.rewards)[1]))
+
+    grid = dict(l2=None, l2_grid=[1.0, 0.1, 0.01, 0.001], folds=5, iterations=1000, tol=1e-4)
+    boltzmann = boltzmann_irl_mdp(m, demos, 1.0, **grid)
+    maxent = maxent_irl_mdp(m, demos, 1.0, optimizer="lbfgs", **grid)
+    assert boltzmann.converged and maxent.converged
+    assert planner_value(boltzmann) > optimum - 0.05
+    assert planner_value(maxent) < optimum - 1.0
+
+
+def test_folds_on_threads_choose_the_same_penalty(grid_mdp, monkeypatch):
+    import tiebreak.irl.maxent as maxent
+
+    demos = Persona("x", 5.0, ()).demonstrate(grid_mdp, grid_mdp.rewards, 10, seed=3)
+    one = boltzmann_irl_mdp(grid_mdp, demos, 1.0, workers=1)
+    monkeypatch.setattr(maxent, "THREADS_FROM", 0)
+    two = boltzmann_irl_mdp(grid_mdp, demos, 1.0, workers=2)
+    assert one.l2 == two.l2 and one.l2_scores == two.l2_scores
+    np.testing.assert_array_equal(one.theta, two.theta)
+
+
+def test_the_pipeline_runs_it_from_the_real_config(tmp_path):
+    """``irl=boltzmann`` composes, converges with a chosen penalty on every persona of the
+    thesis grid and gives the thesis's verdicts for the goal-only and bomb-loving users."""
+    from tiebreak import pipeline
+    from tiebreak.api import compose
+
+    cfg = compose(["scale=smoke", f"artifacts.root={tmp_path}", "plots=false", "irl=boltzmann",
+                   "irl.iterations=1000"])  # (the smoke scale caps the steps at 60)
+    assert cfg.irl.name == "boltzmann" and cfg.irl.user_policy == "greedy"
+    res = pipeline.run(cfg).summary
+    irl = pipeline.STAGES["irl"](cfg).summary  # (reused from the store)
+    for name in ("goal_only", "bomb", "detour"):
+        s = irl[name]
+        assert s["converged"] and s["final_grad_norm"] <= cfg.irl.tolerance
+        assert s["l2"] in cfg.irl.l2_grid and s["passes"] > s["iterations"] > 0
+        assert len(s["l2_heldout_loglik"]) == len(cfg.irl.l2_grid)
+    assert res["personas"]["goal_only"]["verdict"] == "acceptable"
+    assert res["personas"]["bomb"]["verdict"] == "unacceptable"
+    assert not res["warnings"]
+
+
+def test_the_termination_bias_is_warned_about_and_removed(tmp_path):
+    """A generated 14x14 map with the 5x5 grid's step cost (-0.3 a step) and one-hot state
+    features: MaxEnt IRL's hard planner for the true-reward persona ends on a bomb in almost
+    every episode, which its demonstrations never do, and the run says so; with the
+    Boltzmann-rational fit the same persona is acceptable and nothing is warned about."""
+    from tiebreak import pipeline
+    from tiebreak.api import compose
+
+    base = [f"artifacts.root={tmp_path}", "plots=false", "env=generated",
+            "env.generate.rows=14", "env.step_penalty=-0.3", "env.legend.G.reward=36",
+            "env.features=state", "~personas.bomb_lover", "~personas.lava_edge",
+            "rollout.n=2000"]
+    maxent = pipeline.run(compose(base)).summary
+    careful = maxent["personas"]["careful"]
+    assert careful["verdict"] == "unacceptable" and careful["failure_rate"] > 0.9
+    assert careful["demos"]["failure_rate"] == 0.0
+    assert len(maxent["warnings"]) == 1 and maxent["warnings"][0].startswith(
+        "careful: its user policy fails in 100% of its episodes, its demonstrations in 0%")
+    boltzmann = pipeline.run(compose([*base, "irl=boltzmann"])).summary
+    assert boltzmann["personas"]["careful"]["verdict"] == "acceptable"
+    assert boltzmann["warnings"] == []

@@ -1,0 +1,344 @@
+"""Boltzmann-rational IRL: the reward whose *hard* optimal values explain the demonstrations.
+
+The demonstrator model of Bayesian IRL (Ramachandran & Amir 2007, the thesis's reference [28])
+and of reward learning in HRI (Jeon, Milli & Dragan 2020): the user acts by
+
+    pi_t(a|s) = exp Q_t(s, a) / sum_b exp Q_t(s, b),                                  (1)
+    Q_t(s, a) = sum_s' P(s'|s,a) [r(s') + gamma V_{t+1}(s')],   V_H = 0,  V = 0 absorbing,
+    V_t(s)    = tau log sum_a exp(Q_t(s, a) / tau)   (-> max_a Q_t(s, a) as tau -> 0),  (2)
+
+with ``r = phi theta`` (the rationality ``beta`` is the scale of ``theta``). MaxEnt IRL is the
+case ``tau = 1``: its soft value credits every live step with up to ``log A`` of entropy, an
+absorbing state none, so to match episodes that end where the demonstrator ended them the fit
+lowers the reward of live states, and a planner for that reward heads for the nearest terminal
+state (the termination bias; docs/method.md). With ``tau`` small the backup is the hard
+planner's, so ending and continuing are valued as the demonstrator values them and the
+planner for the recovered reward is the model's own most likely action: nothing is credited
+that the user policy does not collect. A Boltzmann-rational demonstrator of a reward the
+features express is then exactly inside the model.
+
+Fitting maximises the mean log-likelihood of the demonstrated actions under (1) minus
+``l2/2 ||theta||^2`` (MAP with a Gaussian prior) by L-BFGS. The gradient is exact and costs one
+more sweep (reverse mode through the backward induction): with
+``G_t(s, a) = n_t(s) pi_t(a|s) - n_t(s, a)`` (demonstrated counts per demonstration) the adjoint
+``Qbar_t(s, a) = G_t(s, a) + Vbar_t(s) mu_t(a|s)`` flows forward like a visitation,
+``Vbar_{t+1}(s') = gamma sum_{s,a} Qbar_t(s, a) P(s'|s,a)`` (0 where absorbing), with
+``mu_t = softmax(Q_t / tau)`` the backup's weights, and ``d loss / d theta = phi^T rbar``,
+``rbar(s') = sum_t sum_{s,a} Qbar_t(s, a) P(s'|s,a)``. The objective is not concave in
+``theta``; the penalty path from the strongest penalty down (warm starts) is the continuation.
+The penalty is chosen by held-out demonstration likelihood, as for MaxEnt IRL.
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import functools
+import threading
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+
+from tiebreak.irl.maxent import (
+    MaxEntResult,
+    _Abandoned,
+    _on_threads,
+    _sparse,
+    demo_feature_expectations,
+    hstack_features,
+)
+from tiebreak.mdp import TabularMDP
+from tiebreak.trajectories import Episodes
+
+try:
+    import numba
+except ImportError:  # pragma: no cover - numba is a dependency
+    numba = None
+
+if numba is not None:
+    from tiebreak.irl.maxent import _exp_nonpositive, _reachable
+
+    @numba.njit(cache=True, nogil=True)
+    def _backward(nxt, prob, r, absorbing, gamma, tau, reach, off, ds, da, dw, M, G, Vn, Vc):
+        """Backward induction (2) over the marked ``reach [H, S]``; stores the backup's weights
+        ``mu_t(a|s)`` in ``M [H, S, A]`` (0 below 1e-280: no subnormal floats downstream) and,
+        at every demonstrated step ``j`` (sorted by time, ``off [H + 1]``),
+        ``G [j, a] = dw_j (pi_t(a|s_j) - [a = a_j])``. Returns the weighted negative
+        log-likelihood ``-sum_j dw_j log pi_t(a_j|s_j)``. Step ``t``'s exponentials are packed
+        and taken at once (vectorised, as in MaxEnt IRL's passes)."""
+        S, A, K = nxt.shape
+        H = reach.shape[0]
+        X = np.empty(S * A)  # (Q_t - max_a Q_t) / tau of the states computed at t, packed
+        Mx = np.empty(S)  # their max_a Q_t
+        idx = np.empty(S, np.int64)  # and their indices
+        fb = np.empty(S * A)
+        ib = fb.view(np.int64)
+        W = np.empty(S)
+        q = np.empty(A)
+        inv_tau = 1.0 / tau
+        nll = 0.0
+        Vn[:] = 0.0  # V_{t+1}; 0 in absorbing states and beyond the horizon
+        for t in range(H - 1, -1, -1):
+            for s in range(S):
+                W[s] = r[s] + gamma * Vn[s]
+            n = 0
+            for s in range(S):
+                Vc[s] = 0.0
+                if reach[t, s] == 0 or absorbing[s]:
+                    continue
+                m = -np.inf
+                base = n * A
+                for a in range(A):
+                    acc = 0.0
+                    for k in range(K):
+                        acc += prob[s, a, k] * W[nxt[s, a, k]]
+                    X[base + a] = acc
+                    m = max(m, acc)
+                for a in range(A):
+                    X[base + a] = (X[base + a] - m) * inv_tau
+                Mx[n] = m
+                idx[n] = s
+                n += 1
+            _exp_nonpositive(X, n * A, fb, ib)
+            for j in range(n):
+                s = idx[j]
+                base = j * A
+                z = 0.0
+                for a in range(A):
+                    z += X[base + a]
+                Vc[s] = Mx[j] + tau * np.log(z)
+                inv = 1.0 / z
+                for a in range(A):
+                    mu = X[base + a] * inv
+                    M[t, s, a] = mu if mu >= 1e-280 else 0.0
+            for j in range(off[t], off[t + 1]):  # the demonstrated steps at t: pi of (1)
+                s = ds[j]
+                m = -np.inf
+                for a in range(A):
+                    acc = 0.0
+                    for k in range(K):
+                        acc += prob[s, a, k] * W[nxt[s, a, k]]
+                    q[a] = acc
+                    m = max(m, acc)
+                z = 0.0
+                for a in range(A):
+                    z += np.exp(q[a] - m)
+                nll -= dw[j] * (q[da[j]] - m - np.log(z))
+                for a in range(A):
+                    G[j, a] = dw[j] * (np.exp(q[a] - m) / z - (1.0 if a == da[j] else 0.0))
+            for s in range(S):
+                Vn[s] = Vc[s]
+        return nll
+
+    @numba.njit(cache=True, nogil=True)
+    def _adjoint(nxt, prob, absorbing, gamma, reach, off, ds, M, G, rbar, Vb, Vbn):
+        """The reverse-mode sweep (module docstring): ``rbar [S]``, the loss's derivative with
+        respect to every state's arrival reward."""
+        S, A, K = nxt.shape
+        H = reach.shape[0]
+        rbar[:] = 0.0
+        Vb[:] = 0.0
+        for t in range(H):
+            Vbn[:] = 0.0
+            for s in range(S):
+                v = Vb[s]
+                if v == 0.0 or reach[t, s] == 0 or absorbing[s]:
+                    continue
+                for a in range(A):
+                    w = v * M[t, s, a]
+                    for k in range(K):
+                        p = prob[s, a, k]
+                        if p > 0.0:
+                            n = nxt[s, a, k]
+                            rbar[n] += w * p
+                            if not absorbing[n]:
+                                Vbn[n] += gamma * w * p
+            for j in range(off[t], off[t + 1]):
+                s = ds[j]
+                for a in range(A):
+                    w = G[j, a]
+                    for k in range(K):
+                        p = prob[s, a, k]
+                        if p > 0.0:
+                            n = nxt[s, a, k]
+                            rbar[n] += w * p
+                            if not absorbing[n]:
+                                Vbn[n] += gamma * w * p
+            Vb[:] = Vbn
+
+
+@dataclasses.dataclass(frozen=True)
+class _Steps:
+    """The demonstrated ``(t, s, a)`` sorted by time, each weighted ``1 / N``."""
+
+    off: np.ndarray
+    """``[H + 1]`` where each time step's entries start."""
+    s: np.ndarray
+    """``[J]`` states."""
+    a: np.ndarray
+    """``[J]`` actions."""
+    w: np.ndarray
+    """``[J]`` weights (``1 / N``: the loss is a mean over demonstrations)."""
+
+
+def _steps(demos: Episodes, H: int) -> _Steps:
+    step = demos.step_mask()[:, :H]
+    t = np.broadcast_to(np.arange(step.shape[1]), step.shape)[step]
+    s, a = demos.states[:, : step.shape[1]][step], demos.actions[:, : step.shape[1]][step]
+    order = np.argsort(t, kind="stable")
+    off = np.searchsorted(t[order], np.arange(H + 1)).astype(np.int64)
+    n = max(1, len(demos))
+    return _Steps(off, s[order].astype(np.int64), a[order].astype(np.int64),
+                  np.full(len(order), 1.0 / n))
+
+
+class BoltzmannModel:
+    """Loss and gradient of the penalised negative log-likelihood of (1) on fixed dynamics,
+    reusing its buffers; :attr:`passes` counts backward + adjoint sweeps."""
+
+    def __init__(self, mdp: TabularMDP, gamma: float, tau: float, *demos: Episodes):
+        if numba is None:  # pragma: no cover
+            raise ImportError("irl=boltzmann needs numba")
+        self.nxt, self.prob = _sparse(mdp.transitions)
+        self.absorbing = np.asarray(mdp.terminal, bool)
+        self.gamma, self.tau, self.H = float(gamma), float(tau), int(mdp.horizon)
+        S, A = mdp.n_states, mdp.n_actions
+        self.reach = np.zeros((self.H, S), np.uint8)
+        self.reach[0, np.asarray(mdp.start) > 0] = 1
+        for eps in demos:  # a demonstrated (t, s) the model could not produce is planned too
+            st = _steps(eps, self.H)
+            t = np.repeat(np.arange(self.H), np.diff(st.off))
+            self.reach[t, st.s] = 1
+        _reachable(self.nxt, self.prob, self.absorbing, self.reach)
+        self.pi = np.empty((self.H, S, A))
+        """``[H, S, A]`` the backup's weights ``mu_t(a|s)`` of the last call (scratch)."""
+        self.Vn, self.Vc, self.rbar = np.empty(S), np.empty(S), np.empty(S)
+        self.passes, self.hessians = 0, 0
+        self.stop: threading.Event | None = None
+        """Set by another thread to abandon this model's work (the next call raises)."""
+
+    def clone(self) -> BoltzmannModel:
+        """The same dynamics (shared, read-only) with buffers of its own, for another thread."""
+        c = copy.copy(self)
+        c.pi = np.empty_like(self.pi)
+        c.Vn, c.Vc, c.rbar = (np.empty_like(self.Vn) for _ in range(3))
+        c.passes, c.stop = 0, None
+        return c
+
+    def nll(self, r: np.ndarray, st: _Steps) -> tuple[float, np.ndarray]:
+        """``(-mean log-likelihood, d/dr [S])`` of the demonstrated steps for arrival reward
+        ``r``."""
+        if self.stop is not None and self.stop.is_set():
+            raise _Abandoned
+        self.passes += 1
+        G = np.empty((len(st.s), self.nxt.shape[1]))
+        r = np.ascontiguousarray(r, dtype=float)
+        v = _backward(self.nxt, self.prob, r, self.absorbing, self.gamma, self.tau, self.reach,
+                      st.off, st.s, st.a, st.w, self.pi, G, self.Vn, self.Vc)
+        _adjoint(self.nxt, self.prob, self.absorbing, self.gamma, self.reach, st.off, st.s,
+                 self.pi, G, self.rbar, self.Vn, self.Vc)
+        return float(v), self.rbar.copy()
+
+
+def _fit(model: BoltzmannModel, phi: Any, st: _Steps, l2: np.ndarray, theta: np.ndarray,
+         iterations: int, tol: float) -> tuple[np.ndarray, list[float], list[float]]:
+    """L-BFGS on ``nll(phi theta) + 1/2 sum_i l2_i theta_i^2`` (``l2 [F]``: 0 for a weight
+    outside the penalty) from ``theta`` until the gradient norm is at most ``tol`` (or
+    ``iterations`` steps, or no further decrease)."""
+    from scipy.optimize import minimize
+
+    cache: dict[bytes, tuple[float, float]] = {}
+
+    def f(th: np.ndarray) -> tuple[float, np.ndarray]:
+        v, rbar = model.nll(phi @ th, st)
+        g = np.asarray(phi.T @ rbar, float) + l2 * th
+        loss = v + 0.5 * float(th @ (l2 * th))
+        cache[th.tobytes()] = (loss, float(np.sqrt(g @ g)))
+        return loss, g
+
+    f(theta)
+    losses, norms = [cache[theta.tobytes()][0]], [cache[theta.tobytes()][1]]
+
+    def cb(intermediate_result: Any) -> None:
+        x = intermediate_result.x
+        if x.tobytes() not in cache:
+            f(x)
+        losses.append(cache[x.tobytes()][0])
+        norms.append(cache[x.tobytes()][1])
+        if norms[-1] <= tol:
+            raise StopIteration
+
+    if norms[0] > tol and iterations > 0:
+        theta = minimize(f, theta, jac=True, method="L-BFGS-B", callback=cb,
+                         options={"maxiter": int(iterations), "ftol": 1e-15, "gtol": 1e-12,
+                                  "maxcor": 20}).x
+    return np.asarray(theta, float), losses, norms
+
+
+def boltzmann_irl_mdp(mdp: TabularMDP, demos: Episodes, gamma: float, *,
+                      tau: float = 0.01, anchor: np.ndarray | None = None,
+                      l2: float | None = None,
+                      l2_grid: Sequence[float] = (1.0, 0.1, 0.01, 0.001), folds: int = 5,
+                      iterations: int = 1000, tol: float = 1e-4, workers: int = 1, **_: Any
+                      ) -> MaxEntResult:
+    """Boltzmann-rational IRL (module docstring) on a :class:`TabularMDP`; its terminals and
+    sink absorb at value 0. ``l2=None`` chooses the penalty of ``l2_grid`` whose fits give the
+    held-out demonstrations (demonstration ``i`` in fold ``i % folds``) the highest
+    likelihood, each fold fitted along the grid from the strongest penalty down with warm
+    starts (ties go to the stronger penalty; the folds on up to ``workers`` threads, as MaxEnt
+    IRL's); with fewer than two demonstrations the strongest is used. The result has MaxEnt IRL's fields (``loss`` is the penalised negative
+    log-likelihood, ``passes`` the backward + adjoint sweeps).
+
+    ``anchor``: an ``[S]`` arrival reward the user's is expected to deviate from (the task's
+    true reward: a preference is a deviation from it), appended as the last feature and left
+    out of the penalty. The penalty then pulls the recovered reward towards a multiple of the
+    anchor (the multiple is the demonstrator's rationality) instead of towards 0, so the
+    cells no demonstration visits keep the task's reward rather than a 0 that lures the
+    planner off the demonstrated route."""
+    if tau <= 0:
+        raise ValueError(f"irl.tau={tau:g}: the backup temperature must be positive")
+    phi = mdp.features
+    if anchor is not None:
+        a = np.asarray(anchor, float).reshape(-1, 1).copy()
+        a[mdp.sink] = 0.0
+        phi = hstack_features([phi, a])
+    F = phi.shape[1]
+    free = np.zeros(F, bool)
+    free[F - 1] = anchor is not None
+    model = BoltzmannModel(mdp, gamma, tau, demos)
+    grid = sorted({float(x) for x in l2_grid}, reverse=True)
+    scores: dict[float, float] = {}
+    if l2 is None:
+        k = min(int(folds), len(demos))
+        if k < 2:
+            l2 = grid[0]
+        else:
+            fold = np.arange(len(demos)) % k
+
+            def path(m: BoltzmannModel, j: int) -> list[float]:
+                train = _steps(demos.subset(fold != j), m.H)
+                held = _steps(demos.subset(fold == j), m.H)
+                held = dataclasses.replace(held, w=np.ones_like(held.w))  # summed over the fold
+                theta, out = np.zeros(F), []
+                for lam in grid:
+                    theta = _fit(m, phi, train, np.where(free, 0.0, lam), theta, iterations,
+                                 tol)[0]
+                    out.append(-m.nll(phi @ theta, held)[0])
+                return out
+
+            rows = _on_threads(model, [functools.partial(path, j=j) for j in range(k)],
+                               workers)
+            per = np.array(rows).sum(0)  # in fold order: independent of the thread count
+            scores = {lam: float(per[i] / len(demos)) for i, lam in enumerate(grid)}
+            l2 = max(grid, key=lambda lam: (round(scores[lam], 9), lam))
+    st = _steps(demos, model.H)
+    theta = np.zeros(F)
+    for lam in [x for x in grid if x > l2] + [float(l2)]:  # the same continuation path
+        theta, losses, norms = _fit(model, phi, st, np.where(free, 0.0, lam), theta,
+                                    iterations, tol)
+    rewards = np.asarray(phi @ theta, float)
+    rewards[mdp.sink] = 0.0
+    return MaxEntResult(theta, rewards, np.array(losses), np.array(norms),
+                        demo_feature_expectations(phi, demos, gamma), len(losses) - 1,
+                        bool(norms[-1] <= tol), float(l2), scores, model.passes)
