@@ -56,6 +56,7 @@ BAD = [
     (["irl=boltzmann", "irl.user_policy=mode"], "irl=boltzmann plans with the hard backup"),
     (["irl.absorbing=sometimes"], "irl.absorbing=sometimes is unknown"),
     (["env=highway", "irl=boltzmann"], "irl=boltzmann needs a tabular task"),
+    (["env=cliff_walking", "irl=boltzmann"], "irl.anchor=true needs a true reward paid on"),
 ]
 
 

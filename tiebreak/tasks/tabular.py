@@ -109,12 +109,12 @@ class TabularTask(Task):
 
     @staticmethod
     def irl_threads(cfg: Any) -> int:
-        """Threads fitting MaxEnt IRL's cross-validation folds at once (each holds a float
-        ``[H, S, A]`` soft policy): ``min(runner.workers, irl.folds)`` when the penalty is
+        """Threads fitting linear IRL's cross-validation folds at once (each holds a float
+        ``[H, S, A]`` policy table): ``min(runner.workers, irl.folds)`` when the penalty is
         chosen by held-out likelihood, else 1."""
         ic = cfg.irl
-        if ic.name != "maxent" or ic.get("l2") is not None or not ic.get("l2_grid") or (
-                int(ic.get("folds") or 0) < 2):
+        if ic.name not in ("maxent", "boltzmann") or ic.get("l2") is not None or (
+                not ic.get("l2_grid") or int(ic.get("folds") or 0) < 2):
             return 1
         return min(threads(cfg.get("runner")), int(ic.folds))
 
