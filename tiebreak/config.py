@@ -319,15 +319,21 @@ def validate(cfg: DictConfig) -> None:
         v = OmegaConf.select(c, key)
         if v is not None:
             _check(v >= 1, key, v, ">= 1")
-    if c.irl.lr is not None or c.irl.name == "deep_maxent" or c.irl.optimizer == "adam":
+    if c.irl.name != "boltzmann" or c.irl.lr is not None:  # (boltzmann runs L-BFGS only)
         _check(c.irl.lr is not None and c.irl.lr > 0 and math.isfinite(c.irl.lr), "irl.lr",
                c.irl.lr, "> 0")
-    if c.irl.tau is not None or c.irl.name == "boltzmann":
-        _check(c.irl.tau is not None and c.irl.tau > 0 and math.isfinite(c.irl.tau), "irl.tau",
-               c.irl.tau, "> 0")
+    if c.irl.name != "boltzmann" and (c.irl.tau is not None or c.irl.anchor is not None):
+        raise ConfigError(f"irl.tau and irl.anchor apply to irl=boltzmann, not irl={c.irl.name}")
+    if c.irl.name == "boltzmann":
+        _check(c.irl.tau is not None and 1e-6 <= c.irl.tau and math.isfinite(c.irl.tau),
+               "irl.tau", c.irl.tau, ">= 1e-06 (a smooth backup)")
+        if c.irl.optimizer is not None:
+            raise ConfigError(f"irl.optimizer={c.irl.optimizer} applies to irl=maxent: "
+                              "irl=boltzmann runs L-BFGS")
     if c.irl.l2 is not None:
         _check(c.irl.l2 >= 0, "irl.l2", c.irl.l2, ">= 0")
-    if c.irl.name in ("maxent", "boltzmann") and c.irl.l2 is None and (
+    if (c.irl.name == "maxent" and c.irl.optimizer is not None or c.irl.name == "boltzmann") and (
+            c.irl.l2 is None) and (
             not c.irl.l2_grid or c.irl.folds is None):
         raise ConfigError("irl.l2=null chooses the penalty by held-out likelihood: it needs a "
                           "non-empty irl.l2_grid and irl.folds >= 2 (or set irl.l2)")

@@ -151,3 +151,21 @@ def test_the_termination_bias_is_warned_about_and_removed(tmp_path):
     boltzmann = pipeline.run(compose([*base, "irl=boltzmann"])).summary
     assert boltzmann["personas"]["careful"]["verdict"] == "acceptable"
     assert boltzmann["warnings"] == []
+
+
+def test_the_anchor_is_outside_the_penalty_and_estimates_the_rationality(grid_mdp):
+    """With the true reward as an unpenalised feature, a strong penalty leaves a true-reward
+    demonstrator's reward as ``beta x r_true``: the anchor's weight near its rationality, the
+    one-hot deviations near 0, and the planner for it the optimum."""
+    m = grid_mdp
+    demos = Persona("careful", 10.0, ()).demonstrate(m, m.rewards, 40, seed=0)
+    res = boltzmann_irl_mdp(m, demos, 1.0, anchor=m.rewards, l2=1.0)
+    assert res.converged and res.theta.shape == (m.features.shape[1] + 1,)
+    assert 7.0 < res.theta[-1] < 13.0
+    assert np.abs(res.theta[:-1]).max() < 0.2 * res.theta[-1]
+    assert res.rewards[m.sink] == 0.0
+    optimum = expected_return(m, greedy_policy(finite_horizon_vi(m)[1]))
+    user = expected_return(m, greedy_policy(finite_horizon_vi(m, res.rewards)[1]))
+    assert user == pytest.approx(optimum, abs=1e-6)
+    free = boltzmann_irl_mdp(m, demos, 1.0, l2=1.0)  # the same penalty on every weight
+    assert np.abs(free.theta).max() < res.theta[-1]

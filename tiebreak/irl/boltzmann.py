@@ -165,7 +165,8 @@ if numba is not None:
                             rbar[n] += w * p
                             if not absorbing[n]:
                                 Vbn[n] += gamma * w * p
-            Vb[:] = Vbn
+            for s in range(S):  # flush what is too small to matter before it goes subnormal
+                Vb[s] = Vbn[s] if abs(Vbn[s]) >= 1e-280 else 0.0
 
 
 @dataclasses.dataclass(frozen=True)
@@ -223,12 +224,12 @@ class BoltzmannModel:
         c = copy.copy(self)
         c.pi = np.empty_like(self.pi)
         c.Vn, c.Vc, c.rbar = (np.empty_like(self.Vn) for _ in range(3))
-        c.passes, c.stop = 0, None
+        c.passes, c.hessians, c.stop = 0, 0, None
         return c
 
-    def nll(self, r: np.ndarray, st: _Steps) -> tuple[float, np.ndarray]:
+    def nll(self, r: np.ndarray, st: _Steps, grad: bool = True) -> tuple[float, np.ndarray]:
         """``(-mean log-likelihood, d/dr [S])`` of the demonstrated steps for arrival reward
-        ``r``."""
+        ``r`` (``grad=False``: the backward sweep alone, and no gradient)."""
         if self.stop is not None and self.stop.is_set():
             raise _Abandoned
         self.passes += 1
@@ -236,6 +237,8 @@ class BoltzmannModel:
         r = np.ascontiguousarray(r, dtype=float)
         v = _backward(self.nxt, self.prob, r, self.absorbing, self.gamma, self.tau, self.reach,
                       st.off, st.s, st.a, st.w, self.pi, G, self.Vn, self.Vc)
+        if not grad:
+            return float(v), self.rbar
         _adjoint(self.nxt, self.prob, self.absorbing, self.gamma, self.reach, st.off, st.s,
                  self.pi, G, self.rbar, self.Vn, self.Vc)
         return float(v), self.rbar.copy()
@@ -280,15 +283,16 @@ def boltzmann_irl_mdp(mdp: TabularMDP, demos: Episodes, gamma: float, *,
                       tau: float = 0.01, anchor: np.ndarray | None = None,
                       l2: float | None = None,
                       l2_grid: Sequence[float] = (1.0, 0.1, 0.01, 0.001), folds: int = 5,
-                      iterations: int = 1000, tol: float = 1e-4, workers: int = 1, **_: Any
-                      ) -> MaxEntResult:
+                      iterations: int = 1000, tol: float = 1e-4, workers: int = 1,
+                      lr: float | None = None, optimizer: str | None = None) -> MaxEntResult:
     """Boltzmann-rational IRL (module docstring) on a :class:`TabularMDP`; its terminals and
     sink absorb at value 0. ``l2=None`` chooses the penalty of ``l2_grid`` whose fits give the
     held-out demonstrations (demonstration ``i`` in fold ``i % folds``) the highest
     likelihood, each fold fitted along the grid from the strongest penalty down with warm
     starts (ties go to the stronger penalty; the folds on up to ``workers`` threads, as MaxEnt
     IRL's); with fewer than two demonstrations the strongest is used. The result has MaxEnt IRL's fields (``loss`` is the penalised negative
-    log-likelihood, ``passes`` the backward + adjoint sweeps).
+    log-likelihood, ``passes`` the backward + adjoint sweeps). ``lr`` and ``optimizer`` are
+    MaxEnt IRL's and ignored (L-BFGS is the optimiser), so both fits take the same keywords.
 
     ``anchor``: an ``[S]`` arrival reward the user's is expected to deviate from (the task's
     true reward: a preference is a deviation from it), appended as the last feature and left
@@ -296,8 +300,10 @@ def boltzmann_irl_mdp(mdp: TabularMDP, demos: Episodes, gamma: float, *,
     anchor (the multiple is the demonstrator's rationality) instead of towards 0, so the
     cells no demonstration visits keep the task's reward rather than a 0 that lures the
     planner off the demonstrated route."""
-    if tau <= 0:
-        raise ValueError(f"irl.tau={tau:g}: the backup temperature must be positive")
+    if not tau >= 1e-6:
+        raise ValueError(f"irl.tau={tau:g}: the backup temperature must be at least 1e-6")
+    if l2 is None and not l2_grid:
+        raise ValueError("l2=None chooses the penalty from l2_grid, which is empty")
     phi = mdp.features
     if anchor is not None:
         a = np.asarray(anchor, float).reshape(-1, 1).copy()
@@ -324,7 +330,7 @@ def boltzmann_irl_mdp(mdp: TabularMDP, demos: Episodes, gamma: float, *,
                 for lam in grid:
                     theta = _fit(m, phi, train, np.where(free, 0.0, lam), theta, iterations,
                                  tol)[0]
-                    out.append(-m.nll(phi @ theta, held)[0])
+                    out.append(-m.nll(phi @ theta, held, grad=False)[0])
                 return out
 
             rows = _on_threads(model, [functools.partial(path, j=j) for j in range(k)],
@@ -337,6 +343,8 @@ def boltzmann_irl_mdp(mdp: TabularMDP, demos: Episodes, gamma: float, *,
     for lam in [x for x in grid if x > l2] + [float(l2)]:  # the same continuation path
         theta, losses, norms = _fit(model, phi, st, np.where(free, 0.0, lam), theta,
                                     iterations, tol)
+    if not np.all(np.isfinite(theta)):
+        raise FloatingPointError("Boltzmann-rational IRL diverged (non-finite weights)")
     rewards = np.asarray(phi @ theta, float)
     rewards[mdp.sink] = 0.0
     return MaxEntResult(theta, rewards, np.array(losses), np.array(norms),

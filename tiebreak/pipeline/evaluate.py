@@ -95,9 +95,11 @@ def _preference_kept(task: Any, user: Any, relearned: Any, user_policy: Any,
     return float((task.preference_value(user, relearned) - u_opt) / gain)
 
 
-FIDELITY_GAP = 0.25
-"""A user policy failing in this share of episodes more than its demonstrations is warned
-about: it is not what was demonstrated (docs/method.md, 'The termination bias')."""
+FIDELITY_GAP, FIDELITY_DEMOS = 0.25, 0.05
+"""A user policy failing in ``FIDELITY_GAP`` more of its episodes than demonstrations that
+(almost: at most ``FIDELITY_DEMOS``) never fail is warned about: it is not what was
+demonstrated (docs/method.md, 'The termination bias'). Demonstrations that do fail may carry a
+preference for it, which a greedy user policy then follows every time."""
 
 
 def evaluate_outputs(ctx: Context) -> Outputs:
@@ -169,12 +171,13 @@ def evaluate_outputs(ctx: Context) -> Outputs:
             "demos": {"n": len(demos), "mean_return": float(demo_returns.mean()),
                       **riskmod.sides(demo_returns, bounds), **task.measure(None, demos)}}
         fm = task.failure_measure
-        if fm and entry.get(fm) is not None and entry["demos"].get(fm) is not None and (
-                entry[fm] >= entry["demos"][fm] + FIDELITY_GAP):
+        failed = entry["demos"].get(fm) if fm else None
+        if failed is not None and failed <= FIDELITY_DEMOS and entry.get(fm) is not None and (
+                entry[fm] >= failed + FIDELITY_GAP):
             warnings.append(
                 f"{name}: its user policy fails in {entry[fm]:.0%} of its episodes, its "
-                f"demonstrations in {entry['demos'][fm]:.0%}: the recovered reward does not "
-                "explain them (docs/method.md, 'The termination bias')")
+                f"demonstrations in {failed:.0%}: check that the recovered reward explains "
+                "them (docs/method.md, 'The termination bias')")
         saved: dict[str, np.ndarray] = {
             "true_returns": demo_returns, "kept": keep, "returns_before": before,
             **{f"{k}_before": v for k, v in task.policy_arrays(user_policy).items()}}

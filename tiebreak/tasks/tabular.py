@@ -174,6 +174,10 @@ class TabularTask(Task):
         return ~mdp.terminal & (mdp.failure_prob().max(1) > 0)
 
     def preflight(self) -> None:
+        if self.cfg.irl.get("anchor") and np.ndim(self.mdp.rewards) != 1:
+            raise ConfigError(f"irl.anchor=true needs a true reward paid on arrival in a state; "
+                              f"env={self.cfg.env.name} pays it per transition: set "
+                              "irl.anchor=false")
         for name, p in self.cfg.personas.items():
             Persona.from_config(name, plain(p)).reward(self.mdp, self.states_matching)
 
@@ -373,11 +377,7 @@ class TabularTask(Task):
                "workers": self.irl_threads(self.cfg)}
         if ic.get("tau") is not None:
             out["tau"] = float(ic.tau)
-        if ic.get("anchor"):  # (toy-text tasks, whose reward is per transition, refuse it)
-            if np.ndim(self.mdp.rewards) != 1:
-                raise ConfigError(f"irl.anchor=true needs a true reward paid on arrival in a "
-                                  f"state; env={self.cfg.env.name} pays it per transition: set "
-                                  "irl.anchor=false")
+        if ic.get("anchor"):  # (checked by preflight: a reward paid on arrival)
             out["anchor"] = np.asarray(self.mdp.rewards, float)
         return out
 

@@ -113,9 +113,6 @@ class ToyTextTask(TabularTask):
         if not cfg.env.id:
             raise ConfigError("env.kind=toytext needs env.id (a gymnasium id, e.g. "
                               "CliffWalking-v1)")
-        if cfg.irl.get("anchor"):
-            raise ConfigError(f"irl.anchor=true needs a true reward paid on arrival in a state; "
-                              f"env={cfg.env.name} pays it per transition: set irl.anchor=false")
 
     def make_env(self) -> Any:
         import gymnasium as gym
