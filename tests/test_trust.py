@@ -3,6 +3,7 @@
 import json
 
 import numpy as np
+import pytest
 
 from tests.conftest import run_cli
 from tiebreak import pipeline
@@ -70,3 +71,24 @@ def test_which_side_of_the_bounds(tmp_path):
     exact = pipeline.run(compose([*base, "risk.method=exact"])).summary["personas"]["detour"]
     assert np.isclose(exact["within_fraction"] + exact["below_fraction"]
                       + exact["above_fraction"], 1.0)
+
+
+@pytest.mark.parametrize("entry, says", [
+    ({"failure_rate": 1.0, "within_fraction": 0.0,
+      "demos": {"failure_rate": 0.0, "within_fraction": 0.9}}, "fails in 100% of its episodes"),
+    ({"failure_rate": 0.0, "within_fraction": 0.0,
+      "demos": {"failure_rate": 0.0, "within_fraction": 0.6}}, "within the bounds in 0% of"),
+    ({"failure_rate": 1.0, "within_fraction": 0.0,  # demonstrations that fail: a preference
+      "demos": {"failure_rate": 0.4, "within_fraction": 0.2}}, None),
+    ({"failure_rate": 0.0, "within_fraction": 0.2,  # demonstrations mostly outside already
+      "demos": {"failure_rate": 0.0, "within_fraction": 0.35}}, None),
+    ({"failure_rate": 0.1, "within_fraction": 0.9,
+      "demos": {"failure_rate": 0.0, "within_fraction": 0.9}}, None),
+])
+def test_a_user_policy_far_from_its_demonstrations_is_warned_about(entry, says):
+    from tiebreak.pipeline.evaluate import fidelity_warning
+
+    w = fidelity_warning("p", entry, "failure_rate")
+    assert (w is None) if says is None else (w.startswith("p: its user policy") and says in w)
+    if says is None:  # a task without a failure measure compares the within fractions only
+        assert fidelity_warning("p", entry, None) is None

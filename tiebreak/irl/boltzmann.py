@@ -48,6 +48,7 @@ from tiebreak.irl.maxent import (
     demo_feature_expectations,
     hstack_features,
 )
+from tiebreak.irl.optim import lbfgs_to_tolerance
 from tiebreak.mdp import TabularMDP
 from tiebreak.trajectories import Episodes
 
@@ -131,6 +132,17 @@ if numba is not None:
                 Vn[s] = Vc[s]
         return nll
 
+    @numba.njit(cache=True, nogil=True, inline="always")
+    def _spread(nxt, prob, absorbing, gamma, s, a, w, rbar, Vbn):
+        """Adjoint weight ``w`` of ``Q_t(s, a)`` to its successors' rewards and values."""
+        for k in range(nxt.shape[2]):
+            p = prob[s, a, k]
+            if p > 0.0:
+                n = nxt[s, a, k]
+                rbar[n] += w * p
+                if not absorbing[n]:
+                    Vbn[n] += gamma * w * p
+
     @numba.njit(cache=True, nogil=True)
     def _adjoint(nxt, prob, absorbing, gamma, reach, off, ds, M, G, rbar, Vb, Vbn):
         """The reverse-mode sweep (module docstring): ``rbar [S]``, the loss's derivative with
@@ -146,25 +158,10 @@ if numba is not None:
                 if v == 0.0 or reach[t, s] == 0 or absorbing[s]:
                     continue
                 for a in range(A):
-                    w = v * M[t, s, a]
-                    for k in range(K):
-                        p = prob[s, a, k]
-                        if p > 0.0:
-                            n = nxt[s, a, k]
-                            rbar[n] += w * p
-                            if not absorbing[n]:
-                                Vbn[n] += gamma * w * p
+                    _spread(nxt, prob, absorbing, gamma, s, a, v * M[t, s, a], rbar, Vbn)
             for j in range(off[t], off[t + 1]):
-                s = ds[j]
                 for a in range(A):
-                    w = G[j, a]
-                    for k in range(K):
-                        p = prob[s, a, k]
-                        if p > 0.0:
-                            n = nxt[s, a, k]
-                            rbar[n] += w * p
-                            if not absorbing[n]:
-                                Vbn[n] += gamma * w * p
+                    _spread(nxt, prob, absorbing, gamma, ds[j], a, G[j, a], rbar, Vbn)
             for s in range(S):  # flush what is too small to matter before it goes subnormal
                 Vb[s] = Vbn[s] if abs(Vbn[s]) >= 1e-280 else 0.0
 
@@ -249,34 +246,11 @@ def _fit(model: BoltzmannModel, phi: Any, st: _Steps, l2: np.ndarray, theta: np.
     """L-BFGS on ``nll(phi theta) + 1/2 sum_i l2_i theta_i^2`` (``l2 [F]``: 0 for a weight
     outside the penalty) from ``theta`` until the gradient norm is at most ``tol`` (or
     ``iterations`` steps, or no further decrease)."""
-    from scipy.optimize import minimize
-
-    cache: dict[bytes, tuple[float, float]] = {}
-
     def f(th: np.ndarray) -> tuple[float, np.ndarray]:
         v, rbar = model.nll(phi @ th, st)
-        g = np.asarray(phi.T @ rbar, float) + l2 * th
-        loss = v + 0.5 * float(th @ (l2 * th))
-        cache[th.tobytes()] = (loss, float(np.sqrt(g @ g)))
-        return loss, g
+        return v + 0.5 * float(th @ (l2 * th)), np.asarray(phi.T @ rbar, float) + l2 * th
 
-    f(theta)
-    losses, norms = [cache[theta.tobytes()][0]], [cache[theta.tobytes()][1]]
-
-    def cb(intermediate_result: Any) -> None:
-        x = intermediate_result.x
-        if x.tobytes() not in cache:
-            f(x)
-        losses.append(cache[x.tobytes()][0])
-        norms.append(cache[x.tobytes()][1])
-        if norms[-1] <= tol:
-            raise StopIteration
-
-    if norms[0] > tol and iterations > 0:
-        theta = minimize(f, theta, jac=True, method="L-BFGS-B", callback=cb,
-                         options={"maxiter": int(iterations), "ftol": 1e-15, "gtol": 1e-12,
-                                  "maxcor": 20}).x
-    return np.asarray(theta, float), losses, norms
+    return lbfgs_to_tolerance(f, theta, iterations, tol)
 
 
 def boltzmann_irl_mdp(mdp: TabularMDP, demos: Episodes, gamma: float, *,

@@ -39,7 +39,7 @@ from typing import Any
 import numpy as np
 from scipy.sparse import issparse
 
-from tiebreak.irl.optim import Adam
+from tiebreak.irl.optim import Adam, lbfgs_to_tolerance
 from tiebreak.mdp import SparseTransitions, TabularMDP
 from tiebreak.trajectories import Episodes
 
@@ -569,39 +569,14 @@ def _fit_lbfgs(plan: SoftPlanner, phi: np.ndarray, mu: np.ndarray, l2: float,
                theta: np.ndarray, iterations: int, tol: float, centre: np.ndarray,
                scale: float, callback: Callable[[int], None] | None = None) -> _Fit:
     """L-BFGS on ``scale p0·V_0 - theta·mu + l2/2 ||theta - centre||^2``; gradient
-    ``scale E[mu] - mu + l2 (theta - centre)``. The loss and gradient norm of every evaluated
-    point are cached, so recording an iteration costs no extra pass."""
-    from scipy.optimize import minimize
-
-    cache: dict[bytes, tuple[float, float]] = {}
-
+    ``scale E[mu] - mu + l2 (theta - centre)``."""
     def f(th: np.ndarray) -> tuple[float, np.ndarray]:
         v0, visits = plan(phi @ th)
         d = th - centre
         g = scale * (phi.T @ visits) - mu + l2 * d
-        loss = float(scale * v0 - th @ mu + 0.5 * l2 * d @ d)
-        cache[th.tobytes()] = (loss, float(np.sqrt(g @ g)))
-        return loss, g
+        return float(scale * v0 - th @ mu + 0.5 * l2 * d @ d), g
 
-    f(theta)
-    losses, norms = [cache[theta.tobytes()][0]], [cache[theta.tobytes()][1]]
-
-    def cb(intermediate_result: Any) -> None:
-        x = intermediate_result.x
-        if x.tobytes() not in cache:
-            f(x)
-        loss, norm = cache[x.tobytes()]
-        losses.append(loss)
-        norms.append(norm)
-        if callback is not None:
-            callback(len(losses) - 2)
-        if norm <= tol:
-            raise StopIteration
-
-    if norms[0] > tol and iterations > 0:
-        theta = minimize(f, theta, jac=True, method="L-BFGS-B", callback=cb,
-                         options={"maxiter": int(iterations), "ftol": 1e-15, "gtol": 1e-12,
-                                  "maxcor": 20}).x
+    theta, losses, norms = lbfgs_to_tolerance(f, theta, iterations, tol, callback)
     return _Fit(theta, np.array(losses), np.array(norms), len(losses) - 1)
 
 

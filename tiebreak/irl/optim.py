@@ -3,6 +3,9 @@ importance sampling, not autograd, so torch's optimiser would only add overhead 
 
 from __future__ import annotations
 
+from collections.abc import Callable
+from typing import Any
+
 import numpy as np
 
 
@@ -20,3 +23,42 @@ class Adam:
         m_hat = self.m / (1 - self.b1**self.t)
         v_hat = self.v / (1 - self.b2**self.t)
         theta -= self.lr * m_hat / (np.sqrt(v_hat) + self.eps)
+
+
+def lbfgs_to_tolerance(f: Callable[[np.ndarray], tuple[float, np.ndarray]], theta: np.ndarray,
+                       iterations: int, tol: float,
+                       callback: Callable[[int], None] | None = None
+                       ) -> tuple[np.ndarray, list[float], list[float]]:
+    """scipy's L-BFGS-B on ``f(theta) -> (loss, gradient)`` from ``theta`` until the gradient
+    norm is at most ``tol`` (or ``iterations`` steps, or no further decrease). The loss and
+    gradient norm of every evaluated point are cached, so recording an iteration costs no extra
+    evaluation. Returns the solution and the loss and gradient norm before each step and at
+    the end (``callback(i)`` after step ``i``)."""
+    from scipy.optimize import minimize
+
+    cache: dict[bytes, tuple[float, float]] = {}
+
+    def fun(th: np.ndarray) -> tuple[float, np.ndarray]:
+        loss, g = f(th)
+        cache[th.tobytes()] = (float(loss), float(np.sqrt(g @ g)))
+        return loss, g
+
+    fun(theta)
+    losses, norms = [cache[theta.tobytes()][0]], [cache[theta.tobytes()][1]]
+
+    def cb(intermediate_result: Any) -> None:
+        x = intermediate_result.x
+        if x.tobytes() not in cache:
+            fun(x)
+        losses.append(cache[x.tobytes()][0])
+        norms.append(cache[x.tobytes()][1])
+        if callback is not None:
+            callback(len(losses) - 2)
+        if norms[-1] <= tol:
+            raise StopIteration
+
+    if norms[0] > tol and iterations > 0:
+        theta = minimize(fun, theta, jac=True, method="L-BFGS-B", callback=cb,
+                         options={"maxiter": int(iterations), "ftol": 1e-15, "gtol": 1e-12,
+                                  "maxcor": 20}).x
+    return np.asarray(theta, float), losses, norms

@@ -100,6 +100,31 @@ FIDELITY_GAP, FIDELITY_DEMOS = 0.25, 0.05
 (almost: at most ``FIDELITY_DEMOS``) never fail is warned about: it is not what was
 demonstrated (docs/method.md, 'The termination bias'). Demonstrations that do fail may carry a
 preference for it, which a greedy user policy then follows every time."""
+FIDELITY_WITHIN = 0.3
+"""Likewise a user policy within the bounds in this share of its episodes less than its
+demonstrations, themselves within in at least this share: the case without failures (a
+recovered reward that sends the planner on a longer route)."""
+
+
+def fidelity_warning(name: str, entry: dict[str, Any], failure_measure: str | None
+                     ) -> str | None:
+    """A warning when a persona's user policy is far from its demonstrations: it fails (the
+    task's ``failure_measure``) in ``FIDELITY_GAP`` more of its episodes than demonstrations that
+    fail in at most ``FIDELITY_DEMOS``, or else it is within the bounds in ``FIDELITY_WITHIN``
+    fewer than demonstrations themselves within in at least that share."""
+    demos = entry["demos"]
+    failed = demos.get(failure_measure) if failure_measure else None
+    tail = "check that the recovered reward explains them (docs/method.md, 'The termination bias')"
+    if failed is not None and failed <= FIDELITY_DEMOS and entry.get(failure_measure) is not None \
+            and entry[failure_measure] >= failed + FIDELITY_GAP:
+        return (f"{name}: its user policy fails in {entry[failure_measure]:.0%} of its "
+                f"episodes, its demonstrations in {failed:.0%}: {tail}")
+    shown = demos["within_fraction"]
+    if shown >= FIDELITY_WITHIN and entry["within_fraction"] <= shown - FIDELITY_WITHIN:
+        return (f"{name}: its user policy is within the bounds in "
+                f"{entry['within_fraction']:.0%} of its episodes, its demonstrations in "
+                f"{shown:.0%}: {tail}")
+    return None
 
 
 def evaluate_outputs(ctx: Context) -> Outputs:
@@ -170,14 +195,9 @@ def evaluate_outputs(ctx: Context) -> Outputs:
             "evd": j_opt - task.value(user_policy, user_eps), **measures,
             "demos": {"n": len(demos), "mean_return": float(demo_returns.mean()),
                       **riskmod.sides(demo_returns, bounds), **task.measure(None, demos)}}
-        fm = task.failure_measure
-        failed = entry["demos"].get(fm) if fm else None
-        if failed is not None and failed <= FIDELITY_DEMOS and entry.get(fm) is not None and (
-                entry[fm] >= failed + FIDELITY_GAP):
-            warnings.append(
-                f"{name}: its user policy fails in {entry[fm]:.0%} of its episodes, its "
-                f"demonstrations in {failed:.0%}: check that the recovered reward explains "
-                "them (docs/method.md, 'The termination bias')")
+        w = fidelity_warning(name, entry, task.failure_measure)
+        if w:
+            warnings.append(w)
         saved: dict[str, np.ndarray] = {
             "true_returns": demo_returns, "kept": keep, "returns_before": before,
             **{f"{k}_before": v for k, v in task.policy_arrays(user_policy).items()}}
