@@ -84,11 +84,15 @@ def test_which_side_of_the_bounds(tmp_path):
       "demos": {"failure_rate": 0.0, "within_fraction": 0.35}}, None),
     ({"failure_rate": 0.1, "within_fraction": 0.9,
       "demos": {"failure_rate": 0.0, "within_fraction": 0.9}}, None),
+    ({"failure_rate": 1.0, "within_fraction": 0.0,  # failing demonstrations, within 65 %
+      "demos": {"failure_rate": 0.3, "within_fraction": 0.65}}, None),
+    ({"failure_rate": 0.0, "within_fraction": None,
+      "demos": {"failure_rate": 0.0, "within_fraction": None}}, None),
 ])
 def test_a_user_policy_far_from_its_demonstrations_is_warned_about(entry, says):
     from tiebreak.pipeline.evaluate import fidelity_warning
 
     w = fidelity_warning("p", entry, "failure_rate")
     assert (w is None) if says is None else (w.startswith("p: its user policy") and says in w)
-    if says is None:  # a task without a failure measure compares the within fractions only
-        assert fidelity_warning("p", entry, None) is None
+    if says is None and entry["demos"]["failure_rate"] <= 0.05:  # (no failure measure: the
+        assert fidelity_warning("p", entry, None) is None  # within fractions alone)

@@ -224,9 +224,10 @@ class BoltzmannModel:
         c.passes, c.hessians, c.stop = 0, 0, None
         return c
 
-    def nll(self, r: np.ndarray, st: _Steps, grad: bool = True) -> tuple[float, np.ndarray]:
+    def nll(self, r: np.ndarray, st: _Steps, grad: bool = True
+            ) -> tuple[float, np.ndarray | None]:
         """``(-mean log-likelihood, d/dr [S])`` of the demonstrated steps for arrival reward
-        ``r`` (``grad=False``: the backward sweep alone, and no gradient)."""
+        ``r`` (``grad=False``: the backward sweep alone, and ``None`` for the gradient)."""
         if self.stop is not None and self.stop.is_set():
             raise _Abandoned
         self.passes += 1
@@ -235,7 +236,7 @@ class BoltzmannModel:
         v = _backward(self.nxt, self.prob, r, self.absorbing, self.gamma, self.tau, self.reach,
                       st.off, st.s, st.a, st.w, self.pi, G, self.Vn, self.Vc)
         if not grad:
-            return float(v), self.rbar
+            return float(v), None
         _adjoint(self.nxt, self.prob, self.absorbing, self.gamma, self.reach, st.off, st.s,
                  self.pi, G, self.rbar, self.Vn, self.Vc)
         return float(v), self.rbar.copy()
@@ -248,6 +249,7 @@ def _fit(model: BoltzmannModel, phi: Any, st: _Steps, l2: np.ndarray, theta: np.
     ``iterations`` steps, or no further decrease)."""
     def f(th: np.ndarray) -> tuple[float, np.ndarray]:
         v, rbar = model.nll(phi @ th, st)
+        assert rbar is not None
         return v + 0.5 * float(th @ (l2 * th)), np.asarray(phi.T @ rbar, float) + l2 * th
 
     return lbfgs_to_tolerance(f, theta, iterations, tol)

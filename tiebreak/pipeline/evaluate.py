@@ -111,7 +111,10 @@ def fidelity_warning(name: str, entry: dict[str, Any], failure_measure: str | No
     """A warning when a persona's user policy is far from its demonstrations: it fails (the
     task's ``failure_measure``) in ``FIDELITY_GAP`` more of its episodes than demonstrations that
     fail in at most ``FIDELITY_DEMOS``, or else it is within the bounds in ``FIDELITY_WITHIN``
-    fewer than demonstrations themselves within in at least that share."""
+    fewer than demonstrations themselves within in at least that share (not where the
+    demonstrations fail more often than that and the user policy more often still: a preference
+    for the failure). With few demonstrations their fractions are coarse (20: a standard error
+    of about 0.11), so the margins are wide."""
     demos = entry["demos"]
     failed = demos.get(failure_measure) if failure_measure else None
     tail = "check that the recovered reward explains them (docs/method.md, 'The termination bias')"
@@ -119,11 +122,14 @@ def fidelity_warning(name: str, entry: dict[str, Any], failure_measure: str | No
             and entry[failure_measure] >= failed + FIDELITY_GAP:
         return (f"{name}: its user policy fails in {entry[failure_measure]:.0%} of its "
                 f"episodes, its demonstrations in {failed:.0%}: {tail}")
-    shown = demos["within_fraction"]
-    if shown >= FIDELITY_WITHIN and entry["within_fraction"] <= shown - FIDELITY_WITHIN:
-        return (f"{name}: its user policy is within the bounds in "
-                f"{entry['within_fraction']:.0%} of its episodes, its demonstrations in "
-                f"{shown:.0%}: {tail}")
+    if failed is not None and failed > FIDELITY_DEMOS and (entry.get(failure_measure) or 0.0) > (
+            failed):  # failing demonstrations may carry the preference: not compared
+        return None
+    shown, within = demos.get("within_fraction"), entry.get("within_fraction")
+    if shown is not None and within is not None and shown >= FIDELITY_WITHIN and (
+            within <= shown - FIDELITY_WITHIN):
+        return (f"{name}: its user policy is within the bounds in {within:.0%} of its "
+                f"episodes, its demonstrations in {shown:.0%}: {tail}")
     return None
 
 

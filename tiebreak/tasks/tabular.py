@@ -173,11 +173,14 @@ class TabularTask(Task):
         mdp = self.mdp
         return ~mdp.terminal & (mdp.failure_prob().max(1) > 0)
 
-    def preflight(self) -> None:
+    def _check_anchor(self) -> None:
         if self.cfg.irl.get("anchor") and np.ndim(self.mdp.rewards) != 1:
             raise ConfigError(f"irl.anchor=true needs a true reward paid on arrival in a state; "
                               f"env={self.cfg.env.name} pays it per transition: set "
                               "irl.anchor=false")
+
+    def preflight(self) -> None:
+        self._check_anchor()
         for name, p in self.cfg.personas.items():
             Persona.from_config(name, plain(p)).reward(self.mdp, self.states_matching)
 
@@ -377,7 +380,8 @@ class TabularTask(Task):
                "workers": self.irl_threads(self.cfg)}
         if ic.get("tau") is not None:
             out["tau"] = float(ic.tau)
-        if ic.get("anchor"):  # (checked by preflight: a reward paid on arrival)
+        if ic.get("anchor"):  # (checked by preflight, before anything runs; here for API use)
+            self._check_anchor()
             out["anchor"] = np.asarray(self.mdp.rewards, float)
         return out
 
