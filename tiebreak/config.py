@@ -382,11 +382,6 @@ def validate(cfg: DictConfig) -> None:
     if c.irl.name not in ("maxent", "deep_maxent", "boltzmann"):
         raise ConfigError(f"irl.name={c.irl.name} is unknown: expected maxent, deep_maxent or "
                           "boltzmann")
-    if c.irl.name == "boltzmann" and (c.irl.user_policy not in (None, "greedy")
-                                      or c.irl.absorbing not in (None, "zero")):
-        raise ConfigError("irl=boltzmann plans with the hard backup: its user policy is the hard "
-                          "planner's (irl.user_policy=greedy) and terminals absorb at 0 "
-                          "(irl.absorbing=zero)")
     if c.irl.weight_decay is not None:
         _check(c.irl.weight_decay >= 0, "irl.weight_decay", c.irl.weight_decay, ">= 0")
     if any(h < 1 for h in c.irl.hidden or []):

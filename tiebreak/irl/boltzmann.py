@@ -7,8 +7,9 @@ and of reward learning in HRI (Jeon, Milli & Dragan 2020): the user acts by
     Q_t(s, a) = sum_s' P(s'|s,a) [r(s') + gamma V_{t+1}(s')],   V_H = 0,  V = 0 absorbing,
     V_t(s)    = tau log sum_a exp(Q_t(s, a) / tau)   (-> max_a Q_t(s, a) as tau -> 0),  (2)
 
-with ``r = phi theta`` (the rationality ``beta`` is the scale of ``theta``). MaxEnt IRL is the
-case ``tau = 1``: its soft value credits every live step with up to ``log A`` of entropy, an
+with ``r = phi theta`` (the rationality ``beta`` is the scale of ``theta``). With ``tau = 1``
+the policy is MaxEnt IRL's soft policy (the fits coincide only with deterministic dynamics,
+where MaxEnt's dual is this likelihood): its soft value credits every live step with up to ``log A`` of entropy, an
 absorbing state none, so to match episodes that end where the demonstrator ended them the fit
 lowers the reward of live states, and a planner for that reward heads for the nearest terminal
 state (the termination bias; docs/method.md). With ``tau`` small the backup is the hard

@@ -62,9 +62,11 @@ class TabularTask(Task):
         if cfg.relearn.name in ("prior", "failures") and cfg.irl.name != "maxent":
             raise ConfigError(f"relearn={cfg.relearn.name} needs irl=maxent (linear weights to "
                               f"put a prior on or contrast), not irl={cfg.irl.name}")
-        if cfg.irl.name == "boltzmann" and cfg.irl.user_policy != "greedy":
+        if cfg.irl.name == "boltzmann" and (cfg.irl.user_policy != "greedy"
+                                            or cfg.irl.absorbing not in (None, "zero")):
             raise ConfigError("irl=boltzmann plans with the hard backup: its user policy is the "
-                              "hard planner's (irl.user_policy=greedy)")
+                              "hard planner's (irl.user_policy=greedy) and terminals absorb at 0 "
+                              "(irl.absorbing=zero)")
         if cfg.irl.name != "deep_maxent" and cfg.irl.absorbing not in (None, "zero", "learned"):
             raise ConfigError(f"irl.absorbing={cfg.irl.absorbing} is unknown: expected zero or "
                               "learned")
