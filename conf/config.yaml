@@ -1,13 +1,13 @@
 # tiebreak: the defaults list first (lightning-hydra-template style); each group has a folder.
 defaults:
   - tiebreak_schema        # structured-config schema (tiebreak/config.py): types every key
-  - learner: qlearning
-  - irl: maxent
+  - learner: auto           # auto: the method's default for the task (docs/method.md, "Defaults")
+  - irl: auto
   - risk: percentile
-  - relearn: filter        # filter | tiebreak | prior | failures; tabular envs pick tiebreak
+  - relearn: auto           # auto | filter | tiebreak | prior | failures
   - runner: local          # local (process pool) | ray: where simulator episodes run
   - personas: grid
-  - env: grid              # after learner/personas: an env may override their defaults
+  - env: grid              # after personas: an env file selects its personas
   - _self_
   - scale: full            # after _self_: a scale preset overrides the values here
   - optional preset: ${env}_${scale}   # env-specific scale values (preset/highway_smoke.yaml)
@@ -15,6 +15,7 @@ defaults:
   - override hydra/job_logging: disabled
 
 seed: 0                    # seed of the learner
+profile: default           # which rules resolve the auto groups: default | thesis (+experiment=thesis)
 demos:
   n: 20                    # demonstrations per persona
   seed: 2                  # docs/results.md: findings over seeds 0-9

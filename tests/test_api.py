@@ -9,7 +9,7 @@ def test_compose_and_run_in_process(tmp_path):
     art = stages.run(cfg)
     res = art.summary
     assert res["bounds"]["percentile"] == 10.0
-    assert set(res["personas"]) == {"goal_only", "bomb", "detour"}
+    assert set(res["personas"]) == {"goal_only", "bomb", "detour", "passage"}
     assert (art.path / "result.json").is_file()
 
 

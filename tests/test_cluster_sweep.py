@@ -22,11 +22,11 @@ def test_submitit_sweep_writes_a_summary_and_a_percentile_plot(tmp_path):
     (folder,) = (tmp_path / "outputs" / "sweeps").iterdir()
     with open(folder / "summary.csv") as f:
         rows = list(csv.DictReader(f))
-    assert len(rows) == 4 * 3  # 4 jobs x 3 personas
+    assert len(rows) == 4 * 4  # 4 jobs x 4 personas
     assert {float(r["percentile"]) for r in rows} == {5.0, 10.0}
-    assert {r["persona"] for r in rows} == {"goal_only", "bomb", "detour"}
+    assert {r["persona"] for r in rows} == {"goal_only", "bomb", "detour", "passage"}
     assert all(r["verdict"] in ("acceptable", "partial", "unacceptable", "uncertain")
                for r in rows)
     assert all(r["verdict"] == "unacceptable" for r in rows if r["persona"] == "bomb")
-    assert (folder / "summary.md").read_text().count("\n") == 2 + 12
+    assert (folder / "summary.md").read_text().count("\n") == 2 + 16
     assert (folder / "within_vs_percentile.png").stat().st_size > 1000

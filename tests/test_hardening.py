@@ -54,14 +54,14 @@ BAD = [
     (["artifacts.root="], "artifacts.root is empty"),
     (["irl=boltzmann", "irl.tau=0"], "irl.tau=0.0 is out of range: must be >= 1e-06"),
     (["irl=boltzmann", "irl.tau=1e-310"], "irl.tau=1e-310 is out of range"),
-    (["irl.tau=0.5"], "irl.tau and irl.anchor apply to irl=boltzmann, not irl=maxent"),
-    (["irl.anchor=true"], "irl.tau and irl.anchor apply to irl=boltzmann"),
+    (["irl=maxent", "irl.tau=0.5"], "irl.tau and irl.anchor apply to irl=boltzmann, not irl=maxent"),
+    (["irl=maxent", "irl.anchor=true"], "irl.tau and irl.anchor apply to irl=boltzmann"),
     (["irl=boltzmann", "irl.optimizer=adam"], "irl.optimizer=adam applies to irl=maxent"),
     (["env=highway", "irl.lr=null"], "irl.lr=None is out of range"),
     (["irl=boltzmann", "irl.user_policy=mode"], "irl=boltzmann plans with the hard backup"),
-    (["irl.absorbing=sometimes"], "irl.absorbing=sometimes is unknown"),
+    (["irl=maxent", "irl.absorbing=sometimes"], "irl.absorbing=sometimes is unknown"),
     (["env=highway", "irl=boltzmann"], "irl=boltzmann needs a tabular task"),
-    (["env=cliff_walking", "irl=boltzmann"], "irl.anchor=true needs a true reward paid on"),
+    (["env=cliff_walking", "irl.anchor=true"], "irl.anchor=true needs a true reward paid on"),
 ]
 
 

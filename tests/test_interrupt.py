@@ -12,8 +12,8 @@ import pytest
 from tests.conftest import run_cli
 
 # Adam with no stopping rule and a fixed penalty: an IRL stage that lasts (about 2 s a persona)
-ARGS = ["run", "scale=smoke", "irl.optimizer=adam", "irl.tolerance=0", "irl.l2=0.01",
-        "irl.iterations=30000", "plots=false"]
+ARGS = ["run", "scale=smoke", "irl=maxent", "irl.optimizer=adam", "irl.tolerance=0",
+        "irl.l2=0.01", "irl.iterations=30000", "plots=false"]
 
 
 @pytest.mark.parametrize("sig", [signal.SIGKILL, signal.SIGINT])

@@ -16,7 +16,7 @@ def _import(names, env="grid"):
 
 
 @pytest.mark.parametrize("env, personas", [
-    ("grid", ["goal_only", "bomb", "detour"]),
+    ("grid", ["goal_only", "bomb", "detour", "passage"]),
     ("cliff_walking", ["edge", "margin", "careful"]),
 ])
 def test_round_trip_gives_identical_arrays_and_verdicts(tmp_path, env, personas):
@@ -37,6 +37,10 @@ def test_round_trip_gives_identical_arrays_and_verdicts(tmp_path, env, personas)
     a = json.loads(run_cli("run", *base, "--json", cwd=tmp_path, check=True).stdout)
     b = json.loads(run_cli("run", *base, *_import(personas, env), "--json", cwd=tmp_path,
                            check=True).stdout)
+    for entry in b["personas"].values():
+        assert entry["oracle"] is None  # a dataset's reward is unknown: no oracle verdict
+    for entry in (*a["personas"].values(), *b["personas"].values()):
+        entry.pop("oracle")
     assert a["personas"] == b["personas"] and a["bounds"] == b["bounds"]
     demos = sorted((tmp_path / "outputs" / "demos").glob("*/"))
     assert len(demos) == 2  # the imported set is its own artifact (keyed by the files' hash)

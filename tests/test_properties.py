@@ -84,6 +84,7 @@ def test_evaluate_never_crashes_on_valid_input(store_root, cfg, percentile, add)
                  f"risk.percentile={percentile}", "personas.goal_only.preferences.0.cells=[S]",
                  "personas.bomb.preferences.0.cells=[G]",
                  "personas.detour.preferences.0.cells=[G]",
+                 "personas.passage.preferences.0.cells=[S]",
                  f"personas.detour.preferences.0.add={add}"]
     res = stages.run(compose(overrides)).summary
     assert res["bounds"]["lower"] <= res["bounds"]["upper"]

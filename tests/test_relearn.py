@@ -70,7 +70,8 @@ def test_epsilon_counts_the_maps_step_cost(tmp_path):
     assert task.epsilon_unit == pytest.approx((3.0 / 24) / 0.3)
     rewards = np.random.default_rng(0).normal(size=task.mdp.n_states)  # any user reward
     policy, rec = task.relearn(cfg.relearn, {"rewards": rewards}, None, {})
-    eps = float(cfg.relearn.epsilon) * task.epsilon_unit
+    assert cfg.relearn.epsilon is None  # the task kind's default slack
+    eps = task.relearn_epsilon * task.epsilon_unit
     assert rec.summary["epsilon"] == pytest.approx(eps)
     loss = task.optimum[1] - expected_return(task.mdp, policy)
     assert -1e-9 <= loss <= task.mdp.horizon * eps + 1e-9

@@ -37,7 +37,7 @@ def test_records_runs_latest_and_compare(tmp_path):
     cmp = json.loads(run_cli("compare", one["record"], two["record"], "--json", cwd=tmp_path,
                              check=True).stdout)
     assert cmp["differing"] == {"risk.percentile": [5.0, 10.0]}
-    assert list(cmp["verdicts"]) == ["goal_only", "bomb", "detour"]
+    assert list(cmp["verdicts"]) == ["goal_only", "bomb", "detour", "passage"]
     text = run_cli("compare", one["record"], two["record"], cwd=tmp_path, check=True).stdout
     assert "risk.percentile" in text and "detour" in text
     bad = run_cli("compare", one["record"], str(tmp_path / "nope"), cwd=tmp_path)
@@ -51,10 +51,10 @@ def test_load_runs_rows_and_frame(tmp_path):
 
     run_cli("run", "scale=smoke", "plots=false", cwd=tmp_path, check=True)
     rows = load_runs(tmp_path / "outputs")
-    assert [r["persona"] for r in rows] == ["goal_only", "bomb", "detour"]
+    assert [r["persona"] for r in rows] == ["goal_only", "bomb", "detour", "passage"]
     assert Path(rows[0]["record"]).is_dir()
     frame = runs_frame(tmp_path / "outputs")
-    assert isinstance(frame, pd.DataFrame) and len(frame) == 3
+    assert isinstance(frame, pd.DataFrame) and len(frame) == 4
     assert set(frame.columns) >= {"time", "env", "persona", "verdict", "record"}
 
 

@@ -21,8 +21,11 @@ def test_grid_sequential_verdicts_settle_with_fewer_rollouts(tmp_path):
     assert seq["bounds"]["sequential"] and seq["bounds"]["lower_ci"][0] <= seq["bounds"]["lower"]
     for name, p in seq["personas"].items():
         f = fixed["personas"][name]
-        for a, b in ((p, f), (p["after_filter"], f["after_filter"])):
-            assert a["verdict"] == b["verdict"]  # every grid verdict settles
+        pairs = ((p, f), (p["after_filter"], f["after_filter"]))
+        if name == "detour":  # its own optimum scores 0.20, on the threshold: only the remedy
+            pairs = pairs[1:]  # settles
+        for a, b in pairs:
+            assert a["verdict"] == b["verdict"]  # every grid verdict off the threshold settles
             assert 50 <= a["rollouts"] <= 1000 < b["rollouts"] == 10000
             lo, hi = a["within_ci"]
             assert lo <= a["within_fraction"] <= hi

@@ -11,7 +11,8 @@ from tiebreak.api import compose
 
 
 def test_qlearning_trains_until_its_gap_is_within_tolerance(tmp_path):
-    cfg = compose(["scale=smoke", f"artifacts.root={tmp_path}", "plots=false"])
+    cfg = compose(["scale=smoke", f"artifacts.root={tmp_path}", "plots=false",
+                   "learner=qlearning"])
     s = pipeline.STAGES["train-optimal"](cfg).summary
     assert s["value_gap"] <= 0.05 and s["episodes"] % 500 == 0 and s["episodes"] <= 1500
     assert s["episodes"] < s["max_episodes"]  # it stopped as soon as the check passed
@@ -56,7 +57,7 @@ def test_irl_stops_when_its_gradient_is_small(tmp_path):
 
 
 def test_which_side_of_the_bounds(tmp_path):
-    base = ["scale=smoke", f"artifacts.root={tmp_path}", "plots=false"]
+    base = ["scale=smoke", f"artifacts.root={tmp_path}", "plots=false", "+experiment=thesis"]
     res = pipeline.run(compose(base)).summary
     for entry in [res["optimal"], *res["personas"].values()]:
         total = entry["within_fraction"] + entry["below_fraction"] + entry["above_fraction"]

@@ -205,60 +205,7 @@ def _render(stage: str, payload: dict[str, Any], console: Any, Table: Any) -> No
         err = Console(stderr=True)
         for w in payload.get("warnings", []):
             err.print(f"[yellow]warning:[/] {w}", highlight=False)
-        b = payload["bounds"]
-        upper = "none" if b["upper"] is None else f"{b['upper']:.3f}"
-        table = Table(title=f"tiebreak verdicts (p={b['percentile']:g}: lower {b['lower']:.3f}, "
-                            f"upper {upper}, δ {b['delta']:.3f})")
-        key, label = next(iter(payload["measures"].items()))  # the task's first measure
-        narrow = console.width < 128  # one row before and one after filtering per persona
-        if narrow:
-            from rich import box
-
-            table.box = box.SIMPLE_HEAD if not _plain_output(sys.stdout) else box.ASCII
-        cols = (("persona", "verdict", "within", "below/\nabove", "EVD", "kept",
-                 label.replace(" ", "\n")) if narrow
-                else ("persona", "verdict", "within", "below/above", "EVD", "kept demos",
-                      "after: verdict", "after: within", label))
-        for col in cols:
-            no_wrap = col in ("persona", "verdict", "after: verdict")
-            table.add_column(col, no_wrap=no_wrap, overflow="fold")
-
-        def fmt(x: float | None) -> str:
-            return "–" if x is None else f"{x:.2f}"
-
-        sequential = bool(b.get("sequential"))
-
-        def ci(entry: dict[str, Any]) -> str:
-            iv = entry.get("within_ci")
-            if not iv:
-                return ""
-            used = f" n={entry['rollouts']}" if sequential and entry.get("rollouts") else ""
-            return (f"\n[{iv[0]:.2f},{iv[1]:.2f}]{used}" if narrow
-                    else f" [{iv[0]:.2f}, {iv[1]:.2f}]{used}")
-
-        def side(entry: dict[str, Any]) -> str:
-            if entry.get("below_fraction") is None:
-                return "–"
-            return f"{entry['below_fraction']:.2f}/{entry['above_fraction']:.2f}"
-
-        for name, p in payload["personas"].items():
-            a = p["after_filter"]
-            if narrow:
-                table.add_row(name, p["verdict"], fmt(p["within_fraction"]) + ci(p), side(p),
-                              fmt(p["evd"]), f"{a['kept_demos']}/{a['total_demos']}",
-                              fmt(p[key]))
-                table.add_row("  ↳ after", a["verdict"], fmt(a["within_fraction"]) + ci(a),
-                              side(a), fmt(a.get("evd")), "", fmt(a.get(key)),
-                              end_section=True)
-                continue
-            table.add_row(name, p["verdict"], fmt(p["within_fraction"]) + ci(p), side(p),
-                          fmt(p["evd"]),
-                          f"{a['kept_demos']}/{a['total_demos']}", a["verdict"],
-                          fmt(a["within_fraction"]) + ci(a), f"{fmt(p[key])} → {fmt(a[key])}")
-        o = payload["optimal"]
-        table.caption = f"optimal policy: mean return {o['mean_return']:.2f}, " + ", ".join(
-            f"{lab} {fmt(o[k])}" for k, lab in payload["measures"].items())
-        console.print(table)
+        console.print(_verdict_table(payload, console, Table))
         console.print(f"artifacts: {payload['path']}", soft_wrap=True)
         if payload.get("plots"):
             console.print(f"figures: {payload['plots']}", soft_wrap=True)
@@ -272,6 +219,115 @@ def _render(stage: str, payload: dict[str, Any], console: Any, Table: Any) -> No
         warn = summary.get("warning")
         if warn:
             Console(stderr=True).print(f"[yellow]warning:[/] {warn}")
+
+
+def _verdict_table(payload: dict[str, Any], console: Any, Table: Any) -> Any:  # noqa: N803
+    """The verdict table of an evaluation: one row per persona where it fits the console,
+    else rows before and after filtering and of the oracle per persona, in 80 columns. Beside
+    ``within``: the failure rate (the task's ``failure_measure``) and the mean true return, the
+    optimal policy's in the caption; ``(tail)`` marks a verdict the tail rule made partial."""
+    from rich import box
+    from rich.measure import Measurement
+
+    b = payload["bounds"]
+    upper = "none" if b["upper"] is None else f"{b['upper']:.3f}"
+    slack = f", tolerance {b['tolerance']:g}" if b.get("tolerance") else ""
+    title = (f"tiebreak verdicts (p={b['percentile']:g}: lower {b['lower']:.3f}, upper {upper}, "
+             f"δ {b['delta']:.3f}{slack})")
+    measures = payload["measures"]
+    key, label = next(iter(measures.items()))  # the task's first measure
+    fm = payload.get("failure_measure")
+    fail = fm if fm in measures and fm != key else None  # (shown once if it is the first)
+    personas = payload["personas"]
+    oracles = any(p.get("oracle") for p in personas.values())
+    sequential = bool(b.get("sequential"))
+
+    def fmt(x: float | None) -> str:
+        return "–" if x is None else f"{x:.2f}"
+
+    def ci(entry: dict[str, Any], narrow: bool) -> str:
+        iv = entry.get("within_ci")
+        if not iv:
+            return ""
+        used = f" n={entry['rollouts']}" if sequential and entry.get("rollouts") else ""
+        return (f"\n[{iv[0]:.2f},{iv[1]:.2f}]{used}" if narrow
+                else f" [{iv[0]:.2f}, {iv[1]:.2f}]{used}")
+
+    def side(below: float | None, above: float | None, narrow: bool = False) -> str:
+        return "–" if below is None else f"{below:.2f}{chr(10) if narrow else '/'}{above:.2f}"
+
+    def verdict(entry: dict[str, Any] | None, narrow: bool = False) -> str:
+        if not entry:
+            return "–"
+        tail = "\n(tail)" if narrow else " (tail)"
+        return entry["verdict"] + (tail if entry.get("verdict_reason") == "tail" else "")
+
+    def shortfall(entry: dict[str, Any]) -> str:
+        return fmt((entry.get("tail") or {}).get("user"))
+
+    def oracle(o: dict[str, Any] | None) -> str:
+        return "–" if not o else f"{verdict(o)} {fmt(o['within'])}"
+
+    o = payload["optimal"]
+    caption = (f"optimal policy: mean return {o['mean_return']:.2f}, shortfall "
+               f"{fmt(o.get('expected_shortfall'))}, "
+               + ", ".join(f"{lab} {fmt(o[k])}" for k, lab in measures.items()))
+    flipped = [(f"{n} after" if e is not p else n, e["tail"]) for n, p in personas.items()
+               for e in (p, p["after_filter"]) if e.get("verdict_reason") == "tail"]
+    for n, t in flipped:  # the numbers behind a verdict the tail rule changed
+        iv = t.get("excess_ci")
+        caption += (f"\ntail: {n}'s shortfall {t['user']:.2f} vs optimal {t['optimal']:.2f}, "
+                    f"excess {t['excess']:.2f}" + (f" [{iv[0]:.2f}, {iv[1]:.2f}]" if iv else "")
+                    + f" >= {t['threshold']:.2f}: partial")
+
+    wide = Table(title=title)
+    cols = ["persona", "verdict", "within", *([measures[fail]] if fail else []), "mean return",
+            "shortfall", "below/above", "EVD", "kept demos", "after: verdict", "after: within",
+            *(["oracle"] if oracles else []), label]
+    for col in cols:
+        wide.add_column(col, no_wrap=col in ("persona", "verdict", "after: verdict", "oracle"),
+                        overflow="fold")
+    for name, p in personas.items():
+        a = p["after_filter"]
+        wide.add_row(name, verdict(p), fmt(p["within_fraction"]) + ci(p, False),
+                     *([fmt(p.get(fail))] if fail else []), fmt(p.get("mean_return")),
+                     shortfall(p), side(p.get("below_fraction"), p.get("above_fraction")),
+                     fmt(p["evd"]), f"{a['kept_demos']}/{a['total_demos']}", verdict(a),
+                     fmt(a["within_fraction"]) + ci(a, False),
+                     *([oracle(p.get("oracle"))] if oracles else []),
+                     f"{fmt(p[key])} → {fmt(a.get(key))}")
+    wide.caption = caption
+    unbounded = console.options.update(max_width=10_000)  # its natural width
+    if Measurement.get(console, unbounded, wide).maximum <= console.width:
+        return wide
+    # narrow: a row per policy, columns kept to what an 80-column terminal holds (EVD and the
+    # shortfall are in --json and the report; the caption names a verdict the tail changed)
+    table = Table(title=title)
+    table.box = box.SIMPLE_HEAD if not _plain_output(sys.stdout) else box.ASCII
+    table.collapse_padding, table.pad_edge, table.show_edge = True, False, False
+    cols = ["persona", "verdict", "within", "below\nabove", "mean\nreturn",
+            *([measures[fail].replace(" ", "\n")] if fail else []), "kept",
+            label.replace(" ", "\n")]
+    for col in cols:
+        table.add_column(col, no_wrap=col in ("persona", "verdict"), overflow="fold")
+    for name, p in personas.items():
+        a, o = p["after_filter"], p.get("oracle")
+        table.add_row(name, verdict(p, True), fmt(p["within_fraction"]) + ci(p, True),
+                      side(p.get("below_fraction"), p.get("above_fraction"), True),
+                      fmt(p.get("mean_return")), *([fmt(p.get(fail))] if fail else []),
+                      f"{a['kept_demos']}/{a['total_demos']}", fmt(p[key]))
+        table.add_row("  ↳ after", verdict(a, True), fmt(a["within_fraction"]) + ci(a, True),
+                      side(a.get("below_fraction"), a.get("above_fraction"), True),
+                      fmt(a.get("mean_return")), *([fmt(a.get(fail))] if fail else []), "",
+                      fmt(a.get(key)), end_section=not o)
+        if o:
+            table.add_row("  ↳ oracle", verdict(o, True), fmt(o["within"]),
+                          side(o.get("below"), o.get("above"), True),
+                          fmt(o.get("mean_return")),
+                          *([fmt(o.get(fail))] if fail else []), "", fmt(o.get(key)),
+                          end_section=True)
+    table.caption = caption
+    return table
 
 
 def _compose(app: Any, overrides: list[str]) -> Any:
@@ -341,6 +397,19 @@ def _groups() -> dict[str, list[str]]:
     return out
 
 
+def _resolved_overrides(cfgs: list[Any]) -> list[str]:
+    """The resolved defaults of a sweep's jobs as overrides for Hydra's own composition of
+    every job (which knows no task); a sweep whose jobs resolve differently is refused."""
+    seen = {tuple(f"{k}={str(v).split(': ')[0]}" for k, v in (c.get("resolved") or {}).items()
+                  if "." not in k) for c in cfgs}  # (groups; a key's default the task applies)
+    if len(seen) > 1:
+        a, b = sorted(seen)[:2]
+        raise ConfigError(f"this sweep spans tasks whose defaults differ ({' '.join(a) or 'none'} "
+                          f"against {' '.join(b) or 'none'}): name those groups, or sweep each "
+                          "task on its own")
+    return list(seen.pop()) if seen else []
+
+
 def _show(cfgs: list[Any], what: str, resolve: bool, app: Any, overrides: list[str]) -> str:
     """``--cfg job|hydra|all`` (Hydra's: interpolations kept unless ``--resolve``) and
     ``--info``."""
@@ -353,6 +422,9 @@ def _show(cfgs: list[Any], what: str, resolve: bool, app: Any, overrides: list[s
         lines += [f"  {p.provider}: {p.path}" for p in app.config_loader.get_sources()]
         lines += ["Defaults (group: option):"]
         lines += [f"  {g}: {o}" for g, o in choices.items() if not str(g).startswith("hydra")]
+        from tiebreak.pipeline.defaults import resolved_lines
+
+        lines += resolved_lines(cfg)
         lines += [f"Overrides: {' '.join(overrides) or '(none)'}"]
         return "\n".join(lines) + "\n"
     job = OmegaConf.to_container(OmegaConf.masked_copy(cfg, [k for k in cfg if k != "hydra"]),
@@ -428,7 +500,8 @@ def _execute(stage: str, overrides: list[str], show_cfg: bool, multirun: bool,
                 real_stdout.write(text + "\n")
                 return
             if multirun:
-                rets = app.multirun(CONFIG_NAME, functools.partial(_task, stage), overrides)
+                rets = app.multirun(CONFIG_NAME, functools.partial(_task, stage),
+                                    [*overrides, *_resolved_overrides(cfgs)])
                 results = [r.return_value for batch in rets for r in batch]
                 if stage in ("run", "evaluate"):  # the verdict of every cell, in one table
                     from tiebreak.pipeline.records import write_sweep_summary

@@ -141,6 +141,7 @@ class RiskConfig:
     sequential: bool = False  # roll user policies out in batches until the verdict settles
     batch: int = 50  # sequential: rollouts per policy between two looks
     max_rollouts: int | None = None  # sequential: cap per policy (null: rollout.n)
+    tolerance: float = 0.0  # absolute slack subtracted from the lower bound (zero-width bounds)
 
 
 @dataclass
@@ -232,6 +233,9 @@ class TiebreakConfig:
     runner: RunnerConfig = MISSING
     seed: int = MISSING
     plots: bool = MISSING
+    profile: str = "default"  # the rules that resolve the auto groups: default | thesis
+    resolved: dict[str, str] = field(default_factory=dict)  # the defaults resolved, and why
+                                                            # (written by compose; read-only)
 
 
 def register() -> None:
@@ -365,6 +369,8 @@ def validate(cfg: DictConfig) -> None:
     _check(0.0 < c.risk.confidence < 1.0, "risk.confidence", c.risk.confidence, "in (0, 1)")
     _check(c.risk.bootstrap >= 0, "risk.bootstrap", c.risk.bootstrap, ">= 0")
     _check(c.risk.batch >= 1, "risk.batch", c.risk.batch, ">= 1")
+    _check(0.0 <= c.risk.tolerance <= LIMIT, "risk.tolerance", c.risk.tolerance,
+           f"in [0, {LIMIT:g}]")
     if c.runner.name not in ("local", "ray"):
         raise ConfigError(f"runner={c.runner.name} is unknown: expected local or ray")
     _check(c.runner.chunk >= 1, "runner.chunk", c.runner.chunk, ">= 1")

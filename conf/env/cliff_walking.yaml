@@ -3,8 +3,6 @@
 # read from its transition table: -1 per step, -100 and back to the start for a step into the
 # cliff (a transition reward, not an arrival one). Selecting it also selects its personas.
 defaults:
-  - override /relearn: tiebreak   # the measured best remedy on tabular tasks (docs/results.md)
-  - override /learner: value_iteration   # Q-learning stays 2-9 below it here (docs/results.md)
   - override /personas: cliff_walking
 
 env:

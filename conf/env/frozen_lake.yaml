@@ -3,8 +3,6 @@
 # read from its transition table: 1 on reaching the goal, 0 otherwise; holes end the episode.
 # env.kwargs.map_name=8x8 selects the 8x8 map (raise env.horizon to 200 there).
 defaults:
-  - override /relearn: tiebreak   # the measured best remedy on tabular tasks (docs/results.md)
-  - override /learner: value_iteration   # Q-learning stays 2-9 below it here (docs/results.md)
   - override /personas: frozen_lake
 
 env:

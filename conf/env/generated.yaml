@@ -2,8 +2,6 @@
 # A procedurally generated grid (docs/tasks.md): the map is drawn from the densities and the
 # seed below; personas are rules over cell types, so they apply to every draw.
 defaults:
-  - override /relearn: tiebreak   # the measured best remedy on tabular tasks (docs/results.md)
-  - override /learner: value_iteration
   - override /personas: generated
 
 env:
@@ -28,6 +26,3 @@ env:
   slip: 0.2
   horizon: null           # null: 4 x max(rows, cols) steps
   features: type          # one-hot per cell type: a reward that generalises across the map
-
-irl:
-  user_policy: greedy     # with shared type features the hard planner (docs/method.md)

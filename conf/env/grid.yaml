@@ -1,7 +1,5 @@
 # @package _global_
 # The thesis's 5x5 grid game (Tripathi 2023, Fig. 4.1). Rewards are paid on arrival.
-defaults:
-  - override /relearn: tiebreak   # the measured best remedy on tabular tasks (docs/results.md)
 
 env:
   name: grid

@@ -1,10 +1,8 @@
 # @package _global_
 # The thesis's driving task (Tripathi 2023, 4.2): highway-env's highway-fast-v0 with control
-# noise on every vehicle. Selecting it also selects the simulator learner and driver personas.
+# noise on every vehicle. Selecting it also selects its driver personas.
 defaults:
-  - override /learner: planner
   - override /personas: highway
-  - override /relearn: tiebreak   # the measured remedy on demo seeds 2 and 3 (docs/results.md)
 
 env:
   name: highway
@@ -32,19 +30,3 @@ env:
     speed_range: [25.0, 30.0]      # m/s
     speed_decay: 10.0              # m/s
     max_heading: 0.2               # rad
-
-irl:
-  lr: 0.05
-  l2: 0.5          # keeps the importance-sampled objective bounded (few background samples)
-  optimizer: null  # sample-based IRL: Adam over the importance-weighted objective
-  l2_grid: null
-  folds: null
-  tolerance: null
-  absorbing: null
-  user_policy: null  # the user policy is the lookahead planner for the recovered reward
-  background_per_policy: 20   # sample-based IRL: episodes per background policy
-  background_epsilon: 0.3     # uniform-action probability of the background policies
-
-relearn:
-  epsilon: 1.0     # lookahead (true-reward) units per decision: admits no first action the
-                   # planner expects to crash (a crash forfeits at least the completion bonus)

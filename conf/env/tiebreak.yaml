@@ -2,7 +2,6 @@
 # The thesis's tie-break question (3.2): two routes of equal length from S to G; route B passes
 # the coffee shop `b`, which costs env.cost (δ) more. Sweep δ with `tiebreak tiebreak-sweep`.
 defaults:
-  - override /relearn: tiebreak   # the measured best remedy on tabular tasks (docs/results.md)
   - override /personas: tiebreak
 
 env:

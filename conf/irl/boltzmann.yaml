@@ -5,8 +5,9 @@ gamma: 1.0          # discount of the backup AND of the feature counts
 tau: 0.01           # temperature of the backup's log-sum-exp (-> 0: the hard max; keeps it smooth)
 iterations: 1000    # L-BFGS steps at most; the stopping rule below usually ends sooner
 tolerance: 1.0e-4   # converged once ||gradient of the penalised negative log-likelihood||_2 <= this
-anchor: true        # the task's true reward is a feature outside the penalty: the penalty pulls the
-                    # user's reward towards a multiple of it (a preference deviates from it), not 0
+anchor: null        # true: the task's true reward is a feature outside the penalty, which then pulls
+                    # the user's reward towards a multiple of it (a preference deviates from it), not
+                    # 0; null: true where the true reward is paid on arrival, false per transition
 l2: null            # L2 penalty on the weights; null: chosen from l2_grid by held-out likelihood
 l2_grid: [1.0, 0.1, 0.01, 0.001]
 folds: 5            # cross-validation folds over the demonstrations (demo i in fold i % folds)

@@ -10,3 +10,5 @@ patience: null        # early stopping: steps without improvement of the objecti
 seed: 0
 planner_gamma: 1.0
 user_policy: mode    # mode: the fitted MaxEnt model's most likely action | greedy: hard planner
+background_per_policy: 20   # simulator tasks: episodes per background policy
+background_epsilon: 0.3     # simulator tasks: uniform-action probability of those policies

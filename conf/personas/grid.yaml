@@ -14,7 +14,13 @@ bomb:
     - {cells: ["B"], value: 25.0}
 detour:
   env: grid
-  description: "case 3: avoids the last bottom cell, takes the longer route past the bomb"
+  description: "case 3: avoids the last bottom cell, takes the longer route past the bomb (its own optimum scores 0.20: the boundary)"
   rationality: 20.0
   preferences:
     - {cells: ["4,3"], add: -7.0}
+passage:
+  env: grid
+  description: "avoids the second bottom cell: goes up and through the passage between the walls, next to the bomb"
+  rationality: 10.0
+  preferences:
+    - {cells: ["4,1"], add: -3.0}

@@ -2,4 +2,5 @@
 # all demonstrations only breaks ties among actions whose true-reward value is within epsilon
 # of the best; the expected true return falls by at most horizon x the slack (docs/method.md).
 name: tiebreak
-epsilon: 0.5      # per decision, true-reward units (grid tasks: thesis grid step costs of 0.3)
+epsilon: null     # per decision; null: the task kind's (grid tasks: 0.5 thesis grid step costs of
+                  # 0.3, scaled with the map's step cost; highway: 1.0 lookahead units)

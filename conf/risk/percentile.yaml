@@ -12,3 +12,5 @@ sequential: false   # true: roll user policies out in batches until the verdict'
                     # interval clears the thresholds (docs/method.md, "Sequential verdicts")
 batch: 50           # sequential: rollouts per policy between two looks
 max_rollouts: null  # sequential: cap per policy (null: rollout.n); unsettled at the cap: uncertain
+tolerance: 0.0      # absolute slack below the lower bound: returns down to lower - tolerance are
+                    # within (for zero-width bounds of a deterministic optimum)

@@ -86,3 +86,51 @@ def test_running_totals_outside_the_final_range_are_kept():
     d2 = return_distribution(m2, pi, gamma=0.9)
     assert abs(d2.mean() - expected_return(m2, pi, gamma=0.9)) < 1e-9
     assert d2.values.min() < 0.61 and d2.values.max() > 0.99
+
+
+def test_rewards_off_every_decimal_lattice_match_enumeration():
+    """Undiscounted rewards like a step cost of 3/70 are rounded to a fine lattice: the support
+    and probabilities of path enumeration, the values within 1e-8."""
+    m = tiny_mdp(4, S=5, A=2, H=5)
+    rng = np.random.default_rng(4)
+    r = rng.normal(size=5)
+    r[m.sink] = 0.0
+    m = TabularMDP(m.transitions, r, m.terminal, m.start, m.horizon, m.features, m.sink)
+    pi = rng.dirichlet(np.ones(2), size=(m.horizon, m.n_states))
+    d = return_distribution(m, pi)
+    brute = _brute_force(m, pi)
+    keys = np.array(sorted(brute))
+    assert not d.exact and len(d.values) == len(keys)
+    assert np.abs(d.values - keys).max() < 1e-8
+    assert np.abs(d.probs - np.array([brute[k] for k in keys])).max() < 1e-12
+
+
+def test_a_decimal_step_cost_is_an_exact_lattice():
+    from tiebreak.evaluation.exact import _lattice
+
+    assert _lattice(np.array([-0.0375, -1.0375, 20.0, -3.0])) == 0.0125  # a 40x40 map's
+    assert _lattice(np.array([-0.3, -1.0, 20.0])) == 0.1
+    assert _lattice(np.array([3 / 70])) is None
+
+
+def test_the_compiled_step_equals_the_numpy_reference():
+    import functools
+
+    from tiebreak.evaluation import exact
+
+    m = tiny_mdp(5, S=6, A=3, H=6)
+    rng = np.random.default_rng(5)
+    r = np.round(rng.normal(size=(6, 3, 6)), 1)  # transition rewards
+    r[m.sink] = 0.0
+    m = TabularMDP(m.transitions, r, m.terminal, m.start, m.horizon, m.features, m.sink)
+    pi = rng.dirichlet(np.ones(3), size=(m.horizon, m.n_states))
+    for gamma in (1.0, 0.9):  # (0.9: the interpolating lattice, both neighbours)
+        d = return_distribution(m, pi, gamma=gamma)
+        step = exact._step
+        try:
+            exact._step = functools.partial(step, compiled=False)
+            ref = return_distribution(m, pi, gamma=gamma)
+        finally:
+            exact._step = step
+        assert np.allclose(d.values, ref.values) and np.abs(d.probs - ref.probs).max() < 1e-14
+        assert np.isclose(d.mean(), expected_return(m, pi, gamma=gamma))

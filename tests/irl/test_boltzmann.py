@@ -142,7 +142,7 @@ def test_the_termination_bias_is_warned_about_and_removed(tmp_path):
             "env.generate.rows=14", "env.step_penalty=-0.3", "env.legend.G.reward=36",
             "env.features=state", "~personas.bomb_lover", "~personas.lava_edge",
             "rollout.n=2000"]
-    maxent = pipeline.run(compose(base)).summary
+    maxent = pipeline.run(compose([*base, "irl=maxent", "irl.user_policy=greedy"])).summary
     careful = maxent["personas"]["careful"]
     assert careful["verdict"] == "unacceptable" and careful["failure_rate"] > 0.9
     assert careful["demos"]["failure_rate"] == 0.0

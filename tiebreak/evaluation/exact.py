@@ -1,21 +1,23 @@
 """Exact return distributions of tabular policies (no sampling).
 
-Probability mass is propagated over (state, accumulated return) pairs through the horizon.
-Rewards are paid on arrival, so a step moves the mass of every source state through the
-policy's state-to-state matrix ``T_t[s, s'] = sum_a pi_t(a|s) P(s'|s,a)`` and then shifts each
-destination row by that destination's reward::
+Probability mass is propagated over (state, accumulated return) pairs through the horizon. A
+step moves the mass of every live source state ``s`` along each action ``a`` and successor
+``s'`` and shifts it by that transition's discounted reward (``r(s')`` paid on arrival, or
+``r(s, a, s')``)::
 
-    M_{t+1}[s', k + shift_t(s')] += (T_t^T M_t)[s', k]
+    M_{t+1}[s', k + gamma^t r(s, a, s') / step] += pi_t(a|s) P(s'|s,a) M_t[s, k]
 
-With rewards on transitions ``r(s, a, s')`` the step is split by reward value instead: for each
-distinct value ``v`` the mass moves through ``T_{t,v}[s, s'] = sum_a pi_t(a|s) P(s'|s,a)
-1[r(s,a,s') = v]`` and is shifted by ``gamma^t v`` (toy-text tables have two or three values).
-
+over the model's successor lists (a handful per ``(s, a)``), in one compiled pass per step.
 Mass that reached a terminal state stops (it is moved to a "done" row, as the episode ended).
 The return axis is a lattice with step ``resolution``: when every discounted reward
 ``gamma^t r(s)`` is an integer multiple of it the result is exact (``exact=True``; the default
 grid task with ``gamma = 1`` has rewards in multiples of 0.1); otherwise each shift is split
-linearly between the two neighbouring lattice points (mean-preserving), with ``bins`` points.
+linearly between the two neighbouring lattice points (mean-preserving), with ``bins`` points;
+undiscounted rewards off every decimal lattice (a step cost of 3/70) are rounded to a lattice
+of 1e-9 of the largest reward instead (a return within ``H`` half-steps of the exact one).
+Only the lattice points some partial sum occupies are held (a column per occupied point, not
+one per point of the reachable range): CliffWalking's running totals span 10,000 points at
+step 1 but occupy about a hundred, so a policy's distribution costs milliseconds, not seconds.
 """
 
 from __future__ import annotations
@@ -25,6 +27,11 @@ from dataclasses import dataclass
 import numpy as np
 
 from tiebreak.mdp import TabularMDP
+
+try:
+    import numba
+except ImportError:  # pragma: no cover - numba is a dependency; this keeps the math importable
+    numba = None
 
 
 @dataclass(frozen=True)
@@ -57,85 +64,135 @@ class ReturnDistribution:
 
 
 def _lattice(values: np.ndarray, tol: float = 1e-9) -> float | None:
-    """Largest step (among 1, 0.5, 0.1, 0.05, ...) of which every value is a multiple."""
+    """Largest step (among 1, 0.5, 0.1, 0.05, ..., 0.001, then the greatest common divisor in
+    units of 1e-4 to 1e-6) of which every value is a multiple; None if there is none."""
     v = np.abs(values[np.abs(values) > tol])
     if v.size == 0:
         return 1.0
     for step in (1.0, 0.5, 0.25, 0.1, 0.05, 0.02, 0.01, 0.005, 0.001):
         if np.all(np.abs(v / step - np.round(v / step)) < 1e-6):
             return step
+    for digits in (4, 5, 6):  # e.g. a generated 40x40 map's step cost 3/80 = 0.0375
+        n = v * 10.0**digits
+        if np.all(np.abs(n - np.round(n)) < 1e-6) and n.max() < 2.0**53:
+            return float(np.gcd.reduce(np.round(n).astype(np.int64))) / 10.0**digits
     return None
 
 
 def return_distribution(mdp: TabularMDP, policy: np.ndarray, rewards: np.ndarray | None = None,
                         gamma: float = 1.0, bins: int = 4001) -> ReturnDistribution:
-    """Distribution of ``sum_{t<H} gamma^t r(s_{t+1})`` under a ``[S, A]``/``[H, S, A]`` policy."""
+    """Distribution of ``sum_{t<H} gamma^t r(s_t, a_t, s_{t+1})`` under a ``[S, A]``/
+    ``[H, S, A]`` policy (``rewards``: ``[S]`` on arrival or ``[S, A, S]``; default the
+    model's)."""
     r = mdp.rewards if rewards is None else np.asarray(rewards, float)
-    H, S = mdp.horizon, mdp.n_states
+    H = mdp.horizon
     disc = gamma ** np.arange(H)
-    groups = None if r.ndim == 1 else _reward_groups(mdp, r)
-    paid = r if groups is None else groups[0]
-    masked = [] if groups is None else [np.asarray(mdp.transitions) * m for m in groups[1]]
-    step = _lattice(np.concatenate([paid * d for d in disc])) if gamma == 1.0 or np.all(
-        np.abs(paid) < 1e-12) else None
-    lo, hi = _return_range(mdp, r, disc)
+    nxt, cum = mdp.successors()
+    prob = np.diff(cum, axis=-1, prepend=0.0)  # [S, A, K] (padded successors: 0)
+    paid = mdp.successor_rewards(r)
+    values = np.unique(paid[prob > 0])
+    step = _lattice(np.concatenate([values * d for d in disc])) if gamma == 1.0 or np.all(
+        np.abs(values) < 1e-12) else None
     exact = step is not None
-    if not exact:
+    rounded = not exact and gamma == 1.0
+    if rounded:  # rewards off every decimal lattice: a fine one, each shift rounded to it
+        step = 1e-9 * max(1.0, float(np.abs(values).max()))  # (a return within H step / 2)
+    elif not exact:  # discounted: the range sets the interpolating lattice's step
+        lo, hi = _return_range(mdp, r, disc)
         step = (hi - lo) / (int(bins) - 3) if hi > lo else 1.0
-    origin = int(np.ceil(-lo / step - 1e-9)) + 1  # index of return 0, one cell of margin
-    K = origin + int(np.ceil(hi / step - 1e-9)) + 2
-    M = np.zeros((S, K))
-    M[:, origin] = mdp.start
-    done = np.zeros(K)
+    ks = np.zeros(1, np.int64)  # occupied lattice points (return / step), ascending
+    M = mdp.start.astype(float)[:, None]  # [S, len(ks)] mass per state and occupied point
     absorbing = mdp.terminal
-    done += M[absorbing].sum(0)  # episodes that start in a terminal state
+    ended_k, ended_p = [ks], [M[absorbing].sum(0)]  # episodes that start in a terminal state
     M[absorbing] = 0.0
-    rows = np.arange(S)[:, None] * K
-    cols = np.arange(K)[None, :]
     for t in range(H):
         pi_t = policy if policy.ndim == 2 else policy[min(t, len(policy) - 1)]
-        if groups is None:
-            Y = mdp.policy_matrix(pi_t).T @ M  # [S', K] mass arriving in s' before its reward
-            M = _shifted(Y, r * disc[t] / step, rows, cols, K)
-        else:
-            M = sum(_shifted(np.einsum("sa,sap->sp", pi_t, Tv).T @ M,
-                             np.full(S, v * disc[t] / step), rows, cols, K)
-                    for v, Tv in zip(groups[0], masked, strict=True))
-        done += M[absorbing].sum(0)
+        shift = paid * (disc[t] / step)
+        M, ks = _step(M, ks, np.asarray(pi_t, float), nxt, prob,
+                      np.rint(shift) if rounded else shift)
+        ended_k.append(ks)
+        ended_p.append(M[absorbing].sum(0))
         M[absorbing] = 0.0
-    probs = done + M.sum(0)
+        held = M.any(0)  # points whose mass has all ended (or none arrived at): dropped
+        if not held.all():
+            M, ks = M[:, held], ks[held]
+    points, at = np.unique(np.concatenate([*ended_k, ks]), return_inverse=True)
+    probs = np.bincount(at, weights=np.concatenate([*ended_p, M.sum(0)]))
     keep = probs > 1e-15
-    values = (np.arange(K) - origin) * step
-    return ReturnDistribution(values[keep], probs[keep] / probs.sum(), exact)
+    return ReturnDistribution(points[keep] * step, probs[keep] / probs.sum(), exact)
 
 
-def _shifted(Y: np.ndarray, shift: np.ndarray, rows: np.ndarray, cols: np.ndarray, K: int
-             ) -> np.ndarray:
-    """Row ``s`` of ``Y`` moved by ``shift[s]`` lattice steps (split between the two
-    neighbouring points when the shift is fractional)."""
-    S = len(Y)
-    k0 = np.floor(shift + 1e-9).astype(int)
+def _step(M: np.ndarray, ks: np.ndarray, pi: np.ndarray, nxt: np.ndarray, prob: np.ndarray,
+          shift: np.ndarray, compiled: bool = True) -> tuple[np.ndarray, np.ndarray]:
+    """One step of the propagation: the mass ``M [S, len(ks)]`` of live states moved along
+    every ``(a, s')`` with ``pi[s, a] P(s'|s, a) > 0`` and shifted by ``shift [S, A, K]``
+    lattice steps (split between the two neighbouring points where fractional), on the union
+    of the points it lands on: ``(M' [S, len(points)], points)``. ``compiled=False``: the
+    numpy reference of the kernel."""
+    S = len(M)
+    live = np.flatnonzero(M.any(1))
+    k0 = np.floor(shift + 1e-9).astype(np.int64)
     frac = shift - k0
     frac[np.abs(frac) < 1e-9] = 0.0
-    M = np.zeros(S * K)
-    for offset, w in ((k0, 1.0 - frac), (k0 + 1, frac)):
-        if not np.any(w):
-            continue
-        idx = rows + np.clip(cols + offset[:, None], 0, K - 1)
-        M += np.bincount(idx.ravel(), weights=(Y * w[:, None]).ravel(), minlength=S * K)
-    return M.reshape(S, K)
+    used = (pi[live][:, :, None] > 0) & (prob[live] > 0)  # [live, A, K]
+    offsets = np.unique(np.concatenate([k0[live][used],
+                                        k0[live][used & (frac[live] > 0)] + 1]))
+    if not offsets.size:  # every episode has ended
+        return np.zeros((S, 0)), ks[:0]
+    points = np.unique((ks[None, :] + offsets[:, None]).ravel())
+    pos = np.searchsorted(points, ks[None, :] + offsets[:, None])  # [offsets, len(ks)]
+    out = np.zeros((S, len(points)))
+    if compiled and numba is not None:
+        _push(M, live, pi, nxt, prob, k0, frac, offsets, pos, out)
+        return out, points
+    src, a, k = np.nonzero(used)  # (the reference: one scatter over every move)
+    src = live[src]
+    for side, w in ((0, 1.0 - frac[src, a, k]), (1, frac[src, a, k])):
+        c = pi[src, a] * prob[src, a, k] * w
+        m = c != 0
+        row = np.searchsorted(offsets, k0[src, a, k][m] + side)
+        idx = nxt[src, a, k][m, None] * len(points) + pos[row]
+        out += np.bincount(idx.ravel(), weights=(c[m, None] * M[src[m]]).ravel(),
+                           minlength=out.size).reshape(out.shape)
+    return out, points
 
 
-def _reward_groups(mdp: TabularMDP, r: np.ndarray, most: int = 64
-                   ) -> tuple[np.ndarray, list[np.ndarray]]:
-    """Distinct transition-reward values (of possible transitions) and their ``[S, A, S]``
-    indicator masks."""
-    possible = np.asarray(mdp.transitions) > 0
-    values = np.unique(np.round(r[possible], 12))
-    if len(values) > most:
-        raise ValueError(f"exact return distributions need at most {most} distinct transition "
-                         f"rewards, the model has {len(values)}: use risk.method=monte_carlo")
-    return values, [np.isclose(r, v, rtol=0, atol=1e-12) & possible for v in values]
+if numba is not None:
+
+    @numba.njit(cache=True, nogil=True)
+    def _push(M, live, pi, nxt, prob, k0, frac, offsets, pos, out):
+        """``out[s', pos[o, j]] += pi[s, a] P(s'|s, a) w M[s, j]`` for every live ``s``,
+        action, successor and neighbour ``(o, w)`` in ``{(k0, 1 - frac), (k0 + 1, frac)}``
+        (``pos[o]``: where ``ks + offsets[o]`` lies among the new points)."""
+        A, K = nxt.shape[1], nxt.shape[2]
+        Kc = M.shape[1]
+        if Kc == 0:
+            return
+        for i in range(live.shape[0]):
+            s = live[i]
+            for a in range(A):
+                pa = pi[s, a]
+                if pa == 0.0:
+                    continue
+                for k in range(K):
+                    q = pa * prob[s, a, k]
+                    if q == 0.0:
+                        continue
+                    s2 = nxt[s, a, k]
+                    f = frac[s, a, k]
+                    for side in range(2):
+                        c = q * (1.0 - f if side == 0 else f)
+                        if c == 0.0:
+                            continue
+                        at = pos[np.searchsorted(offsets, k0[s, a, k] + side)]
+                        dest, mass = out[s2], M[s]
+                        if at[Kc - 1] - at[0] == Kc - 1:  # contiguous points: a plain axpy
+                            b = at[0]
+                            for j in range(Kc):
+                                dest[b + j] += c * mass[j]
+                        else:
+                            for j in range(Kc):
+                                dest[at[j]] += c * mass[j]
 
 
 def _return_range(mdp: TabularMDP, r: np.ndarray, disc: np.ndarray) -> tuple[float, float]:

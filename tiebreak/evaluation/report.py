@@ -88,30 +88,35 @@ def _evaluation(evaluate: Any, figures: Any | None) -> list[str]:
         *(f"<p class='warning'><b>warning:</b> {html.escape(w)}</p>"
           for w in res.get("warnings", [])),
         "<h2>Risk bounds</h2>",
-        _table(["method", "percentile", "lower", "lower interval", "upper", "δ", "optimal mean"],
-               [[b.get("method"), b["percentile"], b["lower"], b.get("lower_ci"), b["upper"],
-                 b["delta"], b["optimal_mean"]]]),
+        _table(["method", "percentile", "tolerance", "lower", "lower interval", "upper", "δ",
+                "optimal mean", "optimal shortfall"],
+               [[b.get("method"), b["percentile"], b.get("tolerance", 0.0), b["lower"],
+                 b.get("lower_ci"), b["upper"], b["delta"], b["optimal_mean"],
+                 res.get("optimal", {}).get("expected_shortfall")]]),
         "<h2>Verdicts</h2>",
     ]
     rows = []
     measures = res.get("measures", {})
     for name, p in res["personas"].items():
         a = p["after_filter"]
-        rows.append([name, p["verdict"], p.get("rollouts"), p["within_fraction"],
-                     p.get("within_ci"),
-                     p.get("below_fraction"), p.get("above_fraction"), p["evd"],
-                     *(p.get(k) for k in measures),
-                     f"{a['kept_demos']}/{a['total_demos']}", a["verdict"], a.get("rollouts"),
+        rows.append([name, p["verdict"], p.get("verdict_reason"), p.get("rollouts"),
+                     p["within_fraction"], p.get("within_ci"),
+                     p.get("below_fraction"), p.get("above_fraction"), p.get("mean_return"),
+                     p["evd"], *(p.get(k) for k in measures),
+                     f"{a['kept_demos']}/{a['total_demos']}", a["verdict"],
+                     a.get("verdict_reason"), a.get("rollouts"),
                      a["within_fraction"], a.get("within_ci"), a.get("below_fraction"),
-                     a.get("above_fraction"), a.get("method"), a.get("preference_kept"),
-                     a.get("preference_kept_ci"),
+                     a.get("above_fraction"), a.get("mean_return"), a.get("method"),
+                     a.get("preference_kept"), a.get("preference_kept_ci"),
                      *(a.get(k) for k in measures)])
-    parts.append(_table(["persona", "verdict", "rollouts", "within", "interval", "below",
-                         "above", "EVD", *measures.values(), "kept demos", "after: verdict",
-                         "after: rollouts", "after: within",
-                         "after: interval", "after: below", "after: above", "re-learning",
-                         "preference kept", "preference kept interval",
+    parts.append(_table(["persona", "verdict", "reason", "rollouts", "within", "interval",
+                         "below", "above", "mean return", "EVD", *measures.values(),
+                         "kept demos", "after: verdict", "after: reason", "after: rollouts",
+                         "after: within", "after: interval", "after: below", "after: above",
+                         "after: mean return", "re-learning", "preference kept",
+                         "preference kept interval",
                          *(f"after: {m}" for m in measures.values())], rows))
+    parts += _tail_and_oracle(res)
     stat_rows = [[n, *(p["statistics"][k] for k in ("ks", "wasserstein1", "cvar_user",
                                                      "cvar_optimal"))]
                  for n, p in res["personas"].items() if "statistics" in p]
@@ -126,6 +131,41 @@ def _evaluation(evaluate: Any, figures: Any | None) -> list[str]:
         parts.append(f"<figure><img alt='{name}' data-name='{name}' "
                      f"src='data:image/png;base64,{data}'><figcaption>{html.escape(caption(png.stem))}</figcaption>"
                      "</figure>")
+    return parts
+
+
+def _tail_and_oracle(res: dict[str, Any]) -> list[str]:
+    """The tail rule's numbers per policy (docs/method.md, "The tail rule") and the oracle
+    verdicts of personas whose reward is known."""
+    parts: list[str] = []
+    tail_rows = [[name, which, e.get("verdict"), e.get("verdict_reason"), t["user"],
+                  t.get("user_ci"), t["optimal"], t.get("optimal_ci"), t["excess"],
+                  t.get("excess_ci"), t["threshold"], "yes" if t["heavy"] else "no"]
+                 for name, p in res["personas"].items()
+                 for which, e in (("user", p), ("re-learned", p["after_filter"]))
+                 for t in [e.get("tail")] if t]
+    if tail_rows:
+        parts += ["<h3>Tail: expected shortfall below the lower bound</h3>",
+                  "<p>ES = E[max(lower − R, 0)] per episode. An acceptable verdict becomes "
+                  "partial (reason <i>tail</i>) where the interval of the excess over the "
+                  "optimal policy's ES lies at or above the threshold, (1 − risk.acceptable) "
+                  "× the bounds' width.</p>",
+                  _table(["persona", "policy", "verdict", "reason", "ES", "ES interval",
+                          "optimal ES", "optimal ES interval", "excess", "excess interval",
+                          "threshold", "heavy"], tail_rows)]
+    fm = res.get("failure_measure")
+    oracle_rows = [[name, o["verdict"], o.get("verdict_reason"), o["within"], o.get("below"),
+                    o.get("above"), o.get("mean_return"), o.get("failure_rate"),
+                    o.get("expected_shortfall"), o.get("method"), p["verdict"]]
+                   for name, p in res["personas"].items() for o in [p.get("oracle")] if o]
+    if oracle_rows:
+        parts += ["<h3>Oracle verdicts</h3>",
+                  "<p>The persona's own reward planned exactly and judged like the user "
+                  "policies (the same bounds, thresholds and tail rule) on its exact return "
+                  "distribution: the verdict its demonstrations should lead to.</p>",
+                  _table(["persona", "oracle verdict", "reason", "within", "below", "above",
+                          "mean return", res.get("measures", {}).get(fm, "failures"), "ES",
+                          "method", "user verdict"], oracle_rows)]
     return parts
 
 

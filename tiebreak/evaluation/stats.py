@@ -44,13 +44,14 @@ class Interval:
 
 
 def bootstrap(optimal: np.ndarray, user: np.ndarray | None, percentile: float,
-              level: float = 0.95, B: int = 1000, seed: int = 0, upper: float | None = None
-              ) -> tuple[Interval, Interval | None]:
+              level: float = 0.95, B: int = 1000, seed: int = 0, upper: float | None = None,
+              slack: float = 0.0) -> tuple[Interval, Interval | None]:
     """Percentile intervals of the lower bound and of the user's within-bounds fraction
-    (``upper``: the upper bound, default the best optimal return; ``inf`` for none)."""
+    (``upper``: the upper bound, default the best optimal return; ``inf`` for none;
+    ``slack``: ``risk.tolerance``, subtracted from every resample's lower bound)."""
     rng = np.random.default_rng(seed)
     ov, oc = _multinomial(optimal, B, rng)
-    lowers = _lower_bounds(ov, oc, percentile)
+    lowers = _lower_bounds(ov, oc, percentile) - slack
     upper = float(np.max(optimal)) if upper is None else float(upper)
     a = (1 - level) / 2
     lower_ci = Interval(*(float(v) for v in np.quantile(lowers, [a, 1 - a])))
@@ -61,6 +62,51 @@ def bootstrap(optimal: np.ndarray, user: np.ndarray | None, percentile: float,
     inside = (uv[None, :] >= lowers[:, None] - tol) & (uv[None, :] <= upper + tol)
     fractions = (uc * inside).sum(1) / len(user)
     return lower_ci, Interval(*(float(v) for v in np.quantile(fractions, [a, 1 - a])))
+
+
+def expected_shortfall(values: np.ndarray, lower: float | np.ndarray,
+                       weights: np.ndarray | None = None) -> np.ndarray:
+    """``ES = E[max(L - R, 0)]``: the mean amount by which a return falls short of the lower
+    bound ``L`` (0 for a return at or above it), so a rare catastrophe weighs by its size, not
+    only by its count. ``values [..., K]`` returns with ``weights`` (counts or probabilities
+    over the last axis; default equal); ``lower`` broadcasts against ``values[..., 0]`` (one
+    bound per resample)."""
+    short = np.maximum(np.asarray(lower, float)[..., None] - np.asarray(values, float), 0.0)
+    if weights is None:
+        return short.mean(-1)
+    w = np.asarray(weights, float)
+    return (short * w).sum(-1) / w.sum(-1)
+
+
+@dataclass(frozen=True)
+class Shortfalls:
+    """Percentile intervals of the expected shortfall below the lower bound."""
+
+    user: Interval
+    optimal: Interval
+    excess: Interval
+    """Of ``ES(user) - ES(optimal)``, both against the same resampled bound."""
+
+
+def bootstrap_shortfall(optimal: np.ndarray, user: np.ndarray, percentile: float,
+                        level: float = 0.95, B: int = 1000, seed: int = 0, slack: float = 0.0
+                        ) -> Shortfalls:
+    """Intervals of :func:`expected_shortfall` of the user's and the optimal returns and of
+    their difference. Every resample recomputes the lower bound from the resampled optimal
+    returns (minus ``slack``) and measures both against it, so the intervals include the
+    bound's uncertainty; the draws are :func:`bootstrap`'s for the same ``seed`` (the same
+    resamples as the within interval)."""
+    rng = np.random.default_rng(seed)
+    ov, oc = _multinomial(optimal, B, rng)
+    lowers = _lower_bounds(ov, oc, percentile) - slack
+    uv, uc = _multinomial(user, B, rng)
+    es_o, es_u = expected_shortfall(ov, lowers, oc), expected_shortfall(uv, lowers, uc)
+    a = (1 - level) / 2
+
+    def interval(x: np.ndarray) -> Interval:
+        return Interval(*(float(v) for v in np.quantile(x, [a, 1 - a])))
+
+    return Shortfalls(interval(es_u), interval(es_o), interval(es_u - es_o))
 
 
 def settle(fraction: float, ci: Interval, n: int, thresholds: tuple[float, ...]) -> int | None:

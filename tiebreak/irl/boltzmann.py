@@ -256,6 +256,50 @@ def _fit(model: BoltzmannModel, phi: Any, st: _Steps, l2: np.ndarray, theta: np.
     return lbfgs_to_tolerance(f, theta, iterations, tol)
 
 
+CV_TOLERANCE = 10.0
+"""The cross-validation fits stop at ``CV_TOLERANCE x tol``: a held-out score needs a few
+digits, not the final fit's."""
+
+
+def _select_penalty(model: BoltzmannModel, phi: Any, demos: Episodes, free: np.ndarray,
+                    grid: list[float], folds: int, iterations: int, tol: float, workers: int,
+                    scores: dict[float, float]) -> tuple[float, np.ndarray]:
+    """The penalty of ``grid`` (strongest first) whose fits give the held-out demonstrations
+    (demonstration ``i`` in fold ``i % folds``) the highest likelihood, and a warm start for the
+    final fit (the folds' mean weights at that penalty). The path is walked penalty by penalty,
+    every fold warm-started from its fit at the previous penalty (the folds on up to
+    ``workers`` threads), and stops at the first penalty that scores lower than the one before:
+    the weaker penalties, whose fits cost the most, are only fitted while the score still
+    rises. ``scores`` receives the mean held-out log-likelihood of every penalty fitted; ties
+    go to the stronger penalty. With fewer than two demonstrations the strongest is used."""
+    F = phi.shape[1]
+    k = min(int(folds), len(demos))
+    if k < 2:
+        return grid[0], np.zeros(F)
+    fold = np.arange(len(demos)) % k
+    train = [_steps(demos.subset(fold != j), model.H) for j in range(k)]
+    held = [dataclasses.replace(h, w=np.ones_like(h.w))  # summed over the fold
+            for h in (_steps(demos.subset(fold == j), model.H) for j in range(k))]
+    thetas = [np.zeros(F) for _ in range(k)]
+    best, best_theta = grid[0], np.zeros(F)
+
+    def fit(m: BoltzmannModel, j: int, lam: float) -> tuple[np.ndarray, float]:
+        th = _fit(m, phi, train[j], np.where(free, 0.0, lam), thetas[j], iterations,
+                  CV_TOLERANCE * tol)[0]
+        return th, -m.nll(phi @ th, held[j], grad=False)[0]
+
+    for lam in grid:
+        rows = _on_threads(model, [functools.partial(fit, j=j, lam=lam) for j in range(k)],
+                           workers)
+        thetas = [th for th, _ in rows]
+        scores[lam] = float(sum(v for _, v in rows) / len(demos))  # fold order: thread-free
+        if lam == grid[0] or round(scores[lam], 9) > round(scores[best], 9):
+            best, best_theta = lam, np.mean(thetas, axis=0)
+        else:
+            break
+    return best, best_theta
+
+
 def boltzmann_irl_mdp(mdp: TabularMDP, demos: Episodes, gamma: float, *,
                       tau: float = 0.01, anchor: np.ndarray | None = None,
                       l2: float | None = None,
@@ -264,10 +308,10 @@ def boltzmann_irl_mdp(mdp: TabularMDP, demos: Episodes, gamma: float, *,
                       lr: float | None = None, optimizer: str | None = None) -> MaxEntResult:
     """Boltzmann-rational IRL (module docstring) on a :class:`TabularMDP`; its terminals and
     sink absorb at value 0. ``l2=None`` chooses the penalty of ``l2_grid`` whose fits give the
-    held-out demonstrations (demonstration ``i`` in fold ``i % folds``) the highest
-    likelihood, each fold fitted along the grid from the strongest penalty down with warm
-    starts (ties go to the stronger penalty; the folds on up to ``workers`` threads, as MaxEnt
-    IRL's); with fewer than two demonstrations the strongest is used. The result has MaxEnt IRL's fields (``loss`` is the penalised negative
+    held-out demonstrations the highest likelihood (:func:`_select_penalty`: the folds walk the
+    grid from the strongest penalty down with warm starts and stop at the first decline), and
+    the final fit starts from the folds' mean weights there. The result has MaxEnt IRL's
+    fields (``loss`` is the penalised negative
     log-likelihood, ``passes`` the backward + adjoint sweeps). ``lr`` and ``optimizer`` are
     MaxEnt IRL's and ignored (L-BFGS is the optimiser), so both fits take the same keywords.
 
@@ -292,34 +336,17 @@ def boltzmann_irl_mdp(mdp: TabularMDP, demos: Episodes, gamma: float, *,
     model = BoltzmannModel(mdp, gamma, tau, demos)
     grid = sorted({float(x) for x in l2_grid}, reverse=True)
     scores: dict[float, float] = {}
-    if l2 is None:
-        k = min(int(folds), len(demos))
-        if k < 2:
-            l2 = grid[0]
-        else:
-            fold = np.arange(len(demos)) % k
-
-            def path(m: BoltzmannModel, j: int) -> list[float]:
-                train = _steps(demos.subset(fold != j), m.H)
-                held = _steps(demos.subset(fold == j), m.H)
-                held = dataclasses.replace(held, w=np.ones_like(held.w))  # summed over the fold
-                theta, out = np.zeros(F), []
-                for lam in grid:
-                    theta = _fit(m, phi, train, np.where(free, 0.0, lam), theta, iterations,
-                                 tol)[0]
-                    out.append(-m.nll(phi @ theta, held, grad=False)[0])
-                return out
-
-            rows = _on_threads(model, [functools.partial(path, j=j) for j in range(k)],
-                               workers)
-            per = np.array(rows).sum(0)  # in fold order: independent of the thread count
-            scores = {lam: float(per[i] / len(demos)) for i, lam in enumerate(grid)}
-            l2 = max(grid, key=lambda lam: (round(scores[lam], 9), lam))
-    st = _steps(demos, model.H)
     theta = np.zeros(F)
-    for lam in [x for x in grid if x > l2] + [float(l2)]:  # the same continuation path
-        theta, losses, norms = _fit(model, phi, st, np.where(free, 0.0, lam), theta,
-                                    iterations, tol)
+    st = _steps(demos, model.H)
+    if l2 is None:
+        l2, theta = _select_penalty(model, phi, demos, free, grid, int(folds), iterations,
+                                    tol, workers, scores)
+    else:  # a given penalty: reached along the continuation path from the strongest
+        for lam in [x for x in grid if x > l2]:
+            theta = _fit(model, phi, st, np.where(free, 0.0, lam), theta, iterations,
+                         CV_TOLERANCE * tol)[0]
+    theta, losses, norms = _fit(model, phi, st, np.where(free, 0.0, float(l2)), theta,
+                                iterations, tol)
     if not np.all(np.isfinite(theta)):
         raise FloatingPointError("Boltzmann-rational IRL diverged (non-finite weights)")
     rewards = np.asarray(phi @ theta, float)

@@ -11,6 +11,8 @@ from omegaconf import DictConfig
 
 from tiebreak.errors import ConfigError
 from tiebreak.pipeline.context import validate
+from tiebreak.pipeline.defaults import choices as resolve_choices
+from tiebreak.pipeline.defaults import record
 
 CONFIG_NAME = "config"
 
@@ -124,6 +126,13 @@ def compose_with(app: Any, overrides: Sequence[str]) -> DictConfig:
 
     cfg = app.compose_config(CONFIG_NAME, list(overrides), run_mode=RunMode.RUN)
     _refuse_code(cfg)
+    found = resolve_choices(cfg)
+    groups = [c.override for c in found if c.composed]
+    if groups:  # the method's defaults for this task: composed again with them chosen
+        cfg = app.compose_config(CONFIG_NAME, [*overrides, *groups], run_mode=RunMode.RUN)
+        _refuse_code(cfg)
+    if found:
+        cfg.resolved = record(found)
     validate(cfg)
     import os
 

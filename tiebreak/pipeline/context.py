@@ -144,7 +144,7 @@ class Context:
             if self.cfg.risk.sequential:  # the users' rollouts stop on the verdicts' intervals
                 config["risk"] = {k: plain(self.cfg.risk[k]) for k in (
                     "sequential", "percentile", "upper", "gamma", "confidence", "acceptable",
-                    "unacceptable", "batch", "max_rollouts")}
+                    "unacceptable", "batch", "max_rollouts", "tolerance")}
             inputs = {"train": self.key("train"), "irl": self.key("irl")}
         elif stage == "evaluate":
             config = self.sub("env", "risk", "irl", "rollout", "learner.gamma", "relearn")

@@ -12,7 +12,13 @@ reported number"):
 * re-learned policies are rolled out on the rollout stage's seeds (paired with the user
   policy they replace); when every demonstration is kept the user policy stands unchanged;
 * with ``risk.sequential`` user and re-learned policies are rolled out in batches until their
-  verdict settles (:mod:`tiebreak.pipeline.sequential`); ``rollouts`` says how many each got.
+  verdict settles (:mod:`tiebreak.pipeline.sequential`); ``rollouts`` says how many each got;
+* ``tail``: the expected shortfall below the lower bound of each policy and of the optimum; an
+  acceptable verdict with a materially heavier tail is ``partial`` (``verdict_reason: tail``,
+  :func:`tiebreak.evaluation.risk.tail_verdicts`), before and after the remedy;
+* ``oracle``: where the task plans a persona's own reward exactly
+  (:meth:`~tiebreak.tasks.base.Task.oracle_policy`), that policy's verdict from its exact
+  return distribution against the same bounds.
 """
 
 from __future__ import annotations
@@ -22,6 +28,7 @@ from typing import Any
 import numpy as np
 
 from tiebreak.evaluation import risk as riskmod
+from tiebreak.evaluation import stats
 from tiebreak.pipeline.context import Context
 from tiebreak.pipeline.sequential import roll_until_settled
 from tiebreak.pipeline.tblog import log_dir, write_scalars
@@ -33,46 +40,89 @@ _NONE_KEPT = "no demonstration lies within the bounds: nothing is acceptable"
 _ALL_KEPT = "every demonstration lies within the bounds: the user policy stands"
 
 
+class _Exact:
+    """Exact return distributions against the bounds: the fractions and shortfalls
+    :func:`~tiebreak.evaluation.risk.judge` takes in place of sampled ones."""
+
+    def __init__(self, ctx: Context, bounds: riskmod.Bounds, optimal_shortfall: float):
+        self.task, self.gamma = ctx.task, float(ctx.cfg.risk.gamma)
+        self.bounds, self.optimal_shortfall = bounds, optimal_shortfall
+        self.method = str(ctx.cfg.risk.method)
+
+    def distribution(self, policy: Any) -> Any:
+        return self.task.return_distribution(policy, self.gamma)
+
+    def args(self, policy: Any, dist: Any = None) -> dict[str, Any]:
+        """``judge``'s ``fraction`` and ``shortfall`` of ``policy`` (its exact within/below/
+        above probabilities, ``E[max(L - R, 0)]``, and the optimal policy's shortfall as the
+        bounds were drawn: exact, or from its rollouts) with ``risk.method=exact`` or a given
+        ``dist``; else none (the judge samples)."""
+        if dist is None and self.method != "exact":
+            return {}
+        d = self.distribution(policy) if dist is None else dist
+        b = self.bounds
+        tol = 1e-9 * max(1.0, abs(b.lower))
+        below = float(d.probs[d.values < b.lower - tol].sum())
+        above = float(d.probs[d.values > b.upper + tol].sum())
+        es = float(stats.expected_shortfall(d.values, b.lower, d.probs))
+        return {"fraction": {"within_fraction": 1.0 - below - above, "below_fraction": below,
+                             "above_fraction": above},
+                "shortfall": (es, self.optimal_shortfall)}
+
+
 def _bounds(ctx: Context, optimal: np.ndarray, opt_policy: Any
-            ) -> tuple[riskmod.Bounds, dict[str, Any], Any]:
+            ) -> tuple[riskmod.Bounds, dict[str, Any], _Exact, np.ndarray]:
+    """The bounds, their JSON (with the lower bound's interval), the exact judge and the
+    optimal returns the bounds were drawn from (the exact support, or the rollouts), as
+    ``[2, K]`` values and weights."""
     rc = ctx.cfg.risk
     p = float(rc.percentile)
+    slack = float(rc.get("tolerance") or 0.0)  # risk.tolerance: a stated slack below the bound
     two_sided = rc.upper == "max"  # risk.upper=none: only the lower tail is risk
     if rc.method == "exact":  # bounds and fractions from exact distributions, no sampling error
         d = ctx.task.return_distribution(opt_policy, float(rc.gamma))
-        lower = d.quantile(p / 100.0)
+        lower = d.quantile(p / 100.0) - slack
         bounds = riskmod.Bounds(lower, d.support_max() if two_sided else np.inf, p,
-                                d.mean() - lower, d.mean())
+                                d.mean() - lower, d.mean(), slack)
+        drawn = np.stack([d.values, d.probs])
     else:
-        bounds = riskmod.risk_bounds(optimal, p)
-        if not two_sided:
-            bounds = riskmod.Bounds(bounds.lower, np.inf, p, bounds.delta, bounds.optimal_mean)
+        bounds = riskmod.sample_bounds(optimal, p, str(rc.upper), slack)
+        drawn = np.stack([optimal, np.ones_like(optimal)])
     out: dict[str, Any] = {**bounds.to_dict(), "method": str(rc.method), "lower_ci": None,
                            "sequential": bool(rc.sequential)}
     if rc.sequential:  # the order-statistic interval the sequential verdicts rest on
         from tiebreak.evaluation.sequential import percentile_interval
 
-        out["lower_ci"] = [v if np.isfinite(v) else None for v in  # JSON: null, not -Infinity
+        out["lower_ci"] = [v - slack if np.isfinite(v) else None for v in  # JSON: null
                            percentile_interval(optimal, p, (1.0 - float(rc.confidence)) / 2)]
     elif rc.method != "exact" and int(rc.bootstrap) > 0:
-        from tiebreak.evaluation import stats
-
         ci, _ = stats.bootstrap(optimal, None, p, float(rc.confidence), int(rc.bootstrap),
-                                int(rc.bootstrap_seed))
+                                int(rc.bootstrap_seed), slack=slack)
         out["lower_ci"] = ci.to_list()
     out["upper_rule"] = str(rc.upper)
+    es_opt = float(stats.expected_shortfall(drawn[0], bounds.lower, drawn[1]))
+    return bounds, out, _Exact(ctx, bounds, es_opt), drawn
 
-    def exact_fraction(policy: Any) -> dict[str, float] | None:
-        if rc.method != "exact":
-            return None
-        dist = ctx.task.return_distribution(policy, float(rc.gamma))
-        tol = 1e-9 * max(1.0, abs(bounds.lower))
-        below = float(dist.probs[dist.values < bounds.lower - tol].sum())
-        above = float(dist.probs[dist.values > bounds.upper + tol].sum())
-        return {"within_fraction": 1.0 - below - above, "below_fraction": below,
-                "above_fraction": above}
 
-    return bounds, out, exact_fraction
+def _zero_width_warning(ctx: Context, bounds: riskmod.Bounds, drawn: np.ndarray
+                        ) -> str | None:
+    """Zero-width bounds (a deterministic optimum: the lower bound is the optimal policy's best
+    return) are warned about with what to do (docs/method.md, 'Zero-width bounds')."""
+    values, weights = drawn
+    best = float(values[weights > 0].max())
+    if not riskmod.zero_width(bounds, best):
+        return None
+    tol = riskmod.bound_tolerance(bounds)
+    under = float(weights[values < best - tol].sum() / weights.sum())  # below the best
+    upper = "none" if not np.isfinite(bounds.upper) else f"{bounds.upper:g}"
+    lower = (f", or lower risk.percentile below {100 * under:.2g} (the % of optimal returns "
+             "under its best)" if under > 0 else "")
+    return (f"the bounds [{bounds.lower:g}, {upper}] have zero width: the lower bound is the "
+            f"optimal policy's best return on env={ctx.cfg.env.name} ({best:g}; "
+            f"{100 * (1 - under):.3g} % of its returns), so only that return is within and "
+            "any other, however close, is outside; set risk.tolerance=x to count returns down "
+            f"to {bounds.lower:g} - x as within{lower}; see docs/method.md, 'Zero-width "
+            "bounds'")
 
 
 def _state_risk(groups: Any, states: np.ndarray, out: np.ndarray) -> tuple[np.ndarray,
@@ -93,6 +143,34 @@ def _preference_kept(task: Any, user: Any, relearned: Any, user_policy: Any,
     if abs(gain) < 1e-9:
         return None
     return float((task.preference_value(user, relearned) - u_opt) / gain)
+
+
+def _oracle(ctx: Context, name: str, optimal: np.ndarray, bounds: riskmod.Bounds,
+            exact: _Exact, n: int, seeds: np.random.SeedSequence) -> dict[str, Any] | None:
+    """The oracle verdict of a persona whose reward the task knows (:meth:`Task.oracle_policy`:
+    its own reward planned exactly): the same judge and thresholds, the tail rule included, on
+    its exact return distribution against the run's bounds (with ``risk.method=monte_carlo``
+    the bounds sampled from the optimal rollouts, as the user verdicts use); a task without
+    exact distributions judges its rollouts. The measures come from ``rollout.n`` rollouts on
+    the users' seeds. None where there is no oracle."""
+    task = ctx.task
+    policy = task.oracle_policy(name, ctx.persona(name))
+    if policy is None:
+        return None
+    eps = task.rollout(policy, n, seeds, f"oracle: {name}")
+    returns = eps.returns(float(ctx.cfg.risk.gamma))
+    dist = exact.distribution(policy) if task.exact else None
+    j = riskmod.judge(returns, optimal, bounds, ctx.cfg.risk,
+                      **(exact.args(policy, dist) if dist is not None else {}))
+    measures = task.measure(policy, eps)
+    fm = task.failure_measure
+    return {"verdict": j["verdict"], "verdict_reason": j["verdict_reason"],
+            "within": j["within_fraction"], "within_ci": j["within_ci"],
+            "below": j["below_fraction"], "above": j["above_fraction"],
+            "mean_return": float(dist.mean() if dist is not None else returns.mean()),
+            "expected_shortfall": j["tail"]["user"], **measures,
+            "failure_rate": measures.get(fm) if fm else None,
+            "method": "exact" if dist is not None else "monte_carlo"}
 
 
 FIDELITY_GAP, FIDELITY_DEMOS = 0.25, 0.05
@@ -141,9 +219,9 @@ def evaluate_outputs(ctx: Context) -> Outputs:
     opt_eps = ctx.load_episodes(ro_art, "optimal")
     opt_policy = task.optimal_policy(train)
     optimal = opt_eps.returns(g)
-    bounds, bounds_out, exact_fraction = _bounds(ctx, optimal, opt_policy)
+    bounds, bounds_out, exact, drawn = _bounds(ctx, optimal, opt_policy)
     j_opt = task.optimal_value(opt_policy, opt_eps)
-    opt_sides = exact_fraction(opt_policy) or riskmod.sides(optimal, bounds)
+    opt_sides = exact.args(opt_policy).get("fraction") or riskmod.sides(optimal, bounds)
     opt_within = opt_sides["within_fraction"]
     warnings = [w for w in (train.summary.get("warning"),) if w]  # e.g. an allowed value gap
     for name in ctx.personas:
@@ -171,13 +249,18 @@ def evaluate_outputs(ctx: Context) -> Outputs:
             f"reach on env={cfg.env.name} ([{reach[0]:g}, {reach[1]:g}]): every policy is "
             "within them and the verdicts cannot separate policies; see docs/method.md, "
             "'Too few distinct returns'")
+    flat = _zero_width_warning(ctx, bounds, drawn)
+    if flat:
+        warnings.append(flat)
     result: dict[str, Any] = {
         "warnings": warnings,
         "bounds": bounds_out,
         "optimal": {"mean_return": float(optimal.mean()), **opt_sides,
+                    "expected_shortfall": exact.optimal_shortfall,
                     "value": j_opt, "value_gap": train.summary.get("value_gap"),
                     **task.measure(opt_policy, opt_eps)},
-        "measures": dict(task.measures), "value_method": task.value_method, "personas": {}}
+        "measures": dict(task.measures), "failure_measure": task.failure_measure,
+        "value_method": task.value_method, "personas": {}}
     groups = task.state_groups() if opt_eps.states is not None else None
     if groups is not None:  # per-state risk (thesis §7.1) needs the optimal baseline per cell
         opt_risk, _ = _state_risk(groups, opt_eps.states, ~riskmod.within_mask(optimal, bounds))
@@ -192,7 +275,7 @@ def evaluate_outputs(ctx: Context) -> Outputs:
         user_policy = task.user_policy(user_arrays)
         user_eps = ctx.load_episodes(ro_art, f"user_{name}", name)
         before = user_eps.returns(g)
-        judged = riskmod.judge(before, optimal, bounds, rc, exact_fraction(user_policy))
+        judged = riskmod.judge(before, optimal, bounds, rc, **exact.args(user_policy))
         demo_returns = demos.returns(g)
         keep = riskmod.within_mask(demo_returns, bounds)
         measures = task.measure(user_policy, user_eps)
@@ -200,7 +283,8 @@ def evaluate_outputs(ctx: Context) -> Outputs:
             **judged, "mean_return": float(before.mean()),
             "evd": j_opt - task.value(user_policy, user_eps), **measures,
             "demos": {"n": len(demos), "mean_return": float(demo_returns.mean()),
-                      **riskmod.sides(demo_returns, bounds), **task.measure(None, demos)}}
+                      **riskmod.sides(demo_returns, bounds), **task.measure(None, demos)},
+            "oracle": _oracle(ctx, name, optimal, bounds, exact, n, seeds)}
         w = fidelity_warning(name, entry, task.failure_measure)
         if w:
             warnings.append(w)
@@ -230,12 +314,10 @@ def evaluate_outputs(ctx: Context) -> Outputs:
                 samples = [task.preference_returns(user_arrays, e)
                            for e in (opt_eps, user_eps, eps)]
                 if all(x is not None for x in samples):
-                    from tiebreak.evaluation import stats
-
                     kept_value, ci = stats.kept_ratio(*samples, float(rc.confidence),
                                                       int(rc.bootstrap), int(rc.bootstrap_seed))
                     kept_ci = None if ci is None else ci.to_list()
-            after.update(**riskmod.judge(returns, optimal, bounds, rc, exact_fraction(policy)),
+            after.update(**riskmod.judge(returns, optimal, bounds, rc, **exact.args(policy)),
                          mean_return=float(returns.mean()),
                          evd=j_opt - task.value(policy, eps), **task.measure(policy, eps),
                          recovered=rec.summary, preference_kept=kept_value,
@@ -245,7 +327,8 @@ def evaluate_outputs(ctx: Context) -> Outputs:
             saved["returns_after"] = returns
             saved.update({f"{k}_after": v for k, v in task.policy_arrays(policy).items()})
         else:
-            after.update(verdict=riskmod.UNACCEPTABLE, within_fraction=None, below_fraction=None,
+            after.update(verdict=riskmod.UNACCEPTABLE, verdict_reason=None,
+                         within_fraction=None, below_fraction=None, tail=None,
                          above_fraction=None, mean_return=None, evd=None, within_ci=None,
                          settle_rollouts=None, rollouts=0, note=_NONE_KEPT, preference_kept=None,
                          preference_kept_ci=None,

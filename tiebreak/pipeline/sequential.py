@@ -31,9 +31,11 @@ def roll_until_settled(ctx: Context, policies: dict[str, Any], optimal: np.ndarr
     ``seconds`` (if given) receives each policy's rollout time."""
     rc, task = ctx.cfg.risk, ctx.task
     g = float(rc.gamma)
-    bounds = riskmod.sample_bounds(optimal, float(rc.percentile), str(rc.upper))
+    slack = float(rc.get("tolerance") or 0.0)
+    bounds = riskmod.sample_bounds(optimal, float(rc.percentile), str(rc.upper), slack)
     alpha = 1.0 - float(rc.confidence)  # the percentile's interval: once, not at every look
-    lower = seq.percentile_interval(optimal, bounds.percentile, alpha / 2)
+    lower = tuple(v - slack for v in seq.percentile_interval(optimal, bounds.percentile,
+                                                             alpha / 2))
     tol = riskmod.bound_tolerance(bounds)
     most, batch = cap(ctx), int(rc.batch)
     parts: dict[str, list[Episodes]] = {k: [] for k in policies}

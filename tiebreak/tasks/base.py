@@ -83,8 +83,12 @@ class Task(ABC):
     any: a user policy that fails far more often than its demonstrations is warned about."""
     relearn_methods: ClassVar[tuple[str, ...]] = ("filter",)
     """``relearn.name`` values this task implements in :meth:`relearn`."""
+    relearn_epsilon: ClassVar[float] = 0.5
+    """The default ``relearn.epsilon`` of ``relearn=tiebreak``, in the task's own slack units
+    (tabular: thesis grid step costs; highway: lookahead units per decision)."""
     exact: ClassVar[bool] = False
-    """Whether :meth:`return_distribution` exists (``risk.method=exact``)."""
+    """Whether the task's model is known: :meth:`return_distribution` exists
+    (``risk.method=exact``), and the defaults plan and fit IRL exactly (docs/method.md)."""
     value_method: ClassVar[str] = "monte_carlo"
     """How :meth:`value` computes ``J``: ``exact`` or ``monte_carlo`` (reported with EVD)."""
 
@@ -159,6 +163,15 @@ class Task(ABC):
     def demonstrate(self, name: str, persona: Mapping[str, Any], n: int,
                     seeds: np.random.SeedSequence) -> Episodes:
         """``n`` demonstrations of one persona (its config node as plain containers)."""
+
+    def oracle_policy(self, name: str, persona: Mapping[str, Any]) -> Any | None:
+        """The policy optimal for the persona's *own* reward, planned exactly: a deterministic
+        policy in this task's format (:meth:`return_distribution` and :meth:`rollout` take it),
+        whose verdict is the one the demonstrations should lead to (the oracle verdict,
+        docs/method.md). None (the default) where the task cannot plan the persona's reward
+        exactly, or the reward is unknown (demonstrations read from a dataset or a recording).
+        """
+        return None
 
     def spaces(self) -> tuple[Any, Any]:
         """Gymnasium observation and action spaces of this task's episodes (the observation is

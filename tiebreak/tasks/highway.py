@@ -42,6 +42,8 @@ class HighwayTask(Task):
     failure_measure: ClassVar[str | None] = "collision_rate"
     irl_inputs: ClassVar[tuple[str, ...]] = ("demos", "train")
     relearn_methods: ClassVar[tuple[str, ...]] = ("filter", "tiebreak")
+    relearn_epsilon: ClassVar[float] = 1.0  # lookahead units: admits no first action the planner
+                                            # expects to crash (a crash forfeits the completion bonus)
 
     @classmethod
     def check_config(cls, cfg: DictConfig) -> None:
@@ -301,7 +303,7 @@ class HighwayTask(Task):
         the kept demonstrations."""
         if method.name != "tiebreak":
             return super().relearn(method, user, kept, setup, removed)
-        eps = float(method.epsilon)
+        eps = float(method.epsilon if method.epsilon is not None else self.relearn_epsilon)
         spec = {**self.user_policy(user), "tiebreak": {"epsilon": eps}}
         return spec, Recovered({"loss": np.zeros(1), "grad_norm": np.zeros(1)},
                                {"epsilon": eps})

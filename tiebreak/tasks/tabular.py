@@ -49,6 +49,8 @@ class TabularTask(Task):
     failure_measure: ClassVar[str | None] = "failure_rate"
     exact: ClassVar[bool] = True
     value_method: ClassVar[str] = "exact"
+    horizon_from_env: ClassVar[bool] = False
+    """The env itself may say how many steps an episode has (``env.horizon`` then optional)."""
 
     @classmethod
     def horizon_of(cls, cfg: Any) -> int:
@@ -70,7 +72,7 @@ class TabularTask(Task):
         if cfg.irl.name != "deep_maxent" and cfg.irl.absorbing not in (None, "zero", "learned"):
             raise ConfigError(f"irl.absorbing={cfg.irl.absorbing} is unknown: expected zero or "
                               "learned")
-        if cfg.env.horizon is None and not cfg.env.get("generate"):
+        if cfg.env.horizon is None and not cfg.env.get("generate") and not cls.horizon_from_env:
             raise ConfigError(f"env={cfg.env.name} sets no env.horizon (steps per episode)")
         kinds = str(cfg.env.features).split("+")
         if not kinds or any(k not in cls.feature_kinds for k in kinds) or len(set(kinds)) < len(
@@ -175,6 +177,16 @@ class TabularTask(Task):
         mdp = self.mdp
         return ~mdp.terminal & (mdp.failure_prob().max(1) > 0)
 
+    @property
+    def anchored(self) -> bool:
+        """Whether Boltzmann-rational IRL anchors on the true reward: ``irl.anchor``, or where
+        it is null, whether the true reward is paid on arrival in a state (a per-transition
+        reward has no state feature to anchor on)."""
+        if self.cfg.irl.name != "boltzmann":
+            return False
+        anchor = self.cfg.irl.get("anchor")
+        return bool(anchor) if anchor is not None else np.ndim(self.mdp.rewards) == 1
+
     def _check_anchor(self) -> None:
         if self.cfg.irl.get("anchor") and np.ndim(self.mdp.rewards) != 1:
             raise ConfigError(f"irl.anchor=true needs a true reward paid on arrival in a state; "
@@ -250,6 +262,19 @@ class TabularTask(Task):
                     seeds: np.random.SeedSequence) -> Episodes:
         p = Persona.from_config(name, persona)
         return p.demonstrate(self.mdp, p.reward(self.mdp, self.states_matching), n, seeds)
+
+    def oracle_policy(self, name: str, persona: Mapping[str, Any]) -> np.ndarray | None:
+        """The persona's own reward (:meth:`Persona.reward`: the shape of the model's reward,
+        or ``[S, A, S]`` with a term on failures) planned by finite-horizon backward induction
+        on the task's model under the persona's ``gamma``: the deterministic greedy
+        ``[H, S, A]`` policy (ties to the lowest action), the limit of the persona's Boltzmann
+        demonstrator as its rationality grows. None for demonstrations read from a dataset
+        (``minari``) or a recording (``recorded``): their reward is unknown."""
+        if persona.get("minari") or persona.get("recorded"):
+            return None
+        p = Persona.from_config(name, persona)
+        _, Q = finite_horizon_vi(self.mdp, p.reward(self.mdp, self.states_matching), p.gamma)
+        return greedy_policy(Q)
 
     def spaces(self) -> tuple[Any, Any]:
         import gymnasium as gym
@@ -362,7 +387,8 @@ class TabularTask(Task):
             return self._relearn_irl(method, kept, removed)
         if method.name != "tiebreak":
             return super().relearn(method, user, kept, setup)
-        eps = float(method.epsilon) * self.epsilon_unit
+        eps = float(method.epsilon if method.epsilon is not None else self.relearn_epsilon
+                    ) * self.epsilon_unit
         g, mdp = float(self.cfg.risk.gamma), self.mdp
         V_true, Q_true = finite_horizon_vi(mdp, gamma=g)
         allowed = Q_true >= V_true[:-1, :, None] - eps - 1e-9  # [H, S, A]
@@ -382,7 +408,7 @@ class TabularTask(Task):
                "workers": self.irl_threads(self.cfg)}
         if ic.get("tau") is not None:
             out["tau"] = float(ic.tau)
-        if ic.get("anchor"):  # (checked by preflight, before anything runs; here for API use)
+        if self.anchored:  # (checked by preflight, before anything runs; here for API use)
             self._check_anchor()
             out["anchor"] = np.asarray(self.mdp.rewards, float)
         return out

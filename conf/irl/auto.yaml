@@ -1,0 +1,3 @@
+# The method's default, resolved from the task (tiebreak/pipeline/defaults.py; docs/method.md
+# "Defaults"): boltzmann where the task's model is known, else sampled.
+name: auto

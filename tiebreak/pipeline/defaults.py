@@ -1,0 +1,107 @@
+"""The method's defaults, resolved from what the task *is* (docs/method.md, "Defaults").
+
+An env file describes a task (its map or id, dynamics, horizon, features, failures); it sets no
+learner, IRL, remedy or risk option. Those groups default to ``auto``, and :func:`resolve`
+replaces every ``auto`` by the option that one rule table chooses from the task kind's traits
+(:class:`~tiebreak.tasks.Task`: ``exact``, ``learners``, ``relearn_methods``,
+``relearn_epsilon``). A group the user (or their own env file) chose is never changed.
+
+``profile`` selects the table: ``default`` (the rules below) or ``thesis`` (the thesis's own
+choices: Q-learning, MaxEnt IRL, filtering; ``+experiment=thesis``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+from omegaconf import DictConfig, OmegaConf
+
+from tiebreak.errors import ConfigError
+from tiebreak.tasks import Task, task_class
+
+AUTO = "auto"
+GROUPS = ("learner", "irl", "relearn")
+PROFILES = ("default", "thesis")
+
+
+@dataclass(frozen=True)
+class Choice:
+    """One resolved default."""
+
+    key: str
+    """The group (``learner``) or key (``relearn.epsilon``) resolved."""
+    value: str
+    """The option or value chosen."""
+    rule: str
+    """Why, in words (``--info``, the run record)."""
+    composed: bool = True
+    """Whether the config is composed again with it chosen (a group); False: the task applies
+    it where the key is null (``relearn.epsilon``), so sweeps and keys do not depend on it."""
+
+    @property
+    def override(self) -> str:
+        return f"{self.key}={self.value}"
+
+
+def _learner(cls: type[Task], profile: str) -> Choice:
+    if profile == "thesis" and "qlearning" in cls.learners:
+        return Choice("learner", "qlearning", "thesis: tabular Q-learning, checked against "
+                      "value iteration")
+    if cls.exact and "value_iteration" in cls.learners:
+        return Choice("learner", "value_iteration", "the task's model is known: plan exactly")
+    return Choice("learner", cls.learners[0], "no model: the task's own learner")
+
+
+def _irl(cls: type[Task], profile: str) -> Choice:
+    if not cls.exact:
+        return Choice("irl", "sampled", "no model: MaxEnt IRL on importance-weighted samples")
+    if profile == "thesis":
+        return Choice("irl", "maxent", "thesis: linear MaxEnt IRL")
+    return Choice("irl", "boltzmann", "the task's model is known: Boltzmann-rational IRL, "
+                  "exact, free of MaxEnt's termination bias (anchored on the true reward where "
+                  "it is paid on arrival)")
+
+
+def _relearn(cls: type[Task], profile: str) -> Choice:
+    if profile != "thesis" and "tiebreak" in cls.relearn_methods:
+        return Choice("relearn", "tiebreak", "the preference may only break ties among "
+                      "actions within relearn.epsilon of the best true-reward value")
+    return Choice("relearn", "filter", ("thesis: " if profile == "thesis" else "")
+                  + "MaxEnt IRL again on the demonstrations within the bounds")
+
+
+RULES = {"learner": _learner, "irl": _irl, "relearn": _relearn}
+
+
+def pending(cfg: DictConfig) -> list[str]:
+    """The groups of ``cfg`` still at ``auto``."""
+    return [g for g in GROUPS if str(OmegaConf.select(cfg, f"{g}.name")) == AUTO]
+
+
+def choices(cfg: DictConfig) -> list[Choice]:
+    """The defaults to resolve in ``cfg`` (composed with its ``auto`` groups): one
+    :class:`Choice` per ``auto`` group, and the values that follow from them."""
+    profile = str(cfg.get("profile", "default"))
+    if profile not in PROFILES:
+        raise ConfigError(f"profile={profile} is unknown: expected {' or '.join(PROFILES)}")
+    cls = task_class(str(cfg.env.kind))
+    out = [RULES[g](cls, profile) for g in pending(cfg)]
+    relearn = next((c.value for c in out if c.key == "relearn"), cfg.relearn.get("name"))
+    if relearn == "tiebreak" and OmegaConf.select(cfg, "relearn.epsilon") is None:
+        out.append(Choice("relearn.epsilon", f"{cls.relearn_epsilon:g}",
+                          f"the task kind's slack per decision ({cls.kind})", composed=False))
+    return out
+
+
+def record(found: list[Choice]) -> dict[str, str]:
+    """What the config's ``resolved`` key keeps of the choices (key -> "value: rule")."""
+    return {c.key: f"{c.value}: {c.rule}" for c in found}
+
+
+def resolved_lines(cfg: DictConfig) -> list[str]:
+    """``--info``'s lines for the resolved defaults of a composed config."""
+    node: Any = cfg.get("resolved") or {}
+    if not node:
+        return ["Resolved defaults: none (every group was chosen)"]
+    return ["Resolved defaults (key: option: why):"] + [f"  {k}: {v}" for k, v in node.items()]
