@@ -17,6 +17,7 @@ _REGISTRY: dict[str, type[Task] | str] = {
     "grid": "tiebreak.tasks.tabular:GridTask",
     "factory": "tiebreak.tasks.tabular:FactoryTask",
     "toytext": "tiebreak.tasks.toytext:ToyTextTask",
+    "tabular_model": "tiebreak.tasks.model:TabularModelTask",
     "highway": "tiebreak.tasks.highway:HighwayTask",
 }
 

@@ -20,15 +20,42 @@ Failures (the risky-state measure) are transitions paying at most ``env.failure.
 from __future__ import annotations
 
 from collections.abc import Mapping
+from dataclasses import replace
 from functools import cached_property
 from typing import Any, ClassVar
 
 import numpy as np
 
 from tiebreak.errors import ConfigError
-from tiebreak.mdp import TabularMDP
+from tiebreak.mdp import SparseTransitions, TabularMDP
 from tiebreak.tasks.base import StateGroups, plain
 from tiebreak.tasks.tabular import TabularTask
+
+SPARSE_FROM = 256
+"""Models of at least this many states hold their transitions as successor lists."""
+
+
+def make_registered(env_id: str, kwargs: Mapping[str, Any] | None = None) -> Any:
+    """``gymnasium.make`` of a registered id. An id with a ``module:`` part is refused: gymnasium
+    would import that module, and a config runs no code but its plug-ins (env.kind, env.factory).
+    seals' ids are registered by importing seals, done only for ``seals/`` ids."""
+    import gymnasium as gym
+
+    if ":" in env_id:
+        raise ConfigError(f"env.id={env_id}: an id with a 'module:' part makes gymnasium import "
+                          "that module; give a registered id (a task of your own plugs in by "
+                          "env.kind=module:Class or env.factory)")
+    if env_id.startswith("seals/"):
+        try:
+            import seals  # noqa: F401  (registers the seals/ ids)
+        except ImportError as err:
+            raise ConfigError(f"env.id={env_id} needs seals, which is not installed: pip "
+                              "install 'tiebreak[seals]'") from err
+    try:
+        return gym.make(env_id, **dict(kwargs or {}))
+    except Exception as err:  # unknown id, bad kwargs: gymnasium raises many kinds
+        msg = " ".join(str(err).split())  # one line, whatever gymnasium's message holds
+        raise ConfigError(f"env.id={env_id}: cannot make it ({msg})") from err
 
 
 def table_model(P: Mapping[int, Mapping[int, list]], start: np.ndarray, horizon: int,
@@ -115,13 +142,8 @@ class ToyTextTask(TabularTask):
                               "CliffWalking-v1)")
 
     def make_env(self) -> Any:
-        import gymnasium as gym
-
         e = self.cfg.env
-        try:
-            env = gym.make(str(e.id), **plain(e.kwargs))
-        except Exception as err:  # unknown id, bad kwargs: gymnasium raises many kinds
-            raise ConfigError(f"env.id={e.id}: cannot make it ({err})") from err
+        env = make_registered(str(e.id), plain(e.kwargs))
         if not isinstance(getattr(env.unwrapped, "P", None), dict):
             raise ConfigError(f"env.id={e.id} has no transition table env.unwrapped.P")
         return env
@@ -141,9 +163,14 @@ class ToyTextTask(TabularTask):
 
     @cached_property
     def mdp(self) -> TabularMDP:
+        """The table's model; as successor lists from :data:`SPARSE_FROM` states on (a toy-text
+        state has a few successors: Taxi's dense [1005, 6, 1005] table made every backward
+        pass about 30x slower than its successor lists)."""
         from tiebreak.mdp import validate_mdp
 
         mdp = self._model[0]
+        if mdp.n_states >= SPARSE_FROM:
+            mdp = replace(mdp, transitions=SparseTransitions.from_dense(mdp.transitions))
         try:
             validate_mdp(mdp)
         except ValueError as err:
@@ -153,26 +180,35 @@ class ToyTextTask(TabularTask):
     # ----------------------------------------------------------------- the picture
 
     @cached_property
+    def n_env(self) -> int:
+        """Number of env states (the table's rows; shadows come on top)."""
+        return len(self.env.unwrapped.P)
+
+    @cached_property
     def shape(self) -> tuple[int, int] | None:
-        """``(rows, cols)`` of grid-shaped envs (FrozenLake's ``desc``, CliffWalking's
-        ``shape``); None for others (Taxi)."""
-        u = self.env.unwrapped
-        if getattr(u, "desc", None) is not None and np.ndim(u.desc) == 2:
-            return tuple(np.shape(u.desc))
+        """``(rows, cols)`` where the env's map is one cell per env state (FrozenLake's
+        ``desc``, CliffWalking's ``shape``); None otherwise. Taxi's 7x11 ``desc`` is a drawing
+        of 500 states (taxi cell, passenger, destination), not a grid of them."""
+        u, n = self.env.unwrapped, self.n_env
+        desc = getattr(u, "desc", None)
+        if desc is not None and np.ndim(desc) == 2 and np.size(desc) == n:
+            return tuple(int(x) for x in np.shape(desc))
         shape = getattr(u, "shape", None)
-        if shape is not None and len(shape) == 2 and int(np.prod(shape)) == len(u.P):
+        if shape is not None and len(shape) == 2 and int(np.prod(shape)) == n:
             return tuple(int(x) for x in shape)
         return None
 
     @cached_property
     def chars(self) -> np.ndarray | None:
-        """Map characters: FrozenLake's own (S F H G); CliffWalking's drawn as S . C G."""
-        u = self.env.unwrapped
-        if getattr(u, "desc", None) is not None and np.ndim(u.desc) == 2:
-            return np.vectorize(lambda b: b.decode() if isinstance(b, bytes) else str(b))(
-                np.asarray(u.desc))
+        """Map characters, one per env state: FrozenLake's own (S F H G); CliffWalking's drawn
+        as S . C G; None where the map is not one cell per state (Taxi)."""
         if self.shape is None:
             return None
+        u = self.env.unwrapped
+        desc = getattr(u, "desc", None)
+        if desc is not None and np.shape(desc) == self.shape:
+            return np.vectorize(lambda b: b.decode() if isinstance(b, bytes) else str(b))(
+                np.asarray(desc))
         chars = np.full(self.shape, ".", dtype="<U1")
         cliff = getattr(u, "_cliff", None)
         if cliff is not None and np.shape(cliff) == self.shape:
@@ -185,15 +221,33 @@ class ToyTextTask(TabularTask):
         chars[tuple(goal)] = "G"
         return chars
 
+    def accepted_tokens(self) -> str:
+        """What a preference token may be on this env (for the refusal's message)."""
+        states = f"s<index> (an env state, s0-s{self.n_env - 1})"
+        if self.shape is None:
+            return (f"{states}; its map is not one cell per state, so neither map characters "
+                    "nor row,col")
+        rows, cols = self.shape
+        chars = " ".join(sorted(set(self.chars.ravel()) - {"."}))
+        return f"row,col on the {rows}x{cols} map, a map character ({chars}) or {states}"
+
     def states_matching(self, token: str) -> np.ndarray:
-        """Model states of ``"row,col"`` (grid-shaped envs), a map character, or ``"s<index>"``
-        (an env state); shadows of those states included."""
+        """Model states of ``"row,col"`` and map characters (maps of one cell per env state),
+        or ``"s<index>"`` (an env state); shadows of those states included. A token that names
+        no state is refused, never read as something else."""
         origin = self._model[1]
         token = str(token).strip()
+        refuse = ConfigError(f"persona preference: {token!r} names no state of "
+                             f"env={self.cfg.env.name}, which accepts {self.accepted_tokens()}")
         if token.startswith("s") and token[1:].isdigit():
+            if int(token[1:]) >= self.n_env:
+                raise refuse
             env_states = [int(token[1:])]
         elif "," in token and self.shape is not None:
-            r, c = (int(x) for x in token.split(","))
+            try:
+                r, c = (int(x) for x in token.split(","))
+            except ValueError:
+                raise refuse from None
             if not (0 <= r < self.shape[0] and 0 <= c < self.shape[1]):
                 raise ConfigError(f"persona preference: cell {token!r} is outside the "
                                   f"{self.shape[0]}x{self.shape[1]} map")
@@ -201,18 +255,16 @@ class ToyTextTask(TabularTask):
         elif self.chars is not None and len(token) == 1:
             env_states = np.flatnonzero(self.chars.ravel() == token).tolist()
         else:
-            env_states = []
+            raise refuse
         hit = np.flatnonzero(np.isin(origin, env_states))
         if hit.size == 0:
-            raise ConfigError(f"persona preference: {token!r} names no state of "
-                              f"env={self.cfg.env.name}")
+            raise refuse
         return hit
 
     def state_groups(self) -> StateGroups:
         origin = self._model[1]
         if self.shape is None:  # every env state its own group, shadows with their original
-            n_env = len(self.env.unwrapped.P)
-            return StateGroups(origin, [[int(s)] for s in range(n_env)])
+            return StateGroups(origin, [[int(s)] for s in range(self.n_env)])
         rows, cols = self.shape
         cells = np.array([[s // cols, s % cols] for s in range(rows * cols)])
         return StateGroups(origin, cells.tolist(), (rows, cols), cells, self.chars)
