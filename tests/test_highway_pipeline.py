@@ -63,9 +63,9 @@ def test_highway_config_errors(tmp_path):
     bad = run_cli("run", "env=highway", "irl.absorbing=sink", cwd=tmp_path)
     assert bad.returncode == 2 and "irl.absorbing=sink is unknown" in bad.stderr
     bad = run_cli("run", "env=highway", "irl=deep_maxent", "irl.absorbing=learned", cwd=tmp_path)
-    assert bad.returncode == 2 and "needs irl=maxent" in bad.stderr
+    assert bad.returncode == 2 and "needs irl=sampled" in bad.stderr
     bad = run_cli("run", "env=highway", "irl=deep_maxent", "irl.rounds=3", cwd=tmp_path)
-    assert bad.returncode == 2 and "irl.rounds > 1 needs irl=maxent" in bad.stderr
+    assert bad.returncode == 2 and "irl.rounds > 1 needs irl=sampled" in bad.stderr
     bad = run_cli("record-keyboard", cwd=tmp_path)
     assert bad.returncode == 2 and "no keyboard recorder" in bad.stderr
     bad = run_cli("irl", "--keyboard", cwd=tmp_path)

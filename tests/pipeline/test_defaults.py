@@ -84,3 +84,11 @@ def test_info_says_what_was_resolved_and_a_mixed_sweep_is_refused(tmp_path):
     bad = run_cli("run", "-m", "env=grid,highway", "scale=smoke", cwd=tmp_path)
     assert bad.returncode == 2 and "defaults differ" in bad.stderr
     assert len(bad.stderr.strip().splitlines()) == 1 and "Traceback" not in bad.stderr
+
+
+def test_a_remedy_on_maxent_weights_resolves_maxent_and_highway_refuses_exact_irl(tmp_path):
+    cfg = compose(["relearn=prior"])
+    assert cfg.irl.name == "maxent" and cfg.resolved["irl"].startswith("maxent: relearn=prior")
+    bad = run_cli("run", "env=highway", "irl=maxent", cwd=tmp_path)
+    assert bad.returncode == 2 and "irl=sampled, the default" in bad.stderr
+    assert len(bad.stderr.strip().splitlines()) == 1

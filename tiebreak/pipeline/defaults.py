@@ -44,7 +44,7 @@ class Choice:
         return f"{self.key}={self.value}"
 
 
-def _learner(cls: type[Task], profile: str) -> Choice:
+def _learner(cls: type[Task], profile: str, relearn: str | None = None) -> Choice:
     if profile == "thesis" and "qlearning" in cls.learners:
         return Choice("learner", "qlearning", "thesis: tabular Q-learning, checked against "
                       "value iteration")
@@ -53,17 +53,20 @@ def _learner(cls: type[Task], profile: str) -> Choice:
     return Choice("learner", cls.learners[0], "no model: the task's own learner")
 
 
-def _irl(cls: type[Task], profile: str) -> Choice:
+def _irl(cls: type[Task], profile: str, relearn: str | None = None) -> Choice:
     if not cls.exact:
         return Choice("irl", "sampled", "no model: MaxEnt IRL on importance-weighted samples")
     if profile == "thesis":
         return Choice("irl", "maxent", "thesis: linear MaxEnt IRL")
+    if relearn in ("prior", "failures"):
+        return Choice("irl", "maxent", f"relearn={relearn} puts a prior on (or contrasts) "
+                      "linear MaxEnt IRL's weights")
     return Choice("irl", "boltzmann", "the task's model is known: Boltzmann-rational IRL, "
                   "exact, free of MaxEnt's termination bias (anchored on the true reward where "
                   "it is paid on arrival)")
 
 
-def _relearn(cls: type[Task], profile: str) -> Choice:
+def _relearn(cls: type[Task], profile: str, relearn: str | None = None) -> Choice:
     if profile != "thesis" and "tiebreak" in cls.relearn_methods:
         return Choice("relearn", "tiebreak", "the preference may only break ties among "
                       "actions within relearn.epsilon of the best true-reward value")
@@ -86,7 +89,8 @@ def choices(cfg: DictConfig) -> list[Choice]:
     if profile not in PROFILES:
         raise ConfigError(f"profile={profile} is unknown: expected {' or '.join(PROFILES)}")
     cls = task_class(str(cfg.env.kind))
-    out = [RULES[g](cls, profile) for g in pending(cfg)]
+    chosen = str(OmegaConf.select(cfg, "relearn.name"))
+    out = [RULES[g](cls, profile, chosen) for g in pending(cfg)]
     relearn = next((c.value for c in out if c.key == "relearn"), cfg.relearn.get("name"))
     if relearn == "tiebreak" and OmegaConf.select(cfg, "relearn.epsilon") is None:
         out.append(Choice("relearn.epsilon", f"{cls.relearn_epsilon:g}",

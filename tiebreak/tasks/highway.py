@@ -55,7 +55,10 @@ class HighwayTask(Task):
         lc, ic = cfg.learner, cfg.irl
         if ic.name == "boltzmann":
             raise ConfigError("irl=boltzmann needs a tabular task (exact backward induction); "
-                              "highway's IRL is sample-based: irl=maxent or irl=deep_maxent")
+                              "highway's IRL is sample-based: irl=sampled or irl=deep_maxent")
+        if ic.get("background_per_policy") is None or ic.get("background_epsilon") is None:
+            raise ConfigError(f"irl={ic.name} has no background samples on env=highway: its IRL "
+                              "is sample-based (irl=sampled, the default, or irl=deep_maxent)")
         hw = cfg.env.highway or {}
         for key, low in (("lanes_count", 1), ("vehicles_count", 0), ("duration", 1),
                          ("policy_frequency", 1), ("simulation_frequency", 1)):
@@ -75,13 +78,13 @@ class HighwayTask(Task):
         if ic.get("absorbing") not in (None, "zero", "learned"):
             raise ConfigError(f"irl.absorbing={ic.absorbing} is unknown: expected zero or learned")
         if ic.get("absorbing") == "learned" and ic.name == "deep_maxent":
-            raise ConfigError("irl.absorbing=learned needs irl=maxent on highway (a weight of "
+            raise ConfigError("irl.absorbing=learned needs irl=sampled on highway (a weight of "
                               "its own for the steps after a crash)")
         check(0.0 < ic.background_epsilon <= 1.0, "irl.background_epsilon", "in (0, 1]")
         if ic.get("rounds") is not None:
             check(ic.rounds >= 1, "irl.rounds", ">= 1")
             if ic.rounds > 1 and ic.name == "deep_maxent":
-                raise ConfigError("irl.rounds > 1 needs irl=maxent on highway (the rounds refit "
+                raise ConfigError("irl.rounds > 1 needs irl=sampled on highway (the rounds refit "
                                   "the linear reward)")
 
     def key_config(self, stage: str) -> dict[str, Any]:
