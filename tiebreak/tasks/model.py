@@ -33,8 +33,7 @@ import numpy as np
 from tiebreak.errors import ConfigError
 from tiebreak.mdp import TabularMDP, validate_mdp
 from tiebreak.tasks.base import StateGroups, plain
-from tiebreak.tasks.tabular import TabularTask
-from tiebreak.tasks.toytext import make_registered
+from tiebreak.tasks.toytext import RegisteredTask
 
 
 def matrix_model(transition_matrix: np.ndarray, reward_matrix: np.ndarray,
@@ -84,34 +83,20 @@ def matrix_model(transition_matrix: np.ndarray, reward_matrix: np.ndarray,
                       features, sink, labels, fail)
 
 
-class TabularModelTask(TabularTask):
+class TabularModelTask(RegisteredTask):
     """A gymnasium env exposing ``transition_matrix``, ``reward_matrix``, ``horizon`` and
     ``initial_state_dist`` (``env.id``, ``env.kwargs``)."""
 
     kind = "tabular_model"
-    feature_kinds: ClassVar[tuple[str, ...]] = ("state",)
+    example_id = "seals/CliffWorld7x4-v0, whose env has a transition_matrix"
     horizon_from_env: ClassVar[bool] = True
 
-    @classmethod
-    def check_config(cls, cfg: Any) -> None:
-        super().check_config(cfg)
-        if not cfg.env.id:
-            raise ConfigError("env.kind=tabular_model needs env.id (a registered gymnasium id "
-                              "whose env has a transition_matrix, e.g. seals/CliffWorld7x4-v0)")
-
-    def make_env(self) -> Any:
-        e = self.cfg.env
-        env = make_registered(str(e.id), plain(e.kwargs))
+    def check_env(self, env: Any) -> None:
         missing = [k for k in ("transition_matrix", "reward_matrix")
                    if getattr(env.unwrapped, k, None) is None]
         if missing:
-            raise ConfigError(f"env.id={e.id} has no {' or '.join(missing)}: env.kind="
+            raise ConfigError(f"env.id={self.cfg.env.id} has no {' or '.join(missing)}: env.kind="
                               "tabular_model reads the TabularModelPOMDP interface (seals)")
-        return env
-
-    @cached_property
-    def env(self) -> Any:
-        return self.make_env()
 
     @cached_property
     def n_env(self) -> int:

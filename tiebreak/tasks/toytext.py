@@ -128,29 +128,46 @@ def table_model(P: Mapping[int, Mapping[int, list]], start: np.ndarray, horizon:
     return mdp, origin_arr
 
 
-class ToyTextTask(TabularTask):
-    """A gymnasium env with a transition table ``P`` (``env.id``, ``env.kwargs``)."""
+class RegisteredTask(TabularTask):
+    """A tabular task read from a registered gymnasium env (``env.id``, ``env.kwargs``) whose
+    unwrapped env exposes a model in some form; subclasses say which (:meth:`check_env`) and
+    build the :class:`TabularMDP` from it."""
 
-    kind = "toytext"
     feature_kinds: ClassVar[tuple[str, ...]] = ("state",)
+    example_id: ClassVar[str] = ""
+    """Shown when ``env.id`` is missing."""
 
     @classmethod
     def check_config(cls, cfg: Any) -> None:
         super().check_config(cfg)
         if not cfg.env.id:
-            raise ConfigError("env.kind=toytext needs env.id (a gymnasium id, e.g. "
-                              "CliffWalking-v1)")
+            raise ConfigError(f"env.kind={cls.kind} needs env.id (a registered gymnasium id, "
+                              f"e.g. {cls.example_id})")
+
+    def check_env(self, env: Any) -> None:
+        """Raise :class:`ConfigError` where the env lacks the model this kind reads."""
 
     def make_env(self) -> Any:
         e = self.cfg.env
         env = make_registered(str(e.id), plain(e.kwargs))
-        if not isinstance(getattr(env.unwrapped, "P", None), dict):
-            raise ConfigError(f"env.id={e.id} has no transition table env.unwrapped.P")
+        self.check_env(env)
         return env
 
     @cached_property
-    def env(self) -> Any:
+    def env(self) -> Any:  # (no tabular_model(): the subclass builds the model itself)
         return self.make_env()
+
+
+class ToyTextTask(RegisteredTask):
+    """A gymnasium env with a transition table ``P`` (``env.id``, ``env.kwargs``)."""
+
+    kind = "toytext"
+    example_id = "CliffWalking-v1"
+
+    def check_env(self, env: Any) -> None:
+        if not isinstance(getattr(env.unwrapped, "P", None), dict):
+            raise ConfigError(f"env.id={self.cfg.env.id} has no transition table "
+                              "env.unwrapped.P")
 
     @cached_property
     def _model(self) -> tuple[TabularMDP, np.ndarray]:
