@@ -5,7 +5,7 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 DEV_STAMP := $(VENV)/.installed-dev
 
-.PHONY: run test lint bench bench-highway bench-scale bench-calibration bench-peers clean
+.PHONY: run test lint bench bench-highway bench-scale bench-targets bench-calibration bench-peers clean
 
 $(STAMP): pyproject.toml
 	$(PY) -m venv $(VENV)
@@ -32,6 +32,9 @@ bench: $(STAMP)  ## speed figures, measured side by side in one run
 
 bench-scale: $(STAMP)  ## time and peak memory of every stage against grid size, horizon, demos, rollouts
 	$(BIN)/python bench/bench_scale.py
+
+bench-targets: $(STAMP)  ## the defaults' speed targets (user maps, generated 60x60, Taxi) beside irl=maxent
+	$(BIN)/python bench/bench_scale.py --targets --limit=240
 
 bench-calibration: $(STAMP)  ## the verdict's error: defaults vs exact oracle verdicts on 210 untuned cases (bench/out/calibration.json)
 	$(BIN)/python bench/bench_calibration.py

@@ -2,6 +2,11 @@
 a generated grid, its horizon, the number of demonstrations and of rollouts, with the fitted
 log-log slope of the total time against the number of states (``make bench-scale``).
 
+``--targets`` times the default pipeline on the tasks of the defaults' speed targets (a 30x30
+and a 100x100 one-hot user map read through ``--config-dir``, the generator's 60x60 on two
+seeds, Taxi) beside ``irl=maxent`` in the same run, with every persona's verdict against its
+oracle verdict (``ok``: they agree). A case that runs past ``--limit`` seconds is cut off.
+
 Each configuration runs in a fresh process (peak memory is per process) on a fresh store.
 """
 
@@ -11,6 +16,7 @@ import json
 import subprocess
 import sys
 import tempfile
+from pathlib import Path
 
 import numpy as np
 
@@ -18,7 +24,9 @@ CHILD = r"""
 import json, resource, sys, time
 from tiebreak.api import compose
 from tiebreak.pipeline import stages
-cfg = compose(sys.argv[1:])
+args = sys.argv[1:]
+config_dir = args.pop(0)[len("--config-dir="):] if args and args[0].startswith("--config-dir=") else None
+cfg = compose(args, config_dir=config_dir)
 out = {}
 for name, fn in (("train", stages.train_optimal), ("demos", stages.record_demos),
                  ("irl", stages.irl), ("rollout", stages.rollout), ("evaluate", stages.evaluate)):
@@ -31,16 +39,24 @@ res = art.manifest["summary"]
 out["peak_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
 out["states"] = None
 out["verdicts"] = {p: v["verdict"] for p, v in res["personas"].items()}
+out["oracle"] = {p: (v.get("oracle") or {}).get("verdict") for p, v in res["personas"].items()}
 from tiebreak.pipeline.context import Context
 out["states"] = Context(cfg).task.n_states
 print(json.dumps(out))
 """
 
 
-def run(overrides: list[str]) -> dict:
+def run(overrides: list[str], config_dir: str | None = None, env: str = "env=generated",
+        limit: float | None = None) -> dict:
     with tempfile.TemporaryDirectory() as root:
-        args = ["env=generated", f"artifacts.root={root}", "plots=false", *overrides]
-        p = subprocess.run([sys.executable, "-c", CHILD, *args], capture_output=True, text=True)
+        args = [env, f"artifacts.root={root}", "plots=false", *overrides]
+        if config_dir:
+            args.insert(0, f"--config-dir={config_dir}")
+        try:
+            p = subprocess.run([sys.executable, "-c", CHILD, *args], capture_output=True,
+                               text=True, timeout=limit)
+        except subprocess.TimeoutExpired:
+            return {"error": f"cut off after {limit:.0f} s"}
         if p.returncode:
             return {"error": p.stderr.strip().splitlines()[-1] if p.stderr else "failed"}
         return json.loads(p.stdout.strip().splitlines()[-1])
@@ -58,7 +74,46 @@ def show(label: str, r: dict) -> None:
           f"{r.get('passes', 0):6d}  {verdicts}")
 
 
+def targets(limit: float) -> None:
+    """The defaults' speed targets: the default pipeline and ``irl=maxent`` side by side."""
+    sys.path.insert(0, str(Path(__file__).parent))
+    from usermaps import write_user_map
+
+    print(f"{'target case':<30} {'irl':<9} {'target s':>8} {'total s':>8} {'irl s':>7} "
+          f"{'peak MB':>8}  verdicts (oracle agrees: ok)")
+    with tempfile.TemporaryDirectory() as conf:
+        u30 = write_user_map(Path(conf), 30, 7)
+        u100 = write_user_map(Path(conf), 100, 3, horizon=200)
+        cases = [("30x30 one-hot user map", f"env={u30}", ["personas=user"], conf, 20),
+                 ("generated 60x60, seed 5", "env=generated",
+                  ["env.generate.rows=60", "env.generate.seed=5"], None, 30),
+                 ("generated 60x60, seed 11", "env=generated",
+                  ["env.generate.rows=60", "env.generate.seed=11"], None, 30),
+                 ("100x100 one-hot, H=200", f"env={u100}", ["personas=user"], conf, 60),
+                 ("Taxi-v4", "env=taxi", [], None, 60)]
+        for label, env, ov, cdir, goal in cases:
+            for irl in ("default", "maxent"):
+                extra = [] if irl == "default" else ["irl=maxent"]
+                r = run([*ov, *extra], config_dir=cdir, env=env, limit=limit)
+                if "error" in r:
+                    print(f"{label:<30} {irl:<9} {goal:>8} {r['error']}")
+                    continue
+                total = sum(r[s] for s in ("train", "demos", "irl", "rollout", "evaluate"))
+                verdicts = ", ".join(
+                    f"{k} {v}{' ok' if r['oracle'].get(k) == v else ''}"
+                    for k, v in r["verdicts"].items())
+                print(f"{label:<30} {irl:<9} {goal:>8} {total:8.1f} {r['irl']:7.1f} "
+                      f"{r['peak_mb']:8.0f}  {verdicts}", flush=True)
+
+
 def main() -> None:
+    if "--targets" in sys.argv:
+        limit = 600.0
+        for a in sys.argv:
+            if a.startswith("--limit="):
+                limit = float(a.split("=", 1)[1])
+        targets(limit)
+        return
     sizes = [int(x) for x in (sys.argv[1:] or ["10", "20", "40", "60", "100"])]
     head = (f"{'config':<34} {'states':>7}   train   demos     irl rollout  evaluate  total s  "
             "peak MB passes")

@@ -169,3 +169,33 @@ def test_the_anchor_is_outside_the_penalty_and_estimates_the_rationality(grid_md
     assert user == pytest.approx(optimum, abs=1e-6)
     free = boltzmann_irl_mdp(m, demos, 1.0, l2=1.0)  # the same penalty on every weight
     assert np.abs(free.theta).max() < res.theta[-1]
+
+
+def test_the_adjoints_flush_leaves_the_gradient_unchanged(grid_mdp):
+    """The relative flush drops adjoints far below the gradient's scale: the gradient agrees
+    with the sweep that only flushes subnormals, to 1e-12 of its size."""
+    demos = Persona("x", 5.0, ()).demonstrate(grid_mdp, grid_mdp.rewards, 20, seed=3)
+    model = BoltzmannModel(grid_mdp, 1.0, 0.01, demos)
+    st = _steps(demos, grid_mdp.horizon)
+    r = np.random.default_rng(1).normal(size=grid_mdp.n_states)
+    v, flushed = model.nll(r, st)
+    model.flush = 0.0
+    w, full = model.nll(r, st)
+    assert v == w
+    np.testing.assert_allclose(flushed, full, rtol=0, atol=1e-12 * np.abs(full).max())
+
+
+def test_dense_one_hot_features_fit_as_their_sparse_form(grid_mdp):
+    """A dense, mostly-zero feature matrix (a toy-text model's one-hot) is multiplied as CSR:
+    the same fit as the sparse matrix itself."""
+    import dataclasses
+
+    from scipy.sparse import csr_array
+
+    onehot = np.eye(grid_mdp.n_states)
+    dense = dataclasses.replace(grid_mdp, features=onehot)
+    sparse = dataclasses.replace(grid_mdp, features=csr_array(onehot))
+    demos = Persona("x", 5.0, ()).demonstrate(grid_mdp, grid_mdp.rewards, 10, seed=4)
+    a = boltzmann_irl_mdp(dense, demos, 1.0, l2=0.1)
+    b = boltzmann_irl_mdp(sparse, demos, 1.0, l2=0.1)
+    np.testing.assert_allclose(a.theta, b.theta, rtol=1e-9, atol=1e-9)

@@ -40,6 +40,7 @@ from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
+from scipy.sparse import issparse
 
 from tiebreak.irl.maxent import (
     MaxEntResult,
@@ -57,6 +58,10 @@ try:
     import numba
 except ImportError:  # pragma: no cover - numba is a dependency
     numba = None
+
+FLUSH = 1e-15
+"""The adjoint sweep drops an adjoint below ``FLUSH`` times the adjoint mass injected so far
+(relative to the gradient's own scale: a dropped value changes no digit that L-BFGS reads)."""
 
 if numba is not None:
     from tiebreak.irl.maxent import _exp_nonpositive, _reachable
@@ -145,26 +150,45 @@ if numba is not None:
                     Vbn[n] += gamma * w * p
 
     @numba.njit(cache=True, nogil=True)
-    def _adjoint(nxt, prob, absorbing, gamma, reach, off, ds, M, G, rbar, Vb, Vbn):
+    def _adjoint(nxt, prob, absorbing, gamma, reach, off, ds, M, G, rbar, Vb, Vbn, flush):
         """The reverse-mode sweep (module docstring): ``rbar [S]``, the loss's derivative with
-        respect to every state's arrival reward."""
+        respect to every state's arrival reward; an adjoint below ``flush`` times the mass
+        injected so far is dropped (:data:`FLUSH`)."""
         S, A, K = nxt.shape
         H = reach.shape[0]
         rbar[:] = 0.0
         Vb[:] = 0.0
+        live = np.empty(S, np.int64)  # the states whose adjoint survived the flush, and count
+        n = 0
+        mass = 0.0  # sum of |G| injected so far: the scale of every adjoint that follows
         for t in range(H):
             Vbn[:] = 0.0
-            for s in range(S):
+            for i in range(n):
+                s = live[i]
                 v = Vb[s]
-                if v == 0.0 or reach[t, s] == 0 or absorbing[s]:
+                if reach[t, s] == 0 or absorbing[s]:
                     continue
                 for a in range(A):
-                    _spread(nxt, prob, absorbing, gamma, s, a, v * M[t, s, a], rbar, Vbn)
+                    w = v * M[t, s, a]
+                    if w != 0.0:
+                        _spread(nxt, prob, absorbing, gamma, s, a, w, rbar, Vbn)
             for j in range(off[t], off[t + 1]):
                 for a in range(A):
+                    mass += abs(G[j, a])
                     _spread(nxt, prob, absorbing, gamma, ds[j], a, G[j, a], rbar, Vbn)
-            for s in range(S):  # flush what is too small to matter before it goes subnormal
-                Vb[s] = Vbn[s] if abs(Vbn[s]) >= 1e-280 else 0.0
+            # flush what cannot move the gradient: an adjoint below FLUSH x the mass injected
+            # contributes at most that much per remaining step to rbar (gamma <= 1: the mass
+            # only shrinks), far below the optimiser's tolerance; it also keeps subnormal
+            # floats out of the sweep
+            floor = max(flush * mass, 1e-280)
+            n = 0
+            for s in range(S):
+                v = Vbn[s]
+                Vb[s] = 0.0
+                if abs(v) >= floor:
+                    Vb[s] = v
+                    live[n] = s
+                    n += 1
 
 
 @dataclasses.dataclass(frozen=True)
@@ -214,6 +238,8 @@ class BoltzmannModel:
         """``[H, S, A]`` the backup's weights ``mu_t(a|s)`` of the last call (scratch)."""
         self.Vn, self.Vc, self.rbar = np.empty(S), np.empty(S), np.empty(S)
         self.passes, self.hessians = 0, 0
+        self.flush = FLUSH
+        """The adjoint sweep's relative flush (0: only what would go subnormal)."""
         self.stop: threading.Event | None = None
         """Set by another thread to abandon this model's work (the next call raises)."""
 
@@ -239,7 +265,7 @@ class BoltzmannModel:
         if not grad:
             return float(v), None
         _adjoint(self.nxt, self.prob, self.absorbing, self.gamma, self.reach, st.off, st.s,
-                 self.pi, G, self.rbar, self.Vn, self.Vc)
+                 self.pi, G, self.rbar, self.Vn, self.Vc, self.flush)
         return float(v), self.rbar.copy()
 
 
@@ -300,6 +326,21 @@ def _select_penalty(model: BoltzmannModel, phi: Any, demos: Episodes, free: np.n
     return best, best_theta
 
 
+def _sparse_if_mostly_zero(phi: Any) -> Any:
+    """``phi`` as a CSR array where at most a tenth of a dense ``[S, F]`` is non-zero (one-hot
+    features of a toy-text model): every pass multiplies by it twice, and a dense product of a
+    one-hot matrix is mostly multiplications by 0 (and runs on BLAS threads that fight the
+    fold threads)."""
+    if issparse(phi) or phi.size < 4096:
+        return phi
+    phi = np.asarray(phi, float)
+    if np.count_nonzero(phi) > 0.1 * phi.size:
+        return phi
+    from scipy.sparse import csr_array
+
+    return csr_array(phi)
+
+
 def boltzmann_irl_mdp(mdp: TabularMDP, demos: Episodes, gamma: float, *,
                       tau: float = 0.01, anchor: np.ndarray | None = None,
                       l2: float | None = None,
@@ -325,7 +366,7 @@ def boltzmann_irl_mdp(mdp: TabularMDP, demos: Episodes, gamma: float, *,
         raise ValueError(f"irl.tau={tau:g}: the backup temperature must be at least 1e-6")
     if l2 is None and not l2_grid:
         raise ValueError("l2=None chooses the penalty from l2_grid, which is empty")
-    phi = mdp.features
+    phi = _sparse_if_mostly_zero(mdp.features)
     if anchor is not None:
         a = np.asarray(anchor, float).reshape(-1, 1).copy()
         a[mdp.sink] = 0.0
