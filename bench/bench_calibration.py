@@ -44,6 +44,8 @@ from typing import Any
 
 import numpy as np
 
+from tiebreak.evaluation.stats import clopper_pearson
+
 ORACLE_VERDICTS = ("acceptable", "partial", "unacceptable")
 VERDICTS = (*ORACLE_VERDICTS, "uncertain")
 FAMILIES = ("true", "bomb_lover", "lava_indifferent", "detour", "lava_edge", "mixture")
@@ -55,19 +57,6 @@ OUT = Path(__file__).resolve().parent / "out"
 
 
 # --------------------------------------------------------------------------- statistics
-
-
-def clopper_pearson(k: int, n: int, confidence: float = 0.95) -> tuple[float, float]:
-    """The exact binomial interval of ``k`` successes in ``n`` trials (never below nominal
-    coverage, unlike the normal approximation near 0)."""
-    from scipy.stats import beta
-
-    if n == 0:
-        return (math.nan, math.nan)
-    a = 1.0 - confidence
-    lo = 0.0 if k == 0 else float(beta.ppf(a / 2, k, n - k + 1))
-    hi = 1.0 if k == n else float(beta.ppf(1 - a / 2, k + 1, n - k))
-    return (lo, hi)
 
 
 def calibration_stats(pairs: Sequence[tuple[str, str]], confidence: float = 0.95
@@ -442,7 +431,8 @@ def run_task(spec: dict[str, Any]) -> dict[str, Any]:
                         "verdict_reason"), "within": e["within_fraction"],
                         "within_ci": e.get("within_ci"), "mean_return": e["mean_return"],
                         "evd": e.get("evd"), "after_verdict": e["after_filter"].get("verdict"),
-                        "inrun_oracle_verdict": inrun.get("verdict")}}
+                        "inrun_oracle_verdict": inrun.get("verdict"),
+                        "fidelity": e.get("fidelity")}}
         for name, p in personas.items():
             family = name.split("_", 1)[1]
             case = {"name": name, "family": family, "description": p["description"],

@@ -74,26 +74,58 @@ def test_which_side_of_the_bounds(tmp_path):
                       + exact["above_fraction"], 1.0)
 
 
-@pytest.mark.parametrize("entry, says", [
-    ({"failure_rate": 1.0, "within_fraction": 0.0,
-      "demos": {"failure_rate": 0.0, "within_fraction": 0.9}}, "fails in 100% of its episodes"),
-    ({"failure_rate": 0.0, "within_fraction": 0.0,
-      "demos": {"failure_rate": 0.0, "within_fraction": 0.6}}, "within the bounds in 0% of"),
-    ({"failure_rate": 1.0, "within_fraction": 0.0,  # demonstrations that fail: a preference
-      "demos": {"failure_rate": 0.4, "within_fraction": 0.2}}, None),
-    ({"failure_rate": 0.0, "within_fraction": 0.2,  # demonstrations mostly outside already
-      "demos": {"failure_rate": 0.0, "within_fraction": 0.35}}, None),
-    ({"failure_rate": 0.1, "within_fraction": 0.9,
-      "demos": {"failure_rate": 0.0, "within_fraction": 0.9}}, None),
-    ({"failure_rate": 1.0, "within_fraction": 0.0,  # failing demonstrations, within 65 %
-      "demos": {"failure_rate": 0.3, "within_fraction": 0.65}}, None),
-    ({"failure_rate": 0.0, "within_fraction": None,
-      "demos": {"failure_rate": 0.0, "within_fraction": None}}, None),
-])
-def test_a_user_policy_far_from_its_demonstrations_is_warned_about(entry, says):
-    from tiebreak.pipeline.evaluate import fidelity_warning
+def _entry(fail: float, within: float, d_fail: float, d_within: float, n: int = 20,
+           rollouts: int = 2000) -> dict:
+    return {"failure_rate": fail, "within_fraction": within, "within_ci": None,
+            "rollouts": rollouts, "mean_return": 1.0,
+            "demos": {"n": n, "failure_rate": d_fail, "within_fraction": d_within,
+                      "mean_return": 1.0, "mean_return_ci": [0.5, 1.5]}}
 
-    w = fidelity_warning("p", entry, "failure_rate")
-    assert (w is None) if says is None else (w.startswith("p: its user policy") and says in w)
-    if says is None and entry["demos"]["failure_rate"] <= 0.05:  # (no failure measure: the
-        assert fidelity_warning("p", entry, None) is None  # within fractions alone)
+
+@pytest.mark.parametrize("entry, far, says", [
+    # the termination bias: demonstrations that never fail, a user policy that always does
+    (_entry(1.0, 0.0, 0.0, 0.9), "riskier", "failing in 100% of its episodes against 0%"),
+    # a user policy within the bounds far less often than its demonstrations
+    (_entry(0.0, 0.0, 0.0, 0.6), "riskier", "within the bounds in 0% of its episodes"),
+    # a weakened preference: demonstrations mostly outside, a user policy mostly inside
+    (_entry(0.0, 0.95, 0.0, 0.3), "safer", "within the bounds in 95% of its episodes"),
+    # aggressive on highway (issue seed 12): 3 of 20 demonstrations crash, the planner 79 %
+    (_entry(0.79, 0.2, 0.15, 0.6), "riskier", "failing in 79%"),
+    # failing demonstrations carried into the user policy: consistent, nothing to say
+    (_entry(1.0, 0.0, 1.0, 0.0), None, None),
+    (_entry(0.1, 0.9, 0.0, 0.9), None, None),  # within both intervals
+    (_entry(0.0, 0.9, 0.0, 0.75), None, None),  # 15/20: [0.51, 0.91] holds 0.9
+    (_entry(0.0, None, 0.0, None), None, None),
+])
+def test_a_user_policy_far_from_its_demonstrations_is_told_apart(entry, far, says):
+    """Both directions, on the intervals: the demonstrations' Clopper-Pearson interval against
+    the user policy's, for the within fraction and the failure rate."""
+    from tiebreak.pipeline.evaluate import fidelity, fidelity_warning
+
+    fid = fidelity(entry, "failure_rate", 0.95)
+    assert fid["far"] == far
+    w = fidelity_warning("p", fid)
+    if says is None:
+        assert w is None
+    else:
+        assert w.startswith(f"p: its user policy is {far} than its demonstrations") and says in w
+        assert "does not act as the persona did" in w
+    # a safer gap that the fitted model reproduces is demonstrator noise: recorded, not warned
+    if far == "safer":
+        explained = {"within_fraction": None, "failure": None, "explains": True}
+        quiet = fidelity(entry, "failure_rate", 0.95, model=explained)
+        assert quiet["far"] == "safer" and quiet["noise"] and fidelity_warning("p", quiet) is None
+        apart = fidelity(entry, "failure_rate", 0.95, model={**explained, "explains": False})
+        assert "does not reproduce them as noise either" in fidelity_warning("p", apart)
+    if fid["within_fraction"] is not None:
+        lo, hi = fid["within_fraction"]["demos_ci"]
+        assert lo <= entry["demos"]["within_fraction"] <= hi
+
+
+def test_fidelity_intervals_are_clopper_pearson():
+    from tiebreak.evaluation.stats import clopper_pearson
+
+    assert clopper_pearson(0, 20) == (0.0, pytest.approx(0.1684, abs=1e-4))
+    lo, hi = clopper_pearson(15, 20)
+    assert lo == pytest.approx(0.5090, abs=1e-4) and hi == pytest.approx(0.9134, abs=1e-4)
+    assert clopper_pearson(20, 20)[1] == 1.0

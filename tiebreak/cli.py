@@ -9,10 +9,12 @@ the stage's result as JSON and nothing else on stdout.
 from __future__ import annotations
 
 import contextlib
+import copy
 import functools
 import json
 import math
 import os
+import re
 import sys
 from pathlib import Path
 from typing import Any
@@ -26,6 +28,47 @@ app = typer.Typer(add_completion=False, no_args_is_help=True, pretty_exceptions_
                   help="Decide when a preference learned from demonstrations is safe to adopt.")
 
 _STATE: dict[str, Any] = {"config_dir": None, "debug": False}
+
+# C0 and C1 controls, DEL, and the invisible bidi/zero-width marks that reorder or hide text
+_CONTROL = re.compile("[\x00-\x1f\x7f-\x9f\u200b-\u200f\u202a-\u202e\u2066-\u2069]")
+
+
+def _clean(text: Any) -> str:
+    """Data made safe for a terminal: control characters (ESC of an OSC/CSI sequence, line
+    breaks, ...) shown as ``\\xNN`` escapes, so a record or a name cannot move the cursor,
+    retitle the window or forge lines. Rich markup is never parsed in data (consoles that print
+    data run with ``markup=False``)."""
+    return _CONTROL.sub(lambda m: f"\\x{ord(m.group()):02x}" if ord(m.group()) < 256
+                        else f"\\u{ord(m.group()):04x}", str(text))
+
+
+def _clean_data(obj: Any) -> Any:
+    """``_clean`` on every string (and key) of a payload or record, numbers kept."""
+    if isinstance(obj, dict):
+        return {_clean(k) if isinstance(k, str) else k: _clean_data(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [_clean_data(v) for v in obj]
+    return _clean(obj) if isinstance(obj, str) else obj
+
+
+def _error(message: Any, code: int) -> typer.Exit:
+    """Say ``error: message`` on stderr (one line, controls escaped); the Exit to raise."""
+    typer.echo(f"error: {_clean(message)}", err=True)
+    return typer.Exit(code)
+
+
+def _console(**kw: Any) -> Any:
+    """A rich console that prints data as it is (no markup parsed: `[/x]` in a name is text)."""
+    from rich.console import Console
+
+    return Console(markup=False, **kw)
+
+
+def _warn(text: Any) -> None:
+    from rich.text import Text
+
+    _console(stderr=True, highlight=False).print(
+        Text.assemble(("warning:", "yellow"), " ", _clean(text)))
 
 
 @app.callback()
@@ -135,6 +178,15 @@ def _task(stage: str, cfg: Any) -> dict[str, Any]:
     from tiebreak.pipeline.context import take_touched
 
     take_touched()
+    hc = HydraConfig.get() if HydraConfig.initialized() else None
+    if hc is not None:  # a second guard: the folder Hydra made must be the store's
+        from tiebreak.store import check_inside
+
+        try:
+            check_inside(cfg.artifacts.root, hc.runtime.output_dir, "the job folder")
+        except TiebreakError as e:
+            return {"error": str(e), "exit_code": e.exit_code,
+                    "overrides": list(hc.overrides.task)}
     try:
         validate(cfg)
         payload = _payload(stage, COMMANDS[stage](cfg), cfg)
@@ -142,15 +194,19 @@ def _task(stage: str, cfg: Any) -> dict[str, Any]:
         payload = {"error": str(e), "exit_code": e.exit_code}
     except Exception as e:  # one failed job must not drop the finished jobs' results
         payload = {"error": f"internal error: {_one_line(e)}", "exit_code": 1}
-    hc = HydraConfig.get() if HydraConfig.initialized() else None
     payload["overrides"] = list(hc.overrides.task) if hc else []
-    if hc is not None:  # the job's record is its Hydra job folder (no empty folders)
+    if hc is not None:
         from tiebreak.pipeline.records import write_record
 
-        with contextlib.suppress(OSError):
+        try:  # the job's record is its Hydra job folder (no empty folders)
             payload["record"] = str(write_record(cfg, stage, payload["overrides"],
                                                  take_touched(), payload,
                                                  Path(hc.runtime.output_dir)))
+        except OSError:
+            pass
+        except TiebreakError as e:  # an existing record is kept: the job says so
+            payload.setdefault("error", str(e))
+            payload.setdefault("exit_code", e.exit_code)
     return payload
 
 
@@ -172,17 +228,15 @@ def _report(stage: str, payload: dict[str, Any]) -> None:
 
     buf = io.StringIO()  # rendered first, then written at once (ASCII-only locales, pipes)
     # the terminal's width, or COLUMNS when piped (rich's default 80 otherwise)
-    console = Console(file=buf, width=Console().width, force_terminal=tty)
+    console = _console(file=buf, width=Console().width, force_terminal=tty)
     try:
-        _render(stage, payload, console, Table)
+        _render(stage, _clean_data(payload), console, Table)
     finally:
         text = buf.getvalue()
         sys.stdout.write(_ascii(text) if plain else text)
 
 
 def _render(stage: str, payload: dict[str, Any], console: Any, Table: Any) -> None:  # noqa: N803
-    from rich.console import Console
-
     if stage == "report":
         console.print(f"report: {payload['report']}")
         return
@@ -202,9 +256,8 @@ def _render(stage: str, payload: dict[str, Any], console: Any, Table: Any) -> No
         console.print(f"artifacts: {payload['path']}")
         return
     if stage in ("evaluate", "run"):
-        err = Console(stderr=True)
         for w in payload.get("warnings", []):
-            err.print(f"[yellow]warning:[/] {w}", highlight=False)
+            _warn(w)
         console.print(_verdict_table(payload, console, Table))
         console.print(f"artifacts: {payload['path']}", soft_wrap=True)
         if payload.get("plots"):
@@ -218,7 +271,7 @@ def _render(stage: str, payload: dict[str, Any], console: Any, Table: Any) -> No
         summary = payload["summary"]
         warn = summary.get("warning")
         if warn:
-            Console(stderr=True).print(f"[yellow]warning:[/] {warn}")
+            _warn(warn)
 
 
 def _verdict_table(payload: dict[str, Any], console: Any, Table: Any) -> Any:  # noqa: N803
@@ -452,6 +505,76 @@ def _option_keys(group: str, option: str) -> set[str] | None:
         return None
 
 
+def _check_job_folders(cfgs: list[Any]) -> str:
+    """Where a multirun will write, resolved per job as Hydra resolves it (job folder
+    ``hydra.sweep.dir/hydra.sweep.subdir``, ``hydra.output_subdir`` in it, submitit's
+    ``hydra.launcher.submitit_folder``), before Hydra writes anything: inside
+    ``artifacts.root``, each job folder inside the sweep folder, its own, and without a run
+    record already (an earlier record is never overwritten). ``hydra.run.dir`` is not checked:
+    tiebreak composes single runs itself, and Hydra writes nothing there.
+
+    Returns ``hydra.sweep.dir`` resolved, to hand to Hydra as an override: its ``${now:...}``
+    would otherwise be resolved again later, possibly at another second, and name a folder that
+    was not checked."""
+    from hydra.core.hydra_config import HydraConfig
+    from omegaconf import OmegaConf, open_dict
+
+    from tiebreak.pipeline.records import RECORD
+    from tiebreak.store import check_inside
+
+    def inside(root: str, path: str, what: str) -> Path:
+        try:
+            return check_inside(root, path, what)
+        except TiebreakError as e:  # a config value: a usage error
+            raise ConfigError(str(e)) from e
+
+    seen: dict[Path, int] = {}
+    frozen: str | None = None
+    for num, cfg in enumerate(cfgs):
+        c = copy.deepcopy(cfg)
+        try:
+            with open_dict(c):
+                c.hydra.job.num = num
+                c.hydra.job.id = f"{OmegaConf.select(c, 'hydra.job.name', default='job')}_{num}"
+                if frozen is not None:
+                    c.hydra.sweep.dir = frozen
+            HydraConfig.instance().set_config(c.copy())  # (it makes its config read-only)
+            frozen = str(c.hydra.sweep.dir)
+            root = str(c.artifacts.root)
+            sweep_dir = str(c.hydra.sweep.dir)
+            subdir = str(c.hydra.sweep.subdir)
+            output_subdir = OmegaConf.select(c, "hydra.output_subdir")
+            submitit = OmegaConf.select(c, "hydra.launcher.submitit_folder")
+        except Exception as e:  # an interpolation that cannot be resolved here
+            raise ConfigError(f"hydra.sweep: cannot resolve where job {num} writes "
+                              f"({_one_line(e)})") from e
+        sweep = inside(root, sweep_dir, "hydra.sweep.dir")
+        job = inside(root, os.path.join(sweep_dir, subdir),
+                           f"hydra.sweep.subdir={subdir}: the job folder")
+        if job != sweep and sweep not in job.parents:
+            raise ConfigError(f"hydra.sweep.subdir={subdir} leaves hydra.sweep.dir ({job} is "
+                              f"not inside {sweep}): a job's folder is its sweep's")
+        if job in seen:
+            raise ConfigError(f"hydra.sweep.subdir={subdir} gives jobs {seen[job]} and {num} "
+                              f"the same folder {job}: make it differ per job, e.g. "
+                              "${hydra.job.num}")
+        seen[job] = num
+        if os.path.lexists(job / RECORD):
+            raise ConfigError(f"the job folder {job} already holds a run record, which is kept: "
+                              "choose another hydra.sweep.dir or hydra.sweep.subdir")
+        if output_subdir is not None:
+            inside(root, os.path.join(job, str(output_subdir)), "hydra.output_subdir")
+        if submitit is not None:  # %j and friends are filled in by submitit, below its folder
+            inside(root, str(submitit).split("%")[0] or ".",
+                         "hydra.launcher.submitit_folder")
+    return str(frozen)
+
+
+def _quoted(value: str) -> str:
+    """A value as a quoted Hydra override value (backslashes and quotes escaped)."""
+    return "'" + value.replace("\\", "\\\\").replace("'", "\\'") + "'"
+
+
 def _execute(stage: str, overrides: list[str], show_cfg: bool, multirun: bool,
              as_json: bool, resolve: bool = False, info: bool = False) -> None:
     debug = _STATE["debug"]
@@ -500,8 +623,10 @@ def _execute(stage: str, overrides: list[str], show_cfg: bool, multirun: bool,
                 real_stdout.write(text + "\n")
                 return
             if multirun:
+                sweep_dir = _check_job_folders(cfgs)
                 rets = app.multirun(CONFIG_NAME, functools.partial(_task, stage),
-                                    [*overrides, *_resolved_overrides(cfgs)])
+                                    [*overrides, *_resolved_overrides(cfgs),
+                                     f"hydra.sweep.dir={_quoted(sweep_dir)}"])
                 results = [r.return_value for batch in rets for r in batch]
                 if stage in ("run", "evaluate"):  # the verdict of every cell, in one table
                     from tiebreak.pipeline.records import write_sweep_summary
@@ -519,7 +644,7 @@ def _execute(stage: str, overrides: list[str], show_cfg: bool, multirun: bool,
                 try:
                     results = [_payload(stage, COMMANDS[stage](cfgs[0]), cfgs[0])]
                 except TiebreakError as e:  # the record says it failed, then the error line
-                    with contextlib.suppress(OSError):
+                    with contextlib.suppress(OSError, TiebreakError):
                         write_record(cfgs[0], stage, overrides, take_touched(),
                                      {"error": str(e)})
                     raise
@@ -534,11 +659,11 @@ def _execute(stage: str, overrides: list[str], show_cfg: bool, multirun: bool,
             for r in results:
                 if "error" not in r:
                     if multirun:
-                        typer.echo(f"job {' '.join(r.get('overrides', []))}:")
+                        typer.echo(_clean(f"job {' '.join(r.get('overrides', []))}:"))
                     _report(stage, r)
             real_stdout.flush()
         for r in errors:
-            typer.echo(f"error: {r['error']}", err=True)
+            typer.echo(f"error: {_clean(r['error'])}", err=True)
             code = max(code, r["exit_code"])
     except BrokenPipeError:
         _broken_pipe()
@@ -548,7 +673,7 @@ def _execute(stage: str, overrides: list[str], show_cfg: bool, multirun: bool,
     except (TiebreakError, ConfigError) as e:
         if debug:
             raise
-        typer.echo(f"error: {e}", err=True)
+        typer.echo(f"error: {_clean(e)}", err=True)
         code = e.exit_code
     except Exception as e:  # Hydra/OmegaConf composition errors and anything unexpected
         if debug:
@@ -559,7 +684,7 @@ def _execute(stage: str, overrides: list[str], show_cfg: bool, multirun: bool,
         usage = isinstance(e, HydraException | OmegaConfBaseException)
         prefix = "error" if usage else "internal error"
         hint = "" if usage else " (re-run with --debug for the traceback)"
-        typer.echo(f"{prefix}: {_one_line(e)}{hint}", err=True)
+        typer.echo(_clean(f"{prefix}: {_one_line(e)}{hint}"), err=True)
         code = 2 if usage else 1
     finally:
         from hydra.core.global_hydra import GlobalHydra
@@ -582,7 +707,7 @@ def _reject_flags(overrides: list[str], known: tuple[str, ...]) -> None:
         flag = flags[0].split("=")[0]
         near = difflib.get_close_matches(flag, known, n=1)
         hint = f" Did you mean {near[0]}?" if near else ""
-        typer.echo(f"error: No such option: {flag}.{hint}", err=True)
+        typer.echo(_clean(f"error: No such option: {flag}.{hint}"), err=True)
         raise typer.Exit(2)
 _FLAGS = ("--cfg", "--multirun", "--json", "--config-dir", "--debug", "--help", "--resolve",
           "--info", "--hydra-help")
@@ -698,39 +823,47 @@ def runs(
     limit: int = typer.Option(20, "-n", help="At most this many runs."),
     as_json: bool = typer.Option(False, "--json", help="Print the records as JSON."),
 ) -> None:
-    """List recent runs, newest first: time, command, env, verdict per persona, record."""
+    """List recent runs, newest first: time, command, env, verdict per persona, record. A
+    damaged record (edited, truncated, not a record's shape) is skipped with one line on
+    stderr naming it; the others are listed and the exit status is 1."""
     from tiebreak.pipeline.records import find_records, select
 
     if which not in (None, "latest"):
-        typer.echo(f"error: runs {which}: expected nothing or 'latest'", err=True)
-        raise typer.Exit(2)
+        raise _error(f"runs {which}: expected nothing or 'latest'", 2)
+    if limit < 0:
+        raise _error(f"-n {limit}: the number of runs to list must be >= 0", 2)
+    skipped: list[str] = []
+
+    def damaged(path: Path, err: TiebreakError) -> None:
+        skipped.append(str(err))
+        typer.echo(f"error: skipped {_clean(err)}", err=True)
+
     try:
-        records = select(find_records(root), env, persona, where or [])
-    except ConfigError as e:
-        typer.echo(f"error: {e}", err=True)
-        raise typer.Exit(2) from None
+        records = select(find_records(root, damaged), env, persona, where or [])
+    except TiebreakError as e:
+        raise _error(e, e.exit_code) from None
+    code = 1 if skipped else 0
     if which == "latest":
         if not records:
-            typer.echo(f"error: no run records under {root}", err=True)
-            raise typer.Exit(1)
-        typer.echo(records[0]["path"])
-        return
+            raise _error(f"no run records under {root}", 1)
+        typer.echo(_clean(records[0]["path"]))
+        raise typer.Exit(code)
     records = records[:limit]
     if as_json:
         typer.echo(_dumps([{k: v for k, v in r.items() if k != "config"} for r in records]))
-        return
-    from rich.console import Console
+        raise typer.Exit(code)
     from rich.table import Table
 
-    table = Table(title=f"tiebreak runs under {root} (newest first)")
+    table = Table(title=f"tiebreak runs under {_clean(root)} (newest first)")
     for col in ("time", "command", "env", "verdicts", "record"):
         table.add_column(col, overflow="fold")
-    for r in records:
-        verdicts = ", ".join(f"{n}: {v['verdict']}" for n, v in r.get("verdicts", {}).items())
+    for r in _clean_data(records):
+        verdicts = ", ".join(f"{n}: {v['verdict']}" for n, v in r["verdicts"].items())
         table.add_row(r["time"].replace("T", " ")[:19], r["command"].removeprefix("tiebreak "),
                       r["env"], verdicts or (f"error: {r['error']}" if r.get("error") else "–"),
                       r["path"])
-    Console(width=None if sys.stdout.isatty() else 160).print(table)
+    _console(width=None if sys.stdout.isatty() else 160).print(table)
+    raise typer.Exit(code)
 
 
 @app.command("compare")
@@ -744,16 +877,16 @@ def compare(
     from tiebreak.pipeline.records import differing_keys, find_records, load_record
 
     if len(records) < 2:
-        typer.echo("error: compare needs at least two run records", err=True)
-        raise typer.Exit(2)
+        raise _error("compare needs at least two run records", 2)
     try:
-        latest = find_records(root)
+        latest = find_records(root, lambda _, err: typer.echo(f"error: skipped {_clean(err)}",
+                                                              err=True)
+                              ) if "latest" in records else []
         if "latest" in records and not latest:
             raise ConfigError(f"no run records under {root}")
         recs = [latest[0] if r == "latest" else load_record(r) for r in records]
-    except ConfigError as e:
-        typer.echo(f"error: {e}", err=True)
-        raise typer.Exit(2) from None
+    except TiebreakError as e:  # a named record that is damaged: one line, nothing compared
+        raise _error(e, e.exit_code) from None
     keys = differing_keys(recs)
     personas = list(dict.fromkeys(n for r in recs for n in r.get("verdicts", {})))
     if as_json:
@@ -762,9 +895,11 @@ def compare(
                            "verdicts": {n: [r.get("verdicts", {}).get(n) for r in recs]
                                         for n in personas}}))
         return
-    from rich.console import Console
     from rich.table import Table
 
+    recs = _clean_data(recs)
+    keys = [_clean(k) for k in keys]
+    personas = [_clean(n) for n in personas]
     table = Table(title="tiebreak compare")
     table.add_column("")
     for i, _ in enumerate(recs):
@@ -779,8 +914,8 @@ def compare(
         table.add_row(n, *cells)
     table.add_section()
     for k in keys:
-        table.add_row(k, *(json.dumps(r["config"].get(k)) for r in recs))
-    console = Console(width=None if sys.stdout.isatty() else 160)
+        table.add_row(k, *(json.dumps(r["config"].get(k), default=str) for r in recs))
+    console = _console(width=None if sys.stdout.isatty() else 160)
     console.print(table)
     for i, r in enumerate(recs):
         console.print(f"run {chr(65 + i)}: {r['path']}")
@@ -789,22 +924,27 @@ def compare(
 @app.command("show")
 def show(artifact: str = typer.Argument(..., help="An artifact id (stage/key) or directory."),
          root: Path = typer.Option(Path("outputs"), "--root", help="Artifact root.")) -> None:
-    """Print an artifact's manifest (config, inputs, versions, seed, timings)."""
+    """Print an artifact's manifest (config, inputs, versions, seed, timings), after the checks
+    a reuse makes: its manifest's self-hash, stage, key and config hash, and every listed
+    file's SHA-256."""
+    from tiebreak.store import ArtifactStore
+
     path = Path(artifact)
     if not path.is_dir():
+        parts = artifact.strip("/").split("/")
+        if len(parts) != 2 or any(p in ("", ".", "..") for p in parts):
+            raise _error(f"{artifact}: expected an artifact id stage/key or its directory", 2)
         path = root / artifact
-    mf = path / "manifest.json"
-    if not mf.is_file():
-        typer.echo(f"error: no artifact at {path} (expected {mf})", err=True)
-        raise typer.Exit(2)
-    from tiebreak.store import read_manifest
-
+    path = path.resolve() if path.is_dir() else path
+    if not (path / "manifest.json").is_file():
+        raise _error(f"no artifact at {path} (expected {path / 'manifest.json'})", 2)
     try:
-        manifest = read_manifest(path)
+        art = ArtifactStore(path.parent.parent).find(path.parent.name, path.name)
     except TiebreakError as e:
-        typer.echo(f"error: {e}", err=True)
-        raise typer.Exit(e.exit_code) from None
-    typer.echo(json.dumps(manifest, indent=2))
+        raise _error(e, e.exit_code) from None
+    if art is None:
+        raise _error(f"no artifact at {path}", 2)
+    typer.echo(json.dumps(art.manifest, indent=2))
 
 
 def main() -> None:

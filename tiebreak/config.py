@@ -247,7 +247,7 @@ def _check(ok: bool, key: str, value: Any, rule: str) -> None:
         raise ConfigError(f"{key}={value} is out of range: must be {rule}")
 
 
-_NAME = re.compile(r"^[A-Za-z0-9_][A-Za-z0-9_.-]{0,63}$")
+_NAME = re.compile(r"[A-Za-z0-9_][A-Za-z0-9_.-]{0,63}")  # fullmatch: "$" passes "a\n"
 LIMIT = 1e6  # |value| above which a reward, cost or rationality is surely a typo (overflows)
 
 
@@ -282,7 +282,7 @@ def validate(cfg: DictConfig) -> None:
     if c.limits.memory_gb is not None:
         _check(c.limits.memory_gb > 0, "limits.memory_gb", c.limits.memory_gb,
                "> 0 (null: 80 % of the machine's memory)")
-    if not _NAME.match(str(c.demos.keyboard_persona)):
+    if not _NAME.fullmatch(str(c.demos.keyboard_persona)):
         raise ConfigError(f"demos.keyboard_persona={c.demos.keyboard_persona} is not allowed: "
                           "1-64 letters, digits, '_', '-' or '.' (it names a directory)")
     root = str(c.artifacts.root).strip()
@@ -295,6 +295,14 @@ def validate(cfg: DictConfig) -> None:
     if c.learner.gap_tolerance is not None:
         _check(c.learner.gap_tolerance >= 0, "learner.gap_tolerance", c.learner.gap_tolerance,
                ">= 0")
+    for i, v in enumerate(c.sweep.costs or []):  # each becomes env.cost in turn
+        _check(abs(v) <= LIMIT, f"sweep.costs[{i}]", v, f"at most {LIMIT:g} in magnitude")
+    for section in ("reward", "failure"):  # highway's true reward, toy-text failure thresholds
+        for k, v in (c.env.get(section) or {}).items():
+            for x in v if OmegaConf.is_list(v) or isinstance(v, list | tuple) else [v]:
+                if isinstance(x, int | float) and not isinstance(x, bool):
+                    _check(abs(x) <= LIMIT, f"env.{section}.{k}", x,
+                           f"at most {LIMIT:g} in magnitude")
     for ch, spec in (c.env.legend or {}).items():
         for k in ("reward", "cost"):
             v = spec.get(k)
@@ -395,7 +403,7 @@ def validate(cfg: DictConfig) -> None:
     if not c.personas:
         raise ConfigError("no personas configured: select a personas group or add one")
     for name, p in c.personas.items():
-        if not _NAME.match(str(name)):
+        if not _NAME.fullmatch(str(name)):
             raise ConfigError(f"persona name {str(name)[:40]!r} is not allowed: 1-64 letters, "
                               "digits, '_', '-' or '.' (it names files)")
         _check(p.rationality <= LIMIT, f"personas.{name}.rationality", p.rationality,

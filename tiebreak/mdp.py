@@ -198,6 +198,13 @@ class TabularMDP:
             return r[nxt]
         return np.take_along_axis(r, nxt, axis=-1)
 
+    def probability(self, s: np.ndarray, a: np.ndarray, s2: np.ndarray) -> np.ndarray:
+        """Elementwise ``P(s2 | s, a)`` of index arrays (in range; dense or sparse models)."""
+        if not self.sparse:
+            return np.asarray(self.transitions)[s, a, s2]
+        nxt, p = self.transitions.next_states, self.transitions.probs
+        return (p[s, a] * (nxt[s, a] == np.asarray(s2)[..., None])).sum(-1)
+
     @property
     def n_states(self) -> int:
         return self.transitions.shape[0]

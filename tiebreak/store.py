@@ -31,6 +31,7 @@ import json
 import os
 import re
 import shutil
+import stat
 import sys
 import tempfile
 import time
@@ -53,6 +54,129 @@ SELF_HASH = "manifest_sha256"
 LOCK_NOTICE_S = 1.0
 """After waiting this long for another process's lock, say so on stderr (once)."""
 _HEX64 = re.compile(r"[0-9a-f]{64}")
+MAX_DOC_BYTES = 64 << 20
+"""The most bytes of a JSON or YAML document tiebreak reads (a manifest, a run record): far
+above any it writes, far below what would exhaust memory."""
+MAX_DEPTH = 64
+"""The deepest nesting of a document read back (tiebreak's own stay below 10)."""
+MAX_NODES = 1_000_000
+"""The most values in a document read back (shared YAML aliases count once per use)."""
+
+
+class UnsafeFileError(TiebreakError):
+    """A file that tiebreak will not read or write (a link, a FIFO, a device, too large)."""
+
+
+def read_regular(path: str | os.PathLike[str], max_bytes: int | None = MAX_DOC_BYTES) -> bytes:
+    """The bytes of a regular file, never through a symlink (``O_NOFOLLOW``) and never blocking
+    on a FIFO (``O_NONBLOCK``): a link, FIFO, socket or device, or a file over ``max_bytes``,
+    is an ``UnsafeFileError`` line; a missing file is ``FileNotFoundError``."""
+    flags = os.O_RDONLY | os.O_NOFOLLOW | os.O_NONBLOCK | getattr(os, "O_CLOEXEC", 0)
+    try:
+        fd = os.open(path, flags)
+    except OSError as e:
+        if e.errno == errno.ELOOP:
+            raise UnsafeFileError(f"{path} is a symbolic link: not read") from e
+        if e.errno == errno.ENXIO:  # a socket or a FIFO without a writer on some systems
+            raise UnsafeFileError(f"{path} is not a regular file: not read") from e
+        raise
+    try:
+        st = os.fstat(fd)
+        if not stat.S_ISREG(st.st_mode):
+            raise UnsafeFileError(f"{path} is not a regular file (a FIFO, socket or device): "
+                                  "not read")
+        if max_bytes is not None and st.st_size > max_bytes:
+            raise UnsafeFileError(f"{path} is {st.st_size} bytes, over the {max_bytes} bytes "
+                                  "tiebreak reads: not read")
+        os.set_blocking(fd, True)
+        chunks, total = [], 0
+        while chunk := os.read(fd, 1 << 20):
+            chunks.append(chunk)
+            total += len(chunk)
+            if max_bytes is not None and total > max_bytes:  # grew while being read
+                raise UnsafeFileError(f"{path} is over the {max_bytes} bytes tiebreak reads: "
+                                      "not read")
+        return b"".join(chunks)
+    finally:
+        os.close(fd)
+
+
+def shape_problem(doc: Any, max_depth: int = MAX_DEPTH, max_nodes: int = MAX_NODES
+                  ) -> str | None:
+    """What makes a parsed document too deep or too large, or None (iterative: no recursion,
+    and shared YAML aliases are counted at every use, so an alias bomb stops at the budget)."""
+    stack: list[tuple[Any, int]] = [(doc, 1)]
+    nodes = 0
+    while stack:
+        node, depth = stack.pop()
+        nodes += 1
+        if nodes > max_nodes:
+            return f"holds more than {max_nodes} values"
+        if depth > max_depth:
+            return f"is nested more than {max_depth} levels deep"
+        if isinstance(node, dict):
+            stack.extend((v, depth + 1) for v in node.values())
+            nodes += len(node)  # the keys
+        elif isinstance(node, list | tuple):
+            stack.extend((v, depth + 1) for v in node)
+    return None
+
+
+def parse_json(data: bytes, what: str) -> Any:
+    """JSON bytes parsed, with the depth and size limits; a ``ValueError`` naming ``what``."""
+    try:
+        doc = json.loads(data.decode("utf-8"))
+    except UnicodeDecodeError as e:
+        raise ValueError(f"{what} is not UTF-8 text ({e})") from e
+    except RecursionError as e:
+        raise ValueError(f"{what} is nested too deeply") from e
+    except ValueError as e:  # also an integer over Python's digit limit
+        raise ValueError(f"{what} is not valid JSON ({_one_line(str(e))[:200]})") from e
+    problem = shape_problem(doc)
+    if problem is not None:
+        raise ValueError(f"{what} {problem}")
+    return doc
+
+
+def parse_yaml(text: str, what: str, max_aliases: int = 0) -> Any:
+    """YAML text parsed safely (``SafeLoader``), with at most ``max_aliases`` aliases (a
+    handful of them can expand exponentially, and tiebreak never writes one) and the depth and
+    size limits; a ``ValueError`` naming ``what``."""
+    import yaml
+
+    class Loader(yaml.SafeLoader):
+        aliases = 0
+
+        def compose_node(self, parent: Any, index: Any) -> Any:
+            if self.check_event(yaml.AliasEvent):
+                self.aliases += 1
+                if self.aliases > max_aliases:
+                    raise ValueError(f"{what} uses more than {max_aliases} YAML aliases")
+            return super().compose_node(parent, index)
+
+    try:
+        doc = yaml.load(text, Loader=Loader)  # noqa: S506  (a SafeLoader)
+    except RecursionError as e:
+        raise ValueError(f"{what} is nested too deeply") from e
+    except yaml.YAMLError as e:
+        raise ValueError(f"{what} is not valid YAML ({_one_line(str(e))[:200]})") from e
+    problem = shape_problem(doc)
+    if problem is not None:
+        raise ValueError(f"{what} {problem}")
+    return doc
+
+
+def check_inside(root: str | os.PathLike[str], path: str | os.PathLike[str], what: str) -> Path:
+    """``path`` resolved (symlinks followed, ``..`` collapsed), refused with one line unless it
+    lies inside ``root`` resolved: nothing is written outside the artifact store."""
+    base = Path(os.path.expanduser(str(root))).resolve()
+    target = Path(os.path.expanduser(str(path)))
+    target = (target if target.is_absolute() else Path.cwd() / target).resolve()
+    if target != base and base not in target.parents:
+        raise TiebreakError(_one_line(f"{what} {path} resolves to {target}, outside "
+                                      f"artifacts.root ({base}): tiebreak writes only inside "
+                                      "its store"))
+    return target
 
 
 def canonical_json(obj: Any) -> str:
@@ -152,20 +276,18 @@ def read_manifest(path: str | os.PathLike[str]) -> dict[str, Any]:
     art_dir = mf.parent
     art_id = f"{art_dir.parent.name}/{art_dir.name}"
     try:
-        raw = mf.read_bytes()
+        raw = read_regular(mf)
     except FileNotFoundError as e:
         raise _damaged(art_id, art_dir, f"no {MANIFEST} (an incomplete or tampered artifact)"
                        ) from e
+    except UnsafeFileError as e:
+        raise _damaged(art_id, art_dir, str(e)) from e
     except OSError as e:
         raise _damaged(art_id, art_dir, f"cannot read {MANIFEST} ({e.strerror or e})") from e
     try:
-        text = raw.decode("utf-8")
-    except UnicodeDecodeError as e:
-        raise _damaged(art_id, art_dir, f"{MANIFEST} is not UTF-8 text ({e})") from e
-    try:
-        manifest = json.loads(text)
-    except (json.JSONDecodeError, RecursionError) as e:
-        raise _damaged(art_id, art_dir, f"{MANIFEST} is not valid JSON ({e})") from e
+        manifest = parse_json(raw, MANIFEST)
+    except ValueError as e:
+        raise _damaged(art_id, art_dir, str(e)) from e
     problem = _type_problem(manifest)
     if problem is not None:
         raise _damaged(art_id, art_dir, problem)
@@ -176,8 +298,21 @@ def read_manifest(path: str | os.PathLike[str]) -> dict[str, Any]:
 
 
 def _sha256(path: Path) -> str:
+    """The SHA-256 of a regular file (never through a symlink, never blocking on a FIFO)."""
     h = hashlib.sha256()
-    with open(path, "rb") as f:
+    flags = os.O_RDONLY | os.O_NOFOLLOW | os.O_NONBLOCK | getattr(os, "O_CLOEXEC", 0)
+    try:
+        fd = os.open(path, flags)
+    except OSError as e:
+        if e.errno in (errno.ELOOP, errno.ENXIO):
+            raise UnsafeFileError(f"{path.name} is a symbolic link or not a regular file"
+                                  ) from e
+        raise
+    with os.fdopen(fd, "rb") as f:
+        if not stat.S_ISREG(os.fstat(fd).st_mode):
+            raise UnsafeFileError(f"{path.name} is not a regular file (a FIFO, socket or "
+                                  "device)")
+        os.set_blocking(fd, True)
         for chunk in iter(lambda: f.read(1 << 20), b""):
             h.update(chunk)
     return h.hexdigest()
@@ -230,7 +365,9 @@ class Artifact:
             raise _damaged(self.id, self.path, f"{filename} is not listed in its manifest "
                                                "(added by hand, or not produced by this stage)")
         try:
-            data = (self.path / filename).read_bytes()
+            data = read_regular(self.path / filename, max_bytes=None)
+        except UnsafeFileError as e:
+            raise _damaged(self.id, self.path, f"{filename}: {e}") from e
         except OSError as e:
             raise _damaged(self.id, self.path,
                            f"cannot read {filename} ({e.strerror or e})") from e
@@ -272,12 +409,25 @@ class ArtifactStore:
         """Hold the key's lock (an exclusive ``flock`` on ``.locks/<stage>-<key>.lock``, which
         holds the holder's pid while it is held)."""
         lock_dir = self.root / ".locks"
+        lock_file = lock_dir / f"{stage}-{key}.lock"
+        check_inside(self.root, lock_dir, "the lock folder")
         try:
             lock_dir.mkdir(parents=True, exist_ok=True)
-            fd = os.open(lock_dir / f"{stage}-{key}.lock", os.O_RDWR | os.O_CREAT, 0o666)
+            check_inside(self.root, lock_dir, "the lock folder")
+            # never through a link: truncating it would truncate its target
+            fd = os.open(lock_file, os.O_RDWR | os.O_CREAT | os.O_NOFOLLOW | os.O_NONBLOCK
+                         | getattr(os, "O_CLOEXEC", 0), 0o666)
         except OSError as e:
+            if e.errno == errno.ELOOP:
+                raise TiebreakError(f"lock file {lock_file} is a symbolic link (tiebreak never "
+                                    "makes one); delete it and re-run") from e
             raise TiebreakError(f"artifact root {self.root} is not writable ({e.strerror}); "
                                 "set artifacts.root to a writable directory") from e
+        st = os.fstat(fd)
+        if not stat.S_ISREG(st.st_mode) or st.st_nlink != 1:  # a FIFO, or a hard link
+            os.close(fd)
+            raise TiebreakError(f"lock file {lock_file} is not a plain file of its own (a FIFO, "
+                                "device or hard link); delete it and re-run")
         try:
             self._acquire(fd, stage, key)
             try:
@@ -345,9 +495,15 @@ class ArtifactStore:
                                          "not its directory's (moved, copied or edited)")
         for name, digest in manifest["files"].items():
             p = path / name
-            if not p.is_file():
+            if not os.path.lexists(p):
                 raise _damaged(art_id, path, f"{name} is listed in its manifest but missing")
-            if _sha256(p) != digest:
+            try:
+                actual_digest = _sha256(p)
+            except UnsafeFileError as e:
+                raise _damaged(art_id, path, str(e)) from e
+            except OSError as e:
+                raise _damaged(art_id, path, f"cannot read {name} ({e.strerror or e})") from e
+            if actual_digest != digest:
                 raise _damaged(art_id, path, f"{name} does not match its manifest hash "
                                              "(corrupted or edited)")
         return Artifact(stage, key, path, manifest, reused=True)
@@ -398,6 +554,9 @@ class ArtifactStore:
             art = self.find(stage, key)  # another job may have finished it while we waited
             if art is not None:
                 return art
+            # nothing below is removed, renamed or written through a stage folder that links
+            # out of the store
+            check_inside(self.root, self.path(stage, key).parent, f"the {stage} folder")
             # a killed writer of this key may have left its temporary directory: we hold the
             # key's lock, so nobody else is writing it
             for stale in self.path(stage, key).parent.glob(f".tmp-{key}-*"):
@@ -414,6 +573,7 @@ class ArtifactStore:
         if not isinstance(out.summary, dict):
             raise TypeError(f"Outputs.summary must be a dict, not {type(out.summary).__name__}")
         final = self.path(stage, key)
+        check_inside(self.root, final.parent, f"the {stage} folder")  # a symlink out of it
         try:
             final.parent.mkdir(parents=True, exist_ok=True)
             tmp = Path(tempfile.mkdtemp(prefix=f".tmp-{key}-", dir=final.parent))

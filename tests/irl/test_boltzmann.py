@@ -145,11 +145,19 @@ def test_the_termination_bias_is_warned_about_and_removed(tmp_path):
     maxent = pipeline.run(compose([*base, "irl=maxent", "irl.user_policy=greedy"])).summary
     careful = maxent["personas"]["careful"]
     assert careful["verdict"] == "unacceptable" and careful["failure_rate"] > 0.9
+    assert careful["fidelity"]["far"] == "riskier"
+    assert careful["fidelity"]["failure"]["gap"] == "higher"
     assert careful["demos"]["failure_rate"] == 0.0
     assert len(maxent["warnings"]) == 1 and maxent["warnings"][0].startswith(
-        "careful: its user policy fails in 100% of its episodes, its demonstrations in 0%")
+        "careful: its user policy is riskier than its demonstrations")
+    assert "failing in 100% of its episodes against 0% [0.00, 0.17]" in maxent["warnings"][0]
     boltzmann = pipeline.run(compose([*base, "irl=boltzmann"])).summary
-    assert boltzmann["personas"]["careful"]["verdict"] == "acceptable"
+    careful = boltzmann["personas"]["careful"]
+    assert careful["verdict"] == "acceptable"
+    # the planner is safer than the noisy demonstrator; the fitted model's own stochastic
+    # policy reproduces the demonstrations' rates, so the gap is noise: recorded, not warned
+    fid = careful["fidelity"]
+    assert fid["model"]["explains"] and (fid["far"] is None or fid["noise"])
     assert boltzmann["warnings"] == []
 
 

@@ -133,7 +133,11 @@ class GridLayout:
     def find(self, token: str) -> np.ndarray:
         """Open-cell indices matching a map character or a ``"row,col"`` coordinate."""
         if "," in token:
-            r, c = (int(x) for x in token.split(","))
+            parts = token.split(",")
+            if len(parts) != 2 or not all(p.strip().lstrip("-").isdigit() for p in parts):
+                raise MapError(f"cell {token!r} is no cell: expected a map character or "
+                               "'row,col' with two integers")
+            r, c = (int(p) for p in parts)
             hit = np.flatnonzero((self.open_cells[:, 0] == r) & (self.open_cells[:, 1] == c))
             if hit.size == 0:
                 raise MapError(f"cell {token!r} is a wall or outside the map")
@@ -178,8 +182,8 @@ def build_layout(config: Mapping[str, Any]) -> GridLayout:
     step = float(cfg["step_penalty"])
     reward = np.array([(step if t["reward"] is None else float(t["reward"]))
                        - float(t["cost"] or 0.0) for t in types])
-    terminal = np.array([bool(t["terminal"]) for t in types])
-    once = np.array([bool(t["once"]) for t in types])
+    terminal = np.array([bool(t["terminal"]) for t in types], dtype=bool)  # (a map of walls:
+    once = np.array([bool(t["once"]) for t in types], dtype=bool)             # empty, still bool)
     once_index = np.full(len(types), -1)
     once_index[once] = np.arange(once.sum())
     if once.sum() > 8:

@@ -15,6 +15,32 @@ from dataclasses import dataclass
 import numpy as np
 
 
+def clopper_pearson(k: int, n: int, confidence: float = 0.95) -> tuple[float, float]:
+    """The exact binomial interval of ``k`` successes in ``n`` trials (Clopper & Pearson 1934:
+    never below nominal coverage, unlike the normal approximation near 0 and 1); ``(nan, nan)``
+    for ``n = 0``."""
+    from scipy.stats import beta
+
+    if n <= 0:
+        return (float("nan"), float("nan"))
+    a = 1.0 - float(confidence)
+    lo = 0.0 if k <= 0 else float(beta.ppf(a / 2, k, n - k + 1))
+    hi = 1.0 if k >= n else float(beta.ppf(1 - a / 2, k + 1, n - k))
+    return (lo, hi)
+
+
+def mean_interval(x: np.ndarray, confidence: float = 0.95) -> tuple[float, float]:
+    """Student-t interval of a sample's mean (``(nan, nan)`` below two values)."""
+    from scipy.stats import t
+
+    x = np.asarray(x, float)
+    if x.size < 2:
+        return (float("nan"), float("nan"))
+    half = float(t.ppf(0.5 + float(confidence) / 2, x.size - 1) * x.std(ddof=1)
+                 / np.sqrt(x.size))
+    return (float(x.mean() - half), float(x.mean() + half))
+
+
 def tolerance(values: np.ndarray) -> float:
     """Comparison tolerance for returns of this magnitude (tabular returns take few values and
     a bound is one of them: float noise must not move a return across it)."""

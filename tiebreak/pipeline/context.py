@@ -66,11 +66,24 @@ def validate(cfg: DictConfig) -> None:
         raise ConfigError(f"relearn={cfg.relearn.name} does not apply to env={cfg.env.name}: "
                           f"use relearn={' or relearn='.join(cls.relearn_methods)}")
     cls.check_config(cfg)
+    _check_datasets(cfg)
     _check_memory(cfg, cls.estimate_bytes(cfg))
 
 
-def _check_memory(cfg: DictConfig, needs: dict[str, float]) -> None:
-    """Refuse, before anything runs, a config whose arrays would not fit in memory."""
+def _check_datasets(cfg: DictConfig) -> None:
+    """A persona's ``minari`` is a dataset id, never a path (checked before anything runs)."""
+    for name, p in cfg.personas.items():
+        if p.get("minari"):
+            from tiebreak.demos.minari_io import check_dataset_id
+
+            try:
+                check_dataset_id(p.minari)
+            except ValueError as err:
+                raise ConfigError(f"personas.{name}.minari: {err}") from err
+
+
+def memory_limit_gb(cfg: DictConfig) -> float | None:
+    """``limits.memory_gb``, or 80 % of the machine's memory when null (None: unknown)."""
     import os
 
     limit_gb = cfg.limits.memory_gb
@@ -78,7 +91,15 @@ def _check_memory(cfg: DictConfig, needs: dict[str, float]) -> None:
         try:
             limit_gb = 0.8 * os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES") / 2**30
         except (ValueError, OSError, AttributeError):  # not a POSIX system: no check
-            return
+            return None
+    return float(limit_gb)
+
+
+def _check_memory(cfg: DictConfig, needs: dict[str, float]) -> None:
+    """Refuse, before anything runs, a config whose arrays would not fit in memory."""
+    limit_gb = memory_limit_gb(cfg)
+    if limit_gb is None:
+        return
     key, need = max(needs.items(), key=lambda kv: kv[1])
     if need / 2**30 > limit_gb:
         value = OmegaConf.select(cfg, key)
@@ -189,8 +210,31 @@ class Context:
         dataset = str(self.cfg.personas[name].minari)
         try:
             return dataset_digest(dataset, self.cfg.demos.minari_root)
-        except (FileNotFoundError, ImportError) as err:
+        except (OSError, ValueError, ImportError) as err:
             raise ConfigError(f"personas.{name}.minari={dataset}: {err}") from err
+
+    def load_minari(self, name: str) -> Episodes:
+        """A persona's demonstrations read from its Minari dataset: held to the task's horizon
+        and the memory limit before any array is allocated, checked step by step against the
+        task's model, then made the task's own (:meth:`Task.imported`) and validated."""
+        from tiebreak.demos.minari_io import from_minari
+
+        dataset = str(self.cfg.personas[name].minari)
+        source = f"personas.{name}.minari={dataset}"
+        limit_gb = memory_limit_gb(self.cfg)
+        try:
+            raw = from_minari(dataset, self.cfg.demos.minari_root,
+                              horizon=self.task.episode_horizon(),
+                              max_bytes=None if limit_gb is None else limit_gb * 2**30)
+        except (OSError, ValueError, ImportError) as err:
+            raise ConfigError(f"{source}: {err}") from err
+        self.task.check_demos(raw, source)
+        eps = self.task.imported(raw)
+        try:
+            eps.validate(self.task.n_actions, self.task.n_states)
+        except ValueError as err:
+            raise ConfigError(f"{source}: {err}") from err
+        return eps
 
     def load_episodes(self, art: Artifact, group: str, persona: str | None = None) -> Episodes:
         eps = Episodes.from_arrays(art.arrays(group))

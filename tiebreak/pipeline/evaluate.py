@@ -23,6 +23,7 @@ reported number"):
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
@@ -173,42 +174,113 @@ def _oracle(ctx: Context, name: str, optimal: np.ndarray, bounds: riskmod.Bounds
             "method": "exact" if dist is not None else "monte_carlo"}
 
 
-FIDELITY_GAP, FIDELITY_DEMOS = 0.25, 0.05
-"""A user policy failing in ``FIDELITY_GAP`` more of its episodes than demonstrations that
-(almost: at most ``FIDELITY_DEMOS``) never fail is warned about: it is not what was
-demonstrated (docs/method.md, 'The termination bias'). Demonstrations that do fail may carry a
-preference for it, which a greedy user policy then follows every time."""
-FIDELITY_WITHIN = 0.3
-"""Likewise a user policy within the bounds in this share of its episodes less than its
-demonstrations, themselves within in at least this share: the case without failures (a
-recovered reward that sends the planner on a longer route)."""
-
-
-def fidelity_warning(name: str, entry: dict[str, Any], failure_measure: str | None
-                     ) -> str | None:
-    """A warning when a persona's user policy is far from its demonstrations: it fails (the
-    task's ``failure_measure``) in ``FIDELITY_GAP`` more of its episodes than demonstrations that
-    fail in at most ``FIDELITY_DEMOS``, or else it is within the bounds in ``FIDELITY_WITHIN``
-    fewer than demonstrations themselves within in at least that share (not where the
-    demonstrations fail more often than that and the user policy more often still: a preference
-    for the failure). With few demonstrations their fractions are coarse (20: a standard error
-    of about 0.11), so the margins are wide."""
-    demos = entry["demos"]
-    failed = demos.get(failure_measure) if failure_measure else None
-    tail = "check that the recovered reward explains them (docs/method.md, 'The termination bias')"
-    if failed is not None and failed <= FIDELITY_DEMOS and entry.get(failure_measure) is not None \
-            and entry[failure_measure] >= failed + FIDELITY_GAP:
-        return (f"{name}: its user policy fails in {entry[failure_measure]:.0%} of its "
-                f"episodes, its demonstrations in {failed:.0%}: {tail}")
-    if failed is not None and failed > FIDELITY_DEMOS and (entry.get(failure_measure) or 0.0) > (
-            failed):  # failing demonstrations may carry the preference: not compared
+def _compare(demos: float | None, n_demos: int, user: float | None,
+             user_ci: Sequence[float] | None, n_user: int, confidence: float
+             ) -> dict[str, Any] | None:
+    """One rate of the demonstrations against the same rate of the user policy, each with its
+    interval (Clopper-Pearson for both; the user's bootstrap interval where the judge drew
+    one); ``gap`` is ``higher`` / ``lower`` where the user policy's interval lies wholly above /
+    below the demonstrations', else None."""
+    if demos is None or user is None or n_demos <= 0:
         return None
-    shown, within = demos.get("within_fraction"), entry.get("within_fraction")
-    if shown is not None and within is not None and shown >= FIDELITY_WITHIN and (
-            within <= shown - FIDELITY_WITHIN):
-        return (f"{name}: its user policy is within the bounds in {within:.0%} of its "
-                f"episodes, its demonstrations in {shown:.0%}: {tail}")
-    return None
+    d_ci = stats.clopper_pearson(int(round(demos * n_demos)), n_demos, confidence)
+    u_ci = (list(user_ci) if user_ci is not None else
+            list(stats.clopper_pearson(int(round(user * n_user)), n_user, confidence))
+            if n_user > 0 else [user, user])
+    gap = "higher" if u_ci[0] > d_ci[1] else "lower" if u_ci[1] < d_ci[0] else None
+    return {"demos": demos, "demos_ci": list(d_ci), "user": user, "user_ci": u_ci, "gap": gap}
+
+
+MODEL_ROLLOUTS = 2000
+"""Rollouts of the fitted demonstrator model's own stochastic policy (:func:`_model_check`)."""
+
+
+def _model_check(ctx: Context, user: Any, bounds: riskmod.Bounds, demos: dict[str, Any]
+                 ) -> dict[str, Any] | None:
+    """The fitted IRL model's own stochastic policy (the demonstrator it believes in, noise
+    included: :meth:`~tiebreak.tasks.base.Task.model_policy`) rolled out and compared with
+    the demonstrations like the user policy; None where the task has no such policy."""
+    task, rc = ctx.task, ctx.cfg.risk
+    model = task.model_policy(user)
+    if model is None:
+        return None
+    seeds = np.random.SeedSequence([int(ctx.cfg.rollout.seed), 0x6D6F64656C])  # "model"
+    eps = task.rollout(model, MODEL_ROLLOUTS, seeds, "IRL model")
+    returns = eps.returns(float(rc.gamma))
+    measured = task.measure(None, eps)
+    fm = task.failure_measure
+    within = _compare(demos.get("within_fraction"), int(demos.get("n") or 0),
+                      riskmod.sides(returns, bounds)["within_fraction"], None, len(returns),
+                      float(rc.confidence))
+    failure = None if fm is None else _compare(demos.get(fm), int(demos.get("n") or 0),
+                                               measured.get(fm), None, len(returns),
+                                               float(rc.confidence))
+    apart = any(c is not None and c["gap"] is not None for c in (within, failure))
+    return {"within_fraction": within, "failure": failure, "explains": not apart,
+            "rollouts": len(returns)}
+
+
+def fidelity(entry: dict[str, Any], failure_measure: str | None, confidence: float,
+             extra: Sequence[str] = (), model: dict[str, Any] | None = None
+             ) -> dict[str, Any]:
+    """How the user policy compares with its own demonstrations (docs/method.md, "Fidelity"):
+    the within-bounds fraction and the failure rate, each with both intervals at
+    ``confidence``, the mean true return with its t-interval, and the task's other measures
+    ``extra`` side by side. ``far`` is ``riskier`` where the user policy is within the bounds
+    less often, or fails more often, than its demonstrations beyond both intervals, ``safer``
+    the other way round. ``noise``: a safer user policy whose gap the fitted model's own
+    stochastic policy (``model``, :func:`_model_check`) reproduces, i.e. explains as
+    demonstrator noise (a planner is expected to be safer than a noisy demonstrator of the same
+    reward; a deliberate excursion that the features cannot express looks the same)."""
+    d = entry["demos"]
+    n_demos, n_user = int(d.get("n") or 0), int(entry.get("rollouts") or 0)
+    within = _compare(d.get("within_fraction"), n_demos, entry.get("within_fraction"),
+                      entry.get("within_ci"), n_user, confidence)
+    failure = None if failure_measure is None else _compare(
+        d.get(failure_measure), n_demos, entry.get(failure_measure), None, n_user, confidence)
+    safer = (within is not None and within["gap"] == "higher") or (
+        failure is not None and failure["gap"] == "lower")
+    riskier = (within is not None and within["gap"] == "lower") or (
+        failure is not None and failure["gap"] == "higher")
+    out: dict[str, Any] = {
+        "within_fraction": within, "failure": failure,
+        "mean_return": {"demos": d.get("mean_return"), "demos_ci": d.get("mean_return_ci"),
+                        "user": entry.get("mean_return")},
+        "measures": {k: {"demos": d.get(k), "user": entry.get(k)} for k in extra
+                     if k != failure_measure and (d.get(k) is not None or
+                                                  entry.get(k) is not None)},
+        "model": model,
+        "far": "riskier" if riskier else "safer" if safer else None,
+        "noise": bool(safer and not riskier and model is not None and model["explains"])}
+    return out
+
+
+def fidelity_warning(name: str, fid: dict[str, Any]) -> str | None:
+    """The line that says a persona's user policy acts unlike its demonstrations
+    (:func:`fidelity`'s ``far``), in either direction; none for a safer user policy whose gap
+    the fitted model explains as demonstrator noise (``noise``: recorded, not warned about)."""
+    if fid["far"] is None or fid.get("noise"):
+        return None
+    parts = []
+    for key, label in (("within_fraction", "within the bounds"), ("failure", "failing")):
+        c = fid[key]
+        if c is not None and c["gap"] is not None:
+            parts.append(f"{label} in {c['user']:.0%} of its episodes against "
+                         f"{c['demos']:.0%} [{c['demos_ci'][0]:.2f}, {c['demos_ci'][1]:.2f}] "
+                         "of its demonstrations")
+    why = ("the recovered reward does not explain them" if fid["far"] == "riskier" else
+           "and the fitted model does not reproduce them as noise either: the recovered reward "
+           "misses part of the preference" if fid.get("model") is not None else
+           "a noisy demonstrator, or a preference the recovered reward misses")
+    return (f"{name}: its user policy is {fid['far']} than its demonstrations, "
+            f"{'; '.join(parts)}: {why}, so the verdict judges a policy that does not act as "
+            "the persona did (docs/method.md, 'Fidelity')")
+
+
+def _finite_or_none(ci: tuple[float, float]) -> list[float] | None:
+    return list(ci) if np.all(np.isfinite(ci)) else None
+
+
 
 
 def evaluate_outputs(ctx: Context) -> Outputs:
@@ -283,9 +355,14 @@ def evaluate_outputs(ctx: Context) -> Outputs:
             **judged, "mean_return": float(before.mean()),
             "evd": j_opt - task.value(user_policy, user_eps), **measures,
             "demos": {"n": len(demos), "mean_return": float(demo_returns.mean()),
+                      "mean_return_ci": _finite_or_none(stats.mean_interval(
+                          demo_returns, float(rc.confidence))),
                       **riskmod.sides(demo_returns, bounds), **task.measure(None, demos)},
             "oracle": _oracle(ctx, name, optimal, bounds, exact, n, seeds)}
-        w = fidelity_warning(name, entry, task.failure_measure)
+        fid = fidelity(entry, task.failure_measure, float(rc.confidence), task.measures,
+                       _model_check(ctx, user_arrays, bounds, entry["demos"]))
+        entry["fidelity"] = fid
+        w = fidelity_warning(name, fid)
         if w:
             warnings.append(w)
         saved: dict[str, np.ndarray] = {

@@ -9,7 +9,7 @@ from typing import Any
 import numpy as np
 from omegaconf import DictConfig, OmegaConf
 
-from tiebreak.errors import ConfigError
+from tiebreak.errors import ConfigError, TiebreakError
 from tiebreak.pipeline.context import Context, touch
 from tiebreak.pipeline.evaluate import evaluate_outputs, plot_outputs
 from tiebreak.pipeline.tblog import log_dir, write_scalars
@@ -42,13 +42,7 @@ def _demos(ctx: Context) -> Outputs:
     for name in ctx.personas:
         dataset = ctx.cfg.personas[name].minari
         if dataset:  # a persona's demonstrations from a Minari dataset
-            from tiebreak.demos.minari_io import from_minari
-
-            eps = ctx.task.imported(from_minari(str(dataset), ctx.cfg.demos.minari_root))
-            try:
-                eps.validate(ctx.task.n_actions, ctx.task.n_states)
-            except ValueError as err:
-                raise ConfigError(f"personas.{name}.minari={dataset}: {err}") from err
+            eps = ctx.load_minari(name)
         else:
             eps = ctx.task.demonstrate(name, ctx.persona(name), n, ctx.seeds("demos", name))
         arrays[f"demos_{name}"] = eps.arrays()
@@ -206,26 +200,39 @@ def report(cfg: DictConfig) -> Artifact:
 
 def export_demos(cfg: DictConfig, out: str, fmt: str = "minari") -> dict[str, Any]:
     """Every persona's demonstrations (recorded first if needed) as datasets under ``out``:
-    Minari ids ``tiebreak/<env>/<persona>-v0``."""
+    Minari ids ``tiebreak/<env>/<persona>-v0``. Ids and folders are checked before anything is
+    written; older datasets are replaced atomically (:func:`write_datasets`)."""
     if fmt != "minari":
         raise ConfigError(f"--format {fmt}: expected minari")
-    from tiebreak.demos.minari_io import to_minari
+    from tiebreak.demos.minari_io import Export, check_dataset_id, export_folders, write_datasets
 
     ctx = Context(cfg)
+    ids = {name: f"tiebreak/{cfg.env.name}/{name}-v0" for name in ctx.personas}
+    for name, dataset in ids.items():  # names become path parts only once they are ids
+        try:
+            check_dataset_id(dataset)
+        except ValueError as err:
+            raise ConfigError(f"export-demos: env.name and persona {name!r} give a bad id: {err}") from err
+    try:
+        export_folders(list(ids.values()), out)
+    except ValueError as err:
+        raise ConfigError(f"export-demos: {err}") from err
     art = record_demos(cfg)
     obs_space, act_space = ctx.task.spaces()
-    written = {}
-    for name in ctx.personas:
-        dataset = f"tiebreak/{cfg.env.name}/{name}-v0"
-        try:
-            to_minari(ctx.load_demos(art, name), dataset, out, obs_space, act_space,
-                      f"tiebreak persona {name} on env={cfg.env.name} ({art.id})")
-        except ImportError as err:
-            raise ConfigError(str(err)) from err
-        written[name] = dataset
-    return {"stage": "export-demos", "format": fmt, "root": str(out), "datasets": written,
+    items = [Export(ctx.load_demos(art, name), d,
+                    f"tiebreak persona {name} on env={cfg.env.name} ({art.id})")
+             for name, d in ids.items()]
+    try:
+        write_datasets(items, out, obs_space, act_space)
+    except ImportError as err:
+        raise ConfigError(str(err)) from err
+    except (OSError, ValueError) as err:
+        raise TiebreakError(f"export-demos: writing under --out {out} failed "
+                            f"({getattr(err, 'strerror', None) or err}); datasets not yet "
+                            "replaced are kept as they were") from err
+    return {"stage": "export-demos", "format": fmt, "root": str(out), "datasets": ids,
             "demos": art.id,
-            "use_with": [f"personas.{n}.minari={d}" for n, d in written.items()]
+            "use_with": [f"personas.{n}.minari={d}" for n, d in ids.items()]
             + [f"demos.minari_root={out}"]}
 
 

@@ -22,6 +22,7 @@ import numpy as np
 from omegaconf import DictConfig, OmegaConf
 
 from tiebreak.errors import ConfigError
+from tiebreak.mdp import TabularMDP
 from tiebreak.store import Artifact, Outputs
 from tiebreak.trajectories import Episodes
 
@@ -183,6 +184,31 @@ class Task(ABC):
         from the model, padding states set to the sink); validated by the caller."""
         return episodes
 
+    def model(self) -> TabularMDP | None:
+        """The task's tabular model where it has one (an :attr:`exact` task holds it as
+        ``mdp``), else None."""
+        mdp = getattr(self, "mdp", None) if self.exact else None
+        return mdp if isinstance(mdp, TabularMDP) else None
+
+    def episode_horizon(self) -> int:
+        """Steps per episode of this task: its model's horizon where it has one (the env may
+        set it), else :meth:`horizon_of` the config. Read datasets are held to it."""
+        mdp = self.model()
+        return int(mdp.horizon) if mdp is not None else self.horizon_of(self.cfg)
+
+    def check_demos(self, episodes: Episodes, source: str) -> None:
+        """Raise :class:`ConfigError` naming ``source``, the episode and the step if read-back
+        episodes (raw: states -1 after each episode's end) are impossible in the task's model:
+        a state or action out of range, a start state or a transition of probability 0, an
+        episode marked terminated in a state that does not end episodes. Tasks without a
+        model (simulators) have nothing to check against."""
+        mdp = self.model()
+        if mdp is None or episodes.states is None:
+            return
+        problem = impossible_step(mdp, episodes)
+        if problem:
+            raise ConfigError(f"{source}: {problem}")
+
     def irl_setup(self, upstream: Mapping[str, Artifact], name: str,
                   persona: Mapping[str, Any]) -> dict[str, np.ndarray]:
         """Arrays one persona's IRL needs besides its demonstrations (a simulator's background
@@ -223,6 +249,12 @@ class Task(ABC):
     @abstractmethod
     def user_policy(self, recovered: Mapping[str, np.ndarray]) -> Any:
         """The user policy of saved :attr:`Recovered.arrays`."""
+
+    def model_policy(self, recovered: Mapping[str, np.ndarray]) -> Any:
+        """The fitted IRL model's own stochastic policy (the demonstrator it believes in, noise
+        included), rolled out to tell a noisy demonstrator from a recovered reward that misses
+        part of the preference (docs/method.md, "Fidelity"); None where the task has none."""
+        return None
 
     @abstractmethod
     def rollout(self, policy: Any, n: int, seeds: np.random.SeedSequence, label: str,
@@ -269,6 +301,58 @@ class Task(ABC):
         """Record a person at the keyboard (``tiebreak record-keyboard``)."""
         raise ConfigError(f"env={self.cfg.env.name} has no keyboard recorder "
                           "(env=highway has one)")
+
+
+def impossible_step(mdp: TabularMDP, episodes: Episodes) -> str | None:
+    """The first step (episode-major) of ``episodes`` the model cannot produce, in words, or
+    None. Steps after an episode's end are not looked at."""
+    S, A = mdp.n_states, mdp.n_actions
+    s = np.asarray(episodes.states, np.int64)
+    a = np.asarray(episodes.actions, np.int64)
+    N, T = a.shape
+    n = np.clip(np.asarray(episodes.lengths, np.int64), 0, T)[:, None]
+    t = np.arange(T + 1)[None, :]
+    seen = t <= n  # s_0 .. s_len
+    acted = (t < n)[:, :T]  # a_0 .. a_{len-1}
+    s_ok = (s >= 0) & (s < S)
+    a_ok = (a >= 0) & (a < A)
+    sc, ac = np.clip(s, 0, S - 1), np.clip(a, 0, A - 1)
+    # codes by priority (the lowest wins at one step): 1 state, 2 start, 3 action,
+    # 4 transition, 5 terminal flag; written lowest priority first
+    code = np.zeros((N, T + 1), np.int8)
+    last = sc[np.arange(N), n[:, 0]]
+    wrong_end = np.asarray(episodes.terminated, bool) & ~np.asarray(mdp.terminal)[last]
+    code[np.arange(N)[wrong_end], n[wrong_end, 0]] = 5
+    p = mdp.probability(sc[:, :-1], ac, sc[:, 1:])
+    code[:, :T][acted & a_ok & s_ok[:, :-1] & s_ok[:, 1:] & (p <= 0)] = 4
+    code[:, :T][acted & ~a_ok] = 3
+    code[:, 0][s_ok[:, 0] & (np.asarray(mdp.start)[sc[:, 0]] <= 0)] = 2
+    code[seen & ~s_ok] = 1
+    hits = np.flatnonzero(code)
+    if not len(hits):
+        return None
+    i, k = divmod(int(hits[0]), T + 1)
+    labels = mdp.state_labels
+
+    def named(x: int) -> str:
+        lab = labels[x] if 0 <= x < len(labels) else ""
+        if not lab or lab == f"s{x}":
+            return str(x)
+        return f"{x} {lab}" if lab.startswith("(") else f"{x} ({lab})"
+
+    where = f"episode {i} step {k}"
+    c = int(code[i, k])
+    if c == 1:
+        return f"{where}: state {s[i, k]} is outside the model's states 0..{S - 1}"
+    if c == 2:
+        return f"{where}: start state {named(s[i, 0])} has probability 0 in the model"
+    if c == 3:
+        return f"{where}: action {a[i, k]} is outside the model's actions 0..{A - 1}"
+    if c == 4:
+        return (f"{where}: state {named(s[i, k])} -> {named(s[i, k + 1])} under action "
+                f"{a[i, k]} has probability 0 in the model")
+    return (f"{where}: the episode is marked terminated in state {named(s[i, k])}, which does "
+            "not end episodes in the model")
 
 
 def rollout_seeds(cfg: DictConfig) -> np.random.SeedSequence:

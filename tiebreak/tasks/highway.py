@@ -32,6 +32,25 @@ def _quality(eps: Episodes, gamma: float = 1.0) -> dict[str, float]:
             "collision_rate": float(eps.terminated.mean()), "episodes": len(eps)}
 
 
+HIGHWAY_RANGES: dict[str, tuple[float, float]] = {
+    "lanes_count": (1, 8),
+    "vehicles_count": (0, 200),
+    "duration": (1, 600),  # s
+    "policy_frequency": (1, 15),  # Hz
+    "simulation_frequency": (1, 60),  # Hz
+    "vehicles_density": (0.01, 10),
+    "ego_spacing": (0.01, 10),
+}
+"""Bounds of highway-env's counts: every step simulates every vehicle, so a count far above
+the thesis's (3 lanes, 20 vehicles, 30 s at 1 and 5 Hz) would run for days."""
+VEHICLE_TYPES = ("tiebreak.envs.highway.NoisyIDMVehicle",
+                 "highway_env.vehicle.behavior.IDMVehicle",
+                 "highway_env.vehicle.behavior.LinearVehicle",
+                 "highway_env.vehicle.behavior.AggressiveVehicle",
+                 "highway_env.vehicle.behavior.DefensiveVehicle")
+"""The values of ``env.highway.other_vehicles_type``, a class path highway-env imports."""
+
+
 class HighwayTask(Task):
     """Continuous-state driving; policies are picklable specs run by the highway runner."""
 
@@ -60,11 +79,17 @@ class HighwayTask(Task):
             raise ConfigError(f"irl={ic.name} has no background samples on env=highway: its IRL "
                               "is sample-based (irl=sampled, the default, or irl=deep_maxent)")
         hw = cfg.env.highway or {}
-        for key, low in (("lanes_count", 1), ("vehicles_count", 0), ("duration", 1),
-                         ("policy_frequency", 1), ("simulation_frequency", 1)):
-            if key in hw and not (isinstance(hw[key], int | float) and hw[key] >= low):
-                raise ConfigError(f"env.highway.{key}={hw[key]} is out of range: must be >= "
-                                  f"{low}")
+        for key, (low, high) in HIGHWAY_RANGES.items():
+            v = hw.get(key)
+            if key in hw and not (isinstance(v, int | float) and not isinstance(v, bool)
+                                  and low <= v <= high):
+                rule = f">= {low}" if not isinstance(v, int | float) or v < low else (
+                    f"in [{low}, {high}]")
+                raise ConfigError(f"env.highway.{key}={v} is out of range: must be {rule}")
+        kind = hw.get("other_vehicles_type")
+        if kind is not None and kind not in VEHICLE_TYPES:  # highway-env imports this path
+            raise ConfigError(f"env.highway.other_vehicles_type={kind} is not allowed: a config "
+                              f"imports no code; use one of {', '.join(VEHICLE_TYPES)}")
         if hw.get("simulation_frequency", 5) < hw.get("policy_frequency", 1):
             raise ConfigError("env.highway.simulation_frequency must be >= policy_frequency")
         if lc.name == "planner":

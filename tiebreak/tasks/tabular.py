@@ -21,6 +21,7 @@ from tiebreak.errors import ConfigError, TiebreakError
 from tiebreak.learners.tabular import q_learning
 from tiebreak.mdp import (
     TabularMDP,
+    boltzmann_policy,
     expected_return,
     finite_horizon_vi,
     greedy_policy,
@@ -362,6 +363,18 @@ class TabularTask(Task):
     def user_policy(self, recovered: Mapping[str, np.ndarray]) -> np.ndarray:
         return recovered["policy"]
 
+    def model_policy(self, recovered: Mapping[str, np.ndarray]) -> np.ndarray | None:
+        """The demonstrator the fitted IRL believes in: ``pi_t(a|s) ∝ exp Q_t(s, a)`` for the
+        recovered reward, with the hard backup for Boltzmann-rational IRL (its likelihood (1))
+        and the soft one for MaxEnt IRL (its soft policy), on the model the IRL used."""
+        if "rewards" not in recovered:
+            return None
+        ic = self.cfg.irl
+        soft = str(ic.name) != "boltzmann"
+        Q = finite_horizon_vi(self._plan_model(), recovered["rewards"], float(ic.gamma),
+                              soft=soft)[1]
+        return boltzmann_policy(Q, 1.0, out=Q)
+
     def _plan_model(self) -> TabularMDP:
         if self.cfg.irl.name != "deep_maxent" and self.cfg.irl.absorbing == "learned":
             from tiebreak.irl.maxent import live_model
@@ -615,8 +628,14 @@ class FactoryTask(TabularTask):
         except (ImportError, AttributeError, ValueError) as err:
             raise ConfigError(f"env.factory={self.cfg.env.factory}: cannot import ({err})"
                               ) from err
+        if not callable(factory):
+            raise ConfigError(f"env.factory={self.cfg.env.factory} is a "
+                              f"{type(factory).__name__}, not a callable returning an env")
         env = factory(self.env_params())
-        if not hasattr(env.unwrapped, "tabular_model"):
-            raise ConfigError(f"env.factory={self.cfg.env.factory} returned an env without "
-                              "tabular_model()")
+        if not hasattr(getattr(env, "unwrapped", None), "tabular_model"):
+            kind = type(env).__name__
+            what = "an env without tabular_model()" if hasattr(env, "unwrapped") else (
+                f"{'an' if kind[:1] in 'aeiouAEIOU' else 'a'} {kind}, not an env")
+            raise ConfigError(f"env.factory={self.cfg.env.factory} returned {what}: expected "
+                              "a gymnasium env whose unwrapped env has tabular_model()")
         return env

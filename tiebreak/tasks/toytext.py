@@ -143,6 +143,8 @@ class RegisteredTask(TabularTask):
         if not cfg.env.id:
             raise ConfigError(f"env.kind={cls.kind} needs env.id (a registered gymnasium id, "
                               f"e.g. {cls.example_id})")
+        if ":" in str(cfg.env.id):  # refused with the config, before any stage (--cfg too)
+            make_registered(str(cfg.env.id))
 
     def check_env(self, env: Any) -> None:
         """Raise :class:`ConfigError` where the env lacks the model this kind reads."""
