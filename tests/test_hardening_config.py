@@ -87,6 +87,10 @@ def _nest(kind: str) -> str:
     elif kind == "nodes":
         rows = ["n0: [1, 2]"] + [f'n{i}: ["${{..n{i - 1}}}", "${{..n{i - 1}}}"]'
                                  for i in range(1, 40)]
+    elif kind == "keys":  # the key of each interpolation is itself interpolated
+        rows = ['k0: "n0"', 'n0: "xxxxxxxxxx"'] + [
+            f'k{i}: "n{i}"\n    n{i}: "${{.${{.k{i - 1}}}}}${{.${{.k{i - 1}}}}}"'
+            for i in range(1, 40)]
     else:
         rows = ["n0: 1"] + [f"n{i}: ${{.n{i - 1}}}" for i in range(1, 60)]
     return "x:\n  env: grid\n  params:\n" + "".join(f"    {r}\n" for r in rows)
@@ -99,7 +103,9 @@ def _nest(kind: str) -> str:
     (_nest("strings"), "resolves to more than 1,000,000 characters"),
     (_nest("nodes"), "resolves to more than 1,000,000 characters"),
     (_nest("chain"), "interpolations nest deeper than 32 levels"),
-], ids=["anchor-bomb", "deep", "self-alias", "nested-strings", "nested-nodes", "chain"])
+    (_nest("keys"), "nests an interpolation inside an interpolation"),
+], ids=["anchor-bomb", "deep", "self-alias", "nested-strings", "nested-nodes", "chain",
+        "nested-keys"])
 def test_a_small_file_cannot_hang_composition(tmp_path, text, says):
     assert len(text.encode()) < 2000
     conf = _config_dir(tmp_path, {"personas/evil.yaml": text})
@@ -150,3 +156,16 @@ def test_a_factory_that_returns_no_env_is_named(tmp_path, factory, says):
     lines = proc.stderr.strip().splitlines()
     assert proc.returncode == 2 and len(lines) == 1 and says in lines[0], lines
     assert not (tmp_path / "outputs").exists()
+
+
+def test_a_map_whose_irl_would_take_hours_says_so_up_front(tmp_path):
+    """A 200x200 map under scale=smoke: the estimate is given before anything runs (and not
+    for the shipped grid)."""
+    from tiebreak.api import compose
+    from tiebreak.pipeline.context import Context
+
+    big = Context(compose(["env=generated", "env.generate.rows=200", "scale=smoke",
+                           f"artifacts.root={tmp_path}"])).task.cost_warning()
+    assert big is not None and "an IRL pass covers" in big and " h on one core" in big
+    assert "give irl.l2 to skip the penalty path" in big
+    assert Context(compose([f"artifacts.root={tmp_path}"])).task.cost_warning() is None

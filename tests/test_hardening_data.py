@@ -117,7 +117,8 @@ def test_an_export_has_minaris_layout_and_is_read_back(exported):
     folder = root / BOMB
     assert sorted(p.relative_to(folder).as_posix() for p in folder.rglob("*")) == [
         "data", "data/main_data.hdf5", "data/metadata.json"]
-    assert not [p for p in root.iterdir() if p.name.startswith(".")]  # no temporary left
+    assert not [p for p in root.iterdir()  # no temporary left (the export lock stays)
+                if p.name.startswith(".") and p.name != ".export.lock"]
     eps = minari_io.from_minari(BOMB, root, horizon=int(cfg.env.horizon), max_bytes=2**30)
     assert len(eps) == int(cfg.demos.n) and eps.states is not None
 
@@ -238,7 +239,8 @@ def test_a_failed_export_leaves_the_previous_datasets_loadable(tmp_path, monkeyp
     with pytest.raises(type(failure)):
         _write(tmp_path, 3, 4)
     assert {d: _held(tmp_path, d).states.tolist() for d in old} == old
-    assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]
+    assert not [p for p in tmp_path.iterdir()
+                if p.name.startswith((".tmp-export-", ".old-export-"))]
 
 
 def test_a_failed_swap_puts_the_old_dataset_back(tmp_path, monkeypatch):
@@ -264,7 +266,8 @@ def test_a_replaced_export_holds_the_new_episodes(tmp_path):
     _write(tmp_path, 1, 2)
     _write(tmp_path, 3, 4)
     assert _held(tmp_path).states.tolist() == _episodes(3).states.tolist()
-    assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]
+    assert not [p for p in tmp_path.iterdir()
+                if p.name.startswith(".") and p.name != ".export.lock"]
 
 
 # ----------------------------------------------------------------------------- the model
@@ -398,3 +401,51 @@ def test_transition_probabilities_agree_for_dense_and_sparse_models():
     s, a, s2 = np.meshgrid(np.arange(6), np.arange(3), np.arange(6), indexing="ij")
     assert np.allclose(sparse.probability(s, a, s2), dense.transitions)
     assert np.allclose(dense.probability(s, a, s2), dense.transitions)
+
+
+def test_a_missing_persona_dataset_stops_a_run_before_its_first_artifact(tmp_path):
+    """A valid id whose dataset is absent is found before train-optimal writes anything."""
+    root = tmp_path / "ds"
+    root.mkdir()
+    store = tmp_path / "st"
+    proc = run_cli("run", "scale=smoke", f"artifacts.root={store}", f"personas.bomb.minari={BOMB}",
+                   f"demos.minari_root={root}", cwd=tmp_path)
+    line = _one_line(proc)
+    assert f"personas.bomb.minari={BOMB}" in line
+    assert not (store / "train").exists()
+
+
+def test_a_dataset_left_aside_by_a_killed_export_is_put_back(tmp_path):
+    """A kill between the swap's two renames leaves the old dataset in ``.old-export-*``: the
+    next export puts it back (where no newer one took its place) and removes the aside."""
+    pytest.importorskip("minari")
+    _write(tmp_path, 1, 2)
+    old = _held(tmp_path, "tt/b-v0").states.tolist()
+    aside = tmp_path / ".old-export-killed"
+    aside.mkdir()
+    (aside / "target").write_text("tt/b-v0")
+    os.rename(tmp_path / "tt" / "b-v0", aside / "dataset")  # the moment of the kill
+    _write(tmp_path, 5, ids=("tt/a-v0",))  # another export under the same root
+    assert _held(tmp_path, "tt/b-v0").states.tolist() == old
+    assert not aside.exists()
+
+
+@pytest.mark.parametrize("kind", ["external_link", "external_storage"])
+def test_a_dataset_that_reads_other_files_is_refused(tmp_path, kind):
+    """HDF5 can point outside the file (an external link, external raw storage): such a
+    dataset could read any file, or hang on a FIFO, so it is refused before any read."""
+    h5py = pytest.importorskip("h5py")
+    f = _fake_dataset(tmp_path, "tt/ext-v0", [3])
+    other = tmp_path / "other.bin"
+    other.write_bytes(b"\0" * 64)
+    with h5py.File(f, "a") as h:
+        g = h["episode_0"]
+        del g["actions"]
+        if kind == "external_link":
+            with h5py.File(tmp_path / "other.h5", "w") as o:
+                o.create_dataset("a", shape=(3,), dtype="i8")
+            g["actions"] = h5py.ExternalLink(str(tmp_path / "other.h5"), "a")
+        else:
+            g.create_dataset("actions", shape=(3,), dtype="i8", external=[(str(other), 0, 24)])
+    with pytest.raises(ValueError, match="refers to data outside"):
+        minari_io.from_minari("tt/ext-v0", tmp_path, horizon=30, max_bytes=2**30)

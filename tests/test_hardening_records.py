@@ -112,6 +112,8 @@ SWEEP_OUT = [
      "hydra.launcher.submitit_folder"),
     (["hydra.sweep.dir=${{artifacts.root}}/sweeps/old", "hydra.sweep.subdir=."],
      "already holds a run record"),
+    (["hydra.output_subdir=../../../runs/2000-01-01/00-00-00-run/.hydra"],
+     "leaves the job folder"),
 ]
 
 
@@ -237,6 +239,51 @@ def test_only_regular_files_are_read(store, tmp_path):
         read_regular(big)
 
 
+def test_a_sweep_folder_that_holds_a_sweep_is_kept(store, tmp_path):
+    root, _ = _copy_record(store, tmp_path)
+    old = root / "sweeps" / "old"
+    old.mkdir(parents=True)
+    (old / "multirun.yaml").write_text("kept: true\n")
+    proc = run_cli("run", "-m", "seed=0,1", f"artifacts.root={root}",
+                   "hydra.sweep.dir=${artifacts.root}/sweeps/old",
+                   "hydra.sweep.subdir=x${hydra.job.num}", cwd=tmp_path)
+    _one_line_error(proc, 2, "already holds a sweep, which is kept")
+    assert [p.name for p in old.iterdir()] == ["multirun.yaml"]
+
+
+def _whole_store(store: dict, tmp_path: Path) -> Path:
+    """A copy of the module's whole artifact root (artifacts and record): the record's evaluate
+    artifact is there to vouch for its verdicts."""
+    root = tmp_path / "outputs"
+    shutil.copytree(store["root"], root)
+    return root / store["record"].relative_to(store["root"])
+
+
+def test_a_re_hashed_edit_is_caught_by_the_evaluate_artifact(store, tmp_path):
+    """The digest has no secret: an edited verdict with recomputed digests passes it, but not
+    the evaluate artifact the record names, verified like a reuse."""
+    rec = _whole_store(store, tmp_path)
+    assert records.load_record(rec)["verdicts"]  # intact: read
+    record = json.loads((rec / "run.json").read_text())
+    record["verdicts"]["bomb"]["verdict"] = "acceptable"
+    _resign(rec, record)
+    with pytest.raises(records.DamagedRecordError, match="differs from its evaluate/"):
+        records.load_record(rec)
+
+
+def test_a_record_from_before_digests_is_read_where_its_artifact_vouches(store, tmp_path):
+    rec = _whole_store(store, tmp_path)
+    record = json.loads((rec / "run.json").read_text())
+    for key in (records.SELF_HASH, "files"):
+        del record[key]
+    (rec / "run.json").write_text(json.dumps(record))
+    assert records.load_record(rec)["verdicts"] == record["verdicts"]
+    record["verdicts"]["bomb"]["within_fraction"] = 0.5
+    (rec / "run.json").write_text(json.dumps(record))
+    with pytest.raises(records.DamagedRecordError, match="differs from its evaluate/"):
+        records.load_record(rec)
+
+
 def test_a_record_without_a_digest_is_named(store, tmp_path):
     _, rec = _copy_record(store, tmp_path)
     record = json.loads((rec / "run.json").read_text())
@@ -319,3 +366,18 @@ def test_config_values_read_back_are_json(store, tmp_path):
     assert records.load_record(rec)["config"]["when"] == "2024-01-01"
     with pytest.raises(ConfigError, match="not a tiebreak run record"):
         records.load_record(tmp_path)
+
+
+def test_a_second_writer_of_a_record_folder_leaves_the_first_intact(tmp_path):
+    """The folder is claimed before any of its files is written: a second writer given the
+    same folder (one hydra.sweep.dir for two invocations) is refused and changes nothing."""
+    root = tmp_path / "outputs"
+    job = root / "sweeps" / "s" / "0"
+    job.mkdir(parents=True)
+    records.write_record(_cfg(root), "run", ["seed=0"], [], None, directory=job)
+    kept = {p: p.read_bytes() for p in job.rglob("*") if p.is_file()}
+    (job / records.RECORD).unlink()  # even before the first has finished its run.json
+    with pytest.raises(TiebreakError, match="another invocation's run record folder"):
+        records.write_record(_cfg(root), "run", ["seed=1"], [], None, directory=job)
+    assert {p: p.read_bytes() for p in kept if p.exists()} == {
+        p: b for p, b in kept.items() if p.name != records.RECORD}

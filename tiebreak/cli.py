@@ -276,9 +276,11 @@ def _render(stage: str, payload: dict[str, Any], console: Any, Table: Any) -> No
 
 def _verdict_table(payload: dict[str, Any], console: Any, Table: Any) -> Any:  # noqa: N803
     """The verdict table of an evaluation: one row per persona where it fits the console,
-    else rows before and after filtering and of the oracle per persona, in 80 columns. Beside
-    ``within``: the failure rate (the task's ``failure_measure``) and the mean true return, the
-    optimal policy's in the caption; ``(tail)`` marks a verdict the tail rule made partial."""
+    else rows of the user policy, its demonstrations, after filtering and of the oracle per
+    persona, in 80 columns. Beside ``within``: the failure rate (the task's
+    ``failure_measure``) and the mean true return, the optimal policy's in the caption;
+    ``(tail)`` marks a verdict the tail rule made partial, ``far: safer`` / ``riskier`` a user
+    policy far from its demonstrations (``(noise)``: a gap the fitted model explains)."""
     from rich import box
     from rich.measure import Measurement
 
@@ -321,6 +323,19 @@ def _verdict_table(payload: dict[str, Any], console: Any, Table: Any) -> Any:  #
     def oracle(o: dict[str, Any] | None) -> str:
         return "–" if not o else f"{verdict(o)} {fmt(o['within'])}"
 
+    def far(p: dict[str, Any]) -> str:  # the user policy against its demonstrations
+        f = p.get("fidelity") or {}
+        if not f.get("far"):
+            return ""
+        return f"far: {f['far']}" + (" (noise)" if f.get("noise") else "")
+
+    def demos_within(p: dict[str, Any], narrow: bool) -> str:
+        d, c = p.get("demos") or {}, ((p.get("fidelity") or {}).get("within_fraction") or {})
+        iv = c.get("demos_ci")
+        sep = "\n" if narrow else " "
+        return fmt(d.get("within_fraction")) + (
+            f"{sep}[{iv[0]:.2f},{iv[1]:.2f}]" if iv else "")
+
     o = payload["optimal"]
     caption = (f"optimal policy: mean return {o['mean_return']:.2f}, shortfall "
                f"{fmt(o.get('expected_shortfall'))}, "
@@ -335,8 +350,8 @@ def _verdict_table(payload: dict[str, Any], console: Any, Table: Any) -> Any:  #
 
     wide = Table(title=title)
     cols = ["persona", "verdict", "within", *([measures[fail]] if fail else []), "mean return",
-            "shortfall", "below/above", "EVD", "kept demos", "after: verdict", "after: within",
-            *(["oracle"] if oracles else []), label]
+            "shortfall", "below/above", "EVD", "demos: within", "kept demos", "after: verdict",
+            "after: within", *(["oracle"] if oracles else []), label]
     for col in cols:
         wide.add_column(col, no_wrap=col in ("persona", "verdict", "after: verdict", "oracle"),
                         overflow="fold")
@@ -345,7 +360,8 @@ def _verdict_table(payload: dict[str, Any], console: Any, Table: Any) -> Any:  #
         wide.add_row(name, verdict(p), fmt(p["within_fraction"]) + ci(p, False),
                      *([fmt(p.get(fail))] if fail else []), fmt(p.get("mean_return")),
                      shortfall(p), side(p.get("below_fraction"), p.get("above_fraction")),
-                     fmt(p["evd"]), f"{a['kept_demos']}/{a['total_demos']}", verdict(a),
+                     fmt(p["evd"]), demos_within(p, False) + (f" {far(p)}" if far(p) else ""),
+                     f"{a['kept_demos']}/{a['total_demos']}", verdict(a),
                      fmt(a["within_fraction"]) + ci(a, False),
                      *([oracle(p.get("oracle"))] if oracles else []),
                      f"{fmt(p[key])} → {fmt(a.get(key))}")
@@ -369,6 +385,11 @@ def _verdict_table(payload: dict[str, Any], console: Any, Table: Any) -> Any:  #
                       side(p.get("below_fraction"), p.get("above_fraction"), True),
                       fmt(p.get("mean_return")), *([fmt(p.get(fail))] if fail else []),
                       f"{a['kept_demos']}/{a['total_demos']}", fmt(p[key]))
+        d = p.get("demos") or {}
+        table.add_row("  ↳ demos", far(p).replace(" (", "\n("), demos_within(p, True),
+                      side(d.get("below_fraction"), d.get("above_fraction"), True),
+                      fmt(d.get("mean_return")), *([fmt(d.get(fail))] if fail else []), "",
+                      fmt(d.get(key)))
         table.add_row("  ↳ after", verdict(a, True), fmt(a["within_fraction"]) + ci(a, True),
                       side(a.get("below_fraction"), a.get("above_fraction"), True),
                       fmt(a.get("mean_return")), *([fmt(a.get(fail))] if fail else []), "",
@@ -562,8 +583,16 @@ def _check_job_folders(cfgs: list[Any]) -> str:
         if os.path.lexists(job / RECORD):
             raise ConfigError(f"the job folder {job} already holds a run record, which is kept: "
                               "choose another hydra.sweep.dir or hydra.sweep.subdir")
-        if output_subdir is not None:
-            inside(root, os.path.join(job, str(output_subdir)), "hydra.output_subdir")
+        if output_subdir is not None:  # Hydra's own files of the job: in the job's folder
+            out = inside(root, os.path.join(job, str(output_subdir)), "hydra.output_subdir")
+            if out != job and job not in out.parents:
+                raise ConfigError(f"hydra.output_subdir={output_subdir} leaves the job folder "
+                                  f"({out} is not inside {job}): Hydra would write over "
+                                  "another folder's files")
+        if num == 0 and any(os.path.lexists(sweep / f) for f in (
+                "multirun.yaml", "summary.csv", "summary.md")):
+            raise ConfigError(f"hydra.sweep.dir={sweep} already holds a sweep, which is kept: "
+                              "choose another hydra.sweep.dir")
         if submitit is not None:  # %j and friends are filled in by submitit, below its folder
             inside(root, str(submitit).split("%")[0] or ".",
                          "hydra.launcher.submitit_folder")
@@ -598,8 +627,8 @@ def _execute(stage: str, overrides: list[str], show_cfg: bool, multirun: bool,
                 return
             from tiebreak.pipeline import Context
 
-            for c in cfgs:  # what only the task can check (cells, files), before any write
-                Context(c).task.preflight()
+            for c in cfgs:  # what only the task and the data can check, before any write
+                Context(c).preflight(demos=stage != "train-optimal")
             if stage == "export-demos":
                 if multirun:
                     raise ConfigError("export-demos writes one set of datasets; drop -m")

@@ -179,18 +179,28 @@ def test_the_anchor_is_outside_the_penalty_and_estimates_the_rationality(grid_md
     assert np.abs(free.theta).max() < res.theta[-1]
 
 
-def test_the_adjoints_flush_leaves_the_gradient_unchanged(grid_mdp):
-    """The relative flush drops adjoints far below the gradient's scale: the gradient agrees
-    with the sweep that only flushes subnormals, to 1e-12 of its size."""
-    demos = Persona("x", 5.0, ()).demonstrate(grid_mdp, grid_mdp.rewards, 20, seed=3)
-    model = BoltzmannModel(grid_mdp, 1.0, 0.01, demos)
-    st = _steps(demos, grid_mdp.horizon)
-    r = np.random.default_rng(1).normal(size=grid_mdp.n_states)
+def test_the_adjoints_flush_leaves_the_gradient_unchanged(tmp_path):
+    """The relative flush drops adjoints far below the gradient's scale, within its budget:
+    on a slippery 16x16 map (H = 64) it drops some, and the gradient agrees with the sweep
+    that only flushes subnormals to within H x 1e-12 of the injected mass."""
+    from tiebreak.api import compose
+    from tiebreak.irl.boltzmann import FLUSH, FLUSH_BUDGET
+    from tiebreak.pipeline.context import Context
+
+    m = Context(compose(["env=generated", "env.generate.rows=16", "env.horizon=64",
+                         f"artifacts.root={tmp_path}"])).task.mdp
+    demos = Persona("x", 5.0, ()).demonstrate(m, m.rewards, 20, seed=3)
+    model = BoltzmannModel(m, 1.0, 0.01, demos)
+    st = _steps(demos, m.horizon)
+    r = np.asarray(m.rewards, float) * 3.0
     v, flushed = model.nll(r, st)
+    assert model.dropped > 0.0  # (the flush acted)
     model.flush = 0.0
     w, full = model.nll(r, st)
-    assert v == w
-    np.testing.assert_allclose(flushed, full, rtol=0, atol=1e-12 * np.abs(full).max())
+    assert v == w and model.dropped == 0.0
+    mass = 2.0 * st.w.sum()  # an upper end of the injected sum of |G|
+    bound = m.horizon * FLUSH_BUDGET * FLUSH * mass
+    assert np.abs(flushed - full).sum() <= bound
 
 
 def test_dense_one_hot_features_fit_as_their_sparse_form(grid_mdp):

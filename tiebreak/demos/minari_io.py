@@ -164,11 +164,22 @@ def _episode_lengths(file: Any, layout: _Layout, dataset_id: str) -> np.ndarray:
     lengths = np.zeros(layout.n_episodes, np.int64)
     obs_tail = () if layout.tabular else (layout.n_features,)
     for i in range(layout.n_episodes):
+        keys = ("observations", "actions", "rewards", "terminations")
+        outside = ValueError(f"{dataset_id}: episode {i} refers to data outside {MAIN_DATA} "
+                             "(an external link, storage or virtual dataset)")
+        # links are looked at before they are followed: an external one opens another file
+        if not isinstance(file.get(f"episode_{i}", getlink=True), h5py.HardLink | type(None)):
+            raise outside
         group = file.get(f"episode_{i}")
-        parts = [group.get(k) if isinstance(group, h5py.Group) else None
-                 for k in ("observations", "actions", "rewards", "terminations")]
+        if isinstance(group, h5py.Group) and not all(
+                isinstance(group.get(k, getlink=True), h5py.HardLink | type(None))
+                for k in keys):
+            raise outside
+        parts = [group.get(k) if isinstance(group, h5py.Group) else None for k in keys]
         if not all(isinstance(p, h5py.Dataset) and p.ndim >= 1 for p in parts):
             raise ValueError(f"{dataset_id}: episode {i} is missing or not of Minari's layout")
+        if any(p.external or p.is_virtual for p in parts):  # raw data in other files
+            raise outside
         obs, act, rew, term = parts
         n = act.shape[0]
         expected = {"observations": (obs, (n + 1, *obs_tail)), "actions": (act, (n,)),
@@ -364,18 +375,51 @@ def write_datasets(items: Sequence[Export], root: str | os.PathLike[str],
     _minari()  # the extra's message before anything is created
     base.mkdir(parents=True, exist_ok=True)
     base = base.resolve()
-    tmp = Path(tempfile.mkdtemp(prefix=".tmp-export-", dir=base))
-    try:
-        for item in items:
-            _write_one(item, tmp, observation_space, action_space)
-            back = from_minari(item.dataset_id, tmp)
-            if not _same(item.episodes, back):
-                raise ValueError(f"{item.dataset_id} reads back other episodes than written")
-        for item in items:
-            _swap(tmp, base, item.dataset_id, folders[item.dataset_id])
-    finally:
-        shutil.rmtree(tmp, ignore_errors=True)
+    with _export_lock(base):  # one export at a time under a root: no swap races another
+        _recover(base)
+        tmp = Path(tempfile.mkdtemp(prefix=".tmp-export-", dir=base))
+        try:
+            for item in items:
+                _write_one(item, tmp, observation_space, action_space)
+                back = from_minari(item.dataset_id, tmp)
+                if not _same(item.episodes, back):
+                    raise ValueError(f"{item.dataset_id} reads back other episodes than "
+                                     "written")
+            for item in items:
+                _swap(tmp, base, item.dataset_id, folders[item.dataset_id])
+        finally:
+            shutil.rmtree(tmp, ignore_errors=True)
     return folders
+
+
+@contextlib.contextmanager
+def _export_lock(base: Path) -> Iterator[None]:
+    """An exclusive lock on ``base/.export.lock`` (never through a link)."""
+    import fcntl
+
+    fd = os.open(base / ".export.lock", os.O_RDWR | os.O_CREAT | os.O_NOFOLLOW, 0o644)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX)
+        yield
+    finally:
+        os.close(fd)
+
+
+def _recover(base: Path) -> None:
+    """Datasets a killed export left aside (``.old-export-*``, between its two renames) are put
+    back where no newer one took their place; the aside folders are then removed."""
+    for aside in base.glob(".old-export-*"):
+        if aside.is_symlink() or not aside.is_dir():
+            continue
+        try:
+            target = (aside / "target").read_text().strip()
+            check_dataset_id(target)
+        except (OSError, ValueError):
+            target = ""
+        if target and (aside / "dataset").is_dir() and not os.path.lexists(base / target):
+            (base / target).parent.mkdir(parents=True, exist_ok=True)
+            os.rename(aside / "dataset", base / target)
+        shutil.rmtree(aside, ignore_errors=True)
 
 
 def _swap(tmp: Path, base: Path, dataset_id: str, final: Path) -> None:
@@ -385,11 +429,16 @@ def _swap(tmp: Path, base: Path, dataset_id: str, final: Path) -> None:
     final.parent.mkdir(parents=True, exist_ok=True)
     for parent in list(Path(dataset_id).parents)[:-1]:  # its namespaces, not the root itself
         meta = tmp / parent / "namespace_metadata.json"  # Minari's namespace files, kept
-        if meta.is_file() and not (base / parent / "namespace_metadata.json").exists():
-            shutil.copyfile(meta, base / parent / "namespace_metadata.json")
+        dest = base / parent / "namespace_metadata.json"
+        if meta.is_file() and not os.path.lexists(dest):  # a link (even dangling) is kept
+            fd = os.open(dest, os.O_WRONLY | os.O_CREAT | os.O_EXCL | os.O_NOFOLLOW, 0o644)
+            with os.fdopen(fd, "wb") as f:
+                f.write(meta.read_bytes())
     old = None
     if final.exists():
-        old = Path(tempfile.mkdtemp(prefix=".old-export-", dir=base)) / "dataset"
+        aside = Path(tempfile.mkdtemp(prefix=".old-export-", dir=base))
+        (aside / "target").write_text(dataset_id)  # where _recover puts it back after a kill
+        old = aside / "dataset"
         os.rename(final, old)
     try:
         os.rename(new, final)

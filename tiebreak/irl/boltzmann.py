@@ -61,7 +61,10 @@ except ImportError:  # pragma: no cover - numba is a dependency
 
 FLUSH = 1e-15
 """The adjoint sweep drops an adjoint below ``FLUSH`` times the adjoint mass injected so far
-(relative to the gradient's own scale: a dropped value changes no digit that L-BFGS reads)."""
+(relative to the gradient's own scale), ..."""
+FLUSH_BUDGET = 1000.0
+"""... until all it dropped reaches ``FLUSH_BUDGET x FLUSH`` times that mass: the gradient then
+moves by at most ``H x 1e-12`` of the mass (in L1), a digit L-BFGS never reads."""
 
 if numba is not None:
     from tiebreak.irl.maxent import _exp_nonpositive, _reachable
@@ -153,7 +156,8 @@ if numba is not None:
     def _adjoint(nxt, prob, absorbing, gamma, reach, off, ds, M, G, rbar, Vb, Vbn, flush):
         """The reverse-mode sweep (module docstring): ``rbar [S]``, the loss's derivative with
         respect to every state's arrival reward; an adjoint below ``flush`` times the mass
-        injected so far is dropped (:data:`FLUSH`)."""
+        injected so far is dropped within a budget (:data:`FLUSH`, :data:`FLUSH_BUDGET`).
+        Returns the adjoint mass dropped."""
         S, A, K = nxt.shape
         H = reach.shape[0]
         rbar[:] = 0.0
@@ -161,6 +165,7 @@ if numba is not None:
         live = np.empty(S, np.int64)  # the states whose adjoint survived the flush, and count
         n = 0
         mass = 0.0  # sum of |G| injected so far: the scale of every adjoint that follows
+        dropped = 0.0  # sum of the adjoints flushed so far
         for t in range(H):
             Vbn[:] = 0.0
             for i in range(n):
@@ -176,19 +181,27 @@ if numba is not None:
                 for a in range(A):
                     mass += abs(G[j, a])
                     _spread(nxt, prob, absorbing, gamma, ds[j], a, G[j, a], rbar, Vbn)
-            # flush what cannot move the gradient: an adjoint below FLUSH x the mass injected
-            # contributes at most that much per remaining step to rbar (gamma <= 1: the mass
-            # only shrinks), far below the optimiser's tolerance; it also keeps subnormal
-            # floats out of the sweep
-            floor = max(flush * mass, 1e-280)
+            # flush what cannot move the gradient: an adjoint below flush x the mass injected,
+            # while all that was dropped stays within FLUSH_BUDGET x flush x the mass. A dropped
+            # adjoint would have moved rbar (in L1) by at most its size per remaining step
+            # (the weights mu and P are stochastic and gamma <= 1), so the gradient moves by at
+            # most H x that budget; values below 1e-280 always go (no subnormal floats)
+            floor = flush * mass
+            budget = FLUSH_BUDGET * flush * mass
             n = 0
             for s in range(S):
                 v = Vbn[s]
                 Vb[s] = 0.0
-                if abs(v) >= floor:
-                    Vb[s] = v
-                    live[n] = s
-                    n += 1
+                a = abs(v)
+                if a < 1e-280:
+                    continue
+                if a < floor and dropped + a <= budget:
+                    dropped += a
+                    continue
+                Vb[s] = v
+                live[n] = s
+                n += 1
+        return dropped
 
 
 @dataclasses.dataclass(frozen=True)
@@ -240,6 +253,8 @@ class BoltzmannModel:
         self.passes, self.hessians = 0, 0
         self.flush = FLUSH
         """The adjoint sweep's relative flush (0: only what would go subnormal)."""
+        self.dropped = 0.0
+        """The adjoint mass the last sweep flushed."""
         self.stop: threading.Event | None = None
         """Set by another thread to abandon this model's work (the next call raises)."""
 
@@ -264,8 +279,9 @@ class BoltzmannModel:
                       st.off, st.s, st.a, st.w, self.pi, G, self.Vn, self.Vc)
         if not grad:
             return float(v), None
-        _adjoint(self.nxt, self.prob, self.absorbing, self.gamma, self.reach, st.off, st.s,
-                 self.pi, G, self.rbar, self.Vn, self.Vc, self.flush)
+        self.dropped = _adjoint(self.nxt, self.prob, self.absorbing, self.gamma, self.reach,
+                                st.off, st.s, self.pi, G, self.rbar, self.Vn, self.Vc,
+                                self.flush)
         return float(v), self.rbar.copy()
 
 

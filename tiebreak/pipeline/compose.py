@@ -159,7 +159,7 @@ def _no_search_path(node: Any, refuse: Any) -> None:
             stack.extend(n.values())
         elif isinstance(n, list):
             stack.extend(n)
-        elif isinstance(n, str) and ("pkg://" in n or "file://" in n):
+        elif isinstance(n, str) and n.lstrip().startswith(("pkg://", "file://")):
             raise refuse(f"names a config source ({n[:60]}): give config folders by "
                          "--config-dir")
 
@@ -278,7 +278,7 @@ def _no_ext(node: Any, path: str) -> None:
             stack.extend((v, f"{at}.{k}" if at else str(k)) for k, v in n.items())
         elif isinstance(n, list):
             stack.extend((v, f"{at}[{i}]") for i, v in enumerate(n))
-        elif isinstance(n, str) and "ext://" in n and not (
+        elif isinstance(n, str) and n.lstrip().startswith("ext://") and not (
                 n in _STREAMS and at.startswith(("hydra.job_logging.handlers.",
                                                  "hydra.hydra_logging.handlers."))
                 and at.endswith(".stream")):
@@ -300,6 +300,23 @@ level)."""
 
 _INTERP = re.compile(r"\$\{\s*([^${}:\s]+)\s*\}")
 _RESOLVER = re.compile(r"\$\{\s*([^${}:,\s]+)\s*:\s*([^${},\s]*)")
+
+
+def _nested(text: str) -> bool:
+    """Whether an interpolation opens inside another (``${${a}}``, ``${oc.select:${a}}``)."""
+    depth, i = 0, 0
+    while i < len(text):
+        if text.startswith("\\${", i):  # an escaped interpolation is text
+            i += 3
+        elif text.startswith("${", i):
+            if depth:
+                return True
+            depth, i = depth + 1, i + 2
+        elif text[i] == "}" and depth:
+            depth, i = depth - 1, i + 1
+        else:
+            i += 1
+    return False
 
 
 def check_interpolations(cfg: DictConfig) -> None:
@@ -345,6 +362,9 @@ def check_interpolations(cfg: DictConfig) -> None:
                 size, depth = size + s, max(depth, d)
         elif isinstance(node, str) and "${" in node:
             where = ".".join(keys)
+            if _nested(node):  # its key or argument is only known once resolved: uncountable
+                raise ConfigError(f"{where} nests an interpolation inside an interpolation "
+                                  "(its key or a resolver's argument): write the key out")
             for name, _arg in _RESOLVER.findall(node):
                 hydra_own = keys[:1] == ("hydra",) and name in HYDRA_RESOLVERS
                 if name not in RESOLVERS and not hydra_own:
@@ -384,7 +404,8 @@ def _check_overrides(overrides: Sequence[str]) -> None:
     imports a package) and an unquoted ``~`` (the override grammar's lexer stops at it)."""
     for o in overrides:
         key, eq, value = o.partition("=")
-        if key.lstrip("+~").strip() == "hydra.searchpath" or "pkg://" in value:
+        if key.lstrip("+~").strip() == "hydra.searchpath" or value.lstrip(" [").startswith(
+                "pkg://"):
             raise ConfigError(f"{key.lstrip('+~')} is not allowed: give config folders by "
                               "--config-dir (Hydra imports pkg:// packages)")
         if eq and value.startswith("~"):

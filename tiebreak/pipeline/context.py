@@ -204,14 +204,28 @@ class Context:
 
     # ----------------------------------------------------------------- loading
 
+    def preflight(self, demos: bool = True) -> None:
+        """What only the task and the data can check, before any stage writes: the task's own
+        checks and (``demos``: the command reads demonstrations) every persona dataset's
+        presence and digest, so a missing dataset stops a run before its train artifact."""
+        self.task.preflight()
+        if demos:
+            for name in self.personas:
+                if self.cfg.personas[name].minari:
+                    self.minari_digest(name)
+
     def minari_digest(self, name: str) -> str:
         from tiebreak.demos.minari_io import dataset_digest
 
+        cache = self.__dict__.setdefault("_digests", {})  # hashed once per context
+        if name in cache:
+            return cache[name]
         dataset = str(self.cfg.personas[name].minari)
         try:
-            return dataset_digest(dataset, self.cfg.demos.minari_root)
+            cache[name] = dataset_digest(dataset, self.cfg.demos.minari_root)
         except (OSError, ValueError, ImportError) as err:
             raise ConfigError(f"personas.{name}.minari={dataset}: {err}") from err
+        return cache[name]
 
     def load_minari(self, name: str) -> Episodes:
         """A persona's demonstrations read from its Minari dataset: held to the task's horizon

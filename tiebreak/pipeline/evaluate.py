@@ -268,9 +268,13 @@ def fidelity_warning(name: str, fid: dict[str, Any]) -> str | None:
             parts.append(f"{label} in {c['user']:.0%} of its episodes against "
                          f"{c['demos']:.0%} [{c['demos_ci'][0]:.2f}, {c['demos_ci'][1]:.2f}] "
                          "of its demonstrations")
-    why = ("the recovered reward does not explain them" if fid["far"] == "riskier" else
+    model = fid.get("model")
+    why = ("the fitted model's own policy reproduces the demonstrations' rates, so the "
+           "planner takes every time a risk they take only sometimes" if fid["far"] == "riskier"
+           and model is not None and model["explains"] else
+           "the recovered reward does not explain them" if fid["far"] == "riskier" else
            "and the fitted model does not reproduce them as noise either: the recovered reward "
-           "misses part of the preference" if fid.get("model") is not None else
+           "misses part of the preference" if model is not None else
            "a noisy demonstrator, or a preference the recovered reward misses")
     return (f"{name}: its user policy is {fid['far']} than its demonstrations, "
             f"{'; '.join(parts)}: {why}, so the verdict judges a policy that does not act as "

@@ -33,6 +33,7 @@ from omegaconf import DictConfig, OmegaConf
 
 from tiebreak.errors import ConfigError, TiebreakError
 from tiebreak.store import (
+    ArtifactStore,
     UnsafeFileError,
     canonical_json,
     check_inside,
@@ -43,6 +44,8 @@ from tiebreak.store import (
 
 RECORD = "run.json"
 SELF_HASH = "record_sha256"
+CLAIM = ".record"
+"""Created exclusively by the writer of a record folder before anything else in it."""
 LISTED = (".hydra/config.yaml", ".hydra/overrides.yaml", "command.txt")
 """The files of a record besides run.json, each listed with its SHA-256 in ``files``."""
 MAX_RECORD_BYTES = 8 << 20
@@ -79,6 +82,16 @@ def _put(directory: Path, name: str, text: str | bytes, replace: bool = True) ->
             except FileExistsError as e:
                 raise TiebreakError(f"{directory} already holds a run record; it is kept and "
                                     "not overwritten (choose another hydra.sweep.dir)") from e
+            except OSError:  # a filesystem without hard links: an exclusive create instead
+                try:
+                    fd2 = os.open(directory / name,
+                                  os.O_WRONLY | os.O_CREAT | os.O_EXCL | os.O_NOFOLLOW, 0o644)
+                except FileExistsError as e:
+                    raise TiebreakError(f"{directory} already holds a run record; it is kept "
+                                        "and not overwritten (choose another hydra.sweep.dir)"
+                                        ) from e
+                with os.fdopen(fd2, "wb") as f:
+                    f.write(data)
     finally:
         with contextlib.suppress(FileNotFoundError):
             os.unlink(tmp)
@@ -108,6 +121,13 @@ def write_record(cfg: DictConfig, stage: str, overrides: Sequence[str],
     if os.path.lexists(directory / RECORD):
         raise TiebreakError(f"{directory} already holds a run record; it is kept and not "
                             "overwritten (choose another hydra.sweep.dir)")
+    directory.mkdir(parents=True, exist_ok=True)
+    try:  # the folder is claimed before any file of it is written: two writers never mix
+        os.close(os.open(directory / CLAIM, os.O_WRONLY | os.O_CREAT | os.O_EXCL | os.O_NOFOLLOW,
+                         0o644))
+    except FileExistsError as e:
+        raise TiebreakError(f"{directory} is another invocation's run record folder; it is kept "
+                            "(choose another hydra.sweep.dir)") from e
     hydra_dir = directory / ".hydra"
     if hydra_dir.is_symlink():
         raise TiebreakError(f"{hydra_dir} is a symbolic link: the record is not written")
@@ -167,8 +187,9 @@ def _is_number(v: Any) -> bool:
     return isinstance(v, int) or math.isfinite(v)  # (a huge int cannot become a float)
 
 
-def _shape_problem(r: Any) -> str | None:
-    """What is wrong with the shape of a parsed run.json, or None."""
+def _shape_problem(r: Any, legacy: bool = False) -> str | None:
+    """What is wrong with the shape of a parsed run.json, or None (``legacy``: a record from
+    before records carried a digest, which lists no files)."""
     if not isinstance(r, dict):
         return f"{RECORD} holds a JSON {type(r).__name__}, not an object"
 
@@ -176,7 +197,7 @@ def _shape_problem(r: Any) -> str | None:
         got = "missing" if field not in r else f"a {type(r[field]).__name__}"
         return f"{RECORD} field `{field}` is {got}, not {want}"
 
-    for name in ("time", "command", "stage", "env", SELF_HASH):
+    for name in ("time", "command", "stage", "env", *(() if legacy else (SELF_HASH,))):
         if not isinstance(r.get(name), str) or len(r[name]) > 100_000:
             return bad(name, "a string")
     if r.get("error") is not None and not isinstance(r["error"], str):
@@ -202,6 +223,8 @@ def _shape_problem(r: Any) -> str | None:
         if w is not None and not (_is_number(w) and 0 <= w <= 1):
             return f"{RECORD} `{name}.within_fraction` is not a fraction in [0, 1]"
     files = r.get("files")
+    if legacy and files is None:
+        return None
     if not (isinstance(files, dict) and set(files) == set(LISTED)
             and all(isinstance(d, str) for d in files.values())):
         return bad("files", f"an object of the SHA-256 of {', '.join(LISTED)}")
@@ -222,6 +245,36 @@ def _read(p: Path, name: str) -> bytes:
         raise _damaged(p, f"cannot read {name} ({e.strerror or e})") from e
 
 
+def _verdicts_match_store(p: Path, record: dict[str, Any]) -> bool:
+    """Whether the record's verdicts were checked against the evaluate artifact it names, in
+    the store the record lies in (``<root>/runs/<date>/<name>/`` or
+    ``<root>/sweeps/<date>/<N>/``); a ``DamagedRecordError`` where they differ or the
+    artifact is damaged; False where there is no such artifact to check against."""
+    evaluates = [a["id"] for a in record["artifacts"] if a["id"].startswith("evaluate/")]
+    if not evaluates or len(p.parents) < 3:
+        return False
+    stage, _, key = evaluates[-1].partition("/")
+    try:
+        art = ArtifactStore(p.parents[2]).find(stage, key)
+    except TiebreakError as e:
+        raise _damaged(p, f"its {evaluates[-1]}: {e}") from e
+    except OSError:
+        return False
+    if art is None:
+        return False
+    personas = art.summary.get("personas") or {}
+    for name, v in record["verdicts"].items():
+        e = personas.get(name)
+        w, known = v.get("within_fraction"), (e or {}).get("within_fraction")
+        if not isinstance(e, dict) or v.get("verdict") != e.get("verdict") or (
+                v.get("after_filter") != (e.get("after_filter") or {}).get("verdict")) or (
+                (w is None) != (known is None)) or (
+                w is not None and abs(float(w) - float(known)) > 1e-12):
+            raise _damaged(p, f"the verdict of `{name}` in {RECORD} differs from its "
+                              f"{evaluates[-1]} (edited)")
+    return True
+
+
 def load_record(path: str | Path) -> dict[str, Any]:
     """One record (a record folder or its ``run.json``) with its config, flattened. It must
     parse with the expected types and sizes, match its ``record_sha256`` and list the SHA-256
@@ -236,18 +289,22 @@ def load_record(path: str | Path) -> dict[str, Any]:
         record = parse_json(raw, RECORD)
     except ValueError as e:
         raise _damaged(p, str(e)) from e
-    if isinstance(record, dict) and SELF_HASH not in record:
-        raise _damaged(p, f"{RECORD} has no {SELF_HASH} (written before records carried a "
-                          "digest, or edited)")
-    problem = _shape_problem(record)
+    legacy = isinstance(record, dict) and SELF_HASH not in record
+    problem = _shape_problem(record, legacy)
     if problem is not None:
         raise _damaged(p, problem)
-    if _digest(record) != record[SELF_HASH]:
+    if not legacy and _digest(record) != record[SELF_HASH]:
         raise _damaged(p, f"{RECORD} does not match its {SELF_HASH} (edited or corrupted)")
+    # the verdicts are the evaluate artifact's, verified like a reuse: a digest has no secret,
+    # so a record whose hash was recomputed after an edit is caught here
+    if not _verdicts_match_store(p, record) and legacy:
+        raise _damaged(p, f"{RECORD} has no {SELF_HASH} (written before records carried a "
+                          "digest) and its evaluate artifact is not in the store to vouch for "
+                          "its verdicts")
     texts = {}
     for name in LISTED:
         data = _read(p, name)
-        if hashlib.sha256(data).hexdigest() != record["files"][name]:
+        if not legacy and hashlib.sha256(data).hexdigest() != record["files"][name]:
             raise _damaged(p, f"{name} does not match the SHA-256 in {RECORD} (edited)")
         texts[name] = data
     try:

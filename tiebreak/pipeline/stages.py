@@ -141,7 +141,7 @@ def plots(cfg: DictConfig) -> Artifact:
 
 def run(cfg: DictConfig) -> Artifact:
     """All stages in order; each one reuses its artifact when it already exists."""
-    Context(cfg).task.preflight()  # nothing is written before the task's own checks pass
+    Context(cfg).preflight()  # nothing is written before the task's and the data's checks pass
     for fn in (train_optimal, record_demos, irl, rollout):
         fn(cfg)
     return evaluate(cfg)

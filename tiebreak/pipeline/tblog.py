@@ -12,9 +12,14 @@ from pathlib import Path
 
 from omegaconf import DictConfig
 
+from tiebreak.store import check_inside
+
 
 def log_dir(cfg: DictConfig, *parts: str) -> Path:
-    return Path(os.path.expanduser(str(cfg.artifacts.root))).joinpath("tensorboard", *parts)
+    """``<artifacts.root>/tensorboard/<parts>``, refused unless it resolves inside the store (a
+    linked ``tensorboard`` folder is never written through: its series are replaced)."""
+    root = Path(os.path.expanduser(str(cfg.artifacts.root)))
+    return check_inside(root, root.joinpath("tensorboard", *parts), "the tensorboard folder")
 
 
 def write_scalars(directory: Path, series: dict[str, Iterable[float]]) -> bool:

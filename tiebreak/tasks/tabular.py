@@ -8,6 +8,7 @@ vectorized rollouts, exact values and return distributions.
 from __future__ import annotations
 
 import importlib
+import sys
 import time
 from collections.abc import Mapping
 from functools import cached_property
@@ -37,6 +38,15 @@ from tiebreak.trajectories import Episodes
 
 def as_time_indexed(policy: np.ndarray, horizon: int) -> np.ndarray:
     return np.ascontiguousarray(np.broadcast_to(policy, (horizon, *policy.shape[-2:])))
+
+
+NS_PER_STEP = 15.0
+"""Nanoseconds per ``(t, s, a)`` of one IRL pass (backward and adjoint sweeps): the scale of
+:meth:`TabularTask.cost_warning`'s estimate (its figures: docs/results.md)."""
+PASSES = (200, 2000)
+"""The range of passes a persona's penalty path takes (docs/results.md)."""
+LONG_IRL_S = 1800.0
+"""Estimated IRL time past which a run says so before it starts."""
 
 
 class TabularTask(Task):
@@ -198,6 +208,35 @@ class TabularTask(Task):
         self._check_anchor()
         for name, p in self.cfg.personas.items():
             Persona.from_config(name, plain(p)).reward(self.mdp, self.states_matching)
+        line = self.cost_warning()
+        if line:  # said before anything runs, so a run that takes hours is chosen knowingly
+            sys.stderr.write(f"warning: {line}\n")
+
+    def cost_warning(self) -> str | None:
+        """A line when the IRL stage is estimated to take more than
+        :data:`LONG_IRL_S`: a pass (backward and adjoint sweeps) covers ``H x S x A``
+        ``(t, s, a)`` at about :data:`NS_PER_STEP` each, and a persona's penalty path takes
+        :data:`PASSES` passes on the maps measured (docs/results.md, "Defaults on tasks nobody
+        tuned"). None for IRL that has no such path (a given ``irl.l2``, deep IRL)."""
+        ic = self.cfg.irl
+        if ic.name not in ("maxent", "boltzmann") or ic.get("l2") is not None:
+            return None
+        mdp = self.mdp
+        work = float(mdp.horizon) * mdp.n_states * mdp.n_actions
+        per_pass = work * NS_PER_STEP * 1e-9
+        n = len(self.cfg.personas) + (self.cfg.relearn.name == "prior")
+        lo, hi = (per_pass * k * n for k in PASSES)
+        if hi < LONG_IRL_S:
+            return None
+
+        def span(x: float) -> str:
+            return f"{x / 60:.0f} min" if x < 5400 else f"{x / 3600:.1f} h"
+
+        return (f"env={self.cfg.env.name}: an IRL pass covers {work:,.0f} (t, s, a) "
+                f"(horizon {mdp.horizon} x {mdp.n_states:,} states x {mdp.n_actions} actions, "
+                f"about {per_pass:.1f} s), and {n} fit(s) of {PASSES[0]}-{PASSES[1]:,} passes "
+                f"put the irl stage at about {span(lo)} to {span(hi)} on one core; shrink the "
+                "map or env.horizon, or give irl.l2 to skip the penalty path")
 
     # ----------------------------------------------------------------- stages
 
