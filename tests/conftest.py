@@ -50,3 +50,13 @@ def run_cli(*args: str, cwd: Path, check: bool = False) -> subprocess.CompletedP
         raise AssertionError(f"tiebreak {' '.join(args)} failed ({proc.returncode}):\n"
                              f"{proc.stderr[-3000:]}")
     return proc
+
+
+def one_line_error(proc, code: int = 2, says: str | None = None) -> str:
+    """The one stderr line of a refused command (exit ``code``, no traceback), holding
+    ``says`` where given."""
+    lines = proc.stderr.strip().splitlines()
+    assert proc.returncode == code, proc.stderr
+    assert len(lines) == 1 and "Traceback" not in proc.stderr, lines
+    assert says is None or says in lines[0], lines
+    return lines[0]

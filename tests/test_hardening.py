@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from tests.conftest import run_cli
+from tests.conftest import one_line_error, run_cli
 
 BAD = [
     # (overrides, says) -- each must exit 2 with one line and write nothing
@@ -68,9 +68,7 @@ BAD = [
 @pytest.mark.parametrize("overrides, says", BAD, ids=[b[1][:40] for b in BAD])
 def test_refused_before_anything_is_written(tmp_path, overrides, says):
     proc = run_cli("run", *overrides, cwd=tmp_path)
-    lines = proc.stderr.strip().splitlines()
-    assert proc.returncode == 2, proc.stderr
-    assert len(lines) == 1 and says in lines[0], lines
+    one_line_error(proc, 2, says)
     written = [p for p in (tmp_path / "outputs").rglob("*") if p.is_file()] \
         if (tmp_path / "outputs").exists() else []
     assert written == [] and not (tmp_path / "X").exists()

@@ -7,7 +7,7 @@ import time
 
 import pytest
 
-from tests.conftest import run_cli
+from tests.conftest import one_line_error, run_cli
 from tests.test_hardening import _config_dir
 
 BAD = [
@@ -47,9 +47,7 @@ BAD = [
 @pytest.mark.parametrize("overrides, says", BAD, ids=[b[1][:40] for b in BAD])
 def test_refused_in_one_line_before_anything_runs(tmp_path, overrides, says):
     proc = run_cli("run", *overrides, cwd=tmp_path)
-    lines = proc.stderr.strip().splitlines()
-    assert proc.returncode == 2, proc.stderr
-    assert len(lines) == 1 and says in lines[0], lines
+    one_line_error(proc, 2, says)
     assert "Zen of Python" not in proc.stdout + proc.stderr  # `this` was never imported
     assert not (tmp_path / "outputs").exists() and HOME_VALUE not in proc.stdout
 
