@@ -331,6 +331,8 @@ def test_report_of_a_sweep_alone_has_captions_and_stage_seeds(tmp_path):
         tmp_path / out["report"]).read_text()
     assert "true-return distributions of the optimal policy" in page
     assert "<td>demos</td><td>demos/" in page and "<td>5</td>" in page  # the stage's own seed
+    assert "Fidelity: each user policy against its demonstrations" in page
+    assert "<th>demos within</th>" in page and "<th>model explains</th>" in page
 
 
 def test_cfg_shows_the_selected_options_keys_only(tmp_path):

@@ -166,7 +166,43 @@ def _tail_and_oracle(res: dict[str, Any]) -> list[str]:
                   _table(["persona", "oracle verdict", "reason", "within", "below", "above",
                           "mean return", res.get("measures", {}).get(fm, "failures"), "ES",
                           "method", "user verdict"], oracle_rows)]
+    parts += _fidelity(res)
     return parts
+
+
+def _fidelity(res: dict[str, Any]) -> list[str]:
+    """Each user policy beside its own demonstrations (docs/method.md, "Fidelity")."""
+    def rate(c: dict[str, Any] | None, side: str) -> Any:
+        return None if c is None else c[side]
+
+    rows = []
+    for name, p in res["personas"].items():
+        f = p.get("fidelity")
+        if not f:
+            continue
+        w, fail, m = f.get("within_fraction"), f.get("failure"), f.get("model") or {}
+        rows.append([name, rate(w, "demos"), rate(w, "demos_ci"), rate(w, "user"),
+                     rate(w, "user_ci"), rate(fail, "demos"), rate(fail, "demos_ci"),
+                     rate(fail, "user"), f["mean_return"]["demos"],
+                     f["mean_return"].get("demos_ci"), f["mean_return"]["user"],
+                     rate(m.get("within_fraction"), "user") if m else None,
+                     None if not m else ("yes" if m.get("explains") else "no"),
+                     f.get("far") or "–", "yes" if f.get("noise") else "no"])
+    if not rows:
+        return []
+    fm = res.get("failure_measure")
+    failures = res.get("measures", {}).get(fm, "failures")
+    return ["<h3>Fidelity: each user policy against its demonstrations</h3>",
+            "<p>The demonstrations' rates with their Clopper–Pearson intervals beside the user "
+            "policy's; <i>far</i> where the intervals lie apart (<i>safer</i>: the user policy "
+            "is within the bounds more often or fails less often). The fitted model's own "
+            "stochastic policy, rolled out, tells demonstrator noise (<i>noise</i>: it "
+            "reproduces the demonstrations' rates) from a recovered reward that misses part of "
+            "the preference.</p>",
+            _table(["persona", "demos within", "interval", "user within", "interval",
+                    f"demos {failures}", "interval", f"user {failures}", "demos mean return",
+                    "interval", "user mean return", "model within", "model explains", "far",
+                    "noise"], rows)]
 
 
 def _sweep_and_provenance(sweep: Any | None, upstream: dict[str, Any], config_yaml: str
