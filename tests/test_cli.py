@@ -343,3 +343,19 @@ def test_cfg_shows_the_selected_options_keys_only(tmp_path):
     deep = run_cli("run", "--cfg", "irl=deep_maxent", cwd=tmp_path, check=True).stdout
     irl = deep.split("\nirl:")[1].split("\nrisk:")[0]
     assert "patience: null" in irl and "hidden" in irl and "l2" not in irl
+
+
+def test_version_and_top_level_errors_are_one_line(tmp_path):
+    """`--version` prints the installed version; an unknown command or a top-level option is
+    one line and exit 2, like every other error (no Typer box)."""
+    from importlib.metadata import version
+
+    out = run_cli("--version", cwd=tmp_path, check=True).stdout
+    assert out == f"tiebreak {version('tiebreak')}\n"
+    for args, says in ((["nope"], "No such command 'nope'."), (["--nope"], "No such option")):
+        bad = run_cli(*args, cwd=tmp_path)
+        lines = bad.stderr.strip().splitlines()
+        assert bad.returncode == 2 and len(lines) == 1 and says in lines[0], bad.stderr
+        assert lines[0].startswith("error: ") and "╭" not in bad.stderr
+    assert "Usage:" in run_cli(cwd=tmp_path, check=True).stdout  # bare: the help
+    assert not (tmp_path / "outputs").exists()

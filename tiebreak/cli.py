@@ -77,8 +77,24 @@ def _main(
                                     help="Extra config directory searched before the built-in "
                                          "one (your own env/personas YAML)."),
     debug: bool = typer.Option(False, "--debug", help="Show tracebacks."),
+    version: bool = typer.Option(False, "--version", is_eager=True,
+                                 callback=lambda v: _print_version(v),
+                                 help="Print tiebreak's version and exit."),
 ) -> None:
     _STATE["config_dir"], _STATE["debug"] = config_dir, debug
+
+
+def _print_version(asked: bool) -> None:
+    if not asked:
+        return
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        v = version("tiebreak")
+    except PackageNotFoundError:  # run from a source tree that was never installed
+        v = "unknown (not installed)"
+    sys.stdout.write(f"tiebreak {v}\n")
+    raise typer.Exit(0)
 
 
 # ----------------------------------------------------------------------------- hydra
@@ -982,7 +998,21 @@ def main() -> None:
 
     os.environ["TIEBREAK_MAIN_PID"] = str(os.getpid())  # launchers' workers watch it
     os.environ["TIEBREAK_MAIN_HOST"] = socket.gethostname()  # ... on this host only
-    app()
+    try:
+        code = app(standalone_mode=False)
+    except typer.Abort:  # Ctrl-C at a prompt
+        sys.stderr.write("error: aborted\n")
+        sys.exit(130)
+    except typer.TyperException as e:  # an unknown command or option: one line too
+        if type(e).__name__ == "NoArgsIsHelpError":  # a bare `tiebreak`: its help
+            e.show()  # type: ignore[attr-defined]
+            sys.exit(0)
+        ctx = getattr(e, "ctx", None)
+        where = ctx.command_path if ctx is not None else "tiebreak"
+        message = " ".join(e.format_message().split())  # type: ignore[attr-defined]
+        sys.stderr.write(f"error: {message} (see '{where} --help')\n")
+        sys.exit(int(getattr(e, "exit_code", 2)))
+    sys.exit(code if isinstance(code, int) else 0)
 
 
 if __name__ == "__main__":
