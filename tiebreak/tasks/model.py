@@ -162,20 +162,12 @@ class TabularModelTask(RegisteredTask):
         """``"s<index>"`` (an env state) or ``"row,col"`` (grid envs, :attr:`shape`). Map
         characters are refused: a model carries none."""
         token = str(token).strip()
-        refuse = ConfigError(f"persona preference: {token!r} names no state of "
-                             f"env={self.cfg.env.name}, which accepts {self.accepted_tokens()}")
-        if token.startswith("s") and token[1:].isdigit() and int(token[1:]) < self.n_env:
-            return np.array([int(token[1:])])
-        if "," in token and self.shape is not None:
-            try:
-                r, c = (int(x) for x in token.split(","))
-            except ValueError:
-                raise refuse from None
-            if not (0 <= r < self.shape[0] and 0 <= c < self.shape[1]):
-                raise ConfigError(f"persona preference: cell {token!r} is outside the "
-                                  f"{self.shape[0]}x{self.shape[1]} map")
-            return np.array([r * self.shape[1] + c])
-        raise refuse
+        state = self.env_state_of(token)
+        if state is None:
+            raise ConfigError(f"persona preference: {token!r} names no state of "
+                              f"env={self.cfg.env.name}, which accepts "
+                              f"{self.accepted_tokens()}")
+        return np.array([state])
 
     def state_groups(self) -> StateGroups:
         if self.shape is None:

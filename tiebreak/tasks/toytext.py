@@ -159,6 +159,27 @@ class RegisteredTask(TabularTask):
     def env(self) -> Any:  # (no tabular_model(): the subclass builds the model itself)
         return self.make_env()
 
+    def env_state_of(self, token: str) -> int | None:
+        """The env state a ``"s<index>"`` or ``"row,col"`` token names (``row,col`` only where
+        :attr:`shape` is a grid of states); None for any other form. A token of these forms
+        that names no state is refused in one line."""
+        refuse = ConfigError(f"persona preference: {token!r} names no state of "
+                             f"env={self.cfg.env.name}, which accepts {self.accepted_tokens()}")
+        if token.startswith("s") and token[1:].isdigit():
+            if int(token[1:]) >= self.n_env:
+                raise refuse
+            return int(token[1:])
+        if "," in token and self.shape is not None:
+            try:
+                r, c = (int(x) for x in token.split(","))
+            except ValueError:
+                raise refuse from None
+            if not (0 <= r < self.shape[0] and 0 <= c < self.shape[1]):
+                raise ConfigError(f"persona preference: cell {token!r} is outside the "
+                                  f"{self.shape[0]}x{self.shape[1]} map")
+            return r * self.shape[1] + c
+        return None
+
 
 class ToyTextTask(RegisteredTask):
     """A gymnasium env with a transition table ``P`` (``env.id``, ``env.kwargs``)."""
@@ -258,19 +279,9 @@ class ToyTextTask(RegisteredTask):
         token = str(token).strip()
         refuse = ConfigError(f"persona preference: {token!r} names no state of "
                              f"env={self.cfg.env.name}, which accepts {self.accepted_tokens()}")
-        if token.startswith("s") and token[1:].isdigit():
-            if int(token[1:]) >= self.n_env:
-                raise refuse
-            env_states = [int(token[1:])]
-        elif "," in token and self.shape is not None:
-            try:
-                r, c = (int(x) for x in token.split(","))
-            except ValueError:
-                raise refuse from None
-            if not (0 <= r < self.shape[0] and 0 <= c < self.shape[1]):
-                raise ConfigError(f"persona preference: cell {token!r} is outside the "
-                                  f"{self.shape[0]}x{self.shape[1]} map")
-            env_states = [r * self.shape[1] + c]
+        state = self.env_state_of(token)
+        if state is not None:
+            env_states = [state]
         elif self.chars is not None and len(token) == 1:
             env_states = np.flatnonzero(self.chars.ravel() == token).tolist()
         else:
