@@ -114,6 +114,7 @@ class IRLConfig:
     folds: int | None = None  # maxent with l2=null: cross-validation folds over demonstrations
     user_policy: str | None = None  # tabular: mode (of the MaxEnt model) | greedy (hard planner)
     tau: float | None = None  # boltzmann: temperature of the backup (0 < tau; -> 0: hard max)
+    selection: str | None = None  # boltzmann with l2=null: auto | cv (folds) | ic (criterion)
     anchor: bool | None = None  # boltzmann: the true reward as a feature outside the penalty
     # deep_maxent
     hidden: list[int] | None = None  # widths of sigmoid hidden layers
@@ -334,8 +335,10 @@ def validate(cfg: DictConfig) -> None:
     if c.irl.name != "boltzmann" or c.irl.lr is not None:  # (boltzmann runs L-BFGS only)
         _check(c.irl.lr is not None and c.irl.lr > 0 and math.isfinite(c.irl.lr), "irl.lr",
                c.irl.lr, "> 0")
-    if c.irl.name != "boltzmann" and (c.irl.tau is not None or c.irl.anchor is not None):
-        raise ConfigError(f"irl.tau and irl.anchor apply to irl=boltzmann, not irl={c.irl.name}")
+    if c.irl.name != "boltzmann" and (c.irl.tau is not None or c.irl.anchor is not None or
+                                      c.irl.selection is not None):
+        raise ConfigError("irl.tau, irl.anchor and irl.selection apply to irl=boltzmann, not "
+                          f"irl={c.irl.name}")
     if c.irl.name == "boltzmann":
         _check(c.irl.tau is not None and 1e-6 <= c.irl.tau and math.isfinite(c.irl.tau),
                "irl.tau", c.irl.tau, ">= 1e-06 (a smooth backup)")
@@ -351,6 +354,10 @@ def validate(cfg: DictConfig) -> None:
                           "non-empty irl.l2_grid and irl.folds >= 2 (or set irl.l2)")
     for lam in c.irl.l2_grid or []:
         _check(lam >= 0 and math.isfinite(lam), "irl.l2_grid", lam, "finite and >= 0")
+    if c.irl.selection not in (None, "auto", "cv", "ic"):
+        raise ConfigError(f"irl.selection={c.irl.selection} is unknown: expected auto (an "
+                          "information criterion up to 64 weights, else cross-validation), "
+                          "cv or ic")
     if c.irl.folds is not None:
         _check(c.irl.folds >= 2, "irl.folds", c.irl.folds, ">= 2")
     if c.irl.optimizer not in (None, "newton", "lbfgs", "adam"):

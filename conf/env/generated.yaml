@@ -25,4 +25,4 @@ env:
   step_penalty: null      # null: -3 / (rows + cols), the 5x5 grid's -0.3 scaled to the map
   slip: 0.2
   horizon: null           # null: 4 x max(rows, cols) steps
-  features: type          # one-hot per cell type: a reward that generalises across the map
+  features: type+near     # per cell type and per type next door: spans the personas' rules

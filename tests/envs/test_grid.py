@@ -98,3 +98,22 @@ def test_any_size_map():
     m = env.tabular_model()
     assert m.n_states == (20 - 2) * 2 + 1
     assert np.allclose(np.asarray(m.transitions).sum(-1), 1)
+
+
+def test_near_features_mark_the_cells_next_to_each_type():
+    """``features=near``: one column per map character with open cells next to it, the same
+    cells as the persona token ``near:<type>``; ``type+near`` spans the generated personas'
+    rules (a reward on a type, or next to one)."""
+    from tiebreak.envs.grid import build_layout, build_model
+
+    cfg = {"map": ["S . L", ". W .", ". . G"], "horizon": 8, "features": "type+near",
+           "legend": {".": {}, "S": {"start": True}, "G": {"reward": 5.0, "terminal": True},
+                      "L": {"reward": -1.0}, "W": {"wall": True}}}
+    layout = build_layout(cfg)
+    m = build_model(layout, "near")
+    phi = m.features.toarray() if hasattr(m.features, "toarray") else m.features
+    assert phi.shape[0] == m.n_states and not phi[m.sink].any()
+    cols = {tuple(np.flatnonzero(phi[: layout.n_open, j])) for j in range(phi.shape[1])}
+    assert tuple(layout.find("near:L")) in cols and tuple(layout.find("near:W")) in cols
+    both = build_model(layout, "type+near").features
+    assert both.shape[1] == build_model(layout, "type").features.shape[1] + phi.shape[1]

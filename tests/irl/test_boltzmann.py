@@ -217,3 +217,54 @@ def test_dense_one_hot_features_fit_as_their_sparse_form(grid_mdp):
     a = boltzmann_irl_mdp(dense, demos, 1.0, l2=0.1)
     b = boltzmann_irl_mdp(sparse, demos, 1.0, l2=0.1)
     np.testing.assert_allclose(a.theta, b.theta, rtol=1e-9, atol=1e-9)
+
+
+def test_the_criterions_hessian_is_the_losss_second_derivative():
+    """``_hessian`` (forward differences of the exact gradient) against central differences
+    of the loss itself."""
+    from tiebreak.irl.boltzmann import _hessian
+
+    m = tiny_mdp(4, S=6, A=3, H=7, F=3)
+    demos = Persona("x", 2.0, ()).demonstrate(m, m.rewards, 30, seed=2)
+    model, st = BoltzmannModel(m, 1.0, 0.05, demos), _steps(demos, m.horizon)
+    theta = np.random.default_rng(1).normal(size=3)
+    g0 = m.features.T @ model.nll(m.features @ theta, st)[1]
+    H = _hessian(model, m.features, st, theta, g0)
+
+    def loss(th):
+        return model.nll(m.features @ th, st, grad=False)[0]
+
+    h, E = 1e-4, np.eye(3) * 1e-4
+    num = np.array([[(loss(theta + E[i] + E[j]) - loss(theta + E[i] - E[j])
+                      - loss(theta - E[i] + E[j]) + loss(theta - E[i] - E[j])) / (4 * h * h)
+                     for j in range(3)] for i in range(3)])
+    np.testing.assert_allclose(H, num, rtol=1e-3, atol=1e-5)
+    np.testing.assert_array_equal(H, H.T)
+
+
+def test_the_information_criterion_selects_for_few_features_and_cv_for_many():
+    """``selection=auto``: an information criterion up to IC_MAX_FEATURES weights (one fit
+    per penalty, and that fit is the final one), cross-validation above; the criterion's
+    scores are held-out log-likelihoods per demonstration like the folds'."""
+    from tiebreak.irl import boltzmann as b
+
+    m = tiny_mdp(5, S=8, A=3, H=8, F=4)
+    demos = Persona("x", 3.0, ()).demonstrate(m, m.rewards, 30, seed=4)
+    ic = boltzmann_irl_mdp(m, demos, 1.0, tol=1e-6)
+    cv = boltzmann_irl_mdp(m, demos, 1.0, tol=1e-6, selection="cv")
+    assert ic.converged and cv.converged and ic.l2 in ic.l2_scores
+    assert ic.iterations > 0 and ic.grad_norm[-1] <= 1e-6
+    # both estimate the same held-out likelihood: close where both scored a penalty
+    common = set(ic.l2_scores) & set(cv.l2_scores)
+    assert common and all(abs(ic.l2_scores[k] - cv.l2_scores[k]) < 0.5 for k in common)
+    # the chosen fit is the penalised optimum at its penalty
+    fixed = boltzmann_irl_mdp(m, demos, 1.0, tol=1e-6, l2=ic.l2)
+    np.testing.assert_allclose(ic.rewards, fixed.rewards, atol=1e-3)
+    with pytest.raises(ValueError, match="selection='aic'"):
+        boltzmann_irl_mdp(m, demos, 1.0, selection="aic")
+    b.IC_MAX_FEATURES, keep = 3, b.IC_MAX_FEATURES  # 4 features: now "many"
+    try:
+        auto = boltzmann_irl_mdp(m, demos, 1.0, tol=1e-6)
+    finally:
+        b.IC_MAX_FEATURES = keep
+    assert auto.l2_scores == cv.l2_scores

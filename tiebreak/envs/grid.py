@@ -48,7 +48,7 @@ DEFAULT_CONFIG: dict[str, Any] = {
     "step_penalty": -0.3,  # reward of arriving in a cell without a reward of its own
     "slip": 0.2,  # probability of moving perpendicular to the intended direction
     "horizon": 30,  # steps per episode
-    "features": "state",  # IRL features: one-hot per state ("state") or per cell ("cell")
+    "features": "state",  # IRL features: "state", "cell", "type", "near" (next to a type), "+"-joined
 }
 
 
@@ -130,6 +130,18 @@ class GridLayout:
         """``[S]`` open-cell index of each state (-1 for the sink)."""
         return np.append(np.tile(np.arange(self.n_open), self.n_layers), -1)
 
+    def near(self, kind: str) -> np.ndarray:
+        """``[n_open]`` whether an open cell is a 4-neighbour of a ``kind`` cell without being
+        one (the persona token ``near:<kind>`` and the ``near`` features)."""
+        of_kind = self.chars == kind
+        near = np.zeros_like(of_kind)
+        near[1:] |= of_kind[:-1]
+        near[:-1] |= of_kind[1:]
+        near[:, 1:] |= of_kind[:, :-1]
+        near[:, :-1] |= of_kind[:, 1:]
+        at = tuple(self.open_cells.T)
+        return near[at] & ~of_kind[at]
+
     def find(self, token: str) -> np.ndarray:
         """Open-cell indices matching a map character or a ``"row,col"`` coordinate."""
         if "," in token:
@@ -144,16 +156,9 @@ class GridLayout:
             return hit
         if token.startswith("near:"):  # a rule: open cells next to (4-neighbours of) a type
             kind = token[len("near:"):]
-            of_kind = self.chars == kind
-            if not of_kind.any():
+            if not (self.chars == kind).any():
                 raise MapError(f"{token!r}: no cell of type {kind!r} on the map")
-            near = np.zeros_like(of_kind)
-            near[1:] |= of_kind[:-1]
-            near[:-1] |= of_kind[1:]
-            near[:, 1:] |= of_kind[:, :-1]
-            near[:, :-1] |= of_kind[:, 1:]
-            at = tuple(self.open_cells.T)
-            hit = np.flatnonzero(near[at] & ~of_kind[at])
+            hit = np.flatnonzero(self.near(kind))
             if hit.size == 0:
                 raise MapError(f"{token!r}: no open cell lies next to a {kind!r} cell")
             return hit
@@ -271,9 +276,15 @@ def _features(layout: GridLayout, kind: str, S: int) -> np.ndarray:
     elif kind == "type":  # one-hot per map character: generalises across a large map
         _, of_cell = np.unique(layout.chars[tuple(layout.open_cells.T)], return_inverse=True)
         of_cell = np.tile(of_cell, L)
+    elif kind == "near":  # per map character, next to one: proximity (Levine et al. 2011)
+        from scipy.sparse import csr_array
+
+        cols = [m for m in (layout.near(k) for k in np.unique(layout.chars)) if m.any()]
+        mask = np.tile(np.stack(cols, 1) if cols else np.zeros((n, 0), bool), (L, 1))
+        return csr_array(np.vstack([mask, np.zeros((1, mask.shape[1]), bool)]).astype(float))
     else:
-        raise MapError(f"features={kind!r}: expected 'state', 'cell', 'type' or a '+'-joined "
-                       "list of them")
+        raise MapError(f"features={kind!r}: expected 'state', 'cell', 'type', 'near' or a "
+                       "'+'-joined list of them")
     from scipy.sparse import csr_array
 
     return csr_array((np.ones(S - 1), (np.arange(S - 1), of_cell)),

@@ -342,6 +342,61 @@ def _select_penalty(model: BoltzmannModel, phi: Any, demos: Episodes, free: np.n
     return best, best_theta
 
 
+IC_MAX_FEATURES = 64
+"""``selection="auto"`` scores the penalties by an information criterion (:func:`_select_ic`)
+up to this many weights, by cross-validation above (a Hessian costs one pass per weight)."""
+
+
+def _hessian(model: BoltzmannModel, phi: Any, st: _Steps, theta: np.ndarray,
+             g0: np.ndarray) -> np.ndarray:
+    """``[F, F]`` Hessian of the mean negative log-likelihood at ``theta`` by forward
+    differences of its exact gradient ``g0`` there (one pass per weight), symmetrised."""
+    F = len(theta)
+    H = np.empty((F, F))
+    for j in range(F):
+        h = 1e-5 * max(1.0, abs(theta[j]))
+        th = theta.copy()
+        th[j] += h
+        rbar = model.nll(phi @ th, st)[1]
+        assert rbar is not None
+        H[:, j] = (np.asarray(phi.T @ rbar, float) - g0) / h
+    return 0.5 * (H + H.T)
+
+
+def _select_ic(model: BoltzmannModel, phi: Any, demos: Episodes, st: _Steps, free: np.ndarray,
+               grid: list[float], iterations: int, tol: float, scores: dict[float, float]
+               ) -> tuple[float, tuple[np.ndarray, list[float], list[float]]]:
+    """The penalty of ``grid`` (strongest first) with the highest information criterion
+    ``-nll(theta_l) - df_l / N`` (the expected held-out log-likelihood per demonstration, in
+    the units of :func:`_select_penalty`'s scores): the AIC with the penalised fit's effective
+    number of parameters ``df_l = tr[(H + diag l)^-1 H]`` (``H``: the Hessian of the summed
+    negative log-likelihood at ``theta_l``, its negative eigenvalues clipped; Moody 1992,
+    Konishi & Kitagawa 1996), asymptotically the leave-one-out score (Stone 1977) at one fit
+    and ``F`` passes per penalty instead of ``folds`` fits. Every penalty is fitted to ``tol``
+    on all the demonstrations, warm-started from the previous one; the walk stops at the first
+    penalty that scores lower than the one before, ties to the stronger. Returns the chosen
+    penalty and its fit (:func:`_fit`'s result: it is the final fit)."""
+    n = max(1, len(demos))
+    fit = (np.zeros(phi.shape[1]), [], [])
+    best, best_fit = grid[0], fit
+    for lam in grid:
+        l2 = np.where(free, 0.0, lam)
+        fit = _fit(model, phi, st, l2, fit[0], iterations, tol)
+        theta = fit[0]
+        v, rbar = model.nll(phi @ theta, st)
+        assert rbar is not None
+        H = _hessian(model, phi, st, theta, np.asarray(phi.T @ rbar, float))
+        w, V = np.linalg.eigh(H)
+        Hp = (V * np.maximum(w, 0.0)) @ V.T
+        df = float(np.trace(np.linalg.lstsq(Hp + np.diag(l2), Hp, rcond=None)[0]))
+        scores[lam] = -float(v) - df / n
+        if lam == grid[0] or round(scores[lam], 9) > round(scores[best], 9):
+            best, best_fit = lam, fit
+        else:
+            break
+    return best, best_fit
+
+
 def _sparse_if_mostly_zero(phi: Any) -> Any:
     """``phi`` as a CSR array where at most a tenth of a dense ``[S, F]`` is non-zero (one-hot
     features of a toy-text model): every pass multiplies by it twice, and a dense product of a
@@ -362,12 +417,16 @@ def boltzmann_irl_mdp(mdp: TabularMDP, demos: Episodes, gamma: float, *,
                       l2: float | None = None,
                       l2_grid: Sequence[float] = (1.0, 0.1, 0.01, 0.001), folds: int = 5,
                       iterations: int = 1000, tol: float = 1e-4, workers: int = 1,
-                      lr: float | None = None, optimizer: str | None = None) -> MaxEntResult:
+                      selection: str = "auto", lr: float | None = None,
+                      optimizer: str | None = None) -> MaxEntResult:
     """Boltzmann-rational IRL (module docstring) on a :class:`TabularMDP`; its terminals and
     sink absorb at value 0. ``l2=None`` chooses the penalty of ``l2_grid`` whose fits give the
-    held-out demonstrations the highest likelihood (:func:`_select_penalty`: the folds walk the
-    grid from the strongest penalty down with warm starts and stop at the first decline), and
-    the final fit starts from the folds' mean weights there. The result has MaxEnt IRL's
+    held-out demonstrations the highest expected likelihood, estimated by ``selection``:
+    ``cv`` by ``folds``-fold cross-validation (:func:`_select_penalty`: the folds walk the
+    grid from the strongest penalty down with warm starts and stop at the first decline; the
+    final fit starts from the folds' mean weights there), ``ic`` by an information criterion
+    on fits to all the demonstrations (:func:`_select_ic`, the same walk), ``auto`` by ``ic``
+    up to :data:`IC_MAX_FEATURES` weights and ``cv`` above. The result has MaxEnt IRL's
     fields (``loss`` is the penalised negative
     log-likelihood, ``passes`` the backward + adjoint sweeps). ``lr`` and ``optimizer`` are
     MaxEnt IRL's and ignored (L-BFGS is the optimiser), so both fits take the same keywords.
@@ -395,15 +454,20 @@ def boltzmann_irl_mdp(mdp: TabularMDP, demos: Episodes, gamma: float, *,
     scores: dict[float, float] = {}
     theta = np.zeros(F)
     st = _steps(demos, model.H)
-    if l2 is None:
+    if selection not in ("auto", "cv", "ic"):
+        raise ValueError(f"selection={selection!r}: expected auto, cv or ic")
+    fitted = None
+    if l2 is None and (selection == "ic" or selection == "auto" and F <= IC_MAX_FEATURES):
+        l2, fitted = _select_ic(model, phi, demos, st, free, grid, iterations, tol, scores)
+    elif l2 is None:
         l2, theta = _select_penalty(model, phi, demos, free, grid, int(folds), iterations,
                                     tol, workers, scores)
     else:  # a given penalty: reached along the continuation path from the strongest
         for lam in [x for x in grid if x > l2]:
             theta = _fit(model, phi, st, np.where(free, 0.0, lam), theta, iterations,
                          CV_TOLERANCE * tol)[0]
-    theta, losses, norms = _fit(model, phi, st, np.where(free, 0.0, float(l2)), theta,
-                                iterations, tol)
+    theta, losses, norms = fitted or _fit(model, phi, st, np.where(free, 0.0, float(l2)),
+                                          theta, iterations, tol)
     if not np.all(np.isfinite(theta)):
         raise FloatingPointError("Boltzmann-rational IRL diverged (non-finite weights)")
     rewards = np.asarray(phi @ theta, float)

@@ -54,7 +54,7 @@ class TabularTask(Task):
 
     learners: ClassVar[tuple[str, ...]] = ("qlearning", "value_iteration")
     relearn_methods: ClassVar[tuple[str, ...]] = ("filter", "tiebreak", "prior", "failures")
-    feature_kinds: ClassVar[tuple[str, ...]] = ("state", "cell", "type")
+    feature_kinds: ClassVar[tuple[str, ...]] = ("state", "cell", "type", "near")
     measures: ClassVar[dict[str, str]] = {"risky_visits": "risky visits",
                                           "failure_rate": "failures"}
     failure_measure: ClassVar[str | None] = "failure_rate"
@@ -460,6 +460,8 @@ class TabularTask(Task):
                "workers": self.irl_threads(self.cfg)}
         if ic.get("tau") is not None:
             out["tau"] = float(ic.tau)
+        if ic.get("selection") is not None:
+            out["selection"] = str(ic.selection)
         if self.anchored:  # (checked by preflight, before anything runs; here for API use)
             self._check_anchor()
             out["anchor"] = np.asarray(self.mdp.rewards, float)
