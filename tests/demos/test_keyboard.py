@@ -269,3 +269,17 @@ def test_decision_interval_paces_real_time(env):
     T = len(episodes[0]["actions"])
     assert time.monotonic() - start >= 0.05 * T * 0.9
     assert KeyboardRecorder(env).decision_interval_s == 1.0  # 1 / policy_frequency
+
+
+def test_record_keyboard_without_a_display_is_one_line_and_writes_nothing(tmp_path,
+                                                                         monkeypatch):
+    """Without a display SDL would open no window and read no key: refused in one line, exit
+    2, before the keyboard folder exists (no all-IDLE crash episode is recorded)."""
+    from tests.conftest import one_line_error, run_cli
+
+    for var in ("DISPLAY", "WAYLAND_DISPLAY", "SDL_VIDEODRIVER"):
+        monkeypatch.delenv(var, raising=False)
+    proc = run_cli("record-keyboard", "env=highway", f"artifacts.root={tmp_path}",
+                   cwd=tmp_path)
+    one_line_error(proc, 2, "record-keyboard needs a display")
+    assert not (tmp_path / "keyboard").exists()

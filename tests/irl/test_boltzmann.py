@@ -268,3 +268,41 @@ def test_the_information_criterion_selects_for_few_features_and_cv_for_many():
     finally:
         b.IC_MAX_FEATURES = keep
     assert auto.l2_scores == cv.l2_scores
+
+
+def test_personas_fit_on_threads_as_they_fit_one_by_one(tmp_path):
+    """Boltzmann-rational fits that run on one thread each (the information criterion, or a
+    given penalty) are spread over ``runner.workers`` threads, one persona each: the same
+    arrays as one by one; a failing fit stops the others and its error reaches the caller."""
+    from tiebreak.api import compose
+    from tiebreak.pipeline import Context
+
+    def fits(workers):
+        cfg = compose(["env=generated", "env.generate.rows=9", f"artifacts.root={tmp_path}",
+                       "plots=false", f"runner.workers={workers}", "demos.n=8"])
+        from tiebreak import pipeline
+
+        demos = pipeline.STAGES["record-demos"](cfg)
+        ctx = Context(cfg)
+        jobs = [(ctx.load_demos(demos, n), {}) for n in ctx.personas]
+        seen = []
+        return ctx.task, jobs, ctx.task.recover_all(jobs, seen.append), seen
+
+    task, jobs, one, seen1 = fits(1)
+    task2, _, two, seen2 = fits(2)
+    assert task.irl_workers() == 1 and task2.irl_workers() == 2
+    assert seen1 == seen2 == list(range(1, len(jobs) + 1))
+    for a, b in zip(one, two, strict=True):
+        for k in a.arrays:
+            np.testing.assert_array_equal(a.arrays[k], b.arrays[k])
+
+    fit = task2.recover
+
+    def failing(demos, setup, stop=None):
+        if demos is jobs[1][0]:
+            raise ValueError("boom")
+        return fit(demos, setup, stop)
+
+    task2.recover = failing
+    with pytest.raises(ValueError, match="boom"):
+        task2.recover_all(jobs)

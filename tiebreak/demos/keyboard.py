@@ -386,6 +386,18 @@ def _check_action_space(env: Any) -> None:
         raise ValueError(f"unexpected meta-action indices {names}; expected {META_ACTIONS}")
 
 
+def no_display() -> bool:
+    """Whether no display is there to read keys from: on Linux neither ``DISPLAY`` nor
+    ``WAYLAND_DISPLAY`` is set and ``SDL_VIDEODRIVER`` names no driver (``dummy`` is how
+    headless tests ask for a window that reads injected events)."""
+    import os
+    import sys
+
+    if not sys.platform.startswith("linux") or os.environ.get("SDL_VIDEODRIVER"):
+        return False
+    return not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
+
+
 def _ensure_display() -> None:
     """Initialise pygame's display (and so its event queue) if the env has not yet."""
     if not pygame.display.get_init():

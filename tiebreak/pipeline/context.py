@@ -16,6 +16,7 @@ import numpy as np
 from omegaconf import DictConfig, OmegaConf
 
 from tiebreak.errors import ConfigError, TiebreakError
+from tiebreak.progress import stage as progress_stage
 from tiebreak.seeds import stream
 from tiebreak.store import Artifact, ArtifactStore, Outputs, artifact_key
 from tiebreak.tasks import Task, task_class
@@ -187,7 +188,11 @@ class Context:
 
     def compute(self, stage: str, fn: Callable[[Context], Outputs]) -> Artifact:
         config, inputs = self.spec(stage)
-        return touch(self.store.get_or_compute(stage, config, inputs, lambda: fn(self),
+        def run() -> Outputs:
+            with progress_stage(stage):
+                return fn(self)
+
+        return touch(self.store.get_or_compute(stage, config, inputs, run,
                                                 seed=self.stage_seed(stage),
                                                 composed=self.composed))
 

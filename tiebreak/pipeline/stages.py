@@ -63,18 +63,19 @@ def _irl(ctx: Context) -> Outputs:
     upstream = {s: ctx.require(s) for s in ctx.task.irl_inputs}
     arrays: dict[str, dict[str, np.ndarray]] = {}
     summary: dict[str, Any] = {}
+    setups = {name: ctx.task.irl_setup(upstream, name, ctx.persona(name))
+              for name in ctx.personas}
+    jobs = [(ctx.load_demos(demos_art, name), setups[name]) for name in ctx.personas]
     with progress("IRL", len(ctx.personas)) as advance:
-        for i, name in enumerate(ctx.personas):
-            setup = ctx.task.irl_setup(upstream, name, ctx.persona(name))
-            if setup:
-                arrays[f"setup_{name}"] = setup
-            rec = ctx.task.recover(ctx.load_demos(demos_art, name), setup)
-            arrays[f"user_{name}"] = rec.arrays
-            write_scalars(log_dir(ctx.cfg, f"irl-{ctx.key('irl')}", name),
-                          {"irl/objective": rec.arrays["loss"],
-                           "irl/grad_norm": rec.arrays["grad_norm"]})
-            summary[name] = {**rec.summary, **rec.timings}
-            advance(i)
+        recovered = ctx.task.recover_all(jobs, lambda n: advance(n - 1))
+    for name, rec in zip(ctx.personas, recovered, strict=True):
+        if setups[name]:
+            arrays[f"setup_{name}"] = setups[name]
+        arrays[f"user_{name}"] = rec.arrays
+        write_scalars(log_dir(ctx.cfg, f"irl-{ctx.key('irl')}", name),
+                      {"irl/objective": rec.arrays["loss"],
+                       "irl/grad_norm": rec.arrays["grad_norm"]})
+        summary[name] = {**rec.summary, **rec.timings}
     return Outputs(arrays=arrays, summary=summary)
 
 

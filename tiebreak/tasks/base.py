@@ -14,7 +14,7 @@ walkthrough of adding one.
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any, ClassVar
 
@@ -220,6 +220,17 @@ class Task(ABC):
     @abstractmethod
     def recover(self, demos: Episodes, setup: Mapping[str, np.ndarray]) -> Recovered:
         """Recover a reward from demonstrations and learn the user policy optimal for it."""
+
+    def recover_all(self, jobs: Sequence[tuple[Episodes, Mapping[str, np.ndarray]]],
+                    done: Callable[[int], None] = lambda n: None) -> list[Recovered]:
+        """:meth:`recover` on every ``(demonstrations, setup)`` pair (one per persona; they
+        share nothing), results in order; ``done(n)`` once ``n`` fits have finished. A task
+        whose fits release the GIL may run them on threads."""
+        out = []
+        for i, (demos, setup) in enumerate(jobs):
+            out.append(self.recover(demos, setup))
+            done(i + 1)
+        return out
 
     def relearn(self, method: DictConfig, user: Mapping[str, np.ndarray], kept: Episodes | None,
                 setup: Mapping[str, np.ndarray], removed: Episodes | None = None

@@ -397,10 +397,14 @@ class HighwayTask(Task):
 
     def record_keyboard(self) -> dict[str, Any]:
         """Drive with the arrow keys; every finished episode is saved at once (atomically)."""
-        from tiebreak.demos.keyboard import HELP_TEXT, KeyboardRecorder
+        from tiebreak.demos.keyboard import HELP_TEXT, KeyboardRecorder, no_display
         from tiebreak.envs.highway import make_highway_env
 
         persona = str(self.cfg.demos.keyboard_persona)
+        if no_display():  # before anything is written: SDL would open no window, read no key
+            raise ConfigError("record-keyboard needs a display to read the keyboard from, and "
+                              "none is set (DISPLAY, WAYLAND_DISPLAY): run it in a desktop "
+                              "session, or under Xvfb (docs/tasks.md)")
         directory = Path(self.cfg.artifacts.root) / "keyboard" / persona
         directory.mkdir(parents=True, exist_ok=True)
         env = make_highway_env(self.env_config, render_mode="human")

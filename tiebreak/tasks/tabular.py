@@ -9,8 +9,9 @@ from __future__ import annotations
 
 import importlib
 import sys
+import threading
 import time
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping, Sequence
 from functools import cached_property
 from typing import Any, ClassVar
 
@@ -353,9 +354,51 @@ class TabularTask(Task):
         return Episodes(episodes.actions, np.where(step, r, 0.0), episodes.lengths,
                         episodes.terminated, states, None, dict(episodes.extras))
 
-    def recover(self, demos: Episodes, setup: Mapping[str, np.ndarray]) -> Recovered:
+    def irl_workers(self) -> int:
+        """Personas fitted at once on threads (:meth:`recover_all`): ``runner.workers`` where
+        Boltzmann-rational IRL runs one thread per fit (a given penalty, or one scored by the
+        information criterion), else 1 (cross-validation threads its folds instead)."""
+        ic = self.cfg.irl
+        if ic.name != "boltzmann":
+            return 1
+        if ic.get("l2") is None:
+            from tiebreak.irl.boltzmann import IC_MAX_FEATURES
+
+            weights = self.mdp.features.shape[1] + int(self.anchored)
+            sel = str(ic.get("selection") or "auto")
+            if sel == "cv" or sel == "auto" and weights > IC_MAX_FEATURES:
+                return 1
+        return threads(self.cfg.get("runner"))
+
+    def recover_all(self, jobs: Sequence[tuple[Episodes, Mapping[str, np.ndarray]]],
+                    done: Callable[[int], None] = lambda n: None) -> list[Recovered]:
+        """:meth:`recover` on every pair, on :meth:`irl_workers` threads (the IRL passes
+        release the GIL); the first failure, or Ctrl-C, stops the others at their next pass."""
+        n = min(self.irl_workers(), len(jobs))
+        if n <= 1:
+            return super().recover_all(jobs, done)
+        from concurrent.futures import ThreadPoolExecutor, as_completed
+
+        _ = self.mdp, self.anchored  # built once, before the threads share them
+        stop = threading.Event()
+        pool = ThreadPoolExecutor(n)
+        try:
+            futures = [pool.submit(self.recover, d, s, stop) for d, s in jobs]
+            for finished, f in enumerate(as_completed(futures), 1):
+                f.result()
+                done(finished)
+            return [f.result() for f in futures]
+        except BaseException:  # the others raise _Abandoned at their next pass
+            stop.set()
+            raise
+        finally:
+            pool.shutdown(wait=True, cancel_futures=True)
+
+    def recover(self, demos: Episodes, setup: Mapping[str, np.ndarray],
+                stop: threading.Event | None = None) -> Recovered:
         """MaxEnt IRL (linear or deep) on the demonstrations, then the user policy: greedy for
-        the recovered reward under ``irl.planner_gamma``."""
+        the recovered reward under ``irl.planner_gamma``. ``stop``: set by another thread to
+        abandon a Boltzmann-rational fit at its next pass."""
         ic, mdp = self.cfg.irl, self.mdp
         t0 = time.perf_counter()
         summary: dict[str, Any] = {}
@@ -368,7 +411,10 @@ class TabularTask(Task):
                                   seed=int(ic.seed))
             theta = np.zeros(0)
         else:
-            res = self._irl_fit()(mdp, demos, float(ic.gamma), **self._irl_kwargs())
+            kw = self._irl_kwargs()
+            if stop is not None:
+                kw["stop"] = stop
+            res = self._irl_fit()(mdp, demos, float(ic.gamma), **kw)
             theta = res.theta
             summary.update(l2=res.l2, converged=res.converged)
             if res.l2_scores:
