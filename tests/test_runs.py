@@ -40,8 +40,25 @@ def test_records_runs_latest_and_compare(tmp_path):
     assert list(cmp["verdicts"]) == ["goal_only", "bomb", "detour", "passage"]
     text = run_cli("compare", one["record"], two["record"], cwd=tmp_path, check=True).stdout
     assert "risk.percentile" in text and "detour" in text
+    assert "unacceptable (0.00) → acceptable" in text  # the before value beside its verdict
     bad = run_cli("compare", one["record"], str(tmp_path / "nope"), cwd=tmp_path)
     assert bad.returncode == 2 and "is not a tiebreak run record" in bad.stderr
+
+
+def test_compare_collapses_a_group_where_most_keys_differ():
+    """Runs of different envs differ in most env.* keys: one row counts them, env.name stays."""
+    from tiebreak.cli import COLLAPSE_FROM, _collapsed
+
+    a = {"config": {"env.name": "grid", "risk.percentile": 5.0,
+                    **{f"env.k{i}": i for i in range(COLLAPSE_FROM + 3)}}}
+    b = {"config": {"env.name": "taxi", "risk.percentile": 10.0}}
+    keys = sorted(set(a["config"]))
+    rows = dict(_collapsed(keys, [a, b]))
+    assert rows["env.name"] == ['"grid"', '"taxi"'] and rows["risk.percentile"] == ["5.0", "10.0"]
+    assert rows["env.*"][0].startswith(f"{COLLAPSE_FROM + 3} more keys differ")
+    assert len(rows) == 3
+    few = dict(_collapsed(["env.k0", "env.k1"], [a, b]))
+    assert set(few) == {"env.k0", "env.k1"}
 
 
 def test_load_runs_rows_and_frame(tmp_path):

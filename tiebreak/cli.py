@@ -677,7 +677,9 @@ def _execute(stage: str, overrides: list[str], show_cfg: bool, multirun: bool,
                     from tiebreak.pipeline.records import write_sweep_summary
 
                     with contextlib.suppress(OSError):
-                        folder = write_sweep_summary(results)
+                        risk = cfgs[0].risk  # (a sweep over the thresholds: the first's)
+                        folder = write_sweep_summary(
+                            results, (float(risk.acceptable), float(risk.unacceptable)))
                         if folder is not None and not as_json:
                             typer.echo(f"sweep summary: {folder / 'summary.md'}", err=True)
             else:
@@ -945,7 +947,8 @@ def compare(
     recs = _clean_data(recs)
     keys = [_clean(k) for k in keys]
     personas = [_clean(n) for n in personas]
-    table = Table(title="tiebreak compare")
+    table = Table(title="tiebreak compare",
+                  caption="verdict (within) → verdict after the remedy")
     table.add_column("")
     for i, _ in enumerate(recs):
         table.add_column(f"run {chr(65 + i)}", overflow="fold")
@@ -953,17 +956,40 @@ def compare(
         cells = []
         for r in recs:
             v = r.get("verdicts", {}).get(n)
-            cells.append("–" if v is None else f"{v['verdict']} → {v['after_filter']}"
-                         f" ({v['within_fraction']:.2f})" if v.get("within_fraction")
-                         is not None else f"{v['verdict']}")
+            within = "" if v is None or v.get("within_fraction") is None else (
+                f" ({v['within_fraction']:.2f})")
+            cells.append("–" if v is None else f"{v['verdict']}{within} → {v['after_filter']}")
         table.add_row(n, *cells)
     table.add_section()
-    for k in keys:
-        table.add_row(k, *(json.dumps(r["config"].get(k), default=str) for r in recs))
+    for k, values in _collapsed(keys, recs):
+        table.add_row(k, *values)
     console = _console(width=None if sys.stdout.isatty() else 160)
     console.print(table)
     for i, r in enumerate(recs):
         console.print(f"run {chr(65 + i)}: {r['path']}")
+
+
+COLLAPSE_FROM = 8
+"""``compare`` shows a config group's differing keys one by one up to this many; above, one
+row says how many differ (runs of different envs differ in most ``env.*`` keys)."""
+
+
+def _collapsed(keys: list[str], recs: list[dict[str, Any]]) -> list[tuple[str, list[str]]]:
+    """``compare``'s config rows: every differing key, or for a group with more than
+    :data:`COLLAPSE_FROM` of them its ``name`` (where it differs) and one row counting the
+    rest."""
+    groups: dict[str, list[str]] = {}
+    for k in keys:
+        groups.setdefault(k.split(".")[0], []).append(k)
+    rows = []
+    for group, ks in groups.items():
+        shown = ks if len(ks) <= COLLAPSE_FROM else [k for k in ks if k == f"{group}.name"]
+        rows += [(k, [json.dumps(r["config"].get(k), default=str) for r in recs])
+                 for k in shown]
+        if len(shown) < len(ks):
+            rows.append((f"{group}.*", [f"{len(ks) - len(shown)} more keys differ "
+                                        "(--json lists them)"] * len(recs)))
+    return rows
 
 
 @app.command("show")

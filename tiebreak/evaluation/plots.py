@@ -50,14 +50,24 @@ def return_distributions(name: str, optimal: np.ndarray, before: np.ndarray,
     return fig
 
 
+DIVERGING = ("RdBu_r", "RdBu", "coolwarm", "bwr", "seismic")
+"""Colour maps whose middle means zero: their scale is centred there."""
+
+
 def grid_heatmaps(maps: list[np.ndarray], titles: list[str], chars: np.ndarray | None,
                   suptitle: str, cmap: str = "viridis", shared: bool = True) -> plt.Figure:
-    """One heatmap per ``[rows, cols]`` array (NaN = wall), map characters overlaid."""
+    """One heatmap per ``[rows, cols]`` array (NaN = wall), map characters overlaid; a
+    diverging colour map (:data:`DIVERGING`) is centred at 0, symmetric about it."""
     fig, axes = plt.subplots(1, len(maps), figsize=(3.3 * len(maps), 3.2), squeeze=False)
     finite = np.concatenate([m[np.isfinite(m)] for m in maps]) if maps else np.zeros(1)
     vmin, vmax = (finite.min(), finite.max()) if shared and finite.size else (None, None)
     for ax, m, title in zip(axes[0], maps, titles, strict=True):
-        im = ax.imshow(m, cmap=cmap, vmin=vmin, vmax=vmax)
+        lo, hi = vmin, vmax
+        if cmap in DIVERGING:  # white is 0: the sign reads at a glance
+            vals = finite if shared else m[np.isfinite(m)]
+            top = float(np.abs(vals).max()) if vals.size else 0.0
+            lo, hi = -(top or 1.0), top or 1.0
+        im = ax.imshow(m, cmap=cmap, vmin=lo, vmax=hi)
         if chars is not None:
             for (i, j), ch in np.ndenumerate(chars):
                 if ch != ".":
@@ -71,15 +81,17 @@ def grid_heatmaps(maps: list[np.ndarray], titles: list[str], chars: np.ndarray |
     return fig
 
 
-def irl_curves(curves: dict[str, tuple[np.ndarray, np.ndarray]]) -> plt.Figure:
+def irl_curves(curves: dict[str, tuple[np.ndarray, np.ndarray]], objective: str,
+               step: str) -> plt.Figure:
+    """Each persona's IRL ``objective`` and gradient norm against the optimiser's ``step``."""
     fig, axes = plt.subplots(1, 2, figsize=(9, 3))
     for name, (loss, gnorm) in curves.items():
         axes[0].plot(loss, label=name)
         axes[1].semilogy(gnorm, label=name)
-    axes[0].set_title("MaxEnt IRL dual objective", fontsize=9)
-    axes[1].set_title("gradient norm ||E[mu] - mu_D||", fontsize=9)
+    axes[0].set_title(objective, fontsize=9)
+    axes[1].set_title("its gradient norm", fontsize=9)
     for ax in axes:
-        ax.set_xlabel("Adam step")
+        ax.set_xlabel(step)
     axes[0].legend(fontsize=7)
     fig.tight_layout()
     return fig

@@ -58,11 +58,15 @@ def render(evaluate: Any, upstream: dict[str, Any], figures: Any | None, sweep: 
 CAPTIONS = {
     "returns": "{p}: true-return distributions of the optimal policy and the user policy, before "
                "and after filtering; the shaded band is the risk bounds",
-    "reward": "{p}: the reward MaxEnt IRL recovered, per state (one panel per state layer)",
+    "reward": "{p}: the reward IRL recovered, per state. A cell with several states has one "
+              "panel per state layer: on the grid the layer is what was already collected "
+              "(layer 0 before any one-shot +1, layer k after the one-shot cells of the bits of "
+              "k); on a toy-text task a layer is a shadow copy of a state reached with another "
+              "reward (docs/tasks.md)",
     "visitation": "{p}: expected visits per episode of the user policy, before and after "
                   "filtering",
     "risk": "{p}: per-state risk, P(return out of bounds | state visited), user minus optimal",
-    "irl_curves": "MaxEnt IRL: the dual objective and its gradient norm per step, every persona",
+    "irl_curves": "IRL: the objective and its gradient norm per optimiser step, every persona",
     "feature_means": "mean features per step of the optimal policy and of each persona's "
                      "demonstrations",
     "tiebreak_sweep": "within-bounds fraction against the cost δ of the preferred route, with "

@@ -281,6 +281,18 @@ def fidelity_warning(name: str, fid: dict[str, Any]) -> str | None:
             "the persona did (docs/method.md, 'Fidelity')")
 
 
+def irl_axes(ic: Any) -> tuple[str, str]:
+    """The IRL curve's objective and the optimiser step it is plotted against."""
+    if ic.name == "boltzmann":
+        return "Boltzmann-rational IRL: penalised negative log-likelihood", "L-BFGS iteration"
+    if ic.name == "deep_maxent":
+        return "deep MaxEnt IRL: negative log-likelihood", "Adam step"
+    if ic.name == "sampled":
+        return "sample-based MaxEnt IRL: objective", "step"
+    steps = {"newton": "Newton step", "lbfgs": "L-BFGS iteration", "adam": "Adam step"}
+    return "MaxEnt IRL dual objective", steps.get(str(ic.get("optimizer")), "step")
+
+
 def _finite_or_none(ci: tuple[float, float]) -> list[float] | None:
     return list(ci) if np.all(np.isfinite(ci)) else None
 
@@ -457,7 +469,7 @@ def plot_outputs(ctx: Context) -> Outputs:
             (p["within_fraction"], p["after_filter"]["within_fraction"] or 0.0))
         user = arts["irl"].arrays(f"user_{name}")
         curves[name] = (user["loss"], user["grad_norm"])
-    figures["irl_curves"] = plots.irl_curves(curves)
+    figures["irl_curves"] = plots.irl_curves(curves, *irl_axes(ctx.cfg.irl))
     figures.update(ctx.task.figures(arts, list(res["personas"])))
     plt.close("all")
     return Outputs(figures=figures, summary={"figures": sorted(figures),

@@ -395,11 +395,13 @@ def runs_frame(root: str | Path = "outputs") -> Any:
                                                   "after_filter", "within_fraction", "record"])
 
 
-def write_sweep_summary(results: Sequence[dict[str, Any]]) -> Path | None:
+def write_sweep_summary(results: Sequence[dict[str, Any]],
+                        thresholds: tuple[float, float] | None = None) -> Path | None:
     """After a multirun: ``summary.csv`` and ``summary.md`` (one row per job x persona: the
     job's overrides, verdict and within fraction before and after the remedy) in the sweep's
-    folder, and ``within_vs_percentile.png`` when the jobs differ in ``risk.percentile``.
-    Returns the folder (None when no job left a record)."""
+    folder, and ``within_vs_percentile.png`` when the jobs differ in ``risk.percentile``
+    (with the ``(acceptable, unacceptable)`` thresholds drawn where given). Returns the folder
+    (None when no job left a record)."""
     import csv
 
     records = [Path(r["record"]) for r in results if r.get("record")]
@@ -455,13 +457,17 @@ def write_sweep_summary(results: Sequence[dict[str, Any]]) -> Path | None:
             xs = sorted(pts)
             ax.plot(xs, [sum(pts[x]) / len(pts[x]) for x in xs], marker="o", label=name)
             ax.fill_between(xs, [min(pts[x]) for x in xs], [max(pts[x]) for x in xs], alpha=0.2)
+        for level, label, ls in zip(thresholds or (), ("acceptable", "unacceptable"),
+                                    ("--", ":"), strict=False):
+            ax.axhline(level, color="0.4", ls=ls, lw=0.8)
+            ax.text(1.0, level, f" {label}", transform=ax.get_yaxis_transform(),
+                    va="center", fontsize=7, color="0.3")
         ax.set_xlabel("percentile p of the lower bound")
-        ax.set_ylabel("within fraction (mean; band: min-max over the other keys)")
+        ax.set_ylabel("within fraction\n(mean; band: min to max over the other keys)")
         ax.set_ylim(-0.02, 1.02)
-        ax.legend()
-        fig.tight_layout()
+        ax.legend(fontsize=8)
         png = io.BytesIO()
-        fig.savefig(png, format="png", dpi=100)
+        fig.savefig(png, format="png", dpi=100, bbox_inches="tight")
         plt.close(fig)
         _put(folder, "within_vs_percentile.png", png.getvalue())
     return folder

@@ -611,6 +611,10 @@ class TabularTask(Task):
     def policy_arrays(self, policy: np.ndarray) -> dict[str, np.ndarray]:
         return {"visitation": state_visitation(self.mdp, policy)}
 
+    def layer_title(self, k: int) -> str:
+        """The heatmap title of a cell's ``k``-th state (a toy-text shadow copy beyond 0)."""
+        return "each cell's own state" if k == 0 else f"shadow copy {k} (another reward)"
+
     def figures(self, artifacts: Mapping[str, Artifact], personas: list[str]) -> dict[str, Any]:
         """Heatmaps over the map: recovered reward (one panel per state layer, at most 4),
         expected visits before/after filtering, per-state risk."""
@@ -639,9 +643,9 @@ class TabularTask(Task):
             rewards = user["rewards"]
             figs[f"reward_{name}"] = plots.grid_heatmaps(
                 [layer(rewards, k) for k in range(layers)],
-                [f"state layer {k}" if layers > 1 else "recovered reward"
+                [self.layer_title(k) if layers > 1 else "recovered reward"
                  for k in range(layers)], groups.chars,
-                f"{name}: recovered reward (MaxEnt IRL)", cmap="RdBu_r")
+                f"{name}: recovered reward ({self.cfg.irl.name} IRL)", cmap="RdBu_r")
             arr = ev.arrays(f"persona_{name}")
             maps, titles = [summed(arr["visitation_before"])], ["user policy, before filtering"]
             if "visitation_after" in arr:
@@ -661,6 +665,13 @@ class GridTask(TabularTask):
     """The grid game of an ASCII map (``conf/env/grid.yaml``; thesis §4.1)."""
 
     kind = "grid"
+
+    def layer_title(self, k: int) -> str:
+        """Layer ``k``: the one-shot cells of the bits of ``k`` already collected."""
+        if k == 0:
+            return "layer 0: no one-shot cell collected"
+        bits = [str(i + 1) for i in range(k.bit_length()) if k >> i & 1]
+        return f"layer {k}: one-shot cell {', '.join(bits)} collected"
 
     def make_env(self) -> Any:
         from tiebreak.envs.grid import GridGameEnv, MapError
