@@ -329,17 +329,6 @@ def finite_horizon_vi(
     return V, Q
 
 
-def soft_finite_horizon_vi(
-    mdp: TabularMDP,
-    rewards: np.ndarray | None = None,
-    gamma: float = 1.0,
-    horizon: int | None = None,
-    allowed: np.ndarray | None = None,
-) -> tuple[np.ndarray, np.ndarray]:
-    """:func:`finite_horizon_vi` with ``soft=True``."""
-    return finite_horizon_vi(mdp, rewards, gamma, horizon, allowed, soft=True)
-
-
 def greedy_policy(Q: np.ndarray, tol: float = 1e-9) -> np.ndarray:
     """Deterministic one-hot policy over the last axis of ``Q`` (``[S, A]`` or ``[H, S, A]``);
     ties go to the lowest action index. The one-hot is ``uint8`` (exact, and an eighth of a

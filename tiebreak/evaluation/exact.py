@@ -55,10 +55,6 @@ class ReturnDistribution:
         c = np.cumsum(self.probs)
         return float(self.values[min(np.searchsorted(c, q - 1e-12), len(c) - 1)])
 
-    def prob_within(self, lower: float, upper: float, tol: float = 1e-9) -> float:
-        m = (self.values >= lower - tol) & (self.values <= upper + tol)
-        return float(self.probs[m].sum())
-
     def support_max(self, eps: float = 1e-12) -> float:
         return float(self.values[self.probs > eps].max())
 

@@ -417,8 +417,8 @@ def boltzmann_irl_mdp(mdp: TabularMDP, demos: Episodes, gamma: float, *,
                       l2: float | None = None,
                       l2_grid: Sequence[float] = (1.0, 0.1, 0.01, 0.001), folds: int = 5,
                       iterations: int = 1000, tol: float = 1e-4, workers: int = 1,
-                      selection: str = "auto", stop: threading.Event | None = None,
-                      lr: float | None = None, optimizer: str | None = None) -> MaxEntResult:
+                      selection: str = "auto", stop: threading.Event | None = None
+                      ) -> MaxEntResult:
     """Boltzmann-rational IRL (module docstring) on a :class:`TabularMDP`; its terminals and
     sink absorb at value 0. ``l2=None`` chooses the penalty of ``l2_grid`` whose fits give the
     held-out demonstrations the highest expected likelihood, estimated by ``selection``:
@@ -428,8 +428,7 @@ def boltzmann_irl_mdp(mdp: TabularMDP, demos: Episodes, gamma: float, *,
     on fits to all the demonstrations (:func:`_select_ic`, the same walk), ``auto`` by ``ic``
     up to :data:`IC_MAX_FEATURES` weights and ``cv`` above. The result has MaxEnt IRL's
     fields (``loss`` is the penalised negative
-    log-likelihood, ``passes`` the backward + adjoint sweeps). ``lr`` and ``optimizer`` are
-    MaxEnt IRL's and ignored (L-BFGS is the optimiser), so both fits take the same keywords.
+    log-likelihood, ``passes`` the backward + adjoint sweeps).
     ``stop``: set by another thread to abandon the fit at its next pass (``_Abandoned``).
 
     ``anchor``: an ``[S]`` arrival reward the user's is expected to deviate from (the task's

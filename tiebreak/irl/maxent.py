@@ -884,8 +884,6 @@ def maxent_irl(
                          tol, optimizer, prior, prior_strength, negative, negative_weight,
                          workers)
     if l2 is None:
-        if not l2_grid:
-            raise ValueError("l2=None needs a non-empty l2_grid to choose from")
         l2, scores, fit = select_l2(plan, phi, demos, gamma, l2_grid, folds, iterations, lr,
                                     tol, optimizer, workers)
     if fit is None or theta0 is not None or callback is not None:

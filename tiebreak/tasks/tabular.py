@@ -499,11 +499,13 @@ class TabularTask(Task):
 
     def _irl_kwargs(self) -> dict[str, Any]:
         ic = self.cfg.irl
-        out = {"iterations": int(ic.iterations), "lr": float(ic.lr or 0.0),
+        out = {"iterations": int(ic.iterations),
                "l2": None if ic.l2 is None else float(ic.l2),
-               "tol": float(ic.tolerance or 0.0), "optimizer": str(ic.optimizer),
+               "tol": float(ic.tolerance or 0.0),
                "l2_grid": list(ic.l2_grid or []), "folds": int(ic.folds or 0),
                "workers": self.irl_threads(self.cfg)}
+        if ic.name == "maxent":  # (Boltzmann-rational IRL runs L-BFGS, without a step size)
+            out.update(lr=float(ic.lr or 0.0), optimizer=str(ic.optimizer))
         if ic.get("tau") is not None:
             out["tau"] = float(ic.tau)
         if ic.get("selection") is not None:
