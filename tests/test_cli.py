@@ -359,3 +359,19 @@ def test_version_and_top_level_errors_are_one_line(tmp_path):
         assert lines[0].startswith("error: ") and "╭" not in bad.stderr
     assert "Usage:" in run_cli(cwd=tmp_path, check=True).stdout  # bare: the help
     assert not (tmp_path / "outputs").exists()
+
+
+def test_help_shows_no_type_beside_a_flag(tmp_path):
+    """Flags take no value: the help shows none (typer 0.29 prints ``<bool>``), while options
+    that take one keep theirs."""
+    text = run_cli("run", "--help", cwd=tmp_path, check=True).stdout
+    assert "<bool>" not in text and "--json" in text and "<path>" in text
+
+
+def test_an_artifacts_repr_leaves_its_manifest_out(tmp_path):
+    from pathlib import Path
+
+    from tiebreak.store import Artifact
+
+    art = Artifact("demos", "0123", Path("x"), {"config": {"a" * 50: 1}})
+    assert "aaaa" not in repr(art) and "demos" in repr(art)

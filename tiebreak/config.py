@@ -356,7 +356,7 @@ def validate(cfg: DictConfig) -> None:
         _check(lam >= 0 and math.isfinite(lam), "irl.l2_grid", lam, "finite and >= 0")
     if c.irl.selection not in (None, "auto", "cv", "ic"):
         raise ConfigError(f"irl.selection={c.irl.selection} is unknown: expected auto (an "
-                          "information criterion up to 64 weights, else cross-validation), "
+                          "information criterion up to 256 weights, else cross-validation), "
                           "cv or ic")
     if c.irl.folds is not None:
         _check(c.irl.folds >= 2, "irl.folds", c.irl.folds, ">= 2")

@@ -346,7 +346,7 @@ class Artifact:
     stage: str
     key: str
     path: Path
-    manifest: dict[str, Any]
+    manifest: dict[str, Any] = field(repr=False)
     reused: bool = False
 
     @property

@@ -12,7 +12,7 @@ l2: null            # L2 penalty on the weights; null: chosen from l2_grid by he
 l2_grid: [1.0, 0.1, 0.01, 0.001]
 folds: 5            # cross-validation folds over the demonstrations (demo i in fold i % folds)
 selection: auto     # how l2=null scores the penalties: ic (an information criterion, one fit each),
-                    # cv (folds), auto (ic up to 64 weights: a Hessian costs a pass per weight)
+                    # cv (folds), auto (ic up to 256 weights: a Hessian costs a pass per weight)
 absorbing: zero     # terminals absorb at value 0 (the only model: ending is valued as the user values it)
 user_policy: greedy # the hard planner: the fitted model's most likely action as tau -> 0
 planner_gamma: 1.0

@@ -342,9 +342,10 @@ def _select_penalty(model: BoltzmannModel, phi: Any, demos: Episodes, free: np.n
     return best, best_theta
 
 
-IC_MAX_FEATURES = 64
+IC_MAX_FEATURES = 256
 """``selection="auto"`` scores the penalties by an information criterion (:func:`_select_ic`)
-up to this many weights, by cross-validation above (a Hessian costs one pass per weight)."""
+up to this many weights, by cross-validation above: the criterion's Hessian costs one pass per
+weight and penalty, the folds four more fits per penalty, each of a hundred passes or more."""
 
 
 def _hessian(model: BoltzmannModel, phi: Any, st: _Steps, theta: np.ndarray,
