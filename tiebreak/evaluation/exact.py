@@ -24,14 +24,10 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 
 from tiebreak.mdp import TabularMDP
-
-try:
-    import numba
-except ImportError:  # pragma: no cover - numba is a dependency; this keeps the math importable
-    numba = None
 
 
 @dataclass(frozen=True)
@@ -138,7 +134,7 @@ def _step(M: np.ndarray, ks: np.ndarray, pi: np.ndarray, nxt: np.ndarray, prob: 
     points = np.unique((ks[None, :] + offsets[:, None]).ravel())
     pos = np.searchsorted(points, ks[None, :] + offsets[:, None])  # [offsets, len(ks)]
     out = np.zeros((S, len(points)))
-    if compiled and numba is not None:
+    if compiled:
         _push(M, live, pi, nxt, prob, k0, frac, offsets, pos, out)
         return out, points
     src, a, k = np.nonzero(used)  # (the reference: one scatter over every move)
@@ -153,42 +149,41 @@ def _step(M: np.ndarray, ks: np.ndarray, pi: np.ndarray, nxt: np.ndarray, prob: 
     return out, points
 
 
-if numba is not None:
 
-    @numba.njit(cache=True, nogil=True)
-    def _push(M, live, pi, nxt, prob, k0, frac, offsets, pos, out):
-        """``out[s', pos[o, j]] += pi[s, a] P(s'|s, a) w M[s, j]`` for every live ``s``,
-        action, successor and neighbour ``(o, w)`` in ``{(k0, 1 - frac), (k0 + 1, frac)}``
-        (``pos[o]``: where ``ks + offsets[o]`` lies among the new points)."""
-        A, K = nxt.shape[1], nxt.shape[2]
-        Kc = M.shape[1]
-        if Kc == 0:
-            return
-        for i in range(live.shape[0]):
-            s = live[i]
-            for a in range(A):
-                pa = pi[s, a]
-                if pa == 0.0:
+@numba.njit(cache=True, nogil=True)
+def _push(M, live, pi, nxt, prob, k0, frac, offsets, pos, out):
+    """``out[s', pos[o, j]] += pi[s, a] P(s'|s, a) w M[s, j]`` for every live ``s``,
+    action, successor and neighbour ``(o, w)`` in ``{(k0, 1 - frac), (k0 + 1, frac)}``
+    (``pos[o]``: where ``ks + offsets[o]`` lies among the new points)."""
+    A, K = nxt.shape[1], nxt.shape[2]
+    Kc = M.shape[1]
+    if Kc == 0:
+        return
+    for i in range(live.shape[0]):
+        s = live[i]
+        for a in range(A):
+            pa = pi[s, a]
+            if pa == 0.0:
+                continue
+            for k in range(K):
+                q = pa * prob[s, a, k]
+                if q == 0.0:
                     continue
-                for k in range(K):
-                    q = pa * prob[s, a, k]
-                    if q == 0.0:
+                s2 = nxt[s, a, k]
+                f = frac[s, a, k]
+                for side in range(2):
+                    c = q * (1.0 - f if side == 0 else f)
+                    if c == 0.0:
                         continue
-                    s2 = nxt[s, a, k]
-                    f = frac[s, a, k]
-                    for side in range(2):
-                        c = q * (1.0 - f if side == 0 else f)
-                        if c == 0.0:
-                            continue
-                        at = pos[np.searchsorted(offsets, k0[s, a, k] + side)]
-                        dest, mass = out[s2], M[s]
-                        if at[Kc - 1] - at[0] == Kc - 1:  # contiguous points: a plain axpy
-                            b = at[0]
-                            for j in range(Kc):
-                                dest[b + j] += c * mass[j]
-                        else:
-                            for j in range(Kc):
-                                dest[at[j]] += c * mass[j]
+                    at = pos[np.searchsorted(offsets, k0[s, a, k] + side)]
+                    dest, mass = out[s2], M[s]
+                    if at[Kc - 1] - at[0] == Kc - 1:  # contiguous points: a plain axpy
+                        b = at[0]
+                        for j in range(Kc):
+                            dest[b + j] += c * mass[j]
+                    else:
+                        for j in range(Kc):
+                            dest[at[j]] += c * mass[j]
 
 
 def _return_range(mdp: TabularMDP, r: np.ndarray, disc: np.ndarray) -> tuple[float, float]:

@@ -39,13 +39,16 @@ import threading
 from collections.abc import Sequence
 from typing import Any
 
+import numba
 import numpy as np
 from scipy.sparse import issparse
 
 from tiebreak.irl.maxent import (
     MaxEntResult,
     _Abandoned,
+    _exp_nonpositive,
     _on_threads,
+    _reachable,
     _sparse,
     demo_feature_expectations,
     hstack_features,
@@ -54,11 +57,6 @@ from tiebreak.irl.optim import lbfgs_to_tolerance
 from tiebreak.mdp import TabularMDP
 from tiebreak.trajectories import Episodes
 
-try:
-    import numba
-except ImportError:  # pragma: no cover - numba is a dependency
-    numba = None
-
 FLUSH = 1e-15
 """The adjoint sweep drops an adjoint below ``FLUSH`` times the adjoint mass injected so far
 (relative to the gradient's own scale), ..."""
@@ -66,142 +64,140 @@ FLUSH_BUDGET = 1000.0
 """... until all it dropped reaches ``FLUSH_BUDGET x FLUSH`` times that mass: the gradient then
 moves by at most ``H x 1e-12`` of the mass (in L1), a digit L-BFGS never reads."""
 
-if numba is not None:
-    from tiebreak.irl.maxent import _exp_nonpositive, _reachable
 
-    @numba.njit(cache=True, nogil=True)
-    def _backward(nxt, prob, r, absorbing, gamma, tau, reach, off, ds, da, dw, M, G, Vn, Vc):
-        """Backward induction (2) over the marked ``reach [H, S]``; stores the backup's weights
-        ``mu_t(a|s)`` in ``M [H, S, A]`` (0 below 1e-280: no subnormal floats downstream) and,
-        at every demonstrated step ``j`` (sorted by time, ``off [H + 1]``),
-        ``G [j, a] = dw_j (pi_t(a|s_j) - [a = a_j])``. Returns the weighted negative
-        log-likelihood ``-sum_j dw_j log pi_t(a_j|s_j)``. Step ``t``'s exponentials are packed
-        and taken at once (vectorised, as in MaxEnt IRL's passes)."""
-        S, A, K = nxt.shape
-        H = reach.shape[0]
-        X = np.empty(S * A)  # (Q_t - max_a Q_t) / tau of the states computed at t, packed
-        Mx = np.empty(S)  # their max_a Q_t
-        idx = np.empty(S, np.int64)  # and their indices
-        fb = np.empty(S * A)
-        ib = fb.view(np.int64)
-        W = np.empty(S)
-        q = np.empty(A)
-        inv_tau = 1.0 / tau
-        nll = 0.0
-        Vn[:] = 0.0  # V_{t+1}; 0 in absorbing states and beyond the horizon
-        for t in range(H - 1, -1, -1):
-            for s in range(S):
-                W[s] = r[s] + gamma * Vn[s]
-            n = 0
-            for s in range(S):
-                Vc[s] = 0.0
-                if reach[t, s] == 0 or absorbing[s]:
-                    continue
-                m = -np.inf
-                base = n * A
-                for a in range(A):
-                    acc = 0.0
-                    for k in range(K):
-                        acc += prob[s, a, k] * W[nxt[s, a, k]]
-                    X[base + a] = acc
-                    m = max(m, acc)
-                for a in range(A):
-                    X[base + a] = (X[base + a] - m) * inv_tau
-                Mx[n] = m
-                idx[n] = s
-                n += 1
-            _exp_nonpositive(X, n * A, fb, ib)
-            for j in range(n):
-                s = idx[j]
-                base = j * A
-                z = 0.0
-                for a in range(A):
-                    z += X[base + a]
-                Vc[s] = Mx[j] + tau * np.log(z)
-                inv = 1.0 / z
-                for a in range(A):
-                    mu = X[base + a] * inv
-                    M[t, s, a] = mu if mu >= 1e-280 else 0.0
-            for j in range(off[t], off[t + 1]):  # the demonstrated steps at t: pi of (1)
-                s = ds[j]
-                m = -np.inf
-                for a in range(A):
-                    acc = 0.0
-                    for k in range(K):
-                        acc += prob[s, a, k] * W[nxt[s, a, k]]
-                    q[a] = acc
-                    m = max(m, acc)
-                z = 0.0
-                for a in range(A):
-                    z += np.exp(q[a] - m)
-                nll -= dw[j] * (q[da[j]] - m - np.log(z))
-                for a in range(A):
-                    G[j, a] = dw[j] * (np.exp(q[a] - m) / z - (1.0 if a == da[j] else 0.0))
-            for s in range(S):
-                Vn[s] = Vc[s]
-        return nll
-
-    @numba.njit(cache=True, nogil=True, inline="always")
-    def _spread(nxt, prob, absorbing, gamma, s, a, w, rbar, Vbn):
-        """Adjoint weight ``w`` of ``Q_t(s, a)`` to its successors' rewards and values."""
-        for k in range(nxt.shape[2]):
-            p = prob[s, a, k]
-            if p > 0.0:
-                n = nxt[s, a, k]
-                rbar[n] += w * p
-                if not absorbing[n]:
-                    Vbn[n] += gamma * w * p
-
-    @numba.njit(cache=True, nogil=True)
-    def _adjoint(nxt, prob, absorbing, gamma, reach, off, ds, M, G, rbar, Vb, Vbn, flush):
-        """The reverse-mode sweep (module docstring): ``rbar [S]``, the loss's derivative with
-        respect to every state's arrival reward; an adjoint below ``flush`` times the mass
-        injected so far is dropped within a budget (:data:`FLUSH`, :data:`FLUSH_BUDGET`).
-        Returns the adjoint mass dropped."""
-        S, A, K = nxt.shape
-        H = reach.shape[0]
-        rbar[:] = 0.0
-        Vb[:] = 0.0
-        live = np.empty(S, np.int64)  # the states whose adjoint survived the flush, and count
+@numba.njit(cache=True, nogil=True)
+def _backward(nxt, prob, r, absorbing, gamma, tau, reach, off, ds, da, dw, M, G, Vn, Vc):
+    """Backward induction (2) over the marked ``reach [H, S]``; stores the backup's weights
+    ``mu_t(a|s)`` in ``M [H, S, A]`` (0 below 1e-280: no subnormal floats downstream) and,
+    at every demonstrated step ``j`` (sorted by time, ``off [H + 1]``),
+    ``G [j, a] = dw_j (pi_t(a|s_j) - [a = a_j])``. Returns the weighted negative
+    log-likelihood ``-sum_j dw_j log pi_t(a_j|s_j)``. Step ``t``'s exponentials are packed
+    and taken at once (vectorised, as in MaxEnt IRL's passes)."""
+    S, A, K = nxt.shape
+    H = reach.shape[0]
+    X = np.empty(S * A)  # (Q_t - max_a Q_t) / tau of the states computed at t, packed
+    Mx = np.empty(S)  # their max_a Q_t
+    idx = np.empty(S, np.int64)  # and their indices
+    fb = np.empty(S * A)
+    ib = fb.view(np.int64)
+    W = np.empty(S)
+    q = np.empty(A)
+    inv_tau = 1.0 / tau
+    nll = 0.0
+    Vn[:] = 0.0  # V_{t+1}; 0 in absorbing states and beyond the horizon
+    for t in range(H - 1, -1, -1):
+        for s in range(S):
+            W[s] = r[s] + gamma * Vn[s]
         n = 0
-        mass = 0.0  # sum of |G| injected so far: the scale of every adjoint that follows
-        dropped = 0.0  # sum of the adjoints flushed so far
-        for t in range(H):
-            Vbn[:] = 0.0
-            for i in range(n):
-                s = live[i]
-                v = Vb[s]
-                if reach[t, s] == 0 or absorbing[s]:
-                    continue
-                for a in range(A):
-                    w = v * M[t, s, a]
-                    if w != 0.0:
-                        _spread(nxt, prob, absorbing, gamma, s, a, w, rbar, Vbn)
-            for j in range(off[t], off[t + 1]):
-                for a in range(A):
-                    mass += abs(G[j, a])
-                    _spread(nxt, prob, absorbing, gamma, ds[j], a, G[j, a], rbar, Vbn)
-            # flush what cannot move the gradient: an adjoint below flush x the mass injected,
-            # while all that was dropped stays within FLUSH_BUDGET x flush x the mass. A dropped
-            # adjoint would have moved rbar (in L1) by at most its size per remaining step
-            # (the weights mu and P are stochastic and gamma <= 1), so the gradient moves by at
-            # most H x that budget; values below 1e-280 always go (no subnormal floats)
-            floor = flush * mass
-            budget = FLUSH_BUDGET * flush * mass
-            n = 0
-            for s in range(S):
-                v = Vbn[s]
-                Vb[s] = 0.0
-                a = abs(v)
-                if a < 1e-280:
-                    continue
-                if a < floor and dropped + a <= budget:
-                    dropped += a
-                    continue
-                Vb[s] = v
-                live[n] = s
-                n += 1
-        return dropped
+        for s in range(S):
+            Vc[s] = 0.0
+            if reach[t, s] == 0 or absorbing[s]:
+                continue
+            m = -np.inf
+            base = n * A
+            for a in range(A):
+                acc = 0.0
+                for k in range(K):
+                    acc += prob[s, a, k] * W[nxt[s, a, k]]
+                X[base + a] = acc
+                m = max(m, acc)
+            for a in range(A):
+                X[base + a] = (X[base + a] - m) * inv_tau
+            Mx[n] = m
+            idx[n] = s
+            n += 1
+        _exp_nonpositive(X, n * A, fb, ib)
+        for j in range(n):
+            s = idx[j]
+            base = j * A
+            z = 0.0
+            for a in range(A):
+                z += X[base + a]
+            Vc[s] = Mx[j] + tau * np.log(z)
+            inv = 1.0 / z
+            for a in range(A):
+                mu = X[base + a] * inv
+                M[t, s, a] = mu if mu >= 1e-280 else 0.0
+        for j in range(off[t], off[t + 1]):  # the demonstrated steps at t: pi of (1)
+            s = ds[j]
+            m = -np.inf
+            for a in range(A):
+                acc = 0.0
+                for k in range(K):
+                    acc += prob[s, a, k] * W[nxt[s, a, k]]
+                q[a] = acc
+                m = max(m, acc)
+            z = 0.0
+            for a in range(A):
+                z += np.exp(q[a] - m)
+            nll -= dw[j] * (q[da[j]] - m - np.log(z))
+            for a in range(A):
+                G[j, a] = dw[j] * (np.exp(q[a] - m) / z - (1.0 if a == da[j] else 0.0))
+        for s in range(S):
+            Vn[s] = Vc[s]
+    return nll
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _spread(nxt, prob, absorbing, gamma, s, a, w, rbar, Vbn):
+    """Adjoint weight ``w`` of ``Q_t(s, a)`` to its successors' rewards and values."""
+    for k in range(nxt.shape[2]):
+        p = prob[s, a, k]
+        if p > 0.0:
+            n = nxt[s, a, k]
+            rbar[n] += w * p
+            if not absorbing[n]:
+                Vbn[n] += gamma * w * p
+
+@numba.njit(cache=True, nogil=True)
+def _adjoint(nxt, prob, absorbing, gamma, reach, off, ds, M, G, rbar, Vb, Vbn, flush):
+    """The reverse-mode sweep (module docstring): ``rbar [S]``, the loss's derivative with
+    respect to every state's arrival reward; an adjoint below ``flush`` times the mass
+    injected so far is dropped within a budget (:data:`FLUSH`, :data:`FLUSH_BUDGET`).
+    Returns the adjoint mass dropped."""
+    S, A, K = nxt.shape
+    H = reach.shape[0]
+    rbar[:] = 0.0
+    Vb[:] = 0.0
+    live = np.empty(S, np.int64)  # the states whose adjoint survived the flush, and count
+    n = 0
+    mass = 0.0  # sum of |G| injected so far: the scale of every adjoint that follows
+    dropped = 0.0  # sum of the adjoints flushed so far
+    for t in range(H):
+        Vbn[:] = 0.0
+        for i in range(n):
+            s = live[i]
+            v = Vb[s]
+            if reach[t, s] == 0 or absorbing[s]:
+                continue
+            for a in range(A):
+                w = v * M[t, s, a]
+                if w != 0.0:
+                    _spread(nxt, prob, absorbing, gamma, s, a, w, rbar, Vbn)
+        for j in range(off[t], off[t + 1]):
+            for a in range(A):
+                mass += abs(G[j, a])
+                _spread(nxt, prob, absorbing, gamma, ds[j], a, G[j, a], rbar, Vbn)
+        # flush what cannot move the gradient: an adjoint below flush x the mass injected,
+        # while all that was dropped stays within FLUSH_BUDGET x flush x the mass. A dropped
+        # adjoint would have moved rbar (in L1) by at most its size per remaining step
+        # (the weights mu and P are stochastic and gamma <= 1), so the gradient moves by at
+        # most H x that budget; values below 1e-280 always go (no subnormal floats)
+        floor = flush * mass
+        budget = FLUSH_BUDGET * flush * mass
+        n = 0
+        for s in range(S):
+            v = Vbn[s]
+            Vb[s] = 0.0
+            a = abs(v)
+            if a < 1e-280:
+                continue
+            if a < floor and dropped + a <= budget:
+                dropped += a
+                continue
+            Vb[s] = v
+            live[n] = s
+            n += 1
+    return dropped
 
 
 @dataclasses.dataclass(frozen=True)
@@ -234,8 +230,6 @@ class BoltzmannModel:
     reusing its buffers; :attr:`passes` counts backward + adjoint sweeps."""
 
     def __init__(self, mdp: TabularMDP, gamma: float, tau: float, *demos: Episodes):
-        if numba is None:  # pragma: no cover
-            raise ImportError("irl=boltzmann needs numba")
         self.nxt, self.prob = _sparse(mdp.transitions)
         self.absorbing = np.asarray(mdp.terminal, bool)
         self.gamma, self.tau, self.H = float(gamma), float(tau), int(mdp.horizon)

@@ -36,17 +36,13 @@ from concurrent.futures import FIRST_EXCEPTION, ThreadPoolExecutor, wait
 from dataclasses import dataclass, field
 from typing import Any
 
+import numba
 import numpy as np
 from scipy.sparse import issparse
 
 from tiebreak.irl.optim import Adam, lbfgs_to_tolerance
 from tiebreak.mdp import SparseTransitions, TabularMDP
 from tiebreak.trajectories import Episodes
-
-try:
-    import numba
-except ImportError:  # pragma: no cover - numba is a dependency; this keeps the math importable
-    numba = None
 
 
 @dataclass(frozen=True)
@@ -107,268 +103,265 @@ def soft_passes_numpy(P: np.ndarray, r: np.ndarray, absorbing: np.ndarray, p0: n
     return v0, visits
 
 
-if numba is not None:
 
-    @numba.njit(cache=True)
-    def _reachable(nxt, prob, absorbing, reach):
-        """Completes ``reach [H, S]`` (1 where state ``s`` can be occupied at step ``t``; seeded
-        with the start's support at ``t = 0`` and any demonstrated ``(t, s)``) forward: the
-        positive-probability successors of a marked state are marked one step later (an
-        absorbing state's mass stops after step 0, as in the forward pass). Only these
-        ``(t, s)`` need ``V_t`` and ``pi_t``."""
-        S, A, K = nxt.shape
-        H = reach.shape[0]
-        for t in range(H - 1):
-            for s in range(S):
-                if reach[t, s] == 0 or (absorbing[s] and t > 0):
-                    continue
-                for a in range(A):
-                    for k in range(K):
-                        if prob[s, a, k] > 0.0:
-                            reach[t + 1, nxt[s, a, k]] = 1
-        return reach
-
-    # exp(x) for x <= 0 in loops LLVM vectorises (this machine's libm exp is scalar and numpy
-    # has no SIMD double exp for AVX2): the Cody-Waite reduction x = k ln2 + r, |r| <= ln2/2,
-    # e^r by its Taylor polynomial of degree 13 (truncation below 5e-18), 2^k from the exponent
-    # bits; within 1 ulp of libm's (tested), about 1.15 ulp of the exact value at worst
-    _SHIFT = 6755399441055744.0  # 1.5 * 2^52: adding it rounds to an integer in the low bits
-    _SHIFT_BITS = 0x4338000000000000  # its bit pattern
-    _LOG2E = 1.4426950408889634
-    _LN2_HI = 6.93147180369123816490e-01  # ln 2 in two parts: k * _LN2_HI is exact
-    _LN2_LO = 1.90821492927058770002e-10
-
-    @numba.njit(cache=True, nogil=True)
-    def _exp_nonpositive(x, n, fb, ib):
-        """``x[:n] <- exp(x[:n])`` for ``x <= 0``; 0 at or below ``-700`` (a probability of 0
-        for every purpose here, and subnormal floats downstream would slow every pass
-        several-fold). ``fb``, ``ib``: one scratch buffer seen as float64 and as int64.
-        ``exp(0) = 1`` exactly."""
-        for i in range(n):  # (clamped: 2^k stays a normal float where the result is 0)
-            fb[i] = max(x[i], -708.0) * _LOG2E + _SHIFT
-        for i in range(n):
-            k = fb[i] - _SHIFT
-            r = (max(x[i], -708.0) - k * _LN2_HI) - k * _LN2_LO
-            p = 1.0 / 6227020800.0
-            p = p * r + 1.0 / 479001600.0
-            p = p * r + 1.0 / 39916800.0
-            p = p * r + 1.0 / 3628800.0
-            p = p * r + 1.0 / 362880.0
-            p = p * r + 1.0 / 40320.0
-            p = p * r + 1.0 / 5040.0
-            p = p * r + 1.0 / 720.0
-            p = p * r + 1.0 / 120.0
-            p = p * r + 1.0 / 24.0
-            p = p * r + 1.0 / 6.0
-            p = p * r + 0.5
-            p = p * r + 1.0
-            p = p * r + 1.0
-            x[i] = p if x[i] > -700.0 else 0.0
-        for i in range(n):  # 2^k: k + 1023 in the exponent field (k >= -1021)
-            ib[i] = (ib[i] - _SHIFT_BITS + 1023) << 52
-        for i in range(n):
-            x[i] *= fb[i]
-
-    @numba.njit(cache=True, fastmath=False, nogil=True)
-    def _soft_passes_sparse(nxt, prob, r, absorbing, p0, H, gamma, reach, pi, V, D, Dn, visits):
-        S, A, K = nxt.shape
-        X = np.empty(S * A)  # Q_t - max_a Q_t of the states computed at t, packed, then exp
-        M = np.empty(S)  # their max_a Q_t
-        idx = np.empty(S, np.int64)  # and their indices
-        fb = np.empty(S * A)
-        ib = fb.view(np.int64)
+@numba.njit(cache=True)
+def _reachable(nxt, prob, absorbing, reach):
+    """Completes ``reach [H, S]`` (1 where state ``s`` can be occupied at step ``t``; seeded
+    with the start's support at ``t = 0`` and any demonstrated ``(t, s)``) forward: the
+    positive-probability successors of a marked state are marked one step later (an
+    absorbing state's mass stops after step 0, as in the forward pass). Only these
+    ``(t, s)`` need ``V_t`` and ``pi_t``."""
+    S, A, K = nxt.shape
+    H = reach.shape[0]
+    for t in range(H - 1):
         for s in range(S):
-            V[s] = 0.0
-        for t in range(H - 1, -1, -1):
-            # backward: V holds V_{t+1}; W = r + gamma V_{t+1} once per state, then V_t goes to
-            # D (scratch) and is swapped in. Only states reachable at t are computed (exact: no
-            # reachable state reads another's V_t); the rest hold 0, and their pi_t stays as
-            # initialised. (A parallel loop here synchronises H times per pass: measured slower
-            # on a shared 2-core machine)
-            for s in range(S):
-                Dn[s] = r[s] + gamma * V[s]
-            n = 0
-            for s in range(S):
-                if reach[t, s] == 0:
-                    D[s] = 0.0
-                    continue
-                if absorbing[s]:
-                    D[s] = 0.0
-                    for a in range(A):
-                        pi[t, s, a] = 1.0 / A
-                    continue
-                m = -np.inf
-                base = n * A
-                for a in range(A):
-                    q = 0.0
-                    for k in range(K):
-                        q += prob[s, a, k] * Dn[nxt[s, a, k]]
-                    X[base + a] = q
-                    if q > m:
-                        m = q
-                for a in range(A):
-                    X[base + a] -= m
-                M[n] = m
-                idx[n] = s
-                n += 1
-            _exp_nonpositive(X, n * A, fb, ib)  # all of step t's at once: vectorised
-            for j in range(n):
-                s = idx[j]
-                base = j * A
-                z = 0.0
-                for a in range(A):
-                    z += X[base + a]
-                D[s] = M[j] + np.log(z)
-                inv = 1.0 / z
-                for a in range(A):
-                    pi[t, s, a] = X[base + a] * inv
-            for s in range(S):
-                V[s] = D[s]
-        v0 = 0.0
+            if reach[t, s] == 0 or (absorbing[s] and t > 0):
+                continue
+            for a in range(A):
+                for k in range(K):
+                    if prob[s, a, k] > 0.0:
+                        reach[t + 1, nxt[s, a, k]] = 1
+    return reach
+
+# exp(x) for x <= 0 in loops LLVM vectorises (this machine's libm exp is scalar and numpy
+# has no SIMD double exp for AVX2): the Cody-Waite reduction x = k ln2 + r, |r| <= ln2/2,
+# e^r by its Taylor polynomial of degree 13 (truncation below 5e-18), 2^k from the exponent
+# bits; within 1 ulp of libm's (tested), about 1.15 ulp of the exact value at worst
+_SHIFT = 6755399441055744.0  # 1.5 * 2^52: adding it rounds to an integer in the low bits
+_SHIFT_BITS = 0x4338000000000000  # its bit pattern
+_LOG2E = 1.4426950408889634
+_LN2_HI = 6.93147180369123816490e-01  # ln 2 in two parts: k * _LN2_HI is exact
+_LN2_LO = 1.90821492927058770002e-10
+
+@numba.njit(cache=True, nogil=True)
+def _exp_nonpositive(x, n, fb, ib):
+    """``x[:n] <- exp(x[:n])`` for ``x <= 0``; 0 at or below ``-700`` (a probability of 0
+    for every purpose here, and subnormal floats downstream would slow every pass
+    several-fold). ``fb``, ``ib``: one scratch buffer seen as float64 and as int64.
+    ``exp(0) = 1`` exactly."""
+    for i in range(n):  # (clamped: 2^k stays a normal float where the result is 0)
+        fb[i] = max(x[i], -708.0) * _LOG2E + _SHIFT
+    for i in range(n):
+        k = fb[i] - _SHIFT
+        r = (max(x[i], -708.0) - k * _LN2_HI) - k * _LN2_LO
+        p = 1.0 / 6227020800.0
+        p = p * r + 1.0 / 479001600.0
+        p = p * r + 1.0 / 39916800.0
+        p = p * r + 1.0 / 3628800.0
+        p = p * r + 1.0 / 362880.0
+        p = p * r + 1.0 / 40320.0
+        p = p * r + 1.0 / 5040.0
+        p = p * r + 1.0 / 720.0
+        p = p * r + 1.0 / 120.0
+        p = p * r + 1.0 / 24.0
+        p = p * r + 1.0 / 6.0
+        p = p * r + 0.5
+        p = p * r + 1.0
+        p = p * r + 1.0
+        x[i] = p if x[i] > -700.0 else 0.0
+    for i in range(n):  # 2^k: k + 1023 in the exponent field (k >= -1021)
+        ib[i] = (ib[i] - _SHIFT_BITS + 1023) << 52
+    for i in range(n):
+        x[i] *= fb[i]
+
+@numba.njit(cache=True, fastmath=False, nogil=True)
+def _soft_passes_sparse(nxt, prob, r, absorbing, p0, H, gamma, reach, pi, V, D, Dn, visits):
+    S, A, K = nxt.shape
+    X = np.empty(S * A)  # Q_t - max_a Q_t of the states computed at t, packed, then exp
+    M = np.empty(S)  # their max_a Q_t
+    idx = np.empty(S, np.int64)  # and their indices
+    fb = np.empty(S * A)
+    ib = fb.view(np.int64)
+    for s in range(S):
+        V[s] = 0.0
+    for t in range(H - 1, -1, -1):
+        # backward: V holds V_{t+1}; W = r + gamma V_{t+1} once per state, then V_t goes to
+        # D (scratch) and is swapped in. Only states reachable at t are computed (exact: no
+        # reachable state reads another's V_t); the rest hold 0, and their pi_t stays as
+        # initialised. (A parallel loop here synchronises H times per pass: measured slower
+        # on a shared 2-core machine)
         for s in range(S):
-            v0 += p0[s] * V[s]
-            D[s] = p0[s]
-            visits[s] = 0.0
-        disc = 1.0
-        for t in range(H):
-            for s in range(S):
+            Dn[s] = r[s] + gamma * V[s]
+        n = 0
+        for s in range(S):
+            if reach[t, s] == 0:
+                D[s] = 0.0
+                continue
+            if absorbing[s]:
+                D[s] = 0.0
+                for a in range(A):
+                    pi[t, s, a] = 1.0 / A
+                continue
+            m = -np.inf
+            base = n * A
+            for a in range(A):
+                q = 0.0
+                for k in range(K):
+                    q += prob[s, a, k] * Dn[nxt[s, a, k]]
+                X[base + a] = q
+                if q > m:
+                    m = q
+            for a in range(A):
+                X[base + a] -= m
+            M[n] = m
+            idx[n] = s
+            n += 1
+        _exp_nonpositive(X, n * A, fb, ib)  # all of step t's at once: vectorised
+        for j in range(n):
+            s = idx[j]
+            base = j * A
+            z = 0.0
+            for a in range(A):
+                z += X[base + a]
+            D[s] = M[j] + np.log(z)
+            inv = 1.0 / z
+            for a in range(A):
+                pi[t, s, a] = X[base + a] * inv
+        for s in range(S):
+            V[s] = D[s]
+    v0 = 0.0
+    for s in range(S):
+        v0 += p0[s] * V[s]
+        D[s] = p0[s]
+        visits[s] = 0.0
+    disc = 1.0
+    for t in range(H):
+        for s in range(S):
+            Dn[s] = 0.0
+        for s in range(S):
+            d = D[s]
+            if d == 0.0:
+                continue
+            for a in range(A):
+                w = d * pi[t, s, a]
+                for k in range(K):
+                    Dn[nxt[s, a, k]] += w * prob[s, a, k]
+        for s in range(S):
+            if Dn[s] < 1e-280:  # flush mass too small to matter before it goes subnormal
                 Dn[s] = 0.0
-            for s in range(S):
-                d = D[s]
-                if d == 0.0:
-                    continue
-                for a in range(A):
-                    w = d * pi[t, s, a]
-                    for k in range(K):
-                        Dn[nxt[s, a, k]] += w * prob[s, a, k]
-            for s in range(S):
-                if Dn[s] < 1e-280:  # flush mass too small to matter before it goes subnormal
-                    Dn[s] = 0.0
-                visits[s] += disc * Dn[s]
-                D[s] = 0.0 if absorbing[s] else Dn[s]
-            disc *= gamma
-        return v0
+            visits[s] += disc * Dn[s]
+            D[s] = 0.0 if absorbing[s] else Dn[s]
+        disc *= gamma
+    return v0
 
 
-if numba is not None:
 
-    @numba.njit(cache=True, nogil=True)
-    def _adam_loop(nxt, prob, phi, mu_D, absorbing, p0, H, gamma, reach, theta, iterations, lr,
-                   l2, losses, norms, tol):
-        """The whole Adam optimisation in one compiled loop (same maths as the Python loop);
-        stops once the gradient norm is at most ``tol``. Returns the steps taken."""
-        S, A, _ = nxt.shape
-        F = phi.shape[1]
-        pi = np.full((H, S, A), 1.0 / A)  # (``reach``: the planner's, demonstrations included)
-        V, D, Dn, visits = np.empty(S), np.empty(S), np.empty(S), np.empty(S)
-        m, v = np.zeros(F), np.zeros(F)
-        r = np.empty(S)
-        g = np.empty(F)
-        b1, b2, eps = 0.9, 0.999, 1e-8
-        for it in range(iterations):
-            for s in range(S):
-                acc = 0.0
-                for f in range(F):
-                    acc += phi[s, f] * theta[f]
-                r[s] = acc
-            v0 = _soft_passes_sparse(nxt, prob, r, absorbing, p0, H, gamma, reach, pi, V, D,
-                                     Dn, visits)
-            loss, gn = v0, 0.0
-            for f in range(F):
-                acc = 0.0
-                for s in range(S):
-                    acc += visits[s] * phi[s, f]
-                g[f] = acc - mu_D[f] + l2 * theta[f]
-                loss += -theta[f] * mu_D[f] + 0.5 * l2 * theta[f] * theta[f]
-                gn += g[f] * g[f]
-            losses[it] = loss
-            norms[it] = np.sqrt(gn)
-            if norms[it] <= tol:
-                return it + 1
-            c1 = 1.0 - b1 ** (it + 1)
-            c2 = 1.0 - b2 ** (it + 1)
-            for f in range(F):
-                m[f] = b1 * m[f] + (1 - b1) * g[f]
-                v[f] = b2 * v[f] + (1 - b2) * g[f] * g[f]
-                theta[f] -= lr * (m[f] / c1) / (np.sqrt(v[f] / c2) + eps)
-        return iterations
-
-
-if numba is not None:
-
-    @numba.njit(cache=True, nogil=True)
-    def _hessian_sparse(nxt, prob, phi, absorbing, p0, H, gamma, reach, pi, Dall, Psi, Psin,
-                        Phi, out):
-        """The exact Jacobian of ``E[mu]`` (the Hessian of ``p0·V_0``) under the soft policy
-        ``pi`` of the last pass::
-
-            J = sum_t gamma^t sum_s D_t(s) Cov_{a ~ pi_t(.|s)} [Phi_t(s, a)]
-
-        with ``D_t`` the state distribution before step ``t`` (as the forward pass moves it)
-        and ``Phi_t(s, a) = sum_s' P(s'|s,a) (phi(s') + gamma Psi_{t+1}(s'))`` the gradient of
-        ``Q_t(s, a)``, ``Psi_t(s) = sum_a pi_t(a|s) Phi_t(s, a)`` that of ``V_t(s)`` (0 in
-        absorbing states): since ``d pi = pi (dQ - dV)``, differentiating the forward pass
-        gives the covariance of the actions' future feature counts. One forward sweep and one
-        backward sweep, no exponential; fills the upper triangle of ``out`` and mirrors it."""
-        S, A, K = nxt.shape
-        F = phi.shape[1]
+@numba.njit(cache=True, nogil=True)
+def _adam_loop(nxt, prob, phi, mu_D, absorbing, p0, H, gamma, reach, theta, iterations, lr,
+               l2, losses, norms, tol):
+    """The whole Adam optimisation in one compiled loop (same maths as the Python loop);
+    stops once the gradient norm is at most ``tol``. Returns the steps taken."""
+    S, A, _ = nxt.shape
+    F = phi.shape[1]
+    pi = np.full((H, S, A), 1.0 / A)  # (``reach``: the planner's, demonstrations included)
+    V, D, Dn, visits = np.empty(S), np.empty(S), np.empty(S), np.empty(S)
+    m, v = np.zeros(F), np.zeros(F)
+    r = np.empty(S)
+    g = np.empty(F)
+    b1, b2, eps = 0.9, 0.999, 1e-8
+    for it in range(iterations):
         for s in range(S):
-            Dall[0, s] = p0[s]
-        for t in range(H - 1):
+            acc = 0.0
+            for f in range(F):
+                acc += phi[s, f] * theta[f]
+            r[s] = acc
+        v0 = _soft_passes_sparse(nxt, prob, r, absorbing, p0, H, gamma, reach, pi, V, D,
+                                 Dn, visits)
+        loss, gn = v0, 0.0
+        for f in range(F):
+            acc = 0.0
             for s in range(S):
+                acc += visits[s] * phi[s, f]
+            g[f] = acc - mu_D[f] + l2 * theta[f]
+            loss += -theta[f] * mu_D[f] + 0.5 * l2 * theta[f] * theta[f]
+            gn += g[f] * g[f]
+        losses[it] = loss
+        norms[it] = np.sqrt(gn)
+        if norms[it] <= tol:
+            return it + 1
+        c1 = 1.0 - b1 ** (it + 1)
+        c2 = 1.0 - b2 ** (it + 1)
+        for f in range(F):
+            m[f] = b1 * m[f] + (1 - b1) * g[f]
+            v[f] = b2 * v[f] + (1 - b2) * g[f] * g[f]
+            theta[f] -= lr * (m[f] / c1) / (np.sqrt(v[f] / c2) + eps)
+    return iterations
+
+
+
+@numba.njit(cache=True, nogil=True)
+def _hessian_sparse(nxt, prob, phi, absorbing, p0, H, gamma, reach, pi, Dall, Psi, Psin,
+                    Phi, out):
+    """The exact Jacobian of ``E[mu]`` (the Hessian of ``p0·V_0``) under the soft policy
+    ``pi`` of the last pass::
+
+        J = sum_t gamma^t sum_s D_t(s) Cov_{a ~ pi_t(.|s)} [Phi_t(s, a)]
+
+    with ``D_t`` the state distribution before step ``t`` (as the forward pass moves it)
+    and ``Phi_t(s, a) = sum_s' P(s'|s,a) (phi(s') + gamma Psi_{t+1}(s'))`` the gradient of
+    ``Q_t(s, a)``, ``Psi_t(s) = sum_a pi_t(a|s) Phi_t(s, a)`` that of ``V_t(s)`` (0 in
+    absorbing states): since ``d pi = pi (dQ - dV)``, differentiating the forward pass
+    gives the covariance of the actions' future feature counts. One forward sweep and one
+    backward sweep, no exponential; fills the upper triangle of ``out`` and mirrors it."""
+    S, A, K = nxt.shape
+    F = phi.shape[1]
+    for s in range(S):
+        Dall[0, s] = p0[s]
+    for t in range(H - 1):
+        for s in range(S):
+            Dall[t + 1, s] = 0.0
+        for s in range(S):
+            d = Dall[t, s]
+            if d == 0.0:
+                continue
+            for a in range(A):
+                w = d * pi[t, s, a]
+                for k in range(K):
+                    Dall[t + 1, nxt[s, a, k]] += w * prob[s, a, k]
+        for s in range(S):
+            if absorbing[s] or Dall[t + 1, s] < 1e-280:
                 Dall[t + 1, s] = 0.0
-            for s in range(S):
-                d = Dall[t, s]
-                if d == 0.0:
-                    continue
-                for a in range(A):
-                    w = d * pi[t, s, a]
-                    for k in range(K):
-                        Dall[t + 1, nxt[s, a, k]] += w * prob[s, a, k]
-            for s in range(S):
-                if absorbing[s] or Dall[t + 1, s] < 1e-280:
-                    Dall[t + 1, s] = 0.0
-        for i in range(F):
-            for j in range(F):
-                out[i, j] = 0.0
+    for i in range(F):
+        for j in range(F):
+            out[i, j] = 0.0
+    for s in range(S):
+        for f in range(F):
+            Psi[s, f] = 0.0
+    for t in range(H - 1, -1, -1):
+        disc = gamma ** t
         for s in range(S):
             for f in range(F):
-                Psi[s, f] = 0.0
-        for t in range(H - 1, -1, -1):
-            disc = gamma ** t
-            for s in range(S):
+                Psin[s, f] = 0.0
+            if reach[t, s] == 0 or absorbing[s]:
+                continue
+            for a in range(A):
                 for f in range(F):
-                    Psin[s, f] = 0.0
-                if reach[t, s] == 0 or absorbing[s]:
-                    continue
-                for a in range(A):
-                    for f in range(F):
-                        Phi[a, f] = 0.0
-                    for k in range(K):
-                        p = prob[s, a, k]
-                        if p == 0.0:
-                            continue
-                        j = nxt[s, a, k]
-                        for f in range(F):
-                            Phi[a, f] += p * (phi[j, f] + gamma * Psi[j, f])
-                    for f in range(F):
-                        Psin[s, f] += pi[t, s, a] * Phi[a, f]
-                d = Dall[t, s]
-                if d == 0.0:
-                    continue
-                for a in range(A):
-                    w = disc * d * pi[t, s, a]
-                    if w == 0.0:
+                    Phi[a, f] = 0.0
+                for k in range(K):
+                    p = prob[s, a, k]
+                    if p == 0.0:
                         continue
-                    for i in range(F):
-                        wx = w * (Phi[a, i] - Psin[s, i])
-                        for j in range(i, F):
-                            out[i, j] += wx * (Phi[a, j] - Psin[s, j])
-            Psi, Psin = Psin, Psi
-        for i in range(F):
-            for j in range(i):
-                out[i, j] = out[j, i]
-        return out
+                    j = nxt[s, a, k]
+                    for f in range(F):
+                        Phi[a, f] += p * (phi[j, f] + gamma * Psi[j, f])
+                for f in range(F):
+                    Psin[s, f] += pi[t, s, a] * Phi[a, f]
+            d = Dall[t, s]
+            if d == 0.0:
+                continue
+            for a in range(A):
+                w = disc * d * pi[t, s, a]
+                if w == 0.0:
+                    continue
+                for i in range(F):
+                    wx = w * (Phi[a, i] - Psin[s, i])
+                    for j in range(i, F):
+                        out[i, j] += wx * (Phi[a, j] - Psin[s, j])
+        Psi, Psin = Psin, Psi
+    for i in range(F):
+        for j in range(i):
+            out[i, j] = out[j, i]
+    return out
 
 
 def _sparse(P: np.ndarray | SparseTransitions) -> tuple[np.ndarray, np.ndarray]:
@@ -394,7 +387,7 @@ class SoftPlanner:
                  p0: np.ndarray, H: int, gamma: float, backend: str = "auto"):
         self.P, self.absorbing, self.p0 = P, np.asarray(absorbing, bool), np.asarray(p0, float)
         self.H, self.gamma = int(H), float(gamma)
-        self.backend = ("numba" if numba is not None else "numpy") if backend == "auto" else backend
+        self.backend = "numba" if backend == "auto" else backend
         S, A, _ = P.shape
         if self.backend == "numpy" and isinstance(P, SparseTransitions):
             self.P = P.toarray()  # the dense reference
