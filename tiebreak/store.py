@@ -194,8 +194,8 @@ def _json_default(o: Any) -> Any:
 def npz_bytes(arrays: Mapping[str, np.ndarray]) -> bytes:
     """A compressed npz with fixed zip timestamps: same arrays, same bytes (``np.savez``
     stamps the current time into every member). Loads with ``np.load(allow_pickle=False)``.
-    Deflate level 1: on a 100x100 map's artifacts (400 MB of arrays) it compresses 6x faster
-    than the default level 6 (1.2 s against 7.1 s) for 1.8x the bytes (18 against 10 MB)."""
+    Deflate level 1: large maps' arrays are mostly zeros, which the fastest level already
+    packs well; a higher level costs several times the time for about half the bytes."""
     buf = io.BytesIO()
     with zipfile.ZipFile(buf, "w", compression=zipfile.ZIP_DEFLATED) as zf:
         for key in arrays:

@@ -1,8 +1,8 @@
 """The planner's lookahead copies of the noisy highway, simulated together in one numba kernel.
 
 The lookahead planner (:mod:`tiebreak.learners.planner`) scores each first action by simulating
-a copy of the env for a few decisions; on highway-env's Python vehicle models that was 93 % of a
-decision's cost (0.05 s of CPU). :func:`simulate` runs the same model, highway-env 1.12's
+a copy of the env for a few decisions; on highway-env's Python vehicle models that is most of a
+decision's cost. :func:`simulate` runs the same model, highway-env 1.12's
 ``highway-fast-v0`` with tiebreak's control noise, for all copies of a decision in one compiled
 call:
 

@@ -98,7 +98,7 @@ DEFAULT_CONFIG: dict[str, Any] = {
         "ego_spacing": 1.5,
         "initial_lane_id": None,  # None: random lane
         "other_vehicles_type": "tiebreak.envs.highway.NoisyIDMVehicle",
-        "fast_sim": True,  # tiebreak.envs.fastsim code paths (same model; README: 6x env steps)
+        "fast_sim": True,  # tiebreak.envs.fastsim code paths (the same model, faster steps)
         "compiled_sim": True,  # with fast_sim: env steps in tiebreak.envs.batchsim's kernel
     },
     # Gaussian control noise on all vehicles, redrawn every simulation frame

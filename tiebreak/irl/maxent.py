@@ -178,8 +178,7 @@ def _soft_passes_sparse(nxt, prob, r, absorbing, p0, H, gamma, reach, pi, V, D, 
         # backward: V holds V_{t+1}; W = r + gamma V_{t+1} once per state, then V_t goes to
         # D (scratch) and is swapped in. Only states reachable at t are computed (exact: no
         # reachable state reads another's V_t); the rest hold 0, and their pi_t stays as
-        # initialised. (A parallel loop here synchronises H times per pass: measured slower
-        # on a shared 2-core machine)
+        # initialised. (Serial: a parallel loop here would synchronise H times per pass)
         for s in range(S):
             Dn[s] = r[s] + gamma * V[s]
         n = 0
@@ -372,8 +371,8 @@ def _sparse(P: np.ndarray | SparseTransitions) -> tuple[np.ndarray, np.ndarray]:
 
 
 THREADS_FROM = 1 << 20
-"""Fit folds on several threads only from this many ``(t, s, a)`` (a pass of about 10 ms):
-below it the threads' hand-offs cost more than they save (measured on a 10x10 map)."""
+"""Fit folds on several threads only from this many ``(t, s, a)``: below it a pass is too
+short for the threads' hand-offs to pay (docs/method.md)."""
 
 
 class _Abandoned(Exception):
@@ -511,10 +510,7 @@ class _Fit:
 NEWTON_MAX_FEATURES = 20
 """Newton's method needs the ``F x F`` Hessian; its exact sweep costs about three passes at
 five features and its covariance grows with ``F^2``: above this many features L-BFGS is used
-instead. Measured (penalty by cross-validation, per persona, against L-BFGS): 2.6x less IRL
-time on generated maps (5 type features), 1.7-12x less on FrozenLake (17 one-hot states),
-about the same or more on the grid and CliffWalking (46, 49); the tie-break task's 24 were
-not measured and stay with L-BFGS."""
+instead (the comparison: docs/results.md)."""
 
 
 def _fit(plan: SoftPlanner, phi: np.ndarray, mu_D: np.ndarray, l2: float, theta: np.ndarray,

@@ -448,7 +448,7 @@ def train_dqn(cfg: DictConfig, env_cfg: Mapping[str, Any]) -> tuple[dict[str, An
 
     from tiebreak.envs.highway import make_highway_env
 
-    torch.set_num_threads(1)  # 2x faster than torch's default on 2 cores
+    torch.set_num_threads(1)  # small networks: more threads only contend with the simulator
     lc = cfg.learner
     # checkpoints belong to the training config alone (not to the evaluation seeds in the key)
     work_key = artifact_key("dqn", {k: plain(OmegaConf.select(cfg, k))
