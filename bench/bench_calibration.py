@@ -160,7 +160,7 @@ def plan(n_cases: int, per_task: int, seed: int, quick: bool, max_size: int) -> 
         if kind in ("generated", "generated_state", "user"):
             size, map_seed = int(rng.integers(lo, hi + 1)), int(rng.integers(1000, 1_000_000))
         if kind in ("generated", "generated_state"):
-            feats = "state" if kind == "generated_state" else "type"
+            feats = "state" if kind == "generated_state" else "type+near"  # (the env file's)
             ov = ("env=generated", f"env.generate.rows={size}", f"env.generate.seed={map_seed}",
                   *(("env.features=state",) if feats == "state" else ()))
             label = f"generated {size}x{size} {feats} s{map_seed}"

@@ -40,7 +40,8 @@ def test_records_runs_latest_and_compare(tmp_path):
     assert list(cmp["verdicts"]) == ["goal_only", "bomb", "detour", "passage"]
     text = run_cli("compare", one["record"], two["record"], cwd=tmp_path, check=True).stdout
     assert "risk.percentile" in text and "detour" in text
-    assert "unacceptable (0.00) → acceptable" in text  # the before value beside its verdict
+    import re  # the before value beside its own verdict, then the after verdict
+    assert re.search(r"│ bomb +│ unacceptable \(0\.\d\d\) → acceptable", text), text
     bad = run_cli("compare", one["record"], str(tmp_path / "nope"), cwd=tmp_path)
     assert bad.returncode == 2 and "is not a tiebreak run record" in bad.stderr
 
@@ -59,6 +60,15 @@ def test_compare_collapses_a_group_where_most_keys_differ():
     assert len(rows) == 3
     few = dict(_collapsed(["env.k0", "env.k1"], [a, b]))
     assert set(few) == {"env.k0", "env.k1"}
+
+
+def test_compare_shows_the_before_value_beside_its_own_verdict():
+    from tiebreak.cli import _verdict_cell
+
+    cell = _verdict_cell({"verdict": "unacceptable", "within_fraction": 0.0,
+                          "after_filter": "acceptable"})
+    assert cell == "unacceptable (0.00) → acceptable"
+    assert _verdict_cell(None) == "–"
 
 
 def test_load_runs_rows_and_frame(tmp_path):

@@ -963,13 +963,7 @@ def compare(
     for i, _ in enumerate(recs):
         table.add_column(f"run {chr(65 + i)}", overflow="fold")
     for n in personas:
-        cells = []
-        for r in recs:
-            v = r.get("verdicts", {}).get(n)
-            within = "" if v is None or v.get("within_fraction") is None else (
-                f" ({v['within_fraction']:.2f})")
-            cells.append("–" if v is None else f"{v['verdict']}{within} → {v['after_filter']}")
-        table.add_row(n, *cells)
+        table.add_row(n, *(_verdict_cell(r.get("verdicts", {}).get(n)) for r in recs))
     table.add_section()
     for k, values in _collapsed(keys, recs):
         table.add_row(k, *values)
@@ -977,6 +971,14 @@ def compare(
     console.print(table)
     for i, r in enumerate(recs):
         console.print(f"run {chr(65 + i)}: {r['path']}")
+
+
+def _verdict_cell(v: dict[str, Any] | None) -> str:
+    """``compare``'s cell of one persona in one run: ``verdict (within) → verdict after``."""
+    if v is None:
+        return "–"
+    within = "" if v.get("within_fraction") is None else f" ({v['within_fraction']:.2f})"
+    return f"{v['verdict']}{within} → {v['after_filter']}"
 
 
 COLLAPSE_FROM = 8
