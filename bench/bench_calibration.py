@@ -3,7 +3,7 @@ default settings against the oracle verdict, over random personas on tabular tas
 default was tuned on.
 
 A *case* is one persona on one task. Tasks: generated maps (``env=generated``, N x N with N in
-8..40, fresh map seeds from 1000 up, ``env.features`` the env file's ``type`` or one-hot
+8..40, fresh map seeds from 1000 up, ``env.features`` the env file's ``type+near`` or one-hot
 ``state``), one-hot user maps written with ``bench/usermaps.py`` and read through
 ``--config-dir``, CliffWalking (slippery or not) and FrozenLake (4x4 or 8x8 at
 ``env.horizon=200``, slippery or not). Personas are drawn (seeded) from rule families: the true

@@ -167,3 +167,20 @@ def test_a_map_whose_irl_would_take_hours_says_so_up_front(tmp_path):
     assert big is not None and "an IRL pass covers" in big and " h on one core" in big
     assert "give irl.l2 to skip the penalty path" in big
     assert Context(compose([f"artifacts.root={tmp_path}"])).task.cost_warning() is None
+
+
+def test_personas_written_for_another_map_name_the_persona_and_the_fix(tmp_path):
+    """``env=<a map> `` with the default grid personas: the error names the persona, the env
+    and what to do (it used to say only ``no cell of type '+' on the map``)."""
+    from tiebreak.api import compose
+    from tiebreak.errors import ConfigError
+    from tiebreak.pipeline import Context
+
+    task = Context(compose(["env=generated", "personas=grid",
+                            f"artifacts.root={tmp_path}"])).task
+    with pytest.raises(ConfigError) as err:
+        task.preflight()
+    msg = str(err.value)
+    assert msg.startswith("personas.goal_only: no cell of type '+' on the map")
+    assert "do not fit env=generated" in msg and "personas=<group>" in msg
+    assert not any(tmp_path.iterdir())  # refused before anything is written

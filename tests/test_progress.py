@@ -33,3 +33,12 @@ def test_a_piped_pipeline_reports_its_stages(tmp_path, capsys, monkeypatch):
     err = capsys.readouterr().err
     for stage in ("train", "demos", "irl", "rollout", "evaluate"):
         assert f"tiebreak: {stage} done in " in err
+
+
+def test_a_failing_stage_prints_no_done_line(capsys, monkeypatch):
+    import pytest
+
+    monkeypatch.setattr(prog, "PLAIN_EVERY", 0.0)
+    with pytest.raises(RuntimeError), prog.stage("irl"):
+        raise RuntimeError("boom")
+    assert "done" not in capsys.readouterr().err

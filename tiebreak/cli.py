@@ -24,15 +24,17 @@ import typer
 from tiebreak.errors import ConfigError, TiebreakError
 from tiebreak.pipeline.compose import CONFIG_NAME, compose_with, hydra_app
 
-_option_type = typer.core.TyperOption.display_type_rich
+_option_type = getattr(getattr(typer, "core", None), "TyperOption", None)
 
 
 def _flag_without_type(self: Any, ctx: Any) -> str | None:
     """typer 0.29's help prints ``<bool>`` beside every flag, which takes no value: none."""
-    return None if getattr(self, "is_flag", False) else _option_type(self, ctx)
+    return None if getattr(self, "is_flag", False) else _display_type(self, ctx)
 
 
-typer.core.TyperOption.display_type_rich = _flag_without_type  # type: ignore[method-assign]
+if _option_type is not None and hasattr(_option_type, "display_type_rich"):
+    _display_type = _option_type.display_type_rich
+    _option_type.display_type_rich = _flag_without_type  # (older typer prints no type)
 
 app = typer.Typer(add_completion=False, no_args_is_help=True, pretty_exceptions_enable=False,
                   help="Decide when a preference learned from demonstrations is safe to adopt.")

@@ -349,7 +349,7 @@ def validate(cfg: DictConfig) -> None:
         _check(c.irl.l2 >= 0, "irl.l2", c.irl.l2, ">= 0")
     if (c.irl.name == "maxent" and c.irl.optimizer is not None or c.irl.name == "boltzmann") and (
             c.irl.l2 is None) and (
-            not c.irl.l2_grid or c.irl.folds is None):
+            not c.irl.l2_grid or c.irl.folds is None and c.irl.selection != "ic"):
         raise ConfigError("irl.l2=null chooses the penalty by held-out likelihood: it needs a "
                           "non-empty irl.l2_grid and irl.folds >= 2 (or set irl.l2)")
     for lam in c.irl.l2_grid or []:

@@ -48,8 +48,9 @@ def progress(description: str, total: int) -> Iterator[Callable[[int], None]]:
 @contextmanager
 def stage(name: str) -> Iterator[None]:
     """Where stderr is not a terminal: ``<name> running`` once the stage has run
-    :data:`PLAIN_EVERY` seconds, and ``<name> done in s`` at its end if it ran that long (a
-    terminal has the bars; short stages print nothing, so a quick run's stderr stays empty)."""
+    :data:`PLAIN_EVERY` seconds, and ``<name> done in s`` when it finishes if it ran that long
+    (a terminal has the bars; short stages print nothing, so a quick run's stderr stays empty).
+    A stage that fails prints no ``done``: its error is the last line."""
     if sys.stderr.isatty():
         yield
         return
@@ -61,6 +62,7 @@ def stage(name: str) -> Iterator[None]:
         yield
     finally:
         timer.cancel()
-        took = time.monotonic() - t0
-        if took >= PLAIN_EVERY:
-            _plain(f"{name} done in {took:.1f} s")
+        timer.join()  # a "running" line being printed lands before anything that follows
+    took = time.monotonic() - t0
+    if took >= PLAIN_EVERY:
+        _plain(f"{name} done in {took:.1f} s")

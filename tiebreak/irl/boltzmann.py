@@ -364,8 +364,9 @@ def _select_ic(model: BoltzmannModel, phi: Any, demos: Episodes, st: _Steps, fre
     """The penalty of ``grid`` (strongest first) with the highest information criterion
     ``-nll(theta_l) - df_l / N`` (the expected held-out log-likelihood per demonstration, in
     the units of :func:`_select_penalty`'s scores): the AIC with the penalised fit's effective
-    number of parameters ``df_l = tr[(H + diag l)^-1 H]`` (``H``: the Hessian of the summed
-    negative log-likelihood at ``theta_l``, its negative eigenvalues clipped; Moody 1992,
+    number of parameters ``df_l = tr[(H + diag l)^-1 H]`` (``H``: the Hessian of the mean
+    negative log-likelihood at ``theta_l``, the loss ``l`` penalises, its negative eigenvalues
+    clipped; the same trace as the summed one's against ``N l``; Moody 1992,
     Konishi & Kitagawa 1996), asymptotically the leave-one-out score (Stone 1977) at one fit
     and ``F`` passes per penalty instead of ``folds`` fits. Every penalty is fitted to ``tol``
     on all the demonstrations, warm-started from the previous one; the walk stops at the first
@@ -424,7 +425,8 @@ def boltzmann_irl_mdp(mdp: TabularMDP, demos: Episodes, gamma: float, *,
     up to :data:`IC_MAX_FEATURES` weights and ``cv`` above. The result has MaxEnt IRL's
     fields (``loss`` is the penalised negative
     log-likelihood, ``passes`` the backward + adjoint sweeps).
-    ``stop``: set by another thread to abandon the fit at its next pass (``_Abandoned``).
+    ``stop``: set by another thread to abandon the fit at its next pass (``_Abandoned``), with
+    a given penalty or the information criterion (the folds' threads carry their own).
 
     ``anchor``: an ``[S]`` arrival reward the user's is expected to deviate from (the task's
     true reward: a preference is a deviation from it), appended as the last feature and left

@@ -117,9 +117,11 @@ class TabularTask(Task):
             # IRL folds, or two backward inductions' Q at once (relearn=tiebreak) with their
             # masks and the greedy policy's temporaries; the uint8 one-hot policies (optimal,
             # each persona's user and re-learned) are all kept
-            transient = hsa * max(8.0 * cls.irl_threads(cfg) + 8.0, 24.0)
+            fits = max(cls.irl_threads(cfg), min(threads(cfg.get("runner")), len(
+                cfg.personas)) if cfg.irl.name == "boltzmann" else 1)  # folds, or personas
+            transient = hsa * max(8.0 * fits + 8.0, 24.0)
             kept = hsa * (1 + 2 * len(cfg.personas)) + 2 * 8.0 * H * S
-            transient += 8.0 * H * S * cls.irl_threads(cfg)  # Newton's Hessian: D_t per thread
+            transient += 8.0 * H * S * fits  # Newton's Hessian: D_t per thread
             out["env.map"] = 3 * 16.0 * S * A * 3 + 8.0 * S * F + transient + kept
         return out
 
@@ -208,7 +210,14 @@ class TabularTask(Task):
     def preflight(self) -> None:
         self._check_anchor()
         for name, p in self.cfg.personas.items():
-            Persona.from_config(name, plain(p)).reward(self.mdp, self.states_matching)
+            try:
+                Persona.from_config(name, plain(p)).reward(self.mdp, self.states_matching)
+            except ConfigError as err:  # which persona, and what to do about it
+                raise ConfigError(
+                    f"personas.{name}: {str(err).removeprefix('persona preference: ')}; its "
+                    f"preferences do not fit env={self.cfg.env.name}: choose personas written "
+                    "for this map (personas=<group>, or a personas file of your own: "
+                    "docs/tasks.md)") from err
         line = self.cost_warning()
         if line:  # said before anything runs, so a run that takes hours is chosen knowingly
             sys.stderr.write(f"warning: {line}\n")
@@ -379,7 +388,7 @@ class TabularTask(Task):
             return super().recover_all(jobs, done)
         from concurrent.futures import ThreadPoolExecutor, as_completed
 
-        _ = self.mdp, self.anchored  # built once, before the threads share them
+        _ = self.mdp.matrix, self.anchored  # cached before the threads share them
         stop = threading.Event()
         pool = ThreadPoolExecutor(n)
         try:
