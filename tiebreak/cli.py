@@ -36,7 +36,7 @@ if _option_type is not None and hasattr(_option_type, "display_type_rich"):
     _display_type = _option_type.display_type_rich
     _option_type.display_type_rich = _flag_without_type  # (older typer prints no type)
 
-app = typer.Typer(add_completion=False, no_args_is_help=True, pretty_exceptions_enable=False,
+app = typer.Typer(add_completion=True, no_args_is_help=True, pretty_exceptions_enable=False,
                   help="Decide when a preference learned from demonstrations is safe to adopt.")
 
 _STATE: dict[str, Any] = {"config_dir": None, "debug": False}
@@ -823,7 +823,7 @@ def _make_command(stage: str, doc: str):
 for _name, _doc in [
     ("train-optimal", "1. Learn the optimal policy for the true reward (also: train)."),
     ("record-demos", "2. Record demonstrations of every persona."),
-    ("irl", "3. Recover each persona's reward (MaxEnt IRL) and its user policy."),
+    ("irl", "3. Recover each persona's reward by IRL, and its user policy."),
     ("rollout", "4. Roll out the optimal and the user policies; true-reward returns."),
     ("evaluate", "5. Risk bounds, verdicts, demonstration filtering, re-learning, plots."),
     ("run", "All stages in order, reusing what is already computed."),

@@ -80,7 +80,8 @@ def _irl(ctx: Context) -> Outputs:
 
 
 def irl(cfg: DictConfig) -> Artifact:
-    """Recover each persona's reward with MaxEnt IRL and learn its user policy."""
+    """Recover each persona's reward by IRL (the task's default, or irl=...) and learn its user
+    policy."""
     return Context(cfg).compute("irl", _irl)
 
 
