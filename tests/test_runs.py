@@ -109,3 +109,13 @@ def test_tensorboard_scalars_for_irl_and_evaluate(tmp_path):
     acc = EventAccumulator(str(ev))
     acc.Reload()
     assert {"evaluate/evd", "evaluate/within", "evaluate/evd_after"} <= set(acc.Tags()["scalars"])
+    # a store written before tensorboard was installed: the series come with the next run,
+    # from the reused artifacts, and a present series is left as it is
+    import shutil
+
+    shutil.rmtree(tb)
+    run_cli("run", "scale=smoke", "plots=false", cwd=tmp_path, check=True)
+    assert len(list(tb.glob("irl-*/*"))) == 4 and len(list(tb.glob("evaluate-*/*"))) == 4
+    stamp = {p: p.stat().st_mtime_ns for p in tb.rglob("events.*")}
+    run_cli("run", "scale=smoke", "plots=false", cwd=tmp_path, check=True)
+    assert {p: p.stat().st_mtime_ns for p in tb.rglob("events.*")} == stamp

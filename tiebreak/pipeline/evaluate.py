@@ -32,7 +32,6 @@ from tiebreak.evaluation import risk as riskmod
 from tiebreak.evaluation import stats
 from tiebreak.pipeline.context import Context
 from tiebreak.pipeline.sequential import roll_until_settled
-from tiebreak.pipeline.tblog import log_dir, write_scalars
 from tiebreak.store import Outputs
 from tiebreak.tasks.base import rollout_seeds
 from tiebreak.trajectories import Episodes
@@ -439,10 +438,6 @@ def evaluate_outputs(ctx: Context) -> Outputs:
             saved["excess_out_of_bounds"] = excess
         result["personas"][name] = entry
         arrays[f"persona_{name}"] = saved
-        write_scalars(log_dir(cfg, f"evaluate-{ctx.key('evaluate')}", name),
-                      {"evaluate/evd": [entry["evd"]], "evaluate/within": [entry[
-                          "within_fraction"]], **({"evaluate/evd_after": [after["evd"]]}
-                                                  if after.get("evd") is not None else {})})
     return Outputs(arrays=arrays, json={"result": result}, summary=result)
 
 

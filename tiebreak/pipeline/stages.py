@@ -10,6 +10,7 @@ import numpy as np
 from omegaconf import DictConfig, OmegaConf
 
 from tiebreak.errors import ConfigError, TiebreakError
+from tiebreak.pipeline import tblog
 from tiebreak.pipeline.context import Context, touch
 from tiebreak.pipeline.evaluate import evaluate_outputs, plot_outputs
 from tiebreak.pipeline.tblog import log_dir, write_scalars
@@ -72,17 +73,34 @@ def _irl(ctx: Context) -> Outputs:
         if setups[name]:
             arrays[f"setup_{name}"] = setups[name]
         arrays[f"user_{name}"] = rec.arrays
-        write_scalars(log_dir(ctx.cfg, f"irl-{ctx.key('irl')}", name),
-                      {"irl/objective": rec.arrays["loss"],
-                       "irl/grad_norm": rec.arrays["grad_norm"]})
         summary[name] = {**rec.summary, **rec.timings}
     return Outputs(arrays=arrays, summary=summary)
+
+
+def _scalars(ctx: Context, art: Artifact, series: Any) -> None:
+    """Every persona's TensorBoard series of ``art`` (``series(name)``: tag -> values), from the
+    artifact itself: a reused artifact whose series are missing (computed before tensorboard
+    was installed) gets them too."""
+    if not tblog.available():
+        return
+    for name in ctx.personas:
+        folder = log_dir(ctx.cfg, f"{art.stage}-{art.key}", name)
+        if not (art.reused and folder.exists()):
+            write_scalars(folder, series(name))
 
 
 def irl(cfg: DictConfig) -> Artifact:
     """Recover each persona's reward by IRL (the task's default, or irl=...) and learn its user
     policy."""
-    return Context(cfg).compute("irl", _irl)
+    ctx = Context(cfg)
+    art = ctx.compute("irl", _irl)
+
+    def series(name: str) -> dict[str, Any]:
+        a = art.arrays(f"user_{name}")
+        return {"irl/objective": a["loss"], "irl/grad_norm": a["grad_norm"]}
+
+    _scalars(ctx, art, series)
+    return art
 
 
 # ----------------------------------------------------------------------------- 4. rollout
@@ -131,6 +149,15 @@ def evaluate(cfg: DictConfig) -> Artifact:
     """Bounds, verdicts, demonstration filtering and re-learning; figures when ``plots``."""
     ctx = Context(cfg)
     art = ctx.compute("evaluate", evaluate_outputs)
+
+    def series(name: str) -> dict[str, Any]:
+        e = art.summary["personas"][name]
+        after = e.get("after_filter") or {}
+        return {"evaluate/evd": [e["evd"]], "evaluate/within": [e["within_fraction"]],
+                **({"evaluate/evd_after": [after["evd"]]} if after.get("evd") is not None
+                   else {})}
+
+    _scalars(ctx, art, series)
     if cfg.plots:
         plots(cfg)
     return art

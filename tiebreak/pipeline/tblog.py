@@ -22,6 +22,15 @@ def log_dir(cfg: DictConfig, *parts: str) -> Path:
     return check_inside(root, root.joinpath("tensorboard", *parts), "the tensorboard folder")
 
 
+def available() -> bool:
+    """Whether tensorboard's event writer can be imported."""
+    try:
+        from tensorboard.summary.writer.event_file_writer import EventFileWriter  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
 def write_scalars(directory: Path, series: dict[str, Iterable[float]]) -> bool:
     """One event file of scalar series (tag -> values by step); False without tensorboard."""
     try:
