@@ -7,15 +7,22 @@ DEV_STAMP := $(VENV)/.installed-dev
 
 .PHONY: run test lint bench bench-highway bench-scale bench-targets bench-calibration bench-peers clean
 
+LOG := $(VENV)/install.log
+# set-up output goes to $(LOG), and is shown only when a step fails
+QUIET = >> $(LOG) 2>&1 || { cat $(LOG); echo "set-up failed (log: $(LOG))"; exit 1; }
+
 $(STAMP): pyproject.toml
-	$(PY) -m venv $(VENV)
-	$(BIN)/pip install -q --upgrade pip
-	$(BIN)/pip install -q -e .
-	touch $(STAMP)
+	@echo "installing tiebreak into $(VENV) (log: $(LOG))"
+	@$(PY) -m venv $(VENV)
+	@: > $(LOG)
+	@$(BIN)/pip install -q --upgrade pip $(QUIET)
+	@$(BIN)/pip install -q -e . $(QUIET)
+	@touch $(STAMP)
 
 $(DEV_STAMP): $(STAMP)
-	$(BIN)/pip install -q -e '.[dev]'
-	touch $(DEV_STAMP)
+	@echo "installing the dev extras (log: $(LOG))"
+	@$(BIN)/pip install -q -e '.[dev]' $(QUIET)
+	@touch $(DEV_STAMP)
 
 run: $(STAMP)  ## the whole pipeline on the embedded default (env=grid)
 	$(BIN)/tiebreak run env=grid
