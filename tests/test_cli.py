@@ -248,6 +248,9 @@ def test_html_report_has_every_persona_and_plot(tmp_path):
     text = " ".join(p.text)
     for name in ("goal_only", "bomb", "detour"):
         assert name in text
+    # every table scrolls inside its own box, so a wide one never runs past the page
+    assert page.count("<table>") == page.count('<div class="wide"><table>') > 0
+    assert ".wide{overflow-x:auto;max-width:100%}" in page
     evaluate_dir = next((tmp_path / "outputs" / "plots").glob("*/"))
     pngs = {f.stem for f in evaluate_dir.glob("*.png")}
     assert {i["data-name"] for i in p.images} == pngs and len(pngs) >= 13

@@ -13,7 +13,8 @@ def _table(headers: list[str], rows: list[list[Any]]) -> str:
     head = "".join(f"<th>{html.escape(str(h))}</th>" for h in headers)
     body = "".join("<tr>" + "".join(f"<td>{html.escape(_fmt(c))}</td>" for c in r) + "</tr>"
                    for r in rows)
-    return f"<table><thead><tr>{head}</tr></thead><tbody>{body}</tbody></table>"
+    return (f'<div class="wide"><table><thead><tr>{head}</tr></thead><tbody>{body}</tbody>'
+            "</table></div>")  # (a wide table scrolls inside the page, never past it)
 
 
 def _listed_pngs(art: Any | None) -> list:
@@ -41,6 +42,7 @@ def render(evaluate: Any, upstream: dict[str, Any], figures: Any | None, sweep: 
     parts = [
         "<!doctype html><html><head><meta charset='utf-8'><title>tiebreak report</title>",
         "<style>body{font-family:sans-serif;max-width:1100px;margin:2em auto;padding:0 1em}"
+        ".wide{overflow-x:auto;max-width:100%}"
         "table{border-collapse:collapse;margin:1em 0}td,th{border:1px solid #ccc;padding:4px 8px;"
         "font-size:13px}th{background:#f3f3f3}img{max-width:100%;margin:0.5em 0}"
         "pre{background:#f7f7f7;padding:1em;overflow:auto;font-size:12px}</style></head><body>",
