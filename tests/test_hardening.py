@@ -231,8 +231,8 @@ def test_multirun_workers_die_with_the_main_process(tmp_path):
 def test_a_300x300_generated_map_is_estimated_to_fit_a_workstation():
     """Deterministic policies are uint8 one-hots and the estimate counts the peak stage, not
     every table at once: a 300x300 map (horizon 1,200) is estimated below 16 GiB, a 16 GB
-    workstation's memory (14.2 GiB on two fold threads, each with its soft policy and, for
-    Newton's exact Hessian, its ``[H, S]`` state distributions; 12.7 GiB before the Hessian)."""
+    workstation's memory (on two threads, fold or persona fits, each with its soft policy
+    and, for Newton's exact Hessian, its ``[H, S]`` state distributions)."""
     from tiebreak.api import compose
     from tiebreak.mdp import greedy_policy
     from tiebreak.tasks.tabular import GridTask
@@ -242,11 +242,14 @@ def test_a_300x300_generated_map_is_estimated_to_fit_a_workstation():
     cfg = compose(["env=generated", "env.generate.rows=300", "runner.workers=2"])
     need = max(GridTask.estimate_bytes(cfg).values()) / 2**30
     assert 5 < need < 16, need
-    # more cores do not add fold tables beyond the folds, and a fixed penalty needs none
+    # more cores add no tables beyond the folds; a fixed penalty needs no fold tables, but
+    # fits the personas at once: one table per persona at most (three here)
     big = ["env=generated", "env.generate.rows=300", "runner.workers=64",
            "limits.memory_gb=1000"]
     many, fixed = compose(big), compose([*big, "irl.l2=0.01"])
     assert GridTask.irl_threads(many) == 5 and GridTask.irl_threads(fixed) == 1
     assert max(GridTask.estimate_bytes(many).values()) / 2**30 < 2 * need
-    assert max(GridTask.estimate_bytes(fixed).values()) <= max(
-        GridTask.estimate_bytes(cfg).values())
+    three = compose(["env=generated", "env.generate.rows=300", "runner.workers=3",
+                     "limits.memory_gb=1000"])
+    assert max(GridTask.estimate_bytes(fixed).values()) == max(
+        GridTask.estimate_bytes(three).values()) > max(GridTask.estimate_bytes(cfg).values())
