@@ -342,6 +342,12 @@ up to this many weights, by cross-validation above: the criterion's Hessian cost
 weight and penalty, the folds four more fits per penalty, each of a hundred passes or more."""
 
 
+def by_criterion(weights: int, selection: str) -> bool:
+    """Whether ``l2=None`` scores the penalties by the information criterion (else by the
+    folds): ``selection`` ``ic``, or ``auto`` with at most :data:`IC_MAX_FEATURES` weights."""
+    return selection == "ic" or selection == "auto" and weights <= IC_MAX_FEATURES
+
+
 def _hessian(model: BoltzmannModel, phi: Any, st: _Steps, theta: np.ndarray,
              g0: np.ndarray) -> np.ndarray:
     """``[F, F]`` Hessian of the mean negative log-likelihood at ``theta`` by forward
@@ -455,7 +461,7 @@ def boltzmann_irl_mdp(mdp: TabularMDP, demos: Episodes, gamma: float, *,
     if selection not in ("auto", "cv", "ic"):
         raise ValueError(f"selection={selection!r}: expected auto, cv or ic")
     fitted = None
-    if l2 is None and (selection == "ic" or selection == "auto" and F <= IC_MAX_FEATURES):
+    if l2 is None and by_criterion(F, selection):
         l2, fitted = _select_ic(model, phi, demos, st, free, grid, iterations, tol, scores)
     elif l2 is None:
         l2, theta = _select_penalty(model, phi, demos, free, grid, int(folds), iterations,

@@ -371,11 +371,10 @@ class TabularTask(Task):
         if ic.name != "boltzmann":
             return 1
         if ic.get("l2") is None:
-            from tiebreak.irl.boltzmann import IC_MAX_FEATURES
+            from tiebreak.irl.boltzmann import by_criterion
 
             weights = self.mdp.features.shape[1] + int(self.anchored)
-            sel = str(ic.get("selection") or "auto")
-            if sel == "cv" or sel == "auto" and weights > IC_MAX_FEATURES:
+            if not by_criterion(weights, str(ic.get("selection") or "auto")):
                 return 1
         return threads(self.cfg.get("runner"))
 
