@@ -119,3 +119,20 @@ def test_tensorboard_scalars_for_irl_and_evaluate(tmp_path):
     stamp = {p: p.stat().st_mtime_ns for p in tb.rglob("events.*")}
     run_cli("run", "scale=smoke", "plots=false", cwd=tmp_path, check=True)
     assert {p: p.stat().st_mtime_ns for p in tb.rglob("events.*")} == stamp
+
+
+def test_tensorboard_series_written_by_many_at_once_land_whole(tmp_path):
+    """Jobs of a sweep that share an artifact write its series at the same time: each write
+    lands whole or yields to another, and none fails."""
+    import pytest
+
+    pytest.importorskip("tensorboard")
+    from concurrent.futures import ThreadPoolExecutor
+
+    from tiebreak.pipeline.tblog import write_scalars
+
+    target = tmp_path / "tensorboard" / "irl-k" / "p"
+    with ThreadPoolExecutor(8) as pool:
+        done = list(pool.map(lambda _: write_scalars(target, {"a": [1.0, 2.0]}), range(16)))
+    assert all(done) and len(list(target.glob("events.*"))) == 1
+    assert [p.name for p in target.parent.iterdir()] == ["p"]  # no temporary folder left

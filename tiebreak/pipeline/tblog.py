@@ -32,22 +32,37 @@ def available() -> bool:
 
 
 def write_scalars(directory: Path, series: dict[str, Iterable[float]]) -> bool:
-    """One event file of scalar series (tag -> values by step); False without tensorboard."""
+    """One event file of scalar series (tag -> values by step), replacing ``directory``'s;
+    False without tensorboard or where it cannot be written. Written in a private folder and
+    renamed into place, so jobs of a sweep that share an artifact never see each other's half
+    written series (they write the same ones: whichever lands is kept); logs, so a failure here
+    never fails the run."""
     try:
         from tensorboard.compat.proto import event_pb2, summary_pb2
         from tensorboard.summary.writer.event_file_writer import EventFileWriter
     except ImportError:
         return False
     import shutil
+    import uuid
 
-    shutil.rmtree(directory, ignore_errors=True)  # a recomputation replaces its series
-    directory.mkdir(parents=True, exist_ok=True)
-    writer = EventFileWriter(str(directory))
-    now = time.time()
-    for tag, values in series.items():
-        for step, v in enumerate(values):
-            value = summary_pb2.Summary.Value(tag=tag, simple_value=float(v))
-            writer.add_event(event_pb2.Event(wall_time=now, step=step,
-                                             summary=summary_pb2.Summary(value=[value])))
-    writer.close()
-    return True
+    tmp = directory.with_name(f".tmp-{directory.name}-{os.getpid()}-{uuid.uuid4().hex[:8]}")
+    try:
+        tmp.mkdir(parents=True)
+        writer = EventFileWriter(str(tmp))
+        now = time.time()
+        for tag, values in series.items():
+            for step, v in enumerate(values):
+                value = summary_pb2.Summary.Value(tag=tag, simple_value=float(v))
+                writer.add_event(event_pb2.Event(wall_time=now, step=step,
+                                                 summary=summary_pb2.Summary(value=[value])))
+        writer.close()
+        shutil.rmtree(directory, ignore_errors=True)  # a recomputation replaces its series
+        try:
+            os.rename(tmp, directory)
+        except OSError:  # another job put the same series there first
+            return directory.is_dir()
+        return True
+    except OSError:
+        return False
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
