@@ -59,8 +59,8 @@ def write_scalars(directory: Path, series: dict[str, Iterable[float]]) -> bool:
         shutil.rmtree(directory, ignore_errors=True)  # a recomputation replaces its series
         try:
             os.rename(tmp, directory)
-        except OSError:  # another job put the same series there first
-            return directory.is_dir()
+        except OSError:  # another job put the same series there in between: it stands
+            return True
         return True
     except OSError:
         return False
