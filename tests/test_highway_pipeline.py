@@ -58,10 +58,14 @@ def test_highway_config_errors(tmp_path):
     assert bad.returncode == 2 and "persona" in bad.stderr
     bad = run_cli("run", "env=highway", "env.noise.accel_std=-1", cwd=tmp_path)
     assert bad.returncode == 2 and "env.noise.accel_std" in bad.stderr
-    bad = run_cli("run", "env=highway", "irl.rounds=0", cwd=tmp_path)
+    bad = run_cli("run", "env=highway", "irl=sampled", "irl.rounds=0", cwd=tmp_path)
     assert bad.returncode == 2 and "irl.rounds=0 is out of range" in bad.stderr
-    bad = run_cli("run", "env=highway", "irl.absorbing=sink", cwd=tmp_path)
+    bad = run_cli("run", "env=highway", "irl=sampled", "irl.absorbing=sink", cwd=tmp_path)
     assert bad.returncode == 2 and "irl.absorbing=sink is unknown" in bad.stderr
+    bad = run_cli("run", "env=highway", "irl.rounds=3", cwd=tmp_path)  # the default: choice
+    assert bad.returncode == 2 and "not to irl=choice" in bad.stderr
+    bad = run_cli("run", "env=highway", "learner=dqn", cwd=tmp_path)
+    assert bad.returncode == 2 and "needs learner=planner" in bad.stderr
     bad = run_cli("run", "env=highway", "irl=deep_maxent", "irl.absorbing=learned", cwd=tmp_path)
     assert bad.returncode == 2 and "needs irl=sampled" in bad.stderr
     bad = run_cli("run", "env=highway", "irl=deep_maxent", "irl.rounds=3", cwd=tmp_path)

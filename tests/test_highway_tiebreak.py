@@ -61,7 +61,7 @@ def test_guided_rounds_and_a_learned_absorbing_weight():
     from tiebreak.tasks.highway import HighwayTask, reward_spec
     from tiebreak.trajectories import Episodes
 
-    task = HighwayTask(compose([*SHORT, "irl.rounds=3", "irl.absorbing=learned",
+    task = HighwayTask(compose([*SHORT, "irl=sampled", "irl.rounds=3", "irl.absorbing=learned",
                                 "irl.background_per_policy=2"]))
     T, rng = 5, np.random.default_rng(0)
 

@@ -376,6 +376,13 @@ def _verdict_table(payload: dict[str, Any], console: Any, Table: Any) -> Any:  #
                     f"excess {t['excess']:.2f}" + (f" [{iv[0]:.2f}, {iv[1]:.2f}]" if iv else "")
                     + f" >= {t['threshold']:.2f}: partial")
 
+    for n, p in personas.items():  # the task's other measures where they lie apart
+        apart = [(measures.get(k, k), c) for k, c in ((p.get("fidelity") or {}).get(
+            "measures") or {}).items() if isinstance(c, dict) and c.get("gap")]
+        if apart:
+            caption += f"\n{n}'s user policy against its demonstrations: " + ", ".join(
+                f"{lab} {c['user']:.2f} vs {c['demos']:.2f} "
+                f"[{c['demos_ci'][0]:.2f}, {c['demos_ci'][1]:.2f}]" for lab, c in apart)
     wide = Table(title=title)
     cols = ["persona", "verdict", "within", *([measures[fail]] if fail else []), "mean return",
             "shortfall", "below/above", "EVD", "demos: within", "kept demos", "after: verdict",
@@ -493,7 +500,7 @@ def _groups() -> dict[str, list[str]]:
     out = {}
     for d in sorted(root.iterdir(), key=lambda p: p.name):
         if d.is_dir() and not d.name.startswith(("_", ".")) and d.name not in (
-                "preset", "learner_preset", "scale"):
+                "preset", "learner_preset", "irl_preset", "scale"):
             out[d.name] = sorted(f.name[:-5] for f in d.iterdir() if f.name.endswith(".yaml"))
     out["scale"] = ["full", "smoke"]
     return out

@@ -101,7 +101,8 @@ class LearnerConfig:
 @dataclass
 class IRLConfig:
     name: str = MISSING  # maxent (linear) | deep_maxent (torch network, Wulfmeier 2016) |
-                         # boltzmann (linear, hard backup: Boltzmann-rational likelihood)
+                         # boltzmann (linear, hard backup: Boltzmann-rational likelihood) |
+                         # choice (linear, a choice model over a planner's candidates)
     gamma: float = MISSING  # discount of soft planning and of the visitation counts
     iterations: int = MISSING  # optimiser steps
     lr: float | None = None  # Adam step size (maxent with optimizer=adam, deep_maxent)
@@ -115,7 +116,8 @@ class IRLConfig:
     user_policy: str | None = None  # tabular: mode (of the MaxEnt model) | greedy (hard planner)
     tau: float | None = None  # boltzmann: temperature of the backup (0 < tau; -> 0: hard max)
     selection: str | None = None  # boltzmann with l2=null: auto | cv (folds) | ic (criterion)
-    anchor: bool | None = None  # boltzmann: the true reward as a feature outside the penalty
+    anchor: bool | None = None  # boltzmann, choice: the true reward as a feature outside the
+                                # penalty
     # deep_maxent
     hidden: list[int] | None = None  # widths of sigmoid hidden layers
     weight_decay: float | None = None  # Adam weight decay
@@ -332,13 +334,18 @@ def validate(cfg: DictConfig) -> None:
         v = OmegaConf.select(c, key)
         if v is not None:
             _check(v >= 1, key, v, ">= 1")
-    if c.irl.name != "boltzmann" or c.irl.lr is not None:  # (boltzmann runs L-BFGS only)
+    lbfgs_only = c.irl.name in ("boltzmann", "choice")
+    if not lbfgs_only or c.irl.lr is not None:  # (boltzmann and choice run L-BFGS only)
         _check(c.irl.lr is not None and c.irl.lr > 0 and math.isfinite(c.irl.lr), "irl.lr",
                c.irl.lr, "> 0")
-    if c.irl.name != "boltzmann" and (c.irl.tau is not None or c.irl.anchor is not None or
-                                      c.irl.selection is not None):
-        raise ConfigError("irl.tau, irl.anchor and irl.selection apply to irl=boltzmann, not "
-                          f"irl={c.irl.name}")
+    if c.irl.name != "boltzmann" and c.irl.tau is not None:
+        raise ConfigError(f"irl.tau applies to irl=boltzmann, not irl={c.irl.name}")
+    if not lbfgs_only and (c.irl.anchor is not None or c.irl.selection is not None):
+        raise ConfigError("irl.anchor and irl.selection apply to irl=boltzmann and irl=choice, "
+                          f"not irl={c.irl.name}")
+    if c.irl.name == "choice" and c.irl.selection not in (None, "auto", "ic"):
+        raise ConfigError(f"irl.selection={c.irl.selection} does not apply to irl=choice: its "
+                          "penalty is chosen by the information criterion (auto or ic)")
     if c.irl.name == "boltzmann":
         _check(c.irl.tau is not None and 1e-6 <= c.irl.tau and math.isfinite(c.irl.tau),
                "irl.tau", c.irl.tau, ">= 1e-06 (a smooth backup)")
@@ -347,6 +354,9 @@ def validate(cfg: DictConfig) -> None:
                               "irl=boltzmann runs L-BFGS")
     if c.irl.l2 is not None:
         _check(c.irl.l2 >= 0, "irl.l2", c.irl.l2, ">= 0")
+    if c.irl.name == "choice" and c.irl.l2 is None and not c.irl.l2_grid:
+        raise ConfigError("irl.l2=null chooses the penalty from irl.l2_grid: it needs a "
+                          "non-empty irl.l2_grid (or set irl.l2)")
     if (c.irl.name == "maxent" and c.irl.optimizer is not None or c.irl.name == "boltzmann") and (
             c.irl.l2 is None) and (
             not c.irl.l2_grid or c.irl.folds is None and c.irl.selection != "ic"):
@@ -400,9 +410,9 @@ def validate(cfg: DictConfig) -> None:
             raise ConfigError("runner=ray needs Ray: pip install 'tiebreak[ray]'")
     if c.risk.max_rollouts is not None:
         _check(c.risk.max_rollouts >= 1, "risk.max_rollouts", c.risk.max_rollouts, ">= 1")
-    if c.irl.name not in ("maxent", "deep_maxent", "boltzmann"):
-        raise ConfigError(f"irl.name={c.irl.name} is unknown: expected maxent, deep_maxent or "
-                          "boltzmann")
+    if c.irl.name not in ("maxent", "deep_maxent", "boltzmann", "choice"):
+        raise ConfigError(f"irl.name={c.irl.name} is unknown: expected maxent, deep_maxent, "
+                          "boltzmann or choice")
     if c.irl.weight_decay is not None:
         _check(c.irl.weight_decay >= 0, "irl.weight_decay", c.irl.weight_decay, ">= 0")
     if any(h < 1 for h in c.irl.hidden or []):

@@ -119,7 +119,8 @@ class Episodes:
 
         return cls(cat("actions"), cat("rewards"), cat("lengths"), cat("terminated"),
                    cat("states"), cat("features"),
-                   {k: np.concatenate([p.extras[k] for p in parts]) for k in first.extras})
+                   {k: np.concatenate([p.extras[k] for p in parts]) for k in first.extras
+                    if all(k in p.extras for p in parts)})  # extras every part records
 
     def validate(self, n_actions: int, n_states: int | None = None) -> None:
         """Raise ``ValueError`` with a one-line reason if these are not valid episodes."""

@@ -3,7 +3,8 @@ crasher:
   env: highway
   description: "the thesis's bad driver: speeding, tailgating, overtaking without looking"
   driver: {target_speed: 33.0, headway: 0.3, min_gap: 2.0, overtake_eagerness: 0.9,
-           side_gap_ahead: 8.0, checks_behind: false, impulsive: 0.1, speeding: 0.5}
+           side_gap_ahead: 8.0, checks_behind: false, impulsive: 0.1, speeding: 0.5,
+           escapes: false}
 aggressive:
   env: highway
   description: "occasional speeding, lane changes, short gaps, but no crash"

@@ -6,9 +6,6 @@ rollout:
   n: 12
 learner:
   eval_episodes: 6
-irl:
-  iterations: 200
-  background_per_policy: 3
 risk:
   sequential: true
   batch: 6

@@ -25,3 +25,28 @@ def test_epsilon_soft_log_probabilities():
     assert T * np.log(0.1) - 1e-9 <= b.extras["logq"][0] <= T * np.log(0.6) + 1e-9
     r = run_episodes(CFG, {"kind": "random"}, [4])
     assert np.isclose(r.extras["logq"][0], -r.lengths[0] * np.log(5))
+
+
+def test_a_driver_that_cannot_brake_further_escapes_a_closing_gap():
+    from highway_env.vehicle.kinematics import Vehicle
+
+    from tiebreak.demos.drivers import SLOWER, DriverParams, ScriptedDriver
+    from tiebreak.envs.highway import make_highway_env
+
+    env = make_highway_env({"highway": {"vehicles_count": 1, "duration": 10,
+                                        "initial_lane_id": 1}})
+    env.reset(seed=0)
+    base = env.unwrapped
+    ego = base.vehicle
+    lane = base.road.network.get_lane(ego.lane_index)
+    s = lane.local_coordinates(ego.position)[0]
+    slow = Vehicle(base.road, lane.position(s + 20.0, 0.0), lane.heading_at(s + 20.0), 12.0)
+    base.road.vehicles = [ego, slow]  # a jam ahead, both side lanes free
+    ego.speed = ego.target_speed = 20.0  # highway-env's slowest target speed
+    params = {"overtake_eagerness": 0.0, "impulsive": 0.0, "jitter": 0.0}
+    driver = ScriptedDriver(DriverParams.from_config(params))
+    driver.reset(0)
+    assert driver.act(env) in (0, 2)  # a lane change, not SLOWER into the jam
+    stuck = ScriptedDriver(DriverParams.from_config({**params, "escapes": False}))
+    stuck.reset(0)
+    assert stuck.act(env) == SLOWER

@@ -23,15 +23,15 @@ def test_a_tabular_task_plans_exactly_with_boltzmann_irl_and_the_tie_break(env):
     assert cfg.resolved["learner"].startswith("value_iteration: the task's model is known")
 
 
-def test_highway_resolves_the_planner_sampled_irl_and_its_own_slack():
+def test_highway_resolves_the_planner_choice_irl_and_its_own_slack():
     from tiebreak.pipeline import Context
 
     cfg = compose(["env=highway", "scale=smoke"])
-    assert (cfg.learner.name, cfg.irl.name, cfg.relearn.name) == ("planner", "maxent",
+    assert (cfg.learner.name, cfg.irl.name, cfg.relearn.name) == ("planner", "choice",
                                                                    "tiebreak")
-    assert (cfg.irl.lr, cfg.irl.l2, cfg.irl.background_per_policy) == (0.05, 0.5, 3)
+    assert cfg.irl.anchor is True and cfg.irl.l2 is None and cfg.irl.lr is None
     assert cfg.learner.depth == 2  # the learner's smoke preset follows the resolved learner
-    assert cfg.resolved["irl"].startswith("sampled:")
+    assert cfg.resolved["irl"].startswith("choice: no model, a lookahead planner")
     assert cfg.resolved["relearn.epsilon"].startswith("1:")
     assert Context(cfg).task.relearn_epsilon == 1.0
 
@@ -51,7 +51,9 @@ def test_the_thesis_experiment_resolves_the_thesis_choices():
         "thesis", "qlearning", "maxent", "filter")
     hw = compose(["+experiment=thesis", "env=highway", "scale=smoke"])
     assert (hw.learner.name, hw.irl.name, hw.relearn.name) == ("planner", "maxent", "filter")
-    assert hw.irl.lr == 0.05
+    assert hw.irl.lr == 0.05 and hw.resolved["irl"].startswith("sampled: thesis:")
+    bad = run_cli("run", "env=grid", "irl=choice", cwd=Path.cwd())
+    assert bad.returncode == 2 and "irl=boltzmann is its exact counterpart" in bad.stderr
 
 
 def test_no_built_in_env_file_sets_a_method_option():
@@ -90,5 +92,5 @@ def test_a_remedy_on_maxent_weights_resolves_maxent_and_highway_refuses_exact_ir
     cfg = compose(["relearn=prior"])
     assert cfg.irl.name == "maxent" and cfg.resolved["irl"].startswith("maxent: relearn=prior")
     bad = run_cli("run", "env=highway", "irl=maxent", cwd=tmp_path)
-    assert bad.returncode == 2 and "irl=sampled, the default" in bad.stderr
+    assert bad.returncode == 2 and "irl=choice, the default" in bad.stderr
     assert len(bad.stderr.strip().splitlines()) == 1

@@ -208,7 +208,24 @@ def _fidelity(res: dict[str, Any]) -> list[str]:
             _table(["persona", "demos within", "interval", "user within", "interval",
                     f"demos {failures}", "interval", f"user {failures}", "demos mean return",
                     "interval", "user mean return", "model within", "model explains", "far",
-                    "noise"], rows)]
+                    "noise"], rows)] + _measure_rows(res)
+
+
+def _measure_rows(res: dict[str, Any]) -> list[str]:
+    """The task's other measures (highway: lane changes, speed, headway), demonstrations
+    against user policy with their t-intervals."""
+    labels = res.get("measures", {})
+    rows = [[name, labels.get(k, k), c.get("demos"), c.get("demos_ci"), c.get("user"),
+             c.get("user_ci"), c.get("gap") or "–"]
+            for name, p in res["personas"].items()
+            for k, c in ((p.get("fidelity") or {}).get("measures") or {}).items()
+            if isinstance(c, dict)]
+    if not rows:
+        return []
+    return ["<p>The task's other measures, per episode, with Student-t intervals of their "
+            "means (<i>gap</i>: the user policy's interval lies above or below the "
+            "demonstrations').</p>",
+            _table(["persona", "measure", "demos", "interval", "user", "interval", "gap"], rows)]
 
 
 def _sweep_and_provenance(sweep: Any | None, upstream: dict[str, Any], config_yaml: str

@@ -176,6 +176,46 @@ class LookaheadPlanner:
         out[actions] = total[actions] / count[actions]
         return out
 
+    def _lookahead_many(self, env: Any, a: int, fns: list[Any], bonuses: list[float]
+                        ) -> np.ndarray:
+        """One noise sample of the lookahead return of first action ``a`` under each of
+        ``fns`` on one copy (the scalar loop of :meth:`_lookahead`, for several rewards)."""
+        sim = self._copy(env)
+        total, disc, act = np.zeros(len(fns)), 1.0, a
+        r = np.zeros(len(fns))
+        for _j in range(self.depth + 1):
+            self._simulate(sim, act)
+            r = np.array([fn(sim, act) for fn in fns], float)
+            total += disc * r
+            if sim.vehicle.crashed:
+                return np.array([self._absorbed(total[q], sim, disc * self.gamma, fn)
+                                 for q, fn in enumerate(fns)])
+            disc *= self.gamma
+            act = self.continuation
+        left = (sim.config["duration"] - sim.time) * sim.config["policy_frequency"]
+        return total + disc * (min(max(left, 0.0), self.leaf_horizon) * r + (
+            np.asarray(bonuses, float) if left > 0 else 0.0))
+
+    def candidate_returns(self, env: Any, fns: list[Any], bonuses: list[float]) -> np.ndarray:
+        """``[n_actions, len(fns)]`` lookahead returns of every first action under each reward,
+        the mean of ``samples`` noise samples, every sample on the same copies for all rewards
+        (NaN for the no-ops, which the planner never simulates). For rewards linear in a
+        feature vector, the planner's score of a reward ``w · f`` is ``w ·`` these columns
+        (up to the sampled noise): what a choice model over the planner's candidates fits
+        (:mod:`tiebreak.irl.choice`)."""
+        skip = self._no_ops(env)
+        actions = [a for a in range(self.n_actions) if a not in skip]
+        total = np.zeros((len(fns), len(actions)))
+        for _k in range(self.samples):
+            batch = self._batch_returns(env, actions, fns, bonuses)
+            if batch is None:
+                batch = np.stack([self._lookahead_many(env, a, fns, bonuses) for a in actions],
+                                 axis=1)
+            total += batch
+        out = np.full((self.n_actions, len(fns)), np.nan)
+        out[actions] = (total / self.samples).T
+        return out
+
     @staticmethod
     def _no_ops(env: Any) -> list[int]:
         """Lane changes off the edge of the road (highway-env keeps the lane: same as IDLE)."""
@@ -205,9 +245,10 @@ class TieBreakPlanner(LookaheadPlanner):
     """
 
     def __init__(self, true_fn: RewardFn, user_fn: RewardFn, epsilon: float,
-                 true_bonus: float = 0.0, **kw: Any):
+                 true_bonus: float = 0.0, user_bonus: float = 0.0, **kw: Any):
         super().__init__(true_fn, leaf_bonus=true_bonus, **kw)
         self.user_fn, self.epsilon = user_fn, float(epsilon)
+        self.user_bonus = float(user_bonus)
 
     def _lookahead_pair(self, env: Any, a: int) -> np.ndarray:
         """One noise sample of ``[true, user]`` lookahead returns of first action ``a`` (the
@@ -228,7 +269,8 @@ class TieBreakPlanner(LookaheadPlanner):
             act = self.continuation
         left = (sim.config["duration"] - sim.time) * sim.config["policy_frequency"]
         tail = min(max(left, 0.0), self.leaf_horizon) * r
-        tail[0] += self.leaf_bonus if left > 0 else 0.0  # the true reward's completion bonus
+        if left > 0:  # the completion bonus, as each reward values it
+            tail += (self.leaf_bonus, self.user_bonus)
         return total + disc * tail
 
     def _order(self, true: np.ndarray, user: np.ndarray, actions: list[int]) -> list[int]:
@@ -253,7 +295,7 @@ class TieBreakPlanner(LookaheadPlanner):
             else:
                 todo = actions
             batch = self._batch_returns(env, todo, [self.reward_fn, self.user_fn],
-                                        [self.leaf_bonus, 0.0])
+                                        [self.leaf_bonus, self.user_bonus])
             if batch is None:
                 batch = np.stack([self._lookahead_pair(env, a) for a in todo], axis=1)
             total[:, todo] += batch

@@ -54,8 +54,13 @@ def _learner(cls: type[Task], profile: str, relearn: str | None = None) -> Choic
 
 
 def _irl(cls: type[Task], profile: str, relearn: str | None = None) -> Choice:
+    if not cls.exact and cls.planner_choices and profile != "thesis":
+        return Choice("irl", "choice", "no model, a lookahead planner: a Boltzmann choice model "
+                      "over the planner's candidate actions, fitted on the demonstrated "
+                      "decisions")
     if not cls.exact:
-        return Choice("irl", "sampled", "no model: MaxEnt IRL on importance-weighted samples")
+        return Choice("irl", "sampled", ("thesis: " if profile == "thesis" else "")
+                      + "no model: MaxEnt IRL on importance-weighted samples")
     if profile == "thesis":
         return Choice("irl", "maxent", "thesis: linear MaxEnt IRL")
     if relearn in ("prior", "failures"):

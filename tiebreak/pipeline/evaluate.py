@@ -190,8 +190,6 @@ def _compare(demos: float | None, n_demos: int, user: float | None,
     return {"demos": demos, "demos_ci": list(d_ci), "user": user, "user_ci": u_ci, "gap": gap}
 
 
-MODEL_ROLLOUTS = 2000
-"""Rollouts of the fitted demonstrator model's own stochastic policy (:func:`_model_check`)."""
 
 
 def _model_check(ctx: Context, user: Any, bounds: riskmod.Bounds, demos: dict[str, Any]
@@ -204,7 +202,8 @@ def _model_check(ctx: Context, user: Any, bounds: riskmod.Bounds, demos: dict[st
     if model is None:
         return None
     seeds = np.random.SeedSequence([int(ctx.cfg.rollout.seed), 0x6D6F64656C])  # "model"
-    eps = task.rollout(model, MODEL_ROLLOUTS, seeds, "IRL model")
+    n = min(int(task.model_rollouts), int(ctx.cfg.rollout.n))
+    eps = task.rollout(model, n, seeds, "IRL model")
     returns = eps.returns(float(rc.gamma))
     measured = task.measure(None, eps)
     fm = task.failure_measure
@@ -217,6 +216,23 @@ def _model_check(ctx: Context, user: Any, bounds: riskmod.Bounds, demos: dict[st
     apart = any(c is not None and c["gap"] is not None for c in (within, failure))
     return {"within_fraction": within, "failure": failure, "explains": not apart,
             "rollouts": len(returns)}
+
+
+def _compare_means(demos: float | None, demos_ci: list[float] | None, user: float | None,
+                   user_ci: list[float] | None) -> dict[str, Any]:
+    """A mean measure of the demonstrations against the user policy's, with their t-intervals
+    where known; ``gap`` where the intervals do not overlap."""
+    gap = None
+    if demos_ci and user_ci:
+        gap = "higher" if user_ci[0] > demos_ci[1] else "lower" if user_ci[1] < demos_ci[0] \
+            else None
+    return {"demos": demos, "demos_ci": demos_ci, "user": user, "user_ci": user_ci, "gap": gap}
+
+
+def _mean_cis(per_episode: dict[str, np.ndarray], confidence: float
+              ) -> dict[str, list[float] | None]:
+    return {k: _finite_or_none(stats.mean_interval(v, confidence))
+            for k, v in per_episode.items()}
 
 
 def fidelity(entry: dict[str, Any], failure_measure: str | None, confidence: float,
@@ -245,9 +261,10 @@ def fidelity(entry: dict[str, Any], failure_measure: str | None, confidence: flo
         "within_fraction": within, "failure": failure,
         "mean_return": {"demos": d.get("mean_return"), "demos_ci": d.get("mean_return_ci"),
                         "user": entry.get("mean_return")},
-        "measures": {k: {"demos": d.get(k), "user": entry.get(k)} for k in extra
-                     if k != failure_measure and (d.get(k) is not None or
-                                                  entry.get(k) is not None)},
+        "measures": {k: _compare_means(d.get(k), (d.get("measures_ci") or {}).get(k),
+                                       entry.get(k), (entry.get("measures_ci") or {}).get(k))
+                     for k in extra if k != failure_measure and (
+                         d.get(k) is not None or entry.get(k) is not None)},
         "model": model,
         "far": "riskier" if riskier else "safer" if safer else None,
         "noise": bool(safer and not riskier and model is not None and model["explains"])}
@@ -284,6 +301,8 @@ def irl_axes(ic: Any) -> tuple[str, str]:
     """The IRL curve's objective and the optimiser step it is plotted against."""
     if ic.name == "boltzmann":
         return "Boltzmann-rational IRL: penalised negative log-likelihood", "L-BFGS iteration"
+    if ic.name == "choice":
+        return "choice-model IRL: penalised negative log-likelihood", "L-BFGS iteration"
     if ic.name == "deep_maxent":
         return "deep MaxEnt IRL: negative log-likelihood", "Adam step"
     if ic.name == "sampled":
@@ -372,7 +391,9 @@ def evaluate_outputs(ctx: Context) -> Outputs:
             "demos": {"n": len(demos), "mean_return": float(demo_returns.mean()),
                       "mean_return_ci": _finite_or_none(stats.mean_interval(
                           demo_returns, float(rc.confidence))),
-                      **riskmod.sides(demo_returns, bounds), **task.measure(None, demos)},
+                      **riskmod.sides(demo_returns, bounds), **task.measure(None, demos),
+                      "measures_ci": _mean_cis(task.per_episode(demos), float(rc.confidence))},
+            "measures_ci": _mean_cis(task.per_episode(user_eps), float(rc.confidence)),
             "oracle": _oracle(ctx, name, optimal, bounds, exact, n, seeds)}
         fid = fidelity(entry, task.failure_measure, float(rc.confidence), task.measures,
                        _model_check(ctx, user_arrays, bounds, entry["demos"]))

@@ -90,6 +90,13 @@ class Task(ABC):
     exact: ClassVar[bool] = False
     """Whether the task's model is known: :meth:`return_distribution` exists
     (``risk.method=exact``), and the defaults plan and fit IRL exactly (docs/method.md)."""
+    model_rollouts: ClassVar[int] = 2000
+    """Rollouts of the fitted IRL model's own stochastic policy in the fidelity check (at
+    most ``rollout.n``): enough to set its rates against the demonstrations' far wider
+    intervals."""
+    planner_choices: ClassVar[bool] = False
+    """Whether the task's user policy is a lookahead planner whose candidate actions a choice
+    model can be fitted over (``irl=choice``, the default where the model is unknown)."""
     value_method: ClassVar[str] = "monte_carlo"
     """How :meth:`value` computes ``J``: ``exact`` or ``monte_carlo`` (reported with EVD)."""
 
@@ -169,7 +176,9 @@ class Task(ABC):
         """The policy optimal for the persona's *own* reward, planned exactly: a deterministic
         policy in this task's format (:meth:`return_distribution` and :meth:`rollout` take it),
         whose verdict is the one the demonstrations should lead to (the oracle verdict,
-        docs/method.md). None (the default) where the task cannot plan the persona's reward
+        docs/method.md). A task whose personas are scripted policies rather than rewards
+        (highway's drivers) returns the script itself: the demonstrator, rolled out on the
+        users' seeds. None (the default) where the task cannot plan the persona's reward
         exactly, or the reward is unknown (demonstrations read from a dataset or a recording).
         """
         return None
@@ -284,6 +293,11 @@ class Task(ABC):
     @abstractmethod
     def measure(self, policy: Any | None, episodes: Episodes) -> dict[str, float]:
         """The :attr:`measures` of a policy (None for demonstrations) and its episodes."""
+
+    def per_episode(self, episodes: Episodes) -> dict[str, np.ndarray]:
+        """``[N]`` per-episode values of the :attr:`measures` that are means over episodes
+        (lane changes, speed), for their intervals in the fidelity check; none by default."""
+        return {}
 
     def return_distribution(self, policy: Any, gamma: float) -> Any:
         """The exact return distribution (:class:`~tiebreak.evaluation.exact.ReturnDistribution`)

@@ -57,10 +57,14 @@ class HighwayTask(Task):
     kind = "highway"
     learners: ClassVar[tuple[str, ...]] = ("planner", "dqn")
     measures: ClassVar[dict[str, str]] = {"collision_rate": "collisions",
-                                          "lane_changes": "lane changes"}
+                                          "lane_changes": "lane changes",
+                                          "mean_speed": "speed (m/s)",
+                                          "headway": "headway (s)"}
     failure_measure: ClassVar[str | None] = "collision_rate"
     irl_inputs: ClassVar[tuple[str, ...]] = ("demos", "train")
     relearn_methods: ClassVar[tuple[str, ...]] = ("filter", "tiebreak")
+    planner_choices: ClassVar[bool] = True
+    model_rollouts: ClassVar[int] = 200  # planner episodes: each decision simulates 5 lookaheads
     relearn_epsilon: ClassVar[float] = 1.0  # lookahead units: admits no first action the planner
                                             # expects to crash (a crash forfeits the completion bonus)
 
@@ -74,10 +78,14 @@ class HighwayTask(Task):
         lc, ic = cfg.learner, cfg.irl
         if ic.name == "boltzmann":
             raise ConfigError("irl=boltzmann needs a tabular task (exact backward induction); "
-                              "highway's IRL is sample-based: irl=sampled or irl=deep_maxent")
-        if ic.get("background_per_policy") is None or ic.get("background_epsilon") is None:
+                              "on highway its counterpart is irl=choice (the default), or the "
+                              "sample-based irl=sampled or irl=deep_maxent")
+        sampled = ic.name != "choice"
+        if sampled and (ic.get("background_per_policy") is None
+                        or ic.get("background_epsilon") is None):
             raise ConfigError(f"irl={ic.name} has no background samples on env=highway: its IRL "
-                              "is sample-based (irl=sampled, the default, or irl=deep_maxent)")
+                              "is the choice model (irl=choice, the default) or sample-based "
+                              "(irl=sampled or irl=deep_maxent)")
         hw = cfg.env.highway or {}
         for key, (low, high) in HIGHWAY_RANGES.items():
             v = hw.get(key)
@@ -99,6 +107,16 @@ class HighwayTask(Task):
         else:
             check(lc.timesteps >= 1, "learner.timesteps", ">= 1")
         check(lc.eval_episodes >= 1, "learner.eval_episodes", ">= 1")
+        if ic.name == "choice":
+            for key in ("rounds", "absorbing", "background_per_policy", "background_epsilon"):
+                if ic.get(key) is not None:
+                    raise ConfigError(f"irl.{key} applies to the sample-based IRL (irl=sampled "
+                                      "or irl=deep_maxent), not to irl=choice, highway's "
+                                      "default")
+            if lc.name != "planner":
+                raise ConfigError("irl=choice fits a choice model over the lookahead planner's "
+                                  "candidates: it needs learner=planner (or irl=sampled)")
+            return
         check(ic.background_per_policy >= 1, "irl.background_per_policy", ">= 1")
         if ic.get("absorbing") not in (None, "zero", "learned"):
             raise ConfigError(f"irl.absorbing={ic.absorbing} is unknown: expected zero or learned")
@@ -236,6 +254,13 @@ class HighwayTask(Task):
         spec = {"kind": "scripted", "params": dict(persona.get("driver") or {})}
         return self.episodes(spec, episode_seeds(seeds, n).tolist(), f"demos: {name}")
 
+    def oracle_policy(self, name: str, persona: Mapping[str, Any]) -> dict[str, Any] | None:
+        """A scripted driver: the driver itself, rolled out on the users' seeds (its verdict is
+        the one the demonstrations should lead to); None for recorded or dataset drivers."""
+        if persona.get("recorded") or persona.get("minari"):
+            return None
+        return {"kind": "scripted", "params": dict(persona.get("driver") or {})}
+
     def _background(self, label: str, spec: Mapping[str, Any]) -> Episodes:
         ic = self.cfg.irl
         seeds = episode_seeds(stream(int(ic.seed), "background", label),
@@ -250,7 +275,9 @@ class HighwayTask(Task):
         """Background trajectories (the importance-sampling proposal of the IRL) from the
         uniform policy, an ε-soft optimal policy and, for a scripted persona, its own ε-soft
         driver: nothing of the other personas, so a persona's result does not depend on who
-        else is in the run."""
+        else is in the run. None for ``irl=choice``, which replays the demonstrations."""
+        if self.cfg.irl.name == "choice":
+            return {}
         eps = float(self.cfg.irl.background_epsilon)
         specs = {"random": {"kind": "random"},
                  "optimal": {**self.optimal_policy(upstream["train"]), "epsilon": eps}}
@@ -264,6 +291,8 @@ class HighwayTask(Task):
         from tiebreak.envs.highway import FEATURE_NAMES
 
         ic = self.cfg.irl
+        if ic.name == "choice":
+            return self._recover_choice(demos)
         g = float(ic.gamma)
         bg = Episodes.from_arrays(setup)
         t0 = time.perf_counter()
@@ -307,6 +336,46 @@ class HighwayTask(Task):
                                   **extra_summary},
                          {"irl_s": time.perf_counter() - t0})
 
+    def _recover_choice(self, demos: Episodes) -> Recovered:
+        """``irl=choice`` (:mod:`tiebreak.irl.choice`): replay every demonstration from its
+        reset seed, score every candidate first action of every decision by the lookahead
+        returns of the reward's terms (:func:`~tiebreak.tasks.highway_runner.candidate_features`)
+        and fit the conditional logit of the actions taken."""
+        from tiebreak.irl.choice import choice_irl
+        from tiebreak.tasks.highway_runner import candidate_features_parallel, choice_columns
+
+        ic, name = self.cfg.irl, self.cfg.env.name
+        seeds = demos.extras.get("seeds")
+        if seeds is None or len(seeds) != len(demos) or (np.asarray(seeds) < 0).any():
+            raise ConfigError(f"irl=choice replays each demonstration from its reset seed, and "
+                              f"these on env={name} carry none (a dataset without seeds?): use "
+                              "irl=sampled")
+        t0 = time.perf_counter()
+        try:
+            cand = candidate_features_parallel(
+                self.env_config, self.planner_spec({"kind": "true"}), np.asarray(seeds),
+                demos.actions, demos.lengths, demos.features, plain(self.cfg.runner))
+        except ValueError as err:
+            raise ConfigError(f"irl=choice: {err}: the demonstrations were not recorded on "
+                              f"env={name} as configured (use irl=sampled for them)") from err
+        t1 = time.perf_counter()
+        cols = choice_columns()
+        free = np.array([c == "true" and bool(ic.anchor) for c in cols])
+        res = choice_irl(cand["phi"], cand["chosen"], len(demos), free,
+                         [float(x) for x in ic.l2_grid or []],
+                         None if ic.l2 is None else float(ic.l2), int(ic.iterations),
+                         float(ic.tolerance))
+        th = res.theta
+        arrays = {"theta": th[1:-1], "true": th[:1], "lane_change": th[-1:], "loss": res.loss,
+                  "grad_norm": res.grad_norm}
+        return Recovered(arrays, {"theta": dict(zip(cols, th.tolist(), strict=True)),
+                                  "iterations": len(res.loss), "l2": res.l2,
+                                  "criterion": {f"{k:g}": v for k, v in res.scores.items()},
+                                  "accuracy": res.accuracy, "decisions": res.decisions,
+                                  "nll": res.nll,
+                                  "final_grad_norm": float(res.grad_norm[-1])},
+                         {"irl_s": time.perf_counter() - t0, "replay_s": t1 - t0})
+
     def _round_samples(self, theta: np.ndarray, k: int) -> Episodes:
         """``irl.background_per_policy`` episodes of the ε-soft planner for weights ``theta``
         (round ``k`` of guided cost learning, Finn et al. 2016): background samples where the
@@ -321,6 +390,13 @@ class HighwayTask(Task):
 
     def user_policy(self, recovered: Mapping[str, np.ndarray]) -> dict[str, Any]:
         return self.planner_spec(reward_spec(recovered))
+
+    def model_policy(self, recovered: Mapping[str, np.ndarray]) -> dict[str, Any] | None:
+        """``irl=choice``: the fitted choice model itself, ``P(a) ∝ exp(score(a))`` over the
+        planner's candidates (its rationality is the scale of the weights)."""
+        if self.cfg.irl.name != "choice":
+            return None
+        return {**self.user_policy(recovered), "rationality": 1.0}
 
     def relearn(self, method: DictConfig, user: Mapping[str, np.ndarray], kept: Episodes | None,
                 setup: Mapping[str, np.ndarray], removed: Episodes | None = None
@@ -350,6 +426,11 @@ class HighwayTask(Task):
                        if k.startswith("net_")}
             r = mlp_reward(weights, phi.reshape(-1, phi.shape[-1])).reshape(phi.shape[:2])
         out = (r * episodes.step_mask()).sum(1)
+        if "true" in user:  # irl=choice: a multiple of the true reward, and lane changes
+            out = out + float(np.asarray(user["true"]).ravel()[0]) * episodes.returns(1.0)
+        if "lane_change" in user:
+            lane = np.isin(episodes.actions, (0, 2)) & episodes.step_mask()
+            out = out + float(np.asarray(user["lane_change"]).ravel()[0]) * lane.sum(1)
         if "absorbing" in user:  # irl.absorbing=learned: the steps after a crash
             out = out + float(np.asarray(user["absorbing"]).ravel()[0]) * episodes.absorbed_sums()
         return out
@@ -374,9 +455,26 @@ class HighwayTask(Task):
         return float(episodes.returns(float(self.cfg.risk.gamma)).mean())
 
     def measure(self, policy: Any | None, episodes: Episodes) -> dict[str, float]:
-        lane = np.isin(episodes.actions, (0, 2)) & episodes.step_mask()
         return {"collision_rate": float(episodes.terminated.mean()),
-                "lane_changes": float(lane.sum(1).mean())}
+                **{k: float(v.mean()) for k, v in self.per_episode(episodes).items()}}
+
+    def per_episode(self, episodes: Episodes) -> dict[str, np.ndarray]:
+        """Per-episode lane changes, mean forward speed [m/s] and mean time headway [s] (the
+        gap ahead in the ego lane, capped at ``env.features.max_gap``, over the forward speed;
+        episodes recorded without kinematics have neither)."""
+        mask = episodes.step_mask()
+        out = {"lane_changes": (np.isin(episodes.actions, (0, 2)) & mask).sum(1).astype(float)}
+        kin = episodes.extras.get("kinematics")
+        if kin is None or not np.isfinite(kin[..., 0][mask]).all():
+            return out
+        steps = np.maximum(mask.sum(1), 1)
+        v = np.where(mask, kin[..., 0], 0.0)
+        cap = float(self.env_config["features"].get("max_gap", 100.0))
+        gap = np.minimum(np.nan_to_num(kin[..., 1], nan=cap, posinf=cap), cap)
+        headway = np.where(mask, gap / np.maximum(kin[..., 0], 1.0), 0.0)
+        out["mean_speed"] = v.sum(1) / steps
+        out["headway"] = headway.sum(1) / steps
+        return out
 
     def figures(self, artifacts: Mapping[str, Artifact], personas: list[str]) -> dict[str, Any]:
         """Mean features per step of the optimal policy and of each persona's demonstrations."""
@@ -536,6 +634,9 @@ def reward_spec(out: Mapping[str, Any]) -> dict[str, Any]:
         spec = {"kind": "linear", "theta": [float(x) for x in out["theta"]]}
         if "absorbing" in out:  # irl.absorbing=learned: reward per step after a crash
             spec["absorbing"] = float(np.asarray(out["absorbing"]).ravel()[0])
+        for key in ("true", "lane_change"):  # irl=choice: the true reward's weight, lane changes
+            if key in out:
+                spec[key] = float(np.asarray(out[key]).ravel()[0])
         return spec
     return {"kind": "network", "weights": {k[4:]: np.asarray(v).tolist()
                                            for k, v in out.items() if k.startswith("net_")}}

@@ -35,6 +35,7 @@ import numpy as np
 from tiebreak.trajectories import Episodes
 
 N_ACTIONS = 5
+LANE_CHANGES = (0, 2)  # LANE_LEFT, LANE_RIGHT of DiscreteMetaAction
 
 
 class _Policy:
@@ -45,11 +46,7 @@ class _Policy:
         if self.kind == "planner":
             from tiebreak.learners.planner import LookaheadPlanner
 
-            bonus = 0.0
-            if spec["reward"]["kind"] == "true":  # surviving earns the completion bonus
-                from tiebreak.envs.highway import resolve_config
-
-                bonus = float(resolve_config(env_cfg)["reward"]["completion"])
+            bonus = leaf_bonus(spec["reward"], env_cfg)
             kw = {"depth": int(spec["depth"]), "gamma": float(spec["gamma"]),
                   "prune": tuple(spec["prune"]), "samples": int(spec["samples"]),
                   "leaf_horizon": float(spec.get("leaf_horizon", 10.0)),
@@ -61,7 +58,8 @@ class _Policy:
                 self.impl = TieBreakPlanner(
                     reward_fn({"kind": "true"}, env_cfg), reward_fn(spec["reward"], env_cfg),
                     float(spec["tiebreak"]["epsilon"]),
-                    true_bonus=float(resolve_config(env_cfg)["reward"]["completion"]), **kw)
+                    true_bonus=float(resolve_config(env_cfg)["reward"]["completion"]),
+                    user_bonus=leaf_bonus(spec["reward"], env_cfg), **kw)
             else:
                 self.impl = LookaheadPlanner(reward_fn(spec["reward"], env_cfg),
                                              leaf_bonus=bonus, **kw)
@@ -112,8 +110,20 @@ class _Policy:
         return np.eye(N_ACTIONS)[a]
 
 
+def leaf_bonus(spec: Mapping[str, Any], env_cfg: Mapping[str, Any]) -> float:
+    """What surviving the lookahead earns under reward ``spec``: the completion bonus of the
+    true reward, scaled by its weight in a linear reward that includes it (``"true"``)."""
+    from tiebreak.envs.highway import resolve_config
+
+    weight = 1.0 if spec["kind"] == "true" else float(spec.get("true", 0.0)) if (
+        spec["kind"] == "linear") else 0.0
+    return weight * float(resolve_config(env_cfg)["reward"]["completion"]) if weight else 0.0
+
+
 def reward_fn(spec: Mapping[str, Any], env_cfg: Mapping[str, Any]) -> Callable[[Any, int], float]:
-    """The planner's objective: the true reward, or a linear reward ``theta · phi(s)``, or a
+    """The planner's objective: the true reward, or a linear reward ``theta · phi(s)`` (plus,
+    optionally, ``lane_change`` times the lane-change indicator of the action and ``true``
+    times the true reward, whose completion bonus :func:`leaf_bonus` scales alike), or a
     network of the features. Each has a ``batch(raw, actions)`` form over the raw observables of
     :mod:`tiebreak.envs.batchsim`, so the planner can score all its copies at once."""
     from tiebreak.envs.highway import (
@@ -158,12 +168,20 @@ def reward_fn(spec: Mapping[str, Any], env_cfg: Mapping[str, Any]) -> Callable[[
         network.batch = network_batch
         return network
     theta = np.asarray(spec["theta"], float)
+    w_true, w_lane = float(spec.get("true", 0.0)), float(spec.get("lane_change", 0.0))
+    true = reward_fn({"kind": "true"}, env_cfg) if w_true else None
 
     def linear(env: Any, action: int) -> float:
-        return float(theta @ features(env, cfg["features"]))
+        r = float(theta @ features(env, cfg["features"]))
+        if w_lane:
+            r += w_lane * float(action in LANE_CHANGES)
+        return r + (w_true * true(env, action) if true is not None else 0.0)
 
     def linear_batch(raw: np.ndarray, actions: np.ndarray) -> np.ndarray:
-        return features_batch(raw, cfg["features"]) @ theta
+        r = features_batch(raw, cfg["features"]) @ theta
+        if w_lane:
+            r = r + w_lane * np.isin(actions, LANE_CHANGES)
+        return r + (w_true * true.batch(raw, actions) if true is not None else 0.0)
 
     linear.batch = linear_batch
     if "absorbing" in spec:  # the planner scores the steps after a crash with this reward
@@ -190,7 +208,8 @@ def run_episodes(env_cfg: Mapping[str, Any], spec: Mapping[str, Any], seeds: Seq
             out = {"actions": np.full((N, T), -1, np.int64), "features": np.zeros((N, T + 1, F)),
                    "rewards": np.zeros((N, T)), "terms": np.zeros((N, T, K)),
                    "lengths": np.zeros(N, np.int64), "collided": np.zeros(N, bool),
-                   "logq": np.zeros(N), "seeds": np.asarray(seeds, np.int64)}
+                   "logq": np.zeros(N), "seeds": np.asarray(seeds, np.int64),
+                   "kinematics": np.full((N, T, 2), np.nan)}
         out["features"][i, 0] = info["features"]
         for t in range(T):
             a, logp = policy.act(env, obs)
@@ -198,6 +217,7 @@ def run_episodes(env_cfg: Mapping[str, Any], spec: Mapping[str, Any], seeds: Seq
             out["actions"][i, t], out["rewards"][i, t] = a, r
             out["terms"][i, t] = [info["true_rewards"][k] for k in REWARD_TERMS]
             out["features"][i, t + 1] = info["features"]
+            out["kinematics"][i, t] = info["kinematics"]
             out["logq"][i] += logp
             out["lengths"][i] = t + 1
             if terminated or truncated:
@@ -208,7 +228,8 @@ def run_episodes(env_cfg: Mapping[str, Any], spec: Mapping[str, Any], seeds: Seq
     env.close()
     return Episodes(out["actions"], out["rewards"], out["lengths"], out["collided"],
                     features=out["features"],
-                    extras={"terms": out["terms"], "logq": out["logq"], "seeds": out["seeds"]})
+                    extras={"terms": out["terms"], "logq": out["logq"], "seeds": out["seeds"],
+                            "kinematics": out["kinematics"]})
 
 
 def _worker(args: tuple) -> Episodes:
@@ -238,3 +259,88 @@ def run_parallel(env_cfg: Mapping[str, Any], spec: Mapping[str, Any], seeds: Seq
     batches = run_chunks(_worker, [(dict(env_cfg), dict(spec), p) for p in parts], runner,
                          advance)
     return Episodes.concat(batches)
+
+
+def choice_columns() -> tuple[str, ...]:
+    """The columns of :func:`candidate_features`: the true reward, the features φ, the
+    lane-change indicator."""
+    from tiebreak.envs.highway import FEATURE_NAMES
+
+    return ("true", *FEATURE_NAMES, "lane_change")
+
+
+def _choice_fns(env_cfg: Mapping[str, Any]) -> tuple[list[Any], list[float]]:
+    """One reward per :func:`choice_columns` entry and the leaf bonus of each."""
+    from tiebreak.envs.highway import FEATURE_NAMES
+
+    F = len(FEATURE_NAMES)
+    specs = [{"kind": "true"}, *({"kind": "linear", "theta": np.eye(F)[k].tolist()}
+                                 for k in range(F)),
+             {"kind": "linear", "theta": [0.0] * F, "lane_change": 1.0}]
+    return [reward_fn(s, env_cfg) for s in specs], [leaf_bonus(s, env_cfg) for s in specs]
+
+
+def candidate_features(env_cfg: Mapping[str, Any], planner: Mapping[str, Any],
+                       seeds: Sequence[int], actions: np.ndarray, lengths: np.ndarray,
+                       recorded: np.ndarray | None = None) -> dict[str, np.ndarray]:
+    """Replay each episode (reset seed, its actions) and, at every decision, the planner's
+    lookahead return of every candidate first action under each reward of
+    :func:`choice_columns` (:meth:`~tiebreak.learners.planner.LookaheadPlanner.candidate_returns`,
+    the planner seeded as the user planner of that seed is). Returns ``phi`` ``[N, T, A, K]``
+    (NaN: a no-op candidate or past the episode's end) and ``chosen`` ``[N, T]`` (a no-op
+    lane change, which keeps the lane, counts as IDLE; -1 past the end).
+
+    ``recorded``: the episodes' ``[N, T+1, F]`` features; a replay that leaves them raises
+    ``ValueError`` (another env config, or an episode that is not this simulator's)."""
+    from tiebreak.envs.highway import make_highway_env
+    from tiebreak.learners.planner import IDLE, LookaheadPlanner
+
+    fns, bonuses = _choice_fns(env_cfg)
+    env = make_highway_env(env_cfg)
+    T = int(env.unwrapped.config["duration"] * env.unwrapped.config["policy_frequency"])
+    impl = LookaheadPlanner(fns[0], depth=int(planner["depth"]), gamma=float(planner["gamma"]),
+                            prune=tuple(planner["prune"]), samples=int(planner["samples"]),
+                            leaf_horizon=float(planner.get("leaf_horizon", 10.0)))
+    N = len(seeds)
+    phi = np.full((N, T, N_ACTIONS, len(fns)), np.nan)
+    chosen = np.full((N, T), -1, np.int64)
+    for i, seed in enumerate(seeds):
+        _obs, info = env.reset(seed=int(seed))
+        impl.reseed(int(seed) + 1)  # as _Policy.reset seeds the user planner
+        for t in range(int(lengths[i])):
+            if recorded is not None and not np.allclose(info["features"], recorded[i, t],
+                                                        atol=1e-6):
+                raise ValueError(f"episode {i} (seed {int(seed)}) does not replay: its "
+                                 f"features differ at step {t}")
+            phi[i, t] = impl.candidate_returns(env, fns, bonuses)
+            a = int(actions[i, t])
+            chosen[i, t] = IDLE if a in impl._no_ops(env) else a
+            _obs, _r, terminated, truncated, info = env.step(a)
+            if terminated or truncated:
+                break
+    env.close()
+    return {"phi": phi, "chosen": chosen}
+
+
+def _candidates_worker(args: tuple) -> dict[str, np.ndarray]:
+    return candidate_features(*args)
+
+
+def candidate_features_parallel(env_cfg: Mapping[str, Any], planner: Mapping[str, Any],
+                                seeds: Sequence[int], actions: np.ndarray, lengths: np.ndarray,
+                                recorded: np.ndarray | None = None,
+                                runner: Mapping[str, Any] | None = None
+                                ) -> dict[str, np.ndarray]:
+    """:func:`candidate_features` over chunks of episodes on the configured runner."""
+    from tiebreak.runners import chunk_size, run_chunks
+
+    seeds = [int(s) for s in seeds]
+    chunk = chunk_size(runner)
+    if len(seeds) <= chunk and (runner or {}).get("name", "local") == "local":
+        return candidate_features(env_cfg, planner, seeds, actions, lengths, recorded)
+    cut = range(0, len(seeds), chunk)
+    parts = run_chunks(_candidates_worker, [
+        (dict(env_cfg), dict(planner), seeds[i:i + chunk], actions[i:i + chunk],
+         lengths[i:i + chunk], None if recorded is None else recorded[i:i + chunk])
+        for i in cut], runner)
+    return {k: np.concatenate([p[k] for p in parts]) for k in ("phi", "chosen")}

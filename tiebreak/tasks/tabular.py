@@ -73,6 +73,10 @@ class TabularTask(Task):
 
     @classmethod
     def check_config(cls, cfg: Any) -> None:
+        if cfg.irl.name == "choice":
+            raise ConfigError(f"irl=choice fits a choice model over a lookahead planner's "
+                              f"candidate actions (env=highway); env={cfg.env.name} has a model: "
+                              "irl=boltzmann is its exact counterpart")
         if cfg.relearn.name in ("prior", "failures") and cfg.irl.name != "maxent":
             raise ConfigError(f"relearn={cfg.relearn.name} needs irl=maxent (linear weights to "
                               f"put a prior on or contrast), not irl={cfg.irl.name}")

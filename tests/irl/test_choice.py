@@ -1,0 +1,96 @@
+"""The choice model over a planner's candidates (tiebreak/irl/choice.py): exact derivatives,
+recovery of known weights, and the planner's score being linear in the candidate features."""
+
+import numpy as np
+import pytest
+
+from tiebreak.irl.choice import _flatten, _hessian, _objective, choice_irl
+
+
+def _synthetic(theta, M=4000, A=5, seed=0):
+    rng = np.random.default_rng(seed)
+    phi = rng.normal(size=(M, A, len(theta)))
+    phi[rng.random((M, A)) < 0.15] = np.nan  # candidates the planner does not simulate
+    phi[:, 1] = np.where(np.isnan(phi[:, 1]), 0.0, phi[:, 1])  # IDLE is always one
+    u = np.where(np.isnan(phi[..., 0]), -np.inf, np.nan_to_num(phi) @ theta)
+    p = np.exp(u - u.max(1, keepdims=True))
+    p /= p.sum(1, keepdims=True)
+    chosen = np.array([rng.choice(A, p=q) for q in p])
+    return phi, chosen
+
+
+def test_gradient_and_hessian_are_exact():
+    phi, chosen = _synthetic(np.array([1.0, -0.5, 0.3]), M=300)
+    X, avail, c = _flatten(phi, chosen)
+    theta, l2, n = np.array([0.2, -0.1, 0.4]), np.array([0.0, 0.1, 0.1]), 30
+    _v, g, p = _objective(theta, X, avail, c, n, l2)
+    h = 1e-6
+    fd = [(_objective(theta + h * e, X, avail, c, n, l2)[0]
+           - _objective(theta - h * e, X, avail, c, n, l2)[0]) / (2 * h) for e in np.eye(3)]
+    np.testing.assert_allclose(g, fd, rtol=1e-6, atol=1e-8)
+    H = _hessian(X, p, n)
+    fdh = np.stack([(_objective(theta + h * e, X, avail, c, n, np.zeros(3))[1]
+                     - _objective(theta - h * e, X, avail, c, n, np.zeros(3))[1]) / (2 * h)
+                    for e in np.eye(3)])
+    np.testing.assert_allclose(H, fdh, rtol=1e-5, atol=1e-7)
+
+
+def test_known_weights_are_recovered_and_the_anchor_is_not_shrunk():
+    true = np.array([2.0, -1.0, 0.5])
+    phi, chosen = _synthetic(true)
+    res = choice_irl(phi, chosen.reshape(40, 100), 40, np.array([True, False, False]),
+                     [10.0, 1.0, 0.1, 0.01])
+    np.testing.assert_allclose(res.theta, true, atol=0.15)
+    assert res.decisions == 4000 and 0.3 < res.accuracy < 1.0
+    assert res.l2 < 10.0 and set(res.scores) <= {10.0, 1.0, 0.1, 0.01}
+    strong = choice_irl(phi, chosen, 40, np.array([True, False, False]), [], l2=1e4)
+    assert abs(strong.theta[0]) > 1.0 and np.abs(strong.theta[1:]).max() < 0.05
+
+
+def test_a_demonstrated_action_that_is_no_candidate_is_refused():
+    phi, chosen = _synthetic(np.array([1.0]), M=10)
+    phi[0, chosen[0]] = np.nan
+    with pytest.raises(ValueError, match="not among the planner's candidates"):
+        choice_irl(phi, chosen, 1, np.array([False]), [1.0])
+
+
+def test_the_planners_score_is_linear_in_the_candidate_features():
+    """The user planner of weights ``w`` scores each first action ``w · Phi(a)`` on the same
+    noise sample: the choice model fits the choices that planner makes."""
+    from tiebreak.envs.highway import make_highway_env
+    from tiebreak.learners.planner import LookaheadPlanner
+    from tiebreak.tasks.highway_runner import _choice_fns, leaf_bonus, reward_fn
+
+    cfg = {"highway": {"vehicles_count": 12, "duration": 12}}
+    env = make_highway_env(cfg)
+    env.reset(seed=3)
+    fns, bonuses = _choice_fns(cfg)
+    w = np.array([0.7, 0.1, -0.2, 0.3, 0.0, -0.1, 0.2, 0.5, 0.05, -1.5, -0.8])
+    spec = {"kind": "linear", "theta": w[1:-1].tolist(), "true": w[0], "lane_change": w[-1]}
+    for t in range(4):
+        plain = LookaheadPlanner(reward_fn(spec, cfg), depth=3, samples=1,
+                                 leaf_bonus=leaf_bonus(spec, cfg), seed=t)
+        cand = LookaheadPlanner(fns[0], depth=3, samples=1, seed=t)
+        scores = plain.scores(env)
+        phi = cand.candidate_returns(env, fns, bonuses)
+        ok = np.isfinite(scores)
+        np.testing.assert_array_equal(ok, np.isfinite(phi[:, 0]))
+        np.testing.assert_allclose(phi[ok] @ w, scores[ok], rtol=1e-9, atol=1e-9)
+        env.step(int(np.argmax(scores)))
+
+
+def test_demonstrations_replay_and_a_foreign_episode_is_refused():
+    from tiebreak.tasks.highway_runner import candidate_features, run_episodes
+
+    cfg = {"highway": {"vehicles_count": 10, "duration": 8}}
+    eps = run_episodes(cfg, {"kind": "scripted", "params": {"impulsive": 0.2}}, [5, 6])
+    planner = {"depth": 2, "gamma": 1.0, "prune": [-60.0, 100.0], "samples": 1}
+    out = candidate_features(cfg, planner, eps.extras["seeds"], eps.actions, eps.lengths,
+                             eps.features)
+    made = out["chosen"] >= 0
+    assert made.sum() == eps.lengths.sum() and out["phi"].shape[-1] == 11
+    assert np.isfinite(out["phi"][made][:, 1]).all()  # IDLE is always a candidate
+    wrong = eps.features.copy()
+    wrong[1, 3] += 0.5
+    with pytest.raises(ValueError, match="does not replay"):
+        candidate_features(cfg, planner, eps.extras["seeds"], eps.actions, eps.lengths, wrong)
