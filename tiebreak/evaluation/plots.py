@@ -50,6 +50,31 @@ def return_distributions(name: str, optimal: np.ndarray, before: np.ndarray,
     return fig
 
 
+def user_returns(optimal: np.ndarray, users: dict[str, tuple[np.ndarray, str]],
+                 bounds: Bounds) -> plt.Figure:
+    """Every persona's user policy against the optimal one, with the bounds (the thesis's
+    Figure 5.5): the optimal policy's return density filled, each user's as a line, the label
+    naming its verdict and within fraction."""
+    fig, ax = plt.subplots(figsize=(7, 3.4))
+    every = np.concatenate([optimal, *(r for r, _ in users.values() if r.size)])
+    bins = np.linspace(every.min() - 0.5, every.max() + 0.5, 60)
+    top = bounds.upper if np.isfinite(bounds.upper) else bins[-1]
+    ax.axvspan(bounds.lower, top, color="tab:green", alpha=0.12, label="risk bounds")
+    ax.hist(optimal, bins=bins, density=True, alpha=0.5, color="tab:blue", label="optimal")
+    for (name, (r, verdict)), colour in zip(users.items(), plt.cm.tab10(np.arange(1, 10)),
+                                            strict=False):
+        if r.size:
+            ax.hist(r, bins=bins, density=True, histtype="step", lw=1.6, color=colour,
+                    label=f"{name}: {verdict}")
+    ax.axvline(bounds.lower, color="tab:green", ls="--", lw=1)
+    ax.set_xlabel("true return")
+    ax.set_ylabel("density")
+    ax.set_title("user policies against the optimal policy", fontsize=9)
+    ax.legend(fontsize=7, loc="upper left")
+    fig.tight_layout()
+    return fig
+
+
 DIVERGING = ("RdBu_r", "RdBu", "coolwarm", "bwr", "seismic")
 """Colour maps whose middle means zero: their scale is centred there."""
 

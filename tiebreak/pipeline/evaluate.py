@@ -478,6 +478,7 @@ def plot_outputs(ctx: Context) -> Outputs:
     optimal = ev.arrays("optimal")["returns"]
     figures: dict[str, Any] = {}
     curves = {}
+    users: dict[str, tuple[np.ndarray, str]] = {}
     for name, p in res["personas"].items():
         saved = ev.arrays(f"persona_{name}")
         figures[f"returns_{name}"] = plots.return_distributions(
@@ -485,6 +486,8 @@ def plot_outputs(ctx: Context) -> Outputs:
             (p["within_fraction"], p["after_filter"]["within_fraction"] or 0.0))
         user = arts["irl"].arrays(f"user_{name}")
         curves[name] = (user["loss"], user["grad_norm"])
+        users[name] = (saved["returns_before"], f"{p['verdict']} {p['within_fraction']:.2f}")
+    figures["user_returns"] = plots.user_returns(optimal, users, bounds)
     figures["irl_curves"] = plots.irl_curves(curves, *irl_axes(ctx.cfg.irl))
     figures.update(ctx.task.figures(arts, list(res["personas"])))
     plt.close("all")
