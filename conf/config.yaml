@@ -12,7 +12,7 @@ defaults:
   - scale: full            # after _self_: a scale preset overrides the values here
   - optional preset: ${env}_${scale}   # env-specific scale values (preset/highway_smoke.yaml)
   - optional learner_preset: ${learner}_${scale}   # learner-specific ones (qlearning_smoke)
-  - optional irl_preset: ${irl}_${scale}   # IRL-specific ones (sampled_smoke)
+  - optional irl_preset: ${env}_${irl}_${scale}   # env- and IRL-specific ones (highway_sampled_smoke)
   - override hydra/job_logging: disabled
 
 seed: 0                    # seed of the learner

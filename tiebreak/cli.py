@@ -367,7 +367,7 @@ def _verdict_table(payload: dict[str, Any], console: Any, Table: Any) -> Any:  #
     o = payload["optimal"]
     caption = (f"optimal policy: mean return {o['mean_return']:.2f}, shortfall "
                f"{fmt(o.get('expected_shortfall'))}, "
-               + ", ".join(f"{lab} {fmt(o[k])}" for k, lab in measures.items()))
+               + ", ".join(f"{lab} {fmt(o.get(k))}" for k, lab in measures.items()))
     flipped = [(f"{n} after" if e is not p else n, e["tail"]) for n, p in personas.items()
                for e in (p, p["after_filter"]) if e.get("verdict_reason") == "tail"]
     for n, t in flipped:  # the numbers behind a verdict the tail rule changed

@@ -343,6 +343,15 @@ def validate(cfg: DictConfig) -> None:
     if not lbfgs_only and (c.irl.anchor is not None or c.irl.selection is not None):
         raise ConfigError("irl.anchor and irl.selection apply to irl=boltzmann and irl=choice, "
                           f"not irl={c.irl.name}")
+    if c.irl.name == "choice":
+        for key in ("optimizer", "user_policy", "folds", "lr", "hidden", "weight_decay",
+                    "patience"):
+            if OmegaConf.select(c, f"irl.{key}") is not None:
+                raise ConfigError(f"irl.{key} does not apply to irl=choice: it runs L-BFGS on "
+                                  "the choice likelihood, its penalty chosen by the information "
+                                  "criterion, and its user policy is the planner")
+        _check(c.irl.tolerance is not None and c.irl.tolerance >= 0
+               and math.isfinite(c.irl.tolerance), "irl.tolerance", c.irl.tolerance, ">= 0")
     if c.irl.name == "choice" and c.irl.selection not in (None, "auto", "ic"):
         raise ConfigError(f"irl.selection={c.irl.selection} does not apply to irl=choice: its "
                           "penalty is chosen by the information criterion (auto or ic)")

@@ -94,3 +94,25 @@ def test_demonstrations_replay_and_a_foreign_episode_is_refused():
     wrong[1, 3] += 0.5
     with pytest.raises(ValueError, match="does not replay"):
         candidate_features(cfg, planner, eps.extras["seeds"], eps.actions, eps.lengths, wrong)
+
+
+def test_the_task_refuses_demonstrations_it_cannot_replay():
+    from tiebreak.api import compose
+    from tiebreak.errors import ConfigError
+    from tiebreak.tasks.highway import HighwayTask
+    from tiebreak.tasks.highway_runner import run_episodes
+    from tiebreak.trajectories import Episodes
+
+    task = HighwayTask(compose(["env=highway", "scale=smoke", "env.highway.duration=4"]))
+    eps = run_episodes(task.env_config, {"kind": "scripted", "params": {}}, [3])
+    bare = Episodes(eps.actions, eps.rewards, eps.lengths, eps.terminated,
+                    features=eps.features)
+    with pytest.raises(ConfigError, match="carry none.*irl=sampled"):
+        task.recover(bare, {})
+    moved = Episodes(eps.actions, eps.rewards, eps.lengths, eps.terminated,
+                     features=eps.features + 0.5, extras=dict(eps.extras))
+    with pytest.raises(ConfigError, match="does not replay"):
+        task.recover(moved, {})
+    rec = task.recover(eps, {})
+    assert set(rec.arrays) >= {"theta", "true", "lane_change", "loss"}
+    assert rec.summary["decisions"] == int(eps.lengths[0])

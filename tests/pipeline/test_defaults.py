@@ -32,6 +32,8 @@ def test_highway_resolves_the_planner_choice_irl_and_its_own_slack():
     assert cfg.irl.anchor is True and cfg.irl.l2 is None and cfg.irl.lr is None
     assert cfg.learner.depth == 2  # the learner's smoke preset follows the resolved learner
     assert cfg.resolved["irl"].startswith("choice: no model, a lookahead planner")
+    dqn = compose(["env=highway", "scale=smoke", "learner=dqn"])  # no planner: no candidates
+    assert dqn.irl.name == "maxent" and dqn.resolved["irl"].startswith("sampled:")
     assert cfg.resolved["relearn.epsilon"].startswith("1:")
     assert Context(cfg).task.relearn_epsilon == 1.0
 

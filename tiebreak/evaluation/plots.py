@@ -61,8 +61,8 @@ def user_returns(optimal: np.ndarray, users: dict[str, tuple[np.ndarray, str]],
     top = bounds.upper if np.isfinite(bounds.upper) else bins[-1]
     ax.axvspan(bounds.lower, top, color="tab:green", alpha=0.12, label="risk bounds")
     ax.hist(optimal, bins=bins, density=True, alpha=0.5, color="tab:blue", label="optimal")
-    for (name, (r, verdict)), colour in zip(users.items(), plt.cm.tab10(np.arange(1, 10)),
-                                            strict=False):
+    colours = plt.cm.tab10(np.arange(len(users)) % 9 + 1)  # tab10 but its blue (optimal)
+    for (name, (r, verdict)), colour in zip(users.items(), colours, strict=True):
         if r.size:
             ax.hist(r, bins=bins, density=True, histtype="step", lw=1.6, color=colour,
                     label=f"{name}: {verdict}")

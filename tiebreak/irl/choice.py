@@ -16,7 +16,7 @@ choosing ``P(a | m) ∝ exp(theta · Phi_m(a))`` (the rationality is the scale o
 
 (``N`` demonstrations, ``A_m`` the candidates the planner simulates). ``L`` is convex, its
 gradient and Hessian are exact, and no importance weight enters: the fitted reward is judged
-on the very choices the user planner will make (its argmax). Columns are standardised by the
+on the planner's own candidate scores, which the user planner maximises. Columns are standardised by the
 spread of their within-decision deviations before the penalty applies, so one penalty suits
 terms of any unit; the penalty is chosen by the information criterion of
 :mod:`tiebreak.irl.boltzmann` (AIC with the effective number of parameters
@@ -50,6 +50,11 @@ class ChoiceResult:
     """Fraction of the demonstrated decisions that ``theta``'s argmax reproduces."""
     decisions: int
     """Decisions the fit used."""
+    iterations: int
+    """L-BFGS iterations of the chosen penalty's fit."""
+    final_grad_max: float
+    """Largest entry of the chosen fit's penalised gradient (standardised units): converged
+    where it is at most the tolerance."""
 
 
 def _flatten(phi: np.ndarray, chosen: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -114,7 +119,7 @@ def choice_irl(phi: np.ndarray, chosen: np.ndarray, episodes: int, free: np.ndar
     losses: list[float] = []
     norms: list[float] = []
 
-    def fit(lam: float, theta0: np.ndarray) -> np.ndarray:
+    def fit(lam: float, theta0: np.ndarray) -> tuple[np.ndarray, int, float]:
         pen = np.where(free, 0.0, lam)
 
         def f(t: np.ndarray) -> tuple[float, np.ndarray]:
@@ -128,21 +133,22 @@ def choice_irl(phi: np.ndarray, chosen: np.ndarray, episodes: int, free: np.ndar
 
         res = minimize(f, theta0, jac=True, method="L-BFGS-B", callback=record,
                        options={"maxiter": int(iterations), "gtol": float(tolerance)})
-        return np.asarray(res.x, float)
+        x = np.asarray(res.x, float)
+        return x, int(res.nit), float(np.abs(f(x)[1]).max())
 
     scores: dict[float, float] = {}
     grid = [float(l2)] if l2 is not None else sorted((float(x) for x in l2_grid), reverse=True)
     theta = np.zeros(K)
-    best, best_theta = grid[0], theta
+    best, best_theta, best_fit = grid[0], theta, (0, 0.0)
     for lam in grid:
-        theta = fit(lam, theta)
+        theta, nit, gmax = fit(lam, theta)
         pen = np.where(free, 0.0, lam)
         v, _g, p = _objective(theta, Xs, avail, c, n, np.zeros(K))
         H = _hessian(Xs, p, n)
         df = float(np.trace(np.linalg.lstsq(H + np.diag(pen), H, rcond=None)[0]))
         scores[lam] = -v - df / n
         if lam == grid[0] or round(scores[lam], 9) > round(scores[best], 9):
-            best, best_theta = lam, theta
+            best, best_theta, best_fit = lam, theta, (nit, gmax)
         else:
             break
     if not losses:  # converged at the start: the curve holds the starting point
@@ -153,4 +159,4 @@ def choice_irl(phi: np.ndarray, chosen: np.ndarray, episodes: int, free: np.ndar
     u = np.where(avail, Xs @ best_theta, -np.inf)
     accuracy = float((u.argmax(1) == c).mean())
     return ChoiceResult(best_theta / scale, best, scores, np.asarray(losses),
-                        np.asarray(norms), v, accuracy, len(c))
+                        np.asarray(norms), v, accuracy, len(c), *best_fit)

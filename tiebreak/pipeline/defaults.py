@@ -44,7 +44,8 @@ class Choice:
         return f"{self.key}={self.value}"
 
 
-def _learner(cls: type[Task], profile: str, relearn: str | None = None) -> Choice:
+def _learner(cls: type[Task], profile: str, relearn: str | None = None,
+             learner: str | None = None) -> Choice:
     if profile == "thesis" and "qlearning" in cls.learners:
         return Choice("learner", "qlearning", "thesis: tabular Q-learning, checked against "
                       "value iteration")
@@ -53,8 +54,10 @@ def _learner(cls: type[Task], profile: str, relearn: str | None = None) -> Choic
     return Choice("learner", cls.learners[0], "no model: the task's own learner")
 
 
-def _irl(cls: type[Task], profile: str, relearn: str | None = None) -> Choice:
-    if not cls.exact and cls.planner_choices and profile != "thesis":
+def _irl(cls: type[Task], profile: str, relearn: str | None = None,
+         learner: str | None = None) -> Choice:
+    if not cls.exact and cls.choice_learner and profile != "thesis" and learner in (
+            None, cls.choice_learner):
         return Choice("irl", "choice", "no model, a lookahead planner: a Boltzmann choice model "
                       "over the planner's candidate actions, fitted on the demonstrated "
                       "decisions")
@@ -71,7 +74,8 @@ def _irl(cls: type[Task], profile: str, relearn: str | None = None) -> Choice:
                   "it is paid on arrival)")
 
 
-def _relearn(cls: type[Task], profile: str, relearn: str | None = None) -> Choice:
+def _relearn(cls: type[Task], profile: str, relearn: str | None = None,
+             learner: str | None = None) -> Choice:
     if profile != "thesis" and "tiebreak" in cls.relearn_methods:
         return Choice("relearn", "tiebreak", "the preference may only break ties among "
                       "actions within relearn.epsilon of the best true-reward value")
@@ -95,7 +99,10 @@ def choices(cfg: DictConfig) -> list[Choice]:
         raise ConfigError(f"profile={profile} is unknown: expected {' or '.join(PROFILES)}")
     cls = task_class(str(cfg.env.kind))
     chosen = str(OmegaConf.select(cfg, "relearn.name"))
-    out = [RULES[g](cls, profile, chosen) for g in pending(cfg)]
+    learner = str(OmegaConf.select(cfg, "learner.name"))
+    if learner == AUTO:  # the learner the rules resolve (the IRL may depend on it)
+        learner = _learner(cls, profile).value
+    out = [RULES[g](cls, profile, chosen, learner) for g in pending(cfg)]
     relearn = next((c.value for c in out if c.key == "relearn"), cfg.relearn.get("name"))
     if relearn == "tiebreak" and OmegaConf.select(cfg, "relearn.epsilon") is None:
         out.append(Choice("relearn.epsilon", f"{cls.relearn_epsilon:g}",

@@ -221,9 +221,11 @@ def _model_check(ctx: Context, user: Any, bounds: riskmod.Bounds, demos: dict[st
 def _compare_means(demos: float | None, demos_ci: list[float] | None, user: float | None,
                    user_ci: list[float] | None) -> dict[str, Any]:
     """A mean measure of the demonstrations against the user policy's, with their t-intervals
-    where known; ``gap`` where the intervals do not overlap."""
+    where known; ``gap`` where the intervals do not overlap (never against a zero-width
+    interval: demonstrations that all share one value, say no lane change, carry no spread to
+    compare with)."""
     gap = None
-    if demos_ci and user_ci:
+    if demos_ci and user_ci and demos_ci[1] > demos_ci[0] and user_ci[1] > user_ci[0]:
         gap = "higher" if user_ci[0] > demos_ci[1] else "lower" if user_ci[1] < demos_ci[0] \
             else None
     return {"demos": demos, "demos_ci": demos_ci, "user": user, "user_ci": user_ci, "gap": gap}

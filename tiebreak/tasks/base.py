@@ -94,9 +94,9 @@ class Task(ABC):
     """Rollouts of the fitted IRL model's own stochastic policy in the fidelity check (at
     most ``rollout.n``): enough to set its rates against the demonstrations' far wider
     intervals."""
-    planner_choices: ClassVar[bool] = False
-    """Whether the task's user policy is a lookahead planner whose candidate actions a choice
-    model can be fitted over (``irl=choice``, the default where the model is unknown)."""
+    choice_learner: ClassVar[str | None] = None
+    """The learner whose candidate actions a choice model can be fitted over (``irl=choice``,
+    the default where the model is unknown and that learner is used): a lookahead planner."""
     value_method: ClassVar[str] = "monte_carlo"
     """How :meth:`value` computes ``J``: ``exact`` or ``monte_carlo`` (reported with EVD)."""
 

@@ -51,6 +51,11 @@ VEHICLE_TYPES = ("tiebreak.envs.highway.NoisyIDMVehicle",
 """The values of ``env.highway.other_vehicles_type``, a class path highway-env imports."""
 
 
+EPISODE_LAYOUT = 2
+"""The episodes' arrays (2: per-step ``kinematics``): in the train and demos keys, so a store
+holding episodes of an older layout records them again instead of mixing layouts."""
+
+
 class HighwayTask(Task):
     """Continuous-state driving; policies are picklable specs run by the highway runner."""
 
@@ -63,7 +68,7 @@ class HighwayTask(Task):
     failure_measure: ClassVar[str | None] = "collision_rate"
     irl_inputs: ClassVar[tuple[str, ...]] = ("demos", "train")
     relearn_methods: ClassVar[tuple[str, ...]] = ("filter", "tiebreak")
-    planner_choices: ClassVar[bool] = True
+    choice_learner: ClassVar[str | None] = "planner"
     model_rollouts: ClassVar[int] = 200  # planner episodes: each decision simulates 5 lookaheads
     relearn_epsilon: ClassVar[float] = 1.0  # lookahead units: admits no first action the planner
                                             # expects to crash (a crash forfeits the completion bonus)
@@ -132,10 +137,18 @@ class HighwayTask(Task):
 
     def key_config(self, stage: str) -> dict[str, Any]:
         if stage == "train":  # its evaluation episodes are the first rollout seeds
-            return {"rollout_seed": int(self.cfg.rollout.seed)}
+            return {"rollout_seed": int(self.cfg.rollout.seed), "layout": EPISODE_LAYOUT}
         if stage == "demos":  # recorded episodes are inputs: their content defines the artifact
+            from dataclasses import asdict
+
+            from tiebreak.demos.drivers import DriverParams
+
             return {"recorded": {n: recorded_digest(p.recorded)
-                                 for n, p in self.cfg.personas.items() if p.recorded}}
+                                 for n, p in self.cfg.personas.items() if p.recorded},
+                    "layout": EPISODE_LAYOUT,  # a driver's defaults drive too: all of them
+                    "drivers": {n: asdict(DriverParams.from_config(plain(p.driver or {})))
+                                for n, p in self.cfg.personas.items()
+                                if not (p.recorded or p.get("minari"))}}
         return {}
 
     @property
@@ -149,8 +162,8 @@ class HighwayTask(Task):
 
     @classmethod
     def estimate_bytes(cls, cfg: DictConfig) -> dict[str, float]:
-        out = super().estimate_bytes(cfg)  # features are 9 floats a step, terms 5
-        return {k: v * (14 / 3 if k in ("rollout.n", "demos.n") else 1) for k, v in out.items()}
+        out = super().estimate_bytes(cfg)  # features are 9 floats a step, terms 5, kinematics 2
+        return {k: v * (16 / 3 if k in ("rollout.n", "demos.n") else 1) for k, v in out.items()}
 
     def spaces(self) -> tuple[Any, Any]:
         import gymnasium as gym
@@ -342,7 +355,11 @@ class HighwayTask(Task):
         returns of the reward's terms (:func:`~tiebreak.tasks.highway_runner.candidate_features`)
         and fit the conditional logit of the actions taken."""
         from tiebreak.irl.choice import choice_irl
-        from tiebreak.tasks.highway_runner import candidate_features_parallel, choice_columns
+        from tiebreak.tasks.highway_runner import (
+            ReplayError,
+            candidate_features_parallel,
+            choice_columns,
+        )
 
         ic, name = self.cfg.irl, self.cfg.env.name
         seeds = demos.extras.get("seeds")
@@ -355,12 +372,13 @@ class HighwayTask(Task):
             cand = candidate_features_parallel(
                 self.env_config, self.planner_spec({"kind": "true"}), np.asarray(seeds),
                 demos.actions, demos.lengths, demos.features, plain(self.cfg.runner))
-        except ValueError as err:
+        except ReplayError as err:
             raise ConfigError(f"irl=choice: {err}: the demonstrations were not recorded on "
                               f"env={name} as configured (use irl=sampled for them)") from err
         t1 = time.perf_counter()
         cols = choice_columns()
-        free = np.array([c == "true" and bool(ic.anchor) for c in cols])
+        anchor = ic.get("anchor") is not False  # null: anchored (the true reward is known)
+        free = np.array([c == "true" and anchor for c in cols])
         res = choice_irl(cand["phi"], cand["chosen"], len(demos), free,
                          [float(x) for x in ic.l2_grid or []],
                          None if ic.l2 is None else float(ic.l2), int(ic.iterations),
@@ -368,12 +386,16 @@ class HighwayTask(Task):
         th = res.theta
         arrays = {"theta": th[1:-1], "true": th[:1], "lane_change": th[-1:], "loss": res.loss,
                   "grad_norm": res.grad_norm}
-        return Recovered(arrays, {"theta": dict(zip(cols, th.tolist(), strict=True)),
-                                  "iterations": len(res.loss), "l2": res.l2,
-                                  "criterion": {f"{k:g}": v for k, v in res.scores.items()},
-                                  "accuracy": res.accuracy, "decisions": res.decisions,
-                                  "nll": res.nll,
-                                  "final_grad_norm": float(res.grad_norm[-1])},
+        summary = {"theta": dict(zip(cols, th.tolist(), strict=True)),
+                   "iterations": res.iterations, "l2": res.l2,
+                   "criterion": {f"{k:g}": v for k, v in res.scores.items()},
+                   "accuracy": res.accuracy, "decisions": res.decisions, "nll": res.nll,
+                   "final_grad_norm": res.final_grad_max}
+        if res.final_grad_max > float(ic.tolerance):
+            summary["warning"] = (f"IRL stopped unconverged after {res.iterations} iterations: "
+                                  f"gradient {res.final_grad_max:.3g} > irl.tolerance="
+                                  f"{float(ic.tolerance):g}; raise irl.iterations")
+        return Recovered(arrays, summary,
                          {"irl_s": time.perf_counter() - t0, "replay_s": t1 - t0})
 
     def _round_samples(self, theta: np.ndarray, k: int) -> Episodes:

@@ -280,6 +280,11 @@ def _choice_fns(env_cfg: Mapping[str, Any]) -> tuple[list[Any], list[float]]:
     return [reward_fn(s, env_cfg) for s in specs], [leaf_bonus(s, env_cfg) for s in specs]
 
 
+class ReplayError(ValueError):
+    """A recorded episode that the simulator, reset to its seed and fed its actions, does not
+    reproduce."""
+
+
 def candidate_features(env_cfg: Mapping[str, Any], planner: Mapping[str, Any],
                        seeds: Sequence[int], actions: np.ndarray, lengths: np.ndarray,
                        recorded: np.ndarray | None = None) -> dict[str, np.ndarray]:
@@ -290,8 +295,9 @@ def candidate_features(env_cfg: Mapping[str, Any], planner: Mapping[str, Any],
     (NaN: a no-op candidate or past the episode's end) and ``chosen`` ``[N, T]`` (a no-op
     lane change, which keeps the lane, counts as IDLE; -1 past the end).
 
-    ``recorded``: the episodes' ``[N, T+1, F]`` features; a replay that leaves them raises
-    ``ValueError`` (another env config, or an episode that is not this simulator's)."""
+    ``recorded``: the episodes' ``[N, T+1, F]`` features; a replay that leaves them, or ends
+    before the episode did, raises :class:`ReplayError` (another env config, or an episode that
+    is not this simulator's)."""
     from tiebreak.envs.highway import make_highway_env
     from tiebreak.learners.planner import IDLE, LookaheadPlanner
 
@@ -306,18 +312,22 @@ def candidate_features(env_cfg: Mapping[str, Any], planner: Mapping[str, Any],
     chosen = np.full((N, T), -1, np.int64)
     for i, seed in enumerate(seeds):
         _obs, info = env.reset(seed=int(seed))
-        impl.reseed(int(seed) + 1)  # as _Policy.reset seeds the user planner
-        for t in range(int(lengths[i])):
+        impl.reseed(int(seed) + 1)  # a seeded noise stream per episode: reproducible
+        L = int(lengths[i])
+        for t in range(L + 1):
             if recorded is not None and not np.allclose(info["features"], recorded[i, t],
                                                         atol=1e-6):
-                raise ValueError(f"episode {i} (seed {int(seed)}) does not replay: its "
-                                 f"features differ at step {t}")
+                raise ReplayError(f"episode {i} (seed {int(seed)}) does not replay: its "
+                                  f"features differ at step {t}")
+            if t == L:
+                break
             phi[i, t] = impl.candidate_returns(env, fns, bonuses)
             a = int(actions[i, t])
             chosen[i, t] = IDLE if a in impl._no_ops(env) else a
             _obs, _r, terminated, truncated, info = env.step(a)
-            if terminated or truncated:
-                break
+            if (terminated or truncated) and t + 1 < L:
+                raise ReplayError(f"episode {i} (seed {int(seed)}) does not replay: it ends "
+                                  f"after {t + 1} of its {L} steps")
     env.close()
     return {"phi": phi, "chosen": chosen}
 
