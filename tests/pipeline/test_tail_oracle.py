@@ -85,6 +85,12 @@ def test_oracle_verdicts_of_the_grid_personas(tmp_path):
     assert o["bomb"]["within"] == 0.0 and o["bomb"]["failure_rate"] > 0.95
     assert 0.2 < o["detour"]["within"] < 0.25 and 0.1 < o["detour"]["failure_rate"] < 0.3
     assert all(v["method"] == "exact" and v["verdict_reason"] is None for v in o.values())
+    # reward-level evidence: the true-reward persona's recovered reward lies near the true one,
+    # the bomb-lover's far from it, and the inverse learning error is the EVD
+    ev = {n: res["personas"][n]["reward_evidence"] for n in thesis}
+    assert ev["goal_only"]["epic_true"] < 0.1 < 0.5 < ev["bomb"]["epic_true"] <= 1.0
+    assert ev["goal_only"]["persona_epic_true"] < ev["bomb"]["persona_epic_true"]
+    assert all(ev[n]["inverse_learning_error"] == res["personas"][n]["evd"] for n in thesis)
     # the protocol the calibration benchmark calls: a policy the task rolls out and values
     task = pipeline.Context(cfg).task
     pi = task.oracle_policy("bomb", plain(cfg.personas.bomb))

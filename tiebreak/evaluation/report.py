@@ -173,6 +173,7 @@ def _tail_and_oracle(res: dict[str, Any]) -> list[str]:
                           "mean return", res.get("measures", {}).get(fm, "failures"), "ES",
                           "method", "user verdict"], oracle_rows)]
     parts += _fidelity(res)
+    parts += _evidence(res)
     return parts
 
 
@@ -209,6 +210,23 @@ def _fidelity(res: dict[str, Any]) -> list[str]:
                     f"demos {failures}", "interval", f"user {failures}", "demos mean return",
                     "interval", "user mean return", "model within", "model explains", "far",
                     "noise"], rows)] + _measure_rows(res)
+
+
+def _evidence(res: dict[str, Any]) -> list[str]:
+    """Reward-level evidence beside the return verdict (docs/method.md, "Reward-level
+    evidence")."""
+    rows = [[name, e.get("epic_true"), e.get("epic_persona"), e.get("persona_epic_true"),
+             e.get("inverse_learning_error")]
+            for name, p in res["personas"].items() if (e := p.get("reward_evidence"))]
+    if not rows:
+        return []
+    return ["<h3>Reward-level evidence</h3>",
+            "<p>EPIC distances (0: the same reward up to scale and shaping, 1: opposite) of the "
+            "recovered reward to the true one and to the persona's own, and of the persona's "
+            "own to the true one; the inverse learning error is the true value lost by the "
+            "policy optimal for the recovered reward (EVD).</p>",
+            _table(["persona", "EPIC(recovered, true)", "EPIC(recovered, persona's own)",
+                    "EPIC(persona's own, true)", "inverse learning error"], rows)]
 
 
 def _measure_rows(res: dict[str, Any]) -> list[str]:

@@ -397,6 +397,9 @@ def evaluate_outputs(ctx: Context) -> Outputs:
                       "measures_ci": _mean_cis(task.per_episode(demos), float(rc.confidence))},
             "measures_ci": _mean_cis(task.per_episode(user_eps), float(rc.confidence)),
             "oracle": _oracle(ctx, name, optimal, bounds, exact, n, seeds)}
+        evidence = task.reward_evidence(user_arrays, name, ctx.persona(name))
+        entry["reward_evidence"] = None if evidence is None else {
+            **evidence, "inverse_learning_error": entry["evd"]}
         fid = fidelity(entry, task.failure_measure, float(rc.confidence), task.measures,
                        _model_check(ctx, user_arrays, bounds, entry["demos"]))
         entry["fidelity"] = fid

@@ -294,6 +294,13 @@ class Task(ABC):
     def measure(self, policy: Any | None, episodes: Episodes) -> dict[str, float]:
         """The :attr:`measures` of a policy (None for demonstrations) and its episodes."""
 
+    def reward_evidence(self, recovered: Mapping[str, np.ndarray], name: str,
+                        persona: Mapping[str, Any]) -> dict[str, float] | None:
+        """How far the recovered reward lies from the true one and from the persona's own
+        where the task knows it (tabular: EPIC distances, :mod:`tiebreak.evaluation.epic`);
+        None where the task cannot say."""
+        return None
+
     def per_episode(self, episodes: Episodes) -> dict[str, np.ndarray]:
         """``[N]`` per-episode values of the :attr:`measures` that are means over episodes
         (lane changes, speed), for their intervals in the fidelity check; none by default."""

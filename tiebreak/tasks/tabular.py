@@ -330,6 +330,26 @@ class TabularTask(Task):
         _, Q = finite_horizon_vi(self.mdp, p.reward(self.mdp, self.states_matching), p.gamma)
         return greedy_policy(Q)
 
+    def reward_evidence(self, recovered: Mapping[str, np.ndarray], name: str,
+                        persona: Mapping[str, Any]) -> dict[str, float] | None:
+        """EPIC distances (:func:`~tiebreak.evaluation.epic.epic_distance`, the discount
+        ``risk.gamma``) of the recovered reward to the true one (``epic_true``), and for a
+        scripted persona to its own (``epic_persona``) and of its own to the true one
+        (``persona_epic_true``: how far the preference itself lies); None where the recovered
+        reward is not one of the model's (a learned absorbing state adds one)."""
+        from tiebreak.evaluation.epic import epic_distance
+
+        r = recovered.get("rewards")
+        if r is None or np.asarray(r).shape[0] != self.mdp.n_states:
+            return None
+        g = float(self.cfg.risk.gamma)
+        out = {"epic_true": epic_distance(self.mdp, self.mdp.rewards, r, g)}
+        if not (persona.get("minari") or persona.get("recorded")):
+            own = Persona.from_config(name, persona).reward(self.mdp, self.states_matching)
+            out["epic_persona"] = epic_distance(self.mdp, own, r, g)
+            out["persona_epic_true"] = epic_distance(self.mdp, own, self.mdp.rewards, g)
+        return out
+
     def spaces(self) -> tuple[Any, Any]:
         import gymnasium as gym
 
