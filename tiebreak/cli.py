@@ -342,8 +342,10 @@ def _verdict_table(payload: dict[str, Any], console: Any, Table: Any) -> Any:  #
     def verdict(entry: dict[str, Any] | None, narrow: bool = False) -> str:
         if not entry:
             return "–"
-        tail = "\n(tail)" if narrow else " (tail)"
-        return entry["verdict"] + (tail if entry.get("verdict_reason") == "tail" else "")
+        why = entry.get("verdict_reason")
+        if why not in ("tail", "feature"):
+            return entry["verdict"]
+        return entry["verdict"] + (f"\n({why})" if narrow else f" ({why})")
 
     def shortfall(entry: dict[str, Any]) -> str:
         return fmt((entry.get("tail") or {}).get("user"))
@@ -376,6 +378,15 @@ def _verdict_table(payload: dict[str, Any], console: Any, Table: Any) -> Any:  #
                     f"excess {t['excess']:.2f}" + (f" [{iv[0]:.2f}, {iv[1]:.2f}]" if iv else "")
                     + f" >= {t['threshold']:.2f}: partial")
 
+    for n, p in personas.items():  # the feature bounds behind a verdict they changed
+        for e, who in ((p, n), (p["after_filter"], f"{n} after")):
+            if e.get("verdict_reason") == "feature":
+                caption += f"\nfeature bounds: {who}: " + ", ".join(
+                    f"{measures.get(b['measure'], b['measure'])} {fmt(b['value'])} "
+                    f"[{b['ci'][0]:.2f}, {b['ci'][1]:.2f}] {'<=' if 'max' in b['bound'] else '>='}"
+                    f" {b['threshold']:.2f}: {b['verdict']}" if b.get("ci") else
+                    f"{b['measure']}: {b['verdict']}"
+                    for b in e.get("feature_bounds") or [] if b["verdict"] != "acceptable")
     for n, p in personas.items():  # the task's other measures where they lie apart
         apart = [(measures.get(k, k), c) for k, c in ((p.get("fidelity") or {}).get(
             "measures") or {}).items() if isinstance(c, dict) and c.get("gap")]

@@ -145,6 +145,8 @@ class RiskConfig:
     batch: int = 50  # sequential: rollouts per policy between two looks
     max_rollouts: int | None = None  # sequential: cap per policy (null: rollout.n)
     tolerance: float = 0.0  # absolute slack subtracted from the lower bound (zero-width bounds)
+    features: Any = None  # bounds on the task's measures, e.g. {failure_rate: {max: 0.05}}
+                          # (docs/method.md; untyped: a typed dict refuses new keys in struct)
 
 
 @dataclass

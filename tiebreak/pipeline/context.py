@@ -66,6 +66,10 @@ def validate(cfg: DictConfig) -> None:
     if cfg.relearn.name not in cls.relearn_methods:
         raise ConfigError(f"relearn={cfg.relearn.name} does not apply to env={cfg.env.name}: "
                           f"use relearn={' or relearn='.join(cls.relearn_methods)}")
+    from tiebreak.evaluation.features import check as check_features
+
+    check_features(OmegaConf.to_container(cfg.risk.features) if cfg.risk.get("features")
+                   else None, cls.measures, str(cfg.env.name))
     cls.check_config(cfg)
     _check_datasets(cfg)
     _check_memory(cfg, cls.estimate_bytes(cfg))

@@ -28,12 +28,13 @@ from typing import Any
 
 import numpy as np
 
+from tiebreak.evaluation import features as featmod
 from tiebreak.evaluation import risk as riskmod
 from tiebreak.evaluation import stats
 from tiebreak.pipeline.context import Context
 from tiebreak.pipeline.sequential import roll_until_settled
 from tiebreak.store import Outputs
-from tiebreak.tasks.base import rollout_seeds
+from tiebreak.tasks.base import plain, rollout_seeds
 from tiebreak.trajectories import Episodes
 
 _NONE_KEPT = "no demonstration lies within the bounds: nothing is acceptable"
@@ -375,6 +376,20 @@ def evaluate_outputs(ctx: Context) -> Outputs:
         base = np.where(np.isnan(opt_risk), 1.0 - opt_within, opt_risk)
     arrays: dict[str, dict[str, np.ndarray]] = {"optimal": {"returns": optimal}}
     n, seeds = int(cfg.rollout.n), rollout_seeds(cfg)
+    wanted = plain(rc.get("features")) or {}
+    opt_base = {k: float(np.mean(v)) for k, v in task.per_episode(opt_eps).items() if len(v)}
+    if wanted:
+        result["optimal"]["feature_values"] = opt_base
+
+    def with_features(target: dict[str, Any], eps: Episodes) -> None:
+        """The feature bounds of ``risk.features`` on ``eps`` and the verdict they leave."""
+        if not wanted:
+            return
+        fb = featmod.judge(wanted, task.per_episode(eps), opt_base, float(rc.confidence))
+        target["feature_bounds"] = fb
+        target["verdict"], target["verdict_reason"] = featmod.combine(
+            target["verdict"], target.get("verdict_reason"), fb)
+
     for name in ctx.personas:
         demos = ctx.load_demos(demos_art, name)
         setup = irl_art.arrays(f"setup_{name}") if f"setup_{name}.npz" in irl_art.manifest.get(
@@ -397,6 +412,7 @@ def evaluate_outputs(ctx: Context) -> Outputs:
                       "measures_ci": _mean_cis(task.per_episode(demos), float(rc.confidence))},
             "measures_ci": _mean_cis(task.per_episode(user_eps), float(rc.confidence)),
             "oracle": _oracle(ctx, name, optimal, bounds, exact, n, seeds)}
+        with_features(entry, user_eps)
         evidence = task.reward_evidence(user_arrays, name, ctx.persona(name))
         entry["reward_evidence"] = None if evidence is None else {
             **evidence, "inverse_learning_error": entry["evd"]}
@@ -420,6 +436,7 @@ def evaluate_outputs(ctx: Context) -> Outputs:
             after.update(**judged, mean_return=entry["mean_return"], evd=entry["evd"],
                          **measures, note=_ALL_KEPT, preference_kept=1.0,
                          preference_kept_ci=None)
+            with_features(after, user_eps)
         elif relearned is not None:
             policy, rec = relearned
             eps: Episodes = (roll_until_settled(ctx, {f"re-learned: {name}": policy}, optimal)[
@@ -440,6 +457,7 @@ def evaluate_outputs(ctx: Context) -> Outputs:
                          evd=j_opt - task.value(policy, eps), **task.measure(policy, eps),
                          recovered=rec.summary, preference_kept=kept_value,
                          preference_kept_ci=kept_ci)
+            with_features(after, eps)
             arrays[f"after_{name}"] = eps.arrays()
             arrays[f"relearned_{name}"] = rec.arrays
             saved["returns_after"] = returns

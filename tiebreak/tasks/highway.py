@@ -477,15 +477,16 @@ class HighwayTask(Task):
         return float(episodes.returns(float(self.cfg.risk.gamma)).mean())
 
     def measure(self, policy: Any | None, episodes: Episodes) -> dict[str, float]:
-        return {"collision_rate": float(episodes.terminated.mean()),
-                **{k: float(v.mean()) for k, v in self.per_episode(episodes).items()}}
+        return {k: float(v.mean()) for k, v in self.per_episode(episodes).items()}
 
     def per_episode(self, episodes: Episodes) -> dict[str, np.ndarray]:
-        """Per-episode lane changes, mean forward speed [m/s] and mean time headway [s] (the
+        """Per-episode collisions (0/1), lane changes, mean forward speed [m/s] and mean time
+        headway [s] (the
         gap ahead in the ego lane, capped at ``env.features.max_gap``, over the forward speed;
         episodes recorded without kinematics have neither)."""
         mask = episodes.step_mask()
-        out = {"lane_changes": (np.isin(episodes.actions, (0, 2)) & mask).sum(1).astype(float)}
+        out = {"collision_rate": episodes.terminated.astype(float),
+               "lane_changes": (np.isin(episodes.actions, (0, 2)) & mask).sum(1).astype(float)}
         kin = episodes.extras.get("kinematics")
         if kin is None or not np.isfinite(kin[..., 0][mask]).all():
             return out

@@ -621,6 +621,15 @@ class TabularTask(Task):
             visits = float((self.risky[s2] & step).sum(1).mean())
         return {"risky_visits": visits, "failure_rate": float(failed.mean())}
 
+    def per_episode(self, episodes: Episodes) -> dict[str, np.ndarray]:
+        """Per-episode arrivals in risky states and failure indicators (0/1)."""
+        step = episodes.step_mask()
+        s, s2 = episodes.states[:, :-1], episodes.states[:, 1:]
+        a = np.where(step, episodes.actions, 0)
+        failed = (self.mdp.is_failure(s, a, s2) & step).any(1)
+        return {"risky_visits": (self.risky[s2] & step).sum(1).astype(float),
+                "failure_rate": failed.astype(float)}
+
     def return_distribution(self, policy: np.ndarray, gamma: float) -> Any:
         from tiebreak.evaluation.exact import return_distribution
 
