@@ -64,7 +64,7 @@ def test_highway_config_errors(tmp_path):
     assert bad.returncode == 2 and "irl.absorbing=sink is unknown" in bad.stderr
     bad = run_cli("run", "env=highway", "irl.rounds=3", cwd=tmp_path)  # the default: choice
     assert bad.returncode == 2 and "not to irl=choice" in bad.stderr
-    bad = run_cli("run", "env=highway", "learner=dqn", cwd=tmp_path)
+    bad = run_cli("run", "env=highway", "learner=dqn", "irl=choice", cwd=tmp_path)
     assert bad.returncode == 2 and "needs learner=planner" in bad.stderr
     bad = run_cli("run", "env=highway", "irl=deep_maxent", "irl.absorbing=learned", cwd=tmp_path)
     assert bad.returncode == 2 and "needs irl=sampled" in bad.stderr

@@ -39,8 +39,11 @@ def test_round_trip_gives_identical_arrays_and_verdicts(tmp_path, env, personas)
                            check=True).stdout)
     for entry in b["personas"].values():
         assert entry["oracle"] is None  # a dataset's reward is unknown: no oracle verdict
+        assert "epic_persona" not in entry["reward_evidence"]  # nor a distance to it
     for entry in (*a["personas"].values(), *b["personas"].values()):
         entry.pop("oracle")
+        for key in ("epic_persona", "persona_epic_true"):  # the scripted persona's own reward
+            entry["reward_evidence"].pop(key, None)
     assert a["personas"] == b["personas"] and a["bounds"] == b["bounds"]
     demos = sorted((tmp_path / "outputs" / "demos").glob("*/"))
     assert len(demos) == 2  # the imported set is its own artifact (keyed by the files' hash)

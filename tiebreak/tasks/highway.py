@@ -205,8 +205,19 @@ class HighwayTask(Task):
         return {"highway": e["highway"], "noise": e["noise"], "reward": e["reward"],
                 "features": e["features"]}
 
+    @cached_property
+    def _planner_config(self) -> Any:
+        """The lookahead settings of user policies: the learner's where it is the planner, else
+        (``learner=dqn`` trains the optimal policy only) the planner group's own defaults."""
+        if self.cfg.learner.name == "planner":
+            return self.cfg.learner
+        from importlib import resources
+
+        return OmegaConf.create(resources.files("tiebreak.conf").joinpath(
+            "learner", "planner.yaml").read_text())
+
     def planner_spec(self, reward: dict[str, Any]) -> dict[str, Any]:
-        lc = self.cfg.learner
+        lc = self._planner_config
         return {"kind": "planner", "reward": reward, "depth": int(lc.depth),
                 "samples": int(lc.samples), "resample_top": int(lc.resample_top),
                 "prune": [float(x) for x in lc.prune], "gamma": float(lc.gamma)}
