@@ -70,7 +70,7 @@ BAD = [
     (["irl=boltzmann", "irl.user_policy=mode"], "irl=boltzmann plans with the hard backup"),
     (["irl=maxent", "irl.absorbing=sometimes"], "irl.absorbing=sometimes is unknown"),
     (["env=highway", "irl=boltzmann"], "irl=boltzmann needs a tabular task"),
-    (["env=cliff_walking", "irl.anchor=true"], "irl.anchor=true needs a true reward paid on"),
+    (["env=seals_cliffworld", "irl.anchor=true"], "irl.anchor=true needs a true reward paid on"),
 ]
 
 

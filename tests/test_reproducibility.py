@@ -36,3 +36,18 @@ def test_two_runs_are_byte_identical(tmp_path):
                         v.pop(k, None)
             m["summary"].pop("train_s", None)
         assert ma == mb, mf
+
+
+def test_personas_judged_on_threads_give_the_sequential_result(tmp_path):
+    """The evaluate loop judges a tabular task's personas on runner.workers threads; every
+    number (and the order of warnings and arrays) is the one-thread run's."""
+    from tiebreak import pipeline
+    from tiebreak.api import compose
+
+    out = []
+    for workers in (1, 2):
+        cfg = compose(["scale=smoke", f"artifacts.root={tmp_path / str(workers)}",
+                       "plots=false", f"runner.workers={workers}"])
+        art = pipeline.run(cfg)
+        out.append((json.dumps(art.summary, sort_keys=True), sorted(art.manifest["files"])))
+    assert out[0] == out[1]

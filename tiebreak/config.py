@@ -62,6 +62,8 @@ class EnvConfig:
     id: str | None = None
     kwargs: dict[str, Any] = field(default_factory=dict)
     failure: dict[str, Any] = field(default_factory=dict)
+    # toy-text features=factored: the state index's mixed-radix digits and their one-hot groups
+    factors: dict[str, Any] = field(default_factory=dict)
     # highway (kind=highway): highway-env's own config, control noise, true reward
     highway: dict[str, Any] = field(default_factory=dict)
     noise: dict[str, float] = field(default_factory=dict)

@@ -13,5 +13,8 @@ env:
   id: Taxi-v4
   kwargs: {}
   horizon: 200                      # Taxi-v4's own time limit
-  features: state                   # IRL features: one-hot per model state
+  features: factored                # IRL features: one-hot over the state index's digit groups
+  factors:
+    radix: [5, 5, 5, 4]             # taxi row, taxi column, passenger (R G Y B; 4 aboard), destination
+    groups: [[0, 1, 2]]             # taxi cell x passenger (125 weights), and the shadow arrivals
   failure: {reward_at_most: -10}    # an illegal pickup or drop-off

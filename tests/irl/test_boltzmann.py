@@ -306,3 +306,39 @@ def test_personas_fit_on_threads_as_they_fit_one_by_one(tmp_path):
     task2.recover = failing
     with pytest.raises(ValueError, match="boom"):
         task2.recover_all(jobs)
+
+
+def test_a_preconditioned_lbfgs_reaches_the_same_minimum_in_fewer_steps():
+    """With the Hessian as preconditioner L-BFGS runs where the curvature is the identity: an
+    ill-conditioned quadratic (condition number 1e6) is solved in a few steps instead of
+    dozens, to the same point, and the tolerance is still the gradient's in ``theta``."""
+    from tiebreak.irl.optim import lbfgs_to_tolerance
+
+    rng = np.random.default_rng(0)
+    Q, _ = np.linalg.qr(rng.normal(size=(12, 12)))
+    A = (Q * np.logspace(-3, 3, 12)) @ Q.T
+    b = rng.normal(size=12)
+
+    def f(th):
+        return 0.5 * th @ A @ th - b @ th, A @ th - b
+
+    plain, pre = (lbfgs_to_tolerance(f, np.zeros(12), 1000, 1e-6, precondition=P)
+                  for P in (None, A))
+    want = np.linalg.solve(A, b)  # |theta - want| <= |gradient| / 1e-3
+    theta, losses, norms = pre
+    assert norms[-1] <= 1e-6 and np.isclose(norms[-1], np.linalg.norm(f(theta)[1]))
+    np.testing.assert_allclose(theta, want, rtol=0, atol=1e-3)
+    assert len(losses) <= 5 < len(plain[1]) // 4  # plain: dozens of steps (and short of it)
+    singular = np.zeros((12, 12))  # no Cholesky factor: plain L-BFGS
+    np.testing.assert_array_equal(lbfgs_to_tolerance(f, np.zeros(12), 1000, 1e-6,
+                                                     precondition=singular)[0], plain[0])
+
+
+def test_the_criterion_walk_gives_the_unpreconditioned_fit():
+    """The penalty path's preconditioned, looser fits and the chosen fit's last leg land where
+    a plain fit to the tolerance at the chosen penalty lands."""
+    m = tiny_mdp(4, S=8, A=3, H=9, F=5)
+    demos = Persona("x", 3.0, ()).demonstrate(m, m.rewards, 40, seed=2)
+    res = boltzmann_irl_mdp(m, demos, 1.0, selection="ic", tol=1e-7)
+    direct = boltzmann_irl_mdp(m, demos, 1.0, l2=res.l2, l2_grid=[res.l2], tol=1e-7)
+    np.testing.assert_allclose(res.theta, direct.theta, atol=1e-4)

@@ -49,7 +49,7 @@ def test_vectorised_exponential_matches_libm():
     """The passes' own exponential (vectorised; libm's is scalar here) is within 1 ulp of
     numpy's over the whole range it meets, 1 exactly at 0, 0 at or below -700 (also for -inf
     and values whose 2^k would not be a normal float), on lengths that leave a vector tail."""
-    from tiebreak.irl.maxent import _exp_nonpositive
+    from tiebreak.irl.vecmath import exp_nonpositive as _exp_nonpositive
 
     rng = np.random.default_rng(0)
     x = np.concatenate([-rng.exponential(3.0, 10_001), -rng.uniform(0, 800, 10_001),

@@ -44,6 +44,40 @@ def test_model_pays_what_the_table_pays(env_id, kwargs):
     u = gym.make(env_id, **kwargs).unwrapped
     mdp, origin = table_model(u.P, u.initial_state_distrib, 50)
     _table_check(u.P, mdp, origin)
+    assert mdp.arrival  # with its shadows every state has one arrival reward: anchorable
+
+
+def test_taxi_factored_features_express_its_personas_in_few_weights():
+    """Taxi's default features: one-hot over taxi cell x passenger (125) and one indicator per
+    shadow arrival kind (the -10 illegal moves, the +20 drop-off); a shadow has its original's
+    digits; the sightseer's four centre states (passenger aboard, any destination) share one
+    weight; the true reward is the anchor's."""
+    task = Context(compose(["env=taxi"])).task
+    phi, mdp, origin = task.mdp.features, task.mdp, task._model[1]
+    assert phi.shape == (mdp.n_states, 127) and task.anchored
+    assert (phi[: task.n_env, :125].sum(1) == 1).all() and not phi[mdp.sink].any()
+    shadow = np.arange(mdp.n_states - 1) >= task.n_env
+    assert (phi[:-1][shadow, :125] == phi[origin[:-1][shadow], :125]).all()
+    assert phi[:-1][shadow, 125:].sum(1).min() == 1 and not phi[: task.n_env, 125:].any()
+    kinds = {float(mdp.rewards[m]) for m in np.flatnonzero(phi[:, 125])} | {
+        float(mdp.rewards[m]) for m in np.flatnonzero(phi[:, 126])}
+    assert kinds == {-10.0, 20.0}
+    assert len({int(np.argmax(phi[s, :125])) for s in task.states_matching("s256").tolist()
+                + [257, 258, 259]}) == 1
+
+
+@pytest.mark.parametrize("factors, message", [
+    ("{radix: [5, 5, 5, 5], groups: [[0, 1]]}", "product is the env's 500 states"),
+    ("{radix: [5, 5, 5, 4], groups: [[0, 4]]}", "digit positions 0-3"),
+    ("{radix: [5, 5, 5, 4], groups: []}", "digit positions 0-3"),
+])
+def test_bad_factors_are_refused_in_one_line(tmp_path, factors, message):
+    bad = run_cli("run", "env=taxi", f"env.factors={factors}", cwd=tmp_path)
+    assert bad.returncode == 2 and message in bad.stderr, bad.stderr
+    assert len(bad.stderr.strip().splitlines()) == 1
+    assert not (tmp_path / "outputs" / "train").exists()
+    bad = run_cli("run", "env=cliff_walking", "env.features=factored", cwd=tmp_path)
+    assert bad.returncode == 2 and "needs env.factors" in bad.stderr
 
 
 def test_cliff_falls_become_a_shadow_start_state():

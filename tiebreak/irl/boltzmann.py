@@ -46,7 +46,6 @@ from scipy.sparse import issparse
 from tiebreak.irl.maxent import (
     MaxEntResult,
     _Abandoned,
-    _exp_nonpositive,
     _on_threads,
     _reachable,
     _sparse,
@@ -54,6 +53,7 @@ from tiebreak.irl.maxent import (
     hstack_features,
 )
 from tiebreak.irl.optim import lbfgs_to_tolerance
+from tiebreak.irl.vecmath import exp_nonpositive
 from tiebreak.mdp import TabularMDP
 from tiebreak.trajectories import Episodes
 
@@ -106,7 +106,7 @@ def _backward(nxt, prob, r, absorbing, gamma, tau, reach, off, ds, da, dw, M, G,
             Mx[n] = m
             idx[n] = s
             n += 1
-        _exp_nonpositive(X, n * A, fb, ib)
+        exp_nonpositive(X, n * A, fb, ib)
         for j in range(n):
             s = idx[j]
             base = j * A
@@ -280,7 +280,8 @@ class BoltzmannModel:
 
 
 def _fit(model: BoltzmannModel, phi: Any, st: _Steps, l2: np.ndarray, theta: np.ndarray,
-         iterations: int, tol: float) -> tuple[np.ndarray, list[float], list[float]]:
+         iterations: int, tol: float, precondition: np.ndarray | None = None
+         ) -> tuple[np.ndarray, list[float], list[float]]:
     """L-BFGS on ``nll(phi theta) + 1/2 sum_i l2_i theta_i^2`` (``l2 [F]``: 0 for a weight
     outside the penalty) from ``theta`` until the gradient norm is at most ``tol`` (or
     ``iterations`` steps, or no further decrease)."""
@@ -289,7 +290,7 @@ def _fit(model: BoltzmannModel, phi: Any, st: _Steps, l2: np.ndarray, theta: np.
         assert rbar is not None
         return v + 0.5 * float(th @ (l2 * th)), np.asarray(phi.T @ rbar, float) + l2 * th
 
-    return lbfgs_to_tolerance(f, theta, iterations, tol)
+    return lbfgs_to_tolerance(f, theta, iterations, tol, precondition=precondition)
 
 
 CV_TOLERANCE = 10.0
@@ -364,6 +365,19 @@ def _hessian(model: BoltzmannModel, phi: Any, st: _Steps, theta: np.ndarray,
     return 0.5 * (H + H.T)
 
 
+def _clipped(H: np.ndarray) -> np.ndarray:
+    """``H`` with its negative eigenvalues set to 0 (positive semi-definite)."""
+    w, V = np.linalg.eigh(H)
+    return (V * np.maximum(w, 0.0)) @ V.T
+
+
+def _curvature(Hp: np.ndarray, l2: np.ndarray) -> np.ndarray:
+    """The penalised loss's Hessian estimate for a preconditioner: the clipped Hessian of the
+    nll at a nearby fit plus the penalty, with a ridge that keeps it positive definite."""
+    B = Hp + np.diag(l2)
+    return B + np.eye(len(B)) * (1e-8 * max(1.0, float(np.trace(B)) / len(B)))
+
+
 def _select_ic(model: BoltzmannModel, phi: Any, demos: Episodes, st: _Steps, free: np.ndarray,
                grid: list[float], iterations: int, tol: float, scores: dict[float, float]
                ) -> tuple[float, tuple[np.ndarray, list[float], list[float]]]:
@@ -374,29 +388,35 @@ def _select_ic(model: BoltzmannModel, phi: Any, demos: Episodes, st: _Steps, fre
     negative log-likelihood at ``theta_l``, the loss ``l`` penalises, its negative eigenvalues
     clipped; the same trace as the summed one's against ``N l``; Moody 1992,
     Konishi & Kitagawa 1996), asymptotically the leave-one-out score (Stone 1977) at one fit
-    and ``F`` passes per penalty instead of ``folds`` fits. Every penalty is fitted to ``tol``
-    on all the demonstrations, warm-started from the previous one; the walk stops at the first
-    penalty that scores lower than the one before, ties to the stronger. Returns the chosen
-    penalty and its fit (:func:`_fit`'s result: it is the final fit)."""
+    and ``F`` passes per penalty instead of ``folds`` fits. Every penalty is fitted on all the
+    demonstrations to ``CV_TOLERANCE x tol`` (a score needs a few digits: the criterion moves
+    by about the squared gradient norm over the curvature), warm-started from the previous
+    one; the walk stops at the first penalty that scores lower than the one before, ties to
+    the stronger. The chosen penalty's fit then goes on to ``tol``. Returns the chosen penalty
+    and that fit (:func:`_fit`'s result, its curves the two legs': it is the final fit)."""
     n = max(1, len(demos))
     fit = (np.zeros(phi.shape[1]), [], [])
     best, best_fit = grid[0], fit
+    Hp = None  # the clipped Hessian at the previous penalty's fit: the next fit's preconditioner
     for lam in grid:
         l2 = np.where(free, 0.0, lam)
-        fit = _fit(model, phi, st, l2, fit[0], iterations, tol)
+        fit = _fit(model, phi, st, l2, fit[0], iterations, CV_TOLERANCE * tol,
+                   None if Hp is None else _curvature(Hp, l2))
         theta = fit[0]
         v, rbar = model.nll(phi @ theta, st)
         assert rbar is not None
-        H = _hessian(model, phi, st, theta, np.asarray(phi.T @ rbar, float))
-        w, V = np.linalg.eigh(H)
-        Hp = (V * np.maximum(w, 0.0)) @ V.T
+        Hp = _clipped(_hessian(model, phi, st, theta, np.asarray(phi.T @ rbar, float)))
         df = float(np.trace(np.linalg.lstsq(Hp + np.diag(l2), Hp, rcond=None)[0]))
         scores[lam] = -float(v) - df / n
         if lam == grid[0] or round(scores[lam], 9) > round(scores[best], 9):
-            best, best_fit = lam, fit
+            best, best_fit, best_hp = lam, fit, Hp
         else:
             break
-    return best, best_fit
+    l2 = np.where(free, 0.0, best)
+    left = iterations - (len(best_fit[1]) - 1)  # the chosen fit's steps, both legs, at most
+    theta, losses, norms = _fit(model, phi, st, l2, best_fit[0], max(0, left), tol,
+                                _curvature(best_hp, l2))
+    return best, (theta, best_fit[1] + losses[1:], best_fit[2] + norms[1:])
 
 
 def _sparse_if_mostly_zero(phi: Any) -> Any:

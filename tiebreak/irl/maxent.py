@@ -41,6 +41,7 @@ import numpy as np
 from scipy.sparse import issparse
 
 from tiebreak.irl.optim import Adam, lbfgs_to_tolerance
+from tiebreak.irl.vecmath import exp_nonpositive
 from tiebreak.mdp import SparseTransitions, TabularMDP
 from tiebreak.trajectories import Episodes
 
@@ -123,47 +124,6 @@ def _reachable(nxt, prob, absorbing, reach):
                         reach[t + 1, nxt[s, a, k]] = 1
     return reach
 
-# exp(x) for x <= 0 in loops LLVM vectorises (this machine's libm exp is scalar and numpy
-# has no SIMD double exp for AVX2): the Cody-Waite reduction x = k ln2 + r, |r| <= ln2/2,
-# e^r by its Taylor polynomial of degree 13 (truncation below 5e-18), 2^k from the exponent
-# bits; within 1 ulp of libm's (tested), about 1.15 ulp of the exact value at worst
-_SHIFT = 6755399441055744.0  # 1.5 * 2^52: adding it rounds to an integer in the low bits
-_SHIFT_BITS = 0x4338000000000000  # its bit pattern
-_LOG2E = 1.4426950408889634
-_LN2_HI = 6.93147180369123816490e-01  # ln 2 in two parts: k * _LN2_HI is exact
-_LN2_LO = 1.90821492927058770002e-10
-
-@numba.njit(cache=True, nogil=True)
-def _exp_nonpositive(x, n, fb, ib):
-    """``x[:n] <- exp(x[:n])`` for ``x <= 0``; 0 at or below ``-700`` (a probability of 0
-    for every purpose here, and subnormal floats downstream would slow every pass
-    several-fold). ``fb``, ``ib``: one scratch buffer seen as float64 and as int64.
-    ``exp(0) = 1`` exactly."""
-    for i in range(n):  # (clamped: 2^k stays a normal float where the result is 0)
-        fb[i] = max(x[i], -708.0) * _LOG2E + _SHIFT
-    for i in range(n):
-        k = fb[i] - _SHIFT
-        r = (max(x[i], -708.0) - k * _LN2_HI) - k * _LN2_LO
-        p = 1.0 / 6227020800.0
-        p = p * r + 1.0 / 479001600.0
-        p = p * r + 1.0 / 39916800.0
-        p = p * r + 1.0 / 3628800.0
-        p = p * r + 1.0 / 362880.0
-        p = p * r + 1.0 / 40320.0
-        p = p * r + 1.0 / 5040.0
-        p = p * r + 1.0 / 720.0
-        p = p * r + 1.0 / 120.0
-        p = p * r + 1.0 / 24.0
-        p = p * r + 1.0 / 6.0
-        p = p * r + 0.5
-        p = p * r + 1.0
-        p = p * r + 1.0
-        x[i] = p if x[i] > -700.0 else 0.0
-    for i in range(n):  # 2^k: k + 1023 in the exponent field (k >= -1021)
-        ib[i] = (ib[i] - _SHIFT_BITS + 1023) << 52
-    for i in range(n):
-        x[i] *= fb[i]
-
 @numba.njit(cache=True, fastmath=False, nogil=True)
 def _soft_passes_sparse(nxt, prob, r, absorbing, p0, H, gamma, reach, pi, V, D, Dn, visits):
     S, A, K = nxt.shape
@@ -205,7 +165,7 @@ def _soft_passes_sparse(nxt, prob, r, absorbing, p0, H, gamma, reach, pi, V, D, 
             M[n] = m
             idx[n] = s
             n += 1
-        _exp_nonpositive(X, n * A, fb, ib)  # all of step t's at once: vectorised
+        exp_nonpositive(X, n * A, fb, ib)  # all of step t's at once: vectorised
         for j in range(n):
             s = idx[j]
             base = j * A

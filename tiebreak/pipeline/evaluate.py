@@ -390,7 +390,11 @@ def evaluate_outputs(ctx: Context) -> Outputs:
         target["verdict"], target["verdict_reason"] = featmod.combine(
             target["verdict"], target.get("verdict_reason"), fb)
 
-    for name in ctx.personas:
+    def judge_persona(name: str) -> tuple[dict[str, Any], dict[str, np.ndarray],
+                                          dict[str, Any], str | None]:
+        """One persona's verdict, fidelity and remedy: its entry, saved arrays, the
+        re-learned policy's arrays and its fidelity warning (personas share nothing)."""
+        extra: dict[str, Any] = {}
         demos = ctx.load_demos(demos_art, name)
         setup = irl_art.arrays(f"setup_{name}") if f"setup_{name}.npz" in irl_art.manifest.get(
             "files", {}) else {}
@@ -419,9 +423,6 @@ def evaluate_outputs(ctx: Context) -> Outputs:
         fid = fidelity(entry, task.failure_measure, float(rc.confidence), task.measures,
                        _model_check(ctx, user_arrays, bounds, entry["demos"]))
         entry["fidelity"] = fid
-        w = fidelity_warning(name, fid)
-        if w:
-            warnings.append(w)
         saved: dict[str, np.ndarray] = {
             "true_returns": demo_returns, "kept": keep, "returns_before": before,
             **{f"{k}_before": v for k, v in task.policy_arrays(user_policy).items()}}
@@ -458,8 +459,8 @@ def evaluate_outputs(ctx: Context) -> Outputs:
                          recovered=rec.summary, preference_kept=kept_value,
                          preference_kept_ci=kept_ci)
             with_features(after, eps)
-            arrays[f"after_{name}"] = eps.arrays()
-            arrays[f"relearned_{name}"] = rec.arrays
+            extra[f"after_{name}"] = eps.arrays()
+            extra[f"relearned_{name}"] = rec.arrays
             saved["returns_after"] = returns
             saved.update({f"{k}_after": v for k, v in task.policy_arrays(policy).items()})
         else:
@@ -480,7 +481,24 @@ def evaluate_outputs(ctx: Context) -> Outputs:
                  "visit_probability": float(visit[c])} for c in order[:3]
                 if np.isfinite(excess[c]) and visit[c] > 0.01 and excess[c] > 0]
             saved["excess_out_of_bounds"] = excess
+        return entry, saved, extra, fidelity_warning(name, fid)
+
+    # the personas on threads where the task's evaluation is array work that releases the GIL
+    # (tabular: exact distributions, vectorised rollouts); results in persona order
+    names = list(ctx.personas)
+    workers = min(task.evaluate_workers(), len(names))
+    if workers > 1:
+        from concurrent.futures import ThreadPoolExecutor
+
+        with ThreadPoolExecutor(workers) as pool:
+            judged_all = list(pool.map(judge_persona, names))
+    else:
+        judged_all = [judge_persona(name) for name in names]
+    for name, (entry, saved, extra, warning) in zip(names, judged_all, strict=True):
+        if warning:
+            warnings.append(warning)
         result["personas"][name] = entry
+        arrays.update(extra)
         arrays[f"persona_{name}"] = saved
     return Outputs(arrays=arrays, json={"result": result}, summary=result)
 

@@ -241,6 +241,13 @@ class Task(ABC):
             done(i + 1)
         return out
 
+    def evaluate_workers(self) -> int:
+        """Personas the evaluate loop judges at once, on threads: 1 here (a simulator's
+        rollouts already fill the runner's processes). A task whose evaluation is array work
+        that releases the GIL, and whose methods are safe to call from several threads at
+        once, may raise it."""
+        return 1
+
     def relearn(self, method: DictConfig, user: Mapping[str, np.ndarray], kept: Episodes | None,
                 setup: Mapping[str, np.ndarray], removed: Episodes | None = None
                 ) -> tuple[Any, Recovered] | None:

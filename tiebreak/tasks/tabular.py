@@ -402,6 +402,13 @@ class TabularTask(Task):
                 return 1
         return threads(self.cfg.get("runner"))
 
+    def evaluate_workers(self) -> int:
+        """``runner.workers`` threads: a persona's evaluation is exact distributions and
+        vectorised rollouts (numpy and numba release the GIL), and the model it reads is
+        built before the threads start."""
+        _ = self.mdp.matrix, self.optimum, self.risky, self.anchored  # cached once, shared
+        return threads(self.cfg.get("runner"))
+
     def recover_all(self, jobs: Sequence[tuple[Episodes, Mapping[str, np.ndarray]]],
                     done: Callable[[int], None] = lambda n: None) -> list[Recovered]:
         """:meth:`recover` on every pair, on :meth:`irl_workers` threads (the IRL passes

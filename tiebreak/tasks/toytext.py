@@ -124,8 +124,59 @@ def table_model(P: Mapping[int, Mapping[int, list]], start: np.ndarray, horizon:
     features = np.eye(S)[:, : S - 1]
     origin_arr = np.append(np.asarray(origin), -1)
     labels = tuple([f"s{o}" if m < n_env else f"s{o}'" for m, o in enumerate(origin)] + ["sink"])
-    mdp = TabularMDP(T, R, terminal, p0, int(horizon), features, sink, labels, fail)
+    mdp = TabularMDP(T, _arrival_form(T, R), terminal, p0, int(horizon), features, sink, labels,
+                     fail)
     return mdp, origin_arr
+
+
+def _arrival_form(T: np.ndarray, R: np.ndarray) -> np.ndarray:
+    """``R [S, A, S]`` as the arrival reward ``r [S]`` where every transition into a state pays
+    that state's one reward, else ``R`` itself. With the shadow states every model state has one
+    arrival kind, so a toy-text table is always paid on arrival (which lets Boltzmann-rational
+    IRL anchor on the true reward, docs/method.md)."""
+    reached = T > 0
+    r = np.where(reached, R, -np.inf).max(axis=(0, 1))
+    r = np.where(np.isfinite(r), r, 0.0)  # a state nothing enters (a start state): any value
+    if np.array_equal(np.where(reached, R, 0.0), np.where(reached, r[None, None, :], 0.0)):
+        return r
+    return R
+
+
+def factored_features(origin: np.ndarray, n_env: int, rewards: np.ndarray,
+                      terminal: np.ndarray, factors: Mapping[str, Any]) -> np.ndarray:
+    """``[S, F]`` features of an env whose state index is a mixed-radix number
+    (``factors.radix``, most significant digit first: Taxi's taxi row, column, passenger,
+    destination): one one-hot block per group of digits (``factors.groups``), over the group's
+    joint value, and one indicator per kind ``(reward, terminal)`` of shadow arrival (Taxi's
+    illegal moves and the drop-off). A shadow has its original's digits; the sink none."""
+    radix = [int(x) for x in factors.get("radix") or []]
+    groups = [[int(i) for i in g] for g in factors.get("groups") or []]
+    if not radix or any(b < 1 for b in radix) or int(np.prod(radix)) != n_env:
+        raise ConfigError(f"env.factors.radix={radix}: expected positive digit sizes whose "
+                          f"product is the env's {n_env} states")
+    flat = [i for g in groups for i in g]
+    if not groups or any(not g for g in groups) or any(i < 0 or i >= len(radix) for i in flat):
+        raise ConfigError(f"env.factors.groups={groups}: expected non-empty lists of digit "
+                          f"positions 0-{len(radix) - 1}")
+    S = len(origin)
+    live = origin >= 0
+    digits = np.zeros((S, len(radix)), np.int64)
+    digits[live] = np.stack(np.unravel_index(origin[live], radix), axis=1)
+    blocks = []
+    for g in groups:
+        sizes = [radix[i] for i in g]
+        value = np.ravel_multi_index(tuple(digits[:, i] for i in g), sizes)
+        block = np.zeros((S, int(np.prod(sizes))))
+        block[np.flatnonzero(live), value[live]] = 1.0
+        blocks.append(block)
+    shadow = np.flatnonzero(live & (np.arange(S) >= n_env))
+    kinds = sorted({(float(rewards[m]), bool(terminal[m])) for m in shadow})
+    if kinds and np.ndim(rewards) == 1:
+        block = np.zeros((S, len(kinds)))
+        for j, kind in enumerate(kinds):
+            block[[m for m in shadow if (float(rewards[m]), bool(terminal[m])) == kind], j] = 1.0
+        blocks.append(block)
+    return np.hstack(blocks)
 
 
 class RegisteredTask(TabularTask):
@@ -186,6 +237,14 @@ class ToyTextTask(RegisteredTask):
 
     kind = "toytext"
     example_id = "CliffWalking-v1"
+    feature_kinds = ("state", "factored")
+
+    @classmethod
+    def check_config(cls, cfg: Any) -> None:
+        super().check_config(cfg)
+        if "factored" in str(cfg.env.features).split("+") and not cfg.env.get("factors"):
+            raise ConfigError("env.features=factored needs env.factors: {radix: [digit sizes of "
+                              "the state index], groups: [[digit positions], ...]} (docs/tasks.md)")
 
     def check_env(self, env: Any) -> None:
         if not isinstance(getattr(env.unwrapped, "P", None), dict):
@@ -208,7 +267,13 @@ class ToyTextTask(RegisteredTask):
         pass about 30x slower than its successor lists)."""
         from tiebreak.mdp import validate_mdp
 
-        mdp = self._model[0]
+        mdp, origin = self._model
+        kinds = str(self.cfg.env.features).split("+")
+        if kinds != ["state"]:  # "state" is the table's own one-hot
+            blocks = [mdp.features if k == "state" else factored_features(
+                origin, self.n_env, mdp.rewards, mdp.terminal, plain(self.cfg.env.factors))
+                for k in kinds]
+            mdp = replace(mdp, features=np.hstack(blocks))
         if mdp.n_states >= SPARSE_FROM:
             mdp = replace(mdp, transitions=SparseTransitions.from_dense(mdp.transitions))
         try:
