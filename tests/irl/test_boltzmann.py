@@ -335,8 +335,8 @@ def test_a_preconditioned_lbfgs_reaches_the_same_minimum_in_fewer_steps():
 
 
 def test_the_criterion_walk_gives_the_unpreconditioned_fit():
-    """The penalty path's preconditioned, looser fits and the chosen fit's last leg land where
-    a plain fit to the tolerance at the chosen penalty lands."""
+    """The penalty path's preconditioned fits land where a plain fit to the tolerance at the
+    chosen penalty lands."""
     m = tiny_mdp(4, S=8, A=3, H=9, F=5)
     demos = Persona("x", 3.0, ()).demonstrate(m, m.rewards, 40, seed=2)
     res = boltzmann_irl_mdp(m, demos, 1.0, selection="ic", tol=1e-7)

@@ -388,19 +388,18 @@ def _select_ic(model: BoltzmannModel, phi: Any, demos: Episodes, st: _Steps, fre
     negative log-likelihood at ``theta_l``, the loss ``l`` penalises, its negative eigenvalues
     clipped; the same trace as the summed one's against ``N l``; Moody 1992,
     Konishi & Kitagawa 1996), asymptotically the leave-one-out score (Stone 1977) at one fit
-    and ``F`` passes per penalty instead of ``folds`` fits. Every penalty is fitted on all the
-    demonstrations to ``CV_TOLERANCE x tol`` (a score needs a few digits: the criterion moves
-    by about the squared gradient norm over the curvature), warm-started from the previous
-    one; the walk stops at the first penalty that scores lower than the one before, ties to
-    the stronger. The chosen penalty's fit then goes on to ``tol``. Returns the chosen penalty
-    and that fit (:func:`_fit`'s result, its curves the two legs': it is the final fit)."""
+    and ``F`` passes per penalty instead of ``folds`` fits. Every penalty is fitted to ``tol``
+    on all the demonstrations, warm-started from the previous one and preconditioned by the
+    Hessian its score computed (:func:`_curvature`); the walk stops at the first penalty that
+    scores lower than the one before, ties to the stronger. Returns the chosen penalty and its
+    fit (:func:`_fit`'s result: it is the final fit)."""
     n = max(1, len(demos))
     fit = (np.zeros(phi.shape[1]), [], [])
     best, best_fit = grid[0], fit
     Hp = None  # the clipped Hessian at the previous penalty's fit: the next fit's preconditioner
     for lam in grid:
         l2 = np.where(free, 0.0, lam)
-        fit = _fit(model, phi, st, l2, fit[0], iterations, CV_TOLERANCE * tol,
+        fit = _fit(model, phi, st, l2, fit[0], iterations, tol,
                    None if Hp is None else _curvature(Hp, l2))
         theta = fit[0]
         v, rbar = model.nll(phi @ theta, st)
@@ -409,14 +408,10 @@ def _select_ic(model: BoltzmannModel, phi: Any, demos: Episodes, st: _Steps, fre
         df = float(np.trace(np.linalg.lstsq(Hp + np.diag(l2), Hp, rcond=None)[0]))
         scores[lam] = -float(v) - df / n
         if lam == grid[0] or round(scores[lam], 9) > round(scores[best], 9):
-            best, best_fit, best_hp = lam, fit, Hp
+            best, best_fit = lam, fit
         else:
             break
-    l2 = np.where(free, 0.0, best)
-    left = iterations - (len(best_fit[1]) - 1)  # the chosen fit's steps, both legs, at most
-    theta, losses, norms = _fit(model, phi, st, l2, best_fit[0], max(0, left), tol,
-                                _curvature(best_hp, l2))
-    return best, (theta, best_fit[1] + losses[1:], best_fit[2] + norms[1:])
+    return best, best_fit
 
 
 def _sparse_if_mostly_zero(phi: Any) -> Any:
