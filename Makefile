@@ -5,7 +5,7 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 DEV_STAMP := $(VENV)/.installed-dev
 
-.PHONY: run test lint bench bench-highway bench-drivers bench-highway-fidelity bench-scale bench-targets bench-calibration bench-peers clean
+.PHONY: run test lint bench bench-highway bench-drivers bench-highway-fidelity bench-segments bench-scale bench-targets bench-calibration bench-peers clean
 
 LOG := $(VENV)/install.log
 # set-up output goes to $(LOG), and is shown only when a step fails
@@ -59,6 +59,9 @@ bench-peers: $(STAMP) $(PEERS)/.installed  ## tiebreak's MaxEnt IRL vs imitation
 
 bench-highway: $(STAMP)  ## the default highway pipeline end to end, timed per stage
 	$(BIN)/python bench/bench_highway.py
+
+bench-segments: $(STAMP)  ## segment filtering against filter and tiebreak (bench/out/segments.json)
+	$(BIN)/python bench/bench_segments.py
 
 bench-drivers: $(STAMP)  ## the scripted highway drivers over 300 seeds, with and without the jam escape
 	$(BIN)/python bench/bench_drivers.py

@@ -4,7 +4,7 @@ import pytest
 
 from tiebreak import pipeline
 from tiebreak.api import compose
-from tiebreak.mdp import expected_return
+from tiebreak.mdp import expected_return, finite_horizon_vi
 
 
 @pytest.fixture(scope="module")
@@ -13,7 +13,7 @@ def results(tmp_path_factory):
     base = ["scale=smoke", f"artifacts.root={root}", "plots=false"]
     return {m: (compose([*base, f"relearn={m}"]),
                 pipeline.run(compose([*base, f"relearn={m}"])).summary)
-            for m in ("filter", "tiebreak")}
+            for m in ("filter", "tiebreak", "segments")}
 
 
 def test_tiebreak_keeps_the_preference_and_drops_the_risk(results):
@@ -84,3 +84,46 @@ def test_relearn_methods_are_validated(tmp_path):
     assert bad.returncode == 2 and "relearn=prior does not apply to env=highway" in bad.stderr
     bad = run_cli("run", "relearn=tiebreak", "relearn.epsilon=-1", cwd=tmp_path)
     assert bad.returncode == 2 and "relearn.epsilon=-1.0 is out of range" in bad.stderr
+    bad = run_cli("run", "relearn=segments", "irl=maxent", cwd=tmp_path)
+    assert bad.returncode == 2 and "relearn=segments needs irl=boltzmann" in bad.stderr
+    assert len(bad.stderr.strip().splitlines()) == 1
+    bad = run_cli("run", "env=highway", "relearn=segments", cwd=tmp_path)
+    assert bad.returncode == 2 and "relearn=segments does not apply to env=highway" in bad.stderr
+
+
+def test_segments_drop_the_decisions_beyond_the_slack(results):
+    """Segment filtering keeps, of every demonstration, the decisions whose true-reward value
+    is within the slack of the best: an optimal episode keeps all of them, a costlier first
+    action is dropped; the bomb-lover's risky choices are dropped and what is left of its
+    demonstrations is the evidence; Boltzmann-rational IRL reads only the kept steps."""
+    import numpy as np
+
+    from tiebreak.irl.boltzmann import _steps
+    from tiebreak.trajectories import STEP_KEEP, Episodes
+
+    cfg, res = results["segments"]
+    ctx = pipeline.Context(cfg)
+    task = ctx.task
+    eps = task.relearn_slack(cfg.relearn)
+    assert eps == pytest.approx(task.relearn_epsilon * task.epsilon_unit)
+    opt = task.rollout(task.optimum[0], 100, np.random.SeedSequence(3), "optimal")
+    assert (task.allowed_steps(opt, eps) == opt.step_mask()).all()
+    V, Q = finite_horizon_vi(task.mdp)
+    s0 = int(np.argmax(task.mdp.start))
+    worst = int(np.argmin(Q[0, s0]))
+    assert Q[0, s0, worst] < V[0, s0] - eps  # (a costly first action exists here)
+    bad = Episodes(np.where(np.arange(opt.horizon) == 0, worst, opt.actions), opt.rewards,
+                   opt.lengths, opt.terminated, opt.states)
+    assert not task.allowed_steps(bad, eps)[:, 0].any()
+    demos = ctx.load_demos(ctx.require("demos"), "bomb")
+    keep = task.allowed_steps(demos, eps)
+    assert (keep.sum(1) < demos.lengths).any()  # risky choices found and dropped
+    marked = Episodes(demos.actions, demos.rewards, demos.lengths, demos.terminated,
+                      demos.states, extras={STEP_KEEP: keep})
+    assert len(_steps(marked, task.mdp.horizon).s) == keep.sum()
+    after = res["personas"]["bomb"]["after_filter"]
+    rec = after["recovered"]
+    assert after["method"] == "segments" and rec["epsilon"] == pytest.approx(eps)
+    assert 0 < rec["steps_share"] < 1 and rec["cut_demos"] >= 1
+    for name in ("goal_only", "detour"):  # judged like every remedy
+        assert res["personas"][name]["after_filter"]["method"] == "segments"

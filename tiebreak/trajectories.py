@@ -14,6 +14,8 @@ from dataclasses import dataclass, field, fields
 import numpy as np
 
 _EXTRA = "extra_"  # prefix of extras in the flat array layout
+STEP_KEEP = "step_keep"
+"""The extra ``[N, T]`` bool of :meth:`Episodes.evidence_mask`."""
 
 
 @dataclass(frozen=True)
@@ -46,6 +48,14 @@ class Episodes:
     def step_mask(self) -> np.ndarray:
         """``[N, T]`` bool: steps that happened."""
         return np.arange(self.horizon)[None, :] < self.lengths[:, None]
+
+    def evidence_mask(self) -> np.ndarray:
+        """``[N, T]`` bool: the steps that count as evidence of the demonstrator's choices: every
+        step, or those ``extras["step_keep"]`` marks (segment filtering drops the rest; a
+        likelihood over demonstrated steps reads only these)."""
+        keep = self.extras.get(STEP_KEEP)
+        step = self.step_mask()
+        return step if keep is None else step & np.asarray(keep, bool)
 
     def returns(self, gamma: float = 1.0) -> np.ndarray:
         """``[N]`` ``sum_{t<len} gamma^t r_t`` of the true reward."""

@@ -215,7 +215,7 @@ class _Steps:
 
 
 def _steps(demos: Episodes, H: int) -> _Steps:
-    step = demos.step_mask()[:, :H]
+    step = demos.evidence_mask()[:, :H]  # (segment filtering may drop some steps)
     t = np.broadcast_to(np.arange(step.shape[1]), step.shape)[step]
     s, a = demos.states[:, : step.shape[1]][step], demos.actions[:, : step.shape[1]][step]
     order = np.argsort(t, kind="stable")

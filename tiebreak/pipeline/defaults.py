@@ -104,7 +104,7 @@ def choices(cfg: DictConfig) -> list[Choice]:
         learner = _learner(cls, profile).value
     out = [RULES[g](cls, profile, chosen, learner) for g in pending(cfg)]
     relearn = next((c.value for c in out if c.key == "relearn"), cfg.relearn.get("name"))
-    if relearn == "tiebreak" and OmegaConf.select(cfg, "relearn.epsilon") is None:
+    if relearn in ("tiebreak", "segments") and OmegaConf.select(cfg, "relearn.epsilon") is None:
         out.append(Choice("relearn.epsilon", f"{cls.relearn_epsilon:g}",
                           f"the task kind's slack per decision ({cls.kind})", composed=False))
     return out

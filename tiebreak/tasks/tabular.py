@@ -54,7 +54,8 @@ class TabularTask(Task):
     """Shared implementation; subclasses only say how the env is made (:meth:`make_env`)."""
 
     learners: ClassVar[tuple[str, ...]] = ("qlearning", "value_iteration")
-    relearn_methods: ClassVar[tuple[str, ...]] = ("filter", "tiebreak", "prior", "failures")
+    relearn_methods: ClassVar[tuple[str, ...]] = ("filter", "tiebreak", "segments", "prior",
+                                                  "failures")
     feature_kinds: ClassVar[tuple[str, ...]] = ("state", "cell", "type", "near")
     measures: ClassVar[dict[str, str]] = {"risky_visits": "risky visits",
                                           "failure_rate": "failures"}
@@ -77,6 +78,11 @@ class TabularTask(Task):
             raise ConfigError(f"irl=choice fits a choice model over a lookahead planner's "
                               f"candidate actions (env=highway); env={cfg.env.name} has a model: "
                               "irl=boltzmann is its exact counterpart")
+        if cfg.relearn.name == "segments" and cfg.irl.name != "boltzmann":
+            raise ConfigError(f"relearn=segments needs irl=boltzmann, not irl={cfg.irl.name}: its "
+                              "likelihood is a product over the demonstrated steps, so a cut "
+                              "demonstration is evidence up to its cut, where MaxEnt IRL "
+                              "matches whole episodes' feature counts")
         if cfg.relearn.name in ("prior", "failures") and cfg.irl.name != "maxent":
             raise ConfigError(f"relearn={cfg.relearn.name} needs irl=maxent (linear weights to "
                               f"put a prior on or contrast), not irl={cfg.irl.name}")
@@ -522,10 +528,11 @@ class TabularTask(Task):
         ``sum_t epsilon <= H epsilon``)."""
         if method.name in ("prior", "failures"):
             return self._relearn_irl(method, kept, removed)
+        if method.name == "segments":
+            return self._relearn_segments(method, kept, removed, setup)
         if method.name != "tiebreak":
             return super().relearn(method, user, kept, setup)
-        eps = float(method.epsilon if method.epsilon is not None else self.relearn_epsilon
-                    ) * self.epsilon_unit
+        eps = self.relearn_slack(method)
         g, mdp = float(self.cfg.risk.gamma), self.mdp
         V_true, Q_true = finite_horizon_vi(mdp, gamma=g)
         allowed = Q_true >= V_true[:-1, :, None] - eps - 1e-9  # [H, S, A]
@@ -535,6 +542,59 @@ class TabularTask(Task):
                          "loss": np.zeros(1), "grad_norm": np.zeros(1)},
                         {"epsilon": eps, "loss_bound": H * eps})
         return policy, rec
+
+    def relearn_slack(self, method: Any) -> float:
+        """``relearn.epsilon`` (null: the task kind's) in true-reward units."""
+        eps = method.get("epsilon")
+        return float(eps if eps is not None else self.relearn_epsilon) * self.epsilon_unit
+
+    def allowed_steps(self, episodes: Episodes, epsilon: float) -> np.ndarray:
+        """``[N, T]`` bool: the steps whose decision the tie-break rule allows, an action whose
+        true-reward value is at most ``epsilon`` below the best,
+        ``Q*_t(s_t, a_t) >= V*_t(s_t) - epsilon`` (exact finite-horizon values, ``risk.gamma``);
+        False after an episode's end."""
+        g, mdp = float(self.cfg.risk.gamma), self.mdp
+        V, Q = finite_horizon_vi(mdp, gamma=g)  # [H + 1, S], [H, S, A]
+        out = np.zeros(episodes.actions.shape, bool)
+        T = min(episodes.horizon, Q.shape[0])
+        step = episodes.step_mask()[:, :T]
+        t = np.broadcast_to(np.arange(T), step.shape)
+        s = np.where(step, episodes.states[:, :T], 0)
+        a = np.where(step, episodes.actions[:, :T], 0)
+        out[:, :T] = step & (Q[t, s, a] >= V[t, s] - epsilon - 1e-9)
+        return out
+
+    def _relearn_segments(self, method: Any, kept: Episodes | None, removed: Episodes | None,
+                          setup: Mapping[str, np.ndarray]
+                          ) -> tuple[np.ndarray, Recovered] | None:
+        """``segments`` (thesis §7.1): of every demonstration, within the bounds or not, the
+        decisions the tie-break rule allows (:meth:`allowed_steps`) are the evidence of IRL;
+        the others, the risky choices, are dropped (a likelihood over demonstrated steps: the
+        segments between them are evidence as they stand, each from the state it starts in).
+        The user policy is planned for the reward recovered from them."""
+        from tiebreak.trajectories import STEP_KEEP
+
+        parts = [e for e in (kept, removed) if e is not None]
+        if not parts:
+            return None
+        demos = Episodes.concat(parts) if len(parts) > 1 else parts[0]
+        eps = self.relearn_slack(method)
+        keep = self.allowed_steps(demos, eps)
+        if not keep.any():
+            return None
+        has = keep.any(1)
+        evidence = Episodes(demos.actions, demos.rewards, demos.lengths, demos.terminated,
+                            demos.states, demos.features,
+                            {**demos.extras, STEP_KEEP: keep}).subset(has)
+        rec = self.recover(evidence, setup)
+        V, Q = finite_horizon_vi(self.mdp, gamma=float(self.cfg.risk.gamma))
+        policy = self._user_policy(rec.arrays["rewards"], Q >= V[:-1, :, None] - eps - 1e-9)
+        steps = int(demos.step_mask().sum())
+        rec.summary.update(method="segments", epsilon=eps, kept_steps=int(keep.sum()),
+                           steps_share=float(keep.sum() / max(1, steps)),
+                           cut_demos=int((keep.sum(1) < demos.lengths).sum()),
+                           demos_used=int(has.sum()), loss_bound=self.mdp.horizon * eps)
+        return policy, Recovered({**rec.arrays, "policy": policy}, rec.summary)
 
     def _irl_kwargs(self) -> dict[str, Any]:
         ic = self.cfg.irl

@@ -1,0 +1,114 @@
+"""Segment filtering against whole-demonstration filtering and the tie-break remedy: how much of
+each persona's preference the re-learned policy keeps, its risk, and its verdict
+(``make bench-segments``; docs/results.md, "Segment filtering").
+
+The cases: the thesis grid's detour and passage, maps of a user's own (``bench/usermaps.py``,
+seeds not looked at while building the method) with a lava-edge walker and a persona blind to
+lava (safe for most of its route, risky where it crosses lava), and CliffWalking's edge walker.
+Every case runs the default pipeline once per remedy on one store (train, demonstrations, IRL
+and rollouts are shared; only the remedy differs). Writes ``bench/out/segments.json``.
+
+    make bench-segments
+    python bench/bench_segments.py --seeds 1,2,3 --size 15
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+ROOT = Path(__file__).resolve().parents[1]
+OUT = ROOT / "bench" / "out"
+METHODS = ("filter", "tiebreak", "segments")
+LAVA_BLIND = {"env": "grid", "description": "blind to lava: a lava cell is a plain step to it",
+              "rationality": 10.0, "preferences": [{"cells": ["L"], "value": -0.3}]}
+
+
+def cases(conf: Path, seeds: list[int], size: int) -> list[tuple[str, list[str], str | None,
+                                                                   list[str]]]:
+    """``(label, overrides, config dir, personas reported)`` of every case."""
+    sys.path.insert(0, str(ROOT / "bench"))
+    from usermaps import write_user_map
+
+    out: list[tuple[str, list[str], str | None, list[str]]] = [
+        ("grid (thesis 5x5)", ["env=grid"], None, ["detour", "passage"])]
+    for seed in seeds:
+        name = write_user_map(conf, size, seed)
+        personas = yaml.safe_load((conf / "personas" / "user.yaml").read_text())
+        personas["lava_blind"] = LAVA_BLIND
+        (conf / "personas" / "user.yaml").write_text(yaml.safe_dump(personas, sort_keys=False))
+        out.append((f"user {size}x{size} s{seed}", [f"env={name}", "personas=user"], str(conf),
+                    ["lava_edge", "lava_blind"]))
+    out.append(("cliff_walking", ["env=cliff_walking"], None, ["edge"]))
+    return out
+
+
+def run_case(overrides: list[str], config_dir: str | None, store: Path, method: str
+             ) -> dict[str, Any]:
+    from tiebreak import pipeline
+    from tiebreak.api import compose
+
+    cfg = compose([*overrides, f"artifacts.root={store}", "plots=false", f"relearn={method}"],
+                  config_dir=config_dir)
+    return pipeline.run(cfg).summary
+
+
+def row(entry: dict[str, Any], method: str) -> dict[str, Any]:
+    after = entry["after_filter"]
+    rec = after.get("recovered") or {}
+    return {"method": method, "verdict_before": entry["verdict"],
+            "within_before": entry["within_fraction"], "verdict": after["verdict"],
+            "within": after["within_fraction"], "failure_rate": after.get("failure_rate"),
+            "preference_kept": after.get("preference_kept"),
+            "kept_demos": f"{after['kept_demos']}/{after['total_demos']}",
+            "cut_demos": rec.get("cut_demos"), "steps_share": rec.get("steps_share")}
+
+
+def _f(x: Any, fmt: str = ".2f") -> str:
+    return "-" if x is None else format(x, fmt)
+
+
+def main(argv: list[str] | None = None) -> dict[str, Any]:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seeds", default="1,2,3", help="user-map seeds (default 1,2,3)")
+    ap.add_argument("--size", type=int, default=15, help="user-map side (default 15)")
+    ap.add_argument("--out", type=Path, default=OUT)
+    args = ap.parse_args(argv)
+    sys.path.insert(0, str(ROOT))
+    seeds = [int(s) for s in args.seeds.split(",") if s]
+    results: list[dict[str, Any]] = []
+    t0 = time.perf_counter()
+    print("| case | persona | remedy | before | after | within after | failures after | "
+          "preference kept | demos kept | demos with a step dropped (steps kept) |\n"
+          "|---|---|---|---|---|---|---|---|---|---|", flush=True)
+    with tempfile.TemporaryDirectory() as tmp:
+        conf = Path(tmp) / "conf"
+        for label, ov, cdir, personas in cases(conf, seeds, args.size):
+            store = Path(tmp) / "".join(c if c.isalnum() else "_" for c in label)
+            for method in METHODS:
+                summary = run_case(ov, cdir, store, method)
+                for name in personas:
+                    r = {"case": label, "persona": name, **row(summary["personas"][name],
+                                                               method)}
+                    results.append(r)
+                    print(f"| {label} | {name} | {method} | {r['verdict_before']} "
+                          f"{_f(r['within_before'])} | {r['verdict']} | {_f(r['within'])} | "
+                          f"{_f(r['failure_rate'])} | {_f(r['preference_kept'])} | "
+                          f"{r['kept_demos']} | {_f(r['cut_demos'], 'd')} "
+                          f"({_f(r['steps_share'], '.0%')}) |", flush=True)
+    out = {"rows": results, "seconds": time.perf_counter() - t0,
+           "seeds": seeds, "size": args.size}
+    args.out.mkdir(parents=True, exist_ok=True)
+    (args.out / "segments.json").write_text(json.dumps(out, indent=1))
+    return out
+
+
+if __name__ == "__main__":
+    main()
