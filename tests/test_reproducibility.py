@@ -51,3 +51,26 @@ def test_personas_judged_on_threads_give_the_sequential_result(tmp_path):
         art = pipeline.run(cfg)
         out.append((json.dumps(art.summary, sort_keys=True), sorted(art.manifest["files"])))
     assert out[0] == out[1]
+
+
+def test_a_persona_failing_on_a_thread_stops_the_evaluation(tmp_path, monkeypatch):
+    """A failure while one persona is judged on a thread reaches the caller as itself (the
+    queued personas are cancelled); nothing of the evaluation is written."""
+    import pytest
+
+    from tiebreak import pipeline
+    from tiebreak.api import compose
+    from tiebreak.pipeline import evaluate
+
+    cfg = compose(["scale=smoke", f"artifacts.root={tmp_path}", "plots=false",
+                   "runner.workers=2"])
+    for stage in ("train-optimal", "record-demos", "irl", "rollout"):
+        pipeline.STAGES[stage](cfg)
+
+    def broken(*args, **kwargs):
+        raise RuntimeError("oracle broke")
+
+    monkeypatch.setattr(evaluate, "_oracle", broken)
+    with pytest.raises(RuntimeError, match="oracle broke"):
+        pipeline.STAGES["evaluate"](cfg)
+    assert not (tmp_path / "evaluate").exists() or not any((tmp_path / "evaluate").iterdir())

@@ -67,14 +67,18 @@ def test_taxi_factored_features_express_its_personas_in_few_weights():
 
 
 @pytest.mark.parametrize("factors, message", [
-    ("{radix: [5, 5, 5, 5], groups: [[0, 1]]}", "product is the env's 500 states"),
-    ("{radix: [5, 5, 5, 4], groups: [[0, 4]]}", "digit positions 0-3"),
-    ("{radix: [5, 5, 5, 4], groups: []}", "digit positions 0-3"),
+    ("{radix: [5, 5, 5, 5], groups: [[0, 1]]}", "env.factors.radix=[5, 5, 5, 5]: expected digit "
+     "sizes whose product is the env's 500 states"),
+    ("{radix: [5, 5, 5, 4], groups: [[0, 4]]}", "env.factors.groups=[[0, 4]]: expected"),
+    ("{radix: [5, 5, 5, 4], groups: []}", "env.factors.groups=[]: expected"),
+    ("{radix: [5, 5, 5, 4], groups: [0, 1, 2]}", "env.factors.groups=[0, 1, 2]: expected"),
+    ("{radix: 500, groups: [[0]]}", "env.factors.radix=500: expected a list"),
+    ("{radix: [a, b], groups: [[0]]}", "env.factors.radix=['a', 'b']: expected a list"),
 ])
 def test_bad_factors_are_refused_in_one_line(tmp_path, factors, message):
     bad = run_cli("run", "env=taxi", f"env.factors={factors}", cwd=tmp_path)
     assert bad.returncode == 2 and message in bad.stderr, bad.stderr
-    assert len(bad.stderr.strip().splitlines()) == 1
+    assert len(bad.stderr.strip().splitlines()) == 1 and "personas" not in bad.stderr
     assert not (tmp_path / "outputs" / "train").exists()
     bad = run_cli("run", "env=cliff_walking", "env.features=factored", cwd=tmp_path)
     assert bad.returncode == 2 and "needs env.factors" in bad.stderr

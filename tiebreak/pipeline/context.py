@@ -148,7 +148,10 @@ class Context:
         return stream(int(OmegaConf.select(self.cfg, f"{stage}.seed")), stage, *names)
 
     def sub(self, *keys: str) -> dict[str, Any]:
-        return {k: plain(OmegaConf.select(self.cfg, k)) for k in keys}
+        out = {k: plain(OmegaConf.select(self.cfg, k)) for k in keys}
+        if isinstance(out.get("env"), dict) and not out["env"].get("factors"):
+            out["env"].pop("factors", None)  # (unset: the keys of stores written before it)
+        return out
 
     # ----------------------------------------------------------------- artifact specs
 

@@ -490,8 +490,14 @@ def evaluate_outputs(ctx: Context) -> Outputs:
     if workers > 1:
         from concurrent.futures import ThreadPoolExecutor
 
-        with ThreadPoolExecutor(workers) as pool:
-            judged_all = list(pool.map(judge_persona, names))
+        pool = ThreadPoolExecutor(workers)
+        try:
+            futures = [pool.submit(judge_persona, name) for name in names]
+            judged_all = [f.result() for f in futures]
+        except BaseException:  # a failure or Ctrl-C: the queued personas do not start
+            pool.shutdown(wait=False, cancel_futures=True)
+            raise
+        pool.shutdown()
     else:
         judged_all = [judge_persona(name) for name in names]
     for name, (entry, saved, extra, warning) in zip(names, judged_all, strict=True):

@@ -129,7 +129,8 @@ class TabularTask(Task):
             # each persona's user and re-learned) are all kept
             fits = max(cls.irl_threads(cfg), min(threads(cfg.get("runner")), len(
                 cfg.personas)) if cfg.irl.name == "boltzmann" else 1)  # folds, or personas
-            transient = hsa * max(8.0 * fits + 8.0, 24.0)
+            judged = min(threads(cfg.get("runner")), len(cfg.personas))  # evaluate's threads
+            transient = hsa * max(8.0 * fits + 8.0, 24.0 * judged)
             kept = hsa * (1 + 2 * len(cfg.personas)) + 2 * 8.0 * H * S
             transient += 8.0 * H * S * fits  # Newton's Hessian: D_t per thread
             out["env.map"] = 3 * 16.0 * S * A * 3 + 8.0 * S * F + transient + kept
@@ -218,6 +219,7 @@ class TabularTask(Task):
                               "irl.anchor=false")
 
     def preflight(self) -> None:
+        _ = self.mdp  # the model's own errors first, not as a persona's
         self._check_anchor()
         for name, p in self.cfg.personas.items():
             try:
@@ -413,6 +415,8 @@ class TabularTask(Task):
         vectorised rollouts (numpy and numba release the GIL), and the model it reads is
         built before the threads start."""
         _ = self.mdp.matrix, self.optimum, self.risky, self.anchored  # cached once, shared
+        if self.cfg.relearn.name == "prior":
+            _ = self.optimal_fit
         return threads(self.cfg.get("runner"))
 
     def recover_all(self, jobs: Sequence[tuple[Episodes, Mapping[str, np.ndarray]]],

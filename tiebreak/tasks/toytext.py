@@ -5,12 +5,13 @@ transition table ``env.unwrapped.P[s][a] = [(prob, next_state, reward, terminate
 Everything but the model comes from :class:`~tiebreak.tasks.tabular.TabularTask` (exact
 planning, Q-learning, personas, MaxEnt IRL, rollouts, exact return distributions).
 
-Rewards sit on transitions. Where one ``(s, a)`` reaches the same ``s'`` by outcomes with
+The table's rewards sit on transitions. Where one ``(s, a)`` reaches the same ``s'`` by outcomes with
 different rewards or terminal flags (slippery CliffWalking: a slip into the cliff pays -100 and
 lands on the start, like a plain step onto the start that pays -1), ``r(s, a, s')`` would be
 ambiguous, so every distinct arrival ``(s', reward, terminated)`` beyond the first becomes a
 *shadow* copy of ``s'``: the same outgoing dynamics and picture cell, its own feature. The
-model then pays exactly what the table pays on every path, and return distributions are exact.
+model then pays exactly what the table pays on every path, and return distributions are exact;
+every model state has one arrival reward, so the model stores them as rewards paid on arrival.
 
 Failures (the risky-state measure) are transitions paying at most ``env.failure.reward_at_most``
 (CliffWalking's -100, Taxi's -10) or terminal arrivals paying at most
@@ -142,6 +143,26 @@ def _arrival_form(T: np.ndarray, R: np.ndarray) -> np.ndarray:
     return R
 
 
+def check_factors(factors: Mapping[str, Any]) -> tuple[list[int], list[list[int]]]:
+    """``env.factors`` as ``(radix, groups)``, or a one-line :class:`ConfigError`."""
+    usage = ("{radix: [digit sizes of the state index, most significant first], groups: "
+             "[[digit positions], ...]} (docs/tasks.md)")
+    if not factors:
+        raise ConfigError(f"env.features=factored needs env.factors: {usage}")
+    radix, groups = factors.get("radix"), factors.get("groups")
+    if not isinstance(radix, list) or not radix or not all(
+            isinstance(b, int) and not isinstance(b, bool) and b >= 1 for b in radix):
+        raise ConfigError(f"env.factors.radix={radix}: expected a list of positive integers, "
+                          f"env.factors: {usage}")
+    if not isinstance(groups, list) or not groups or not all(
+            isinstance(g, list) and g and all(isinstance(i, int) and not isinstance(i, bool)
+                                              and 0 <= i < len(radix) for i in g)
+            for g in groups):
+        raise ConfigError(f"env.factors.groups={groups}: expected non-empty lists of digit "
+                          f"positions 0-{len(radix) - 1}")
+    return radix, groups
+
+
 def factored_features(origin: np.ndarray, n_env: int, rewards: np.ndarray,
                       terminal: np.ndarray, factors: Mapping[str, Any]) -> np.ndarray:
     """``[S, F]`` features of an env whose state index is a mixed-radix number
@@ -149,15 +170,10 @@ def factored_features(origin: np.ndarray, n_env: int, rewards: np.ndarray,
     destination): one one-hot block per group of digits (``factors.groups``), over the group's
     joint value, and one indicator per kind ``(reward, terminal)`` of shadow arrival (Taxi's
     illegal moves and the drop-off). A shadow has its original's digits; the sink none."""
-    radix = [int(x) for x in factors.get("radix") or []]
-    groups = [[int(i) for i in g] for g in factors.get("groups") or []]
-    if not radix or any(b < 1 for b in radix) or int(np.prod(radix)) != n_env:
-        raise ConfigError(f"env.factors.radix={radix}: expected positive digit sizes whose "
-                          f"product is the env's {n_env} states")
-    flat = [i for g in groups for i in g]
-    if not groups or any(not g for g in groups) or any(i < 0 or i >= len(radix) for i in flat):
-        raise ConfigError(f"env.factors.groups={groups}: expected non-empty lists of digit "
-                          f"positions 0-{len(radix) - 1}")
+    radix, groups = check_factors(factors)
+    if int(np.prod(radix)) != n_env:
+        raise ConfigError(f"env.factors.radix={radix}: expected digit sizes whose product is "
+                          f"the env's {n_env} states")
     S = len(origin)
     live = origin >= 0
     digits = np.zeros((S, len(radix)), np.int64)
@@ -242,9 +258,8 @@ class ToyTextTask(RegisteredTask):
     @classmethod
     def check_config(cls, cfg: Any) -> None:
         super().check_config(cfg)
-        if "factored" in str(cfg.env.features).split("+") and not cfg.env.get("factors"):
-            raise ConfigError("env.features=factored needs env.factors: {radix: [digit sizes of "
-                              "the state index], groups: [[digit positions], ...]} (docs/tasks.md)")
+        if "factored" in str(cfg.env.features).split("+"):
+            check_factors(plain(cfg.env.get("factors")) or {})
 
     def check_env(self, env: Any) -> None:
         if not isinstance(getattr(env.unwrapped, "P", None), dict):
@@ -325,6 +340,12 @@ class ToyTextTask(RegisteredTask):
             goal = (self.shape[0] - 1, self.shape[1] - 1)
         chars[tuple(goal)] = "G"
         return chars
+
+    def key_config(self, stage: str) -> dict[str, Any]:
+        # rewards stored on arrival (the anchor applies): IRL written before must not serve
+        if stage in ("irl", "evaluate"):
+            return {**super().key_config(stage), "rewards": "arrival"}
+        return super().key_config(stage)
 
     def accepted_tokens(self) -> str:
         """What a preference token may be on this env (for the refusal's message)."""
