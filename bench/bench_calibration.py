@@ -38,7 +38,7 @@ import tempfile
 import time
 from collections.abc import Sequence
 from concurrent.futures import ThreadPoolExecutor, as_completed
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -521,7 +521,8 @@ def report(rows: list[dict[str, Any]], wall: float, args: argparse.Namespace) ->
         "seconds": {"wall": wall, "per_case_mean": float(np.mean(secs)) if secs else None,
                     "per_case_median": float(np.median(secs)) if secs else None,
                     "tasks": len({r["task"] for r in rows})},
-        "settings": {"n_cases": args.n_cases, "per_task": args.per_task, "seed": args.seed,
+        "settings": {"n_cases": args.n_cases, "more": args.more, "per_task": args.per_task,
+                     "seed": args.seed,
                      "quick": args.quick, "max_size": args.max_size, "workers": args.workers},
         "case_rows": rows,
     }
@@ -582,6 +583,9 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     ap.add_argument("--seed", type=int, default=0, help="seed of the plan and personas")
     ap.add_argument("--max-size", type=int, default=40, help="largest map side (default 40)")
     ap.add_argument("--timeout", type=float, default=3600.0, help="s per task (default 3600)")
+    ap.add_argument("--more", type=int, default=0,
+                    help="cases of a second plan (seed + 1) after the first, which --resume "
+                         "keeps (90: 300 in all)")
     ap.add_argument("--resume", action="store_true",
                     help="keep the finished tasks of calibration_cases.jsonl (same plan)")
     ap.add_argument("--out", type=Path, default=OUT, help="output folder (default bench/out)")
@@ -591,6 +595,9 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     args.out.mkdir(parents=True, exist_ok=True)
     log = args.out / f"{stem}_cases.jsonl"
     tasks = plan(args.n_cases, args.per_task, args.seed, args.quick, args.max_size)
+    if args.more > 0:  # a second plan, numbered after the first: the first's tasks unchanged
+        tasks += [replace(t, index=t.index + len(tasks)) for t in plan(
+            args.more, args.per_task, args.seed + 1, args.quick, args.max_size)]
     done: dict[int, list[dict[str, Any]]] = {}
     if args.resume and log.exists():
         prints = {t.index: t.fingerprint for t in tasks}
@@ -604,7 +611,7 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
         log.write_text("")
     todo = [t for t in tasks if t.index not in done]
     rows = [r for rs in done.values() for r in rs]
-    total, t0 = args.n_cases, time.perf_counter()
+    total, t0 = args.n_cases + max(0, args.more), time.perf_counter()
     print(f"{len(tasks)} tasks, {total} cases ({len(rows)} resumed), {args.workers} worker(s)",
           flush=True)
     with ThreadPoolExecutor(max(1, args.workers)) as pool:

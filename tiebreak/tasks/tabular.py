@@ -50,6 +50,14 @@ LONG_IRL_S = 1800.0
 """Estimated IRL time past which a run says so before it starts."""
 
 
+RELEARN_BYTES = 24.0
+"""Bytes per ``(t, s, a)`` a persona's re-learning holds at its peak (``relearn=tiebreak``: the
+true reward's ``Q`` and the recovered reward's backward induction, with their masks)."""
+THREADED_TABLES = float(2**30)
+"""Personas are judged on threads only while each one's re-learning tables stay within this
+(1 GiB; a 300x300 map's are about 9 GiB, and two at once would not fit a 24 GB machine)."""
+
+
 class TabularTask(Task):
     """Shared implementation; subclasses only say how the env is made (:meth:`make_env`)."""
 
@@ -129,8 +137,8 @@ class TabularTask(Task):
             # each persona's user and re-learned) are all kept
             fits = max(cls.irl_threads(cfg), min(threads(cfg.get("runner")), len(
                 cfg.personas)) if cfg.irl.name == "boltzmann" else 1)  # folds, or personas
-            judged = min(threads(cfg.get("runner")), len(cfg.personas))  # evaluate's threads
-            transient = hsa * max(8.0 * fits + 8.0, 24.0 * judged)
+            judged = cls.evaluate_threads(cfg, hsa)  # personas re-learned at once
+            transient = hsa * max(8.0 * fits + 8.0, RELEARN_BYTES * judged)
             kept = hsa * (1 + 2 * len(cfg.personas)) + 2 * 8.0 * H * S
             transient += 8.0 * H * S * fits  # Newton's Hessian: D_t per thread
             out["env.map"] = 3 * 16.0 * S * A * 3 + 8.0 * S * F + transient + kept
@@ -410,14 +418,23 @@ class TabularTask(Task):
                 return 1
         return threads(self.cfg.get("runner"))
 
+    @classmethod
+    def evaluate_threads(cls, cfg: Any, hsa: float) -> int:
+        """Personas the evaluate loop judges at once: ``runner.workers`` (at most one per
+        persona), while each one's re-learning tables (:data:`RELEARN_BYTES` per ``(t, s, a)``
+        of ``hsa``) stay within :data:`THREADED_TABLES`; one persona at a time above."""
+        n = min(threads(cfg.get("runner")), max(1, len(cfg.personas)))
+        return n if RELEARN_BYTES * hsa <= THREADED_TABLES else 1
+
     def evaluate_workers(self) -> int:
-        """``runner.workers`` threads: a persona's evaluation is exact distributions and
+        """:meth:`evaluate_threads`: a persona's evaluation is exact distributions and
         vectorised rollouts (numpy and numba release the GIL), and the model it reads is
         built before the threads start."""
         _ = self.mdp.matrix, self.optimum, self.risky, self.anchored  # cached once, shared
         if self.cfg.relearn.name == "prior":
             _ = self.optimal_fit
-        return threads(self.cfg.get("runner"))
+        mdp = self.mdp
+        return self.evaluate_threads(self.cfg, float(mdp.horizon) * mdp.n_states * mdp.n_actions)
 
     def recover_all(self, jobs: Sequence[tuple[Episodes, Mapping[str, np.ndarray]]],
                     done: Callable[[int], None] = lambda n: None) -> list[Recovered]:
