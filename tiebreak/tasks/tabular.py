@@ -569,13 +569,13 @@ class TabularTask(Task):
         eps = method.get("epsilon")
         return float(eps if eps is not None else self.relearn_epsilon) * self.epsilon_unit
 
-    def allowed_steps(self, episodes: Episodes, epsilon: float) -> np.ndarray:
+    def allowed_steps(self, episodes: Episodes, epsilon: float,
+                      values: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray:
         """``[N, T]`` bool: the steps whose decision the tie-break rule allows, an action whose
         true-reward value is at most ``epsilon`` below the best,
         ``Q*_t(s_t, a_t) >= V*_t(s_t) - epsilon`` (exact finite-horizon values, ``risk.gamma``);
-        False after an episode's end."""
-        g, mdp = float(self.cfg.risk.gamma), self.mdp
-        V, Q = finite_horizon_vi(mdp, gamma=g)  # [H + 1, S], [H, S, A]
+        False after an episode's end. ``values``: those ``(V*, Q*)``, where already computed."""
+        V, Q = values or finite_horizon_vi(self.mdp, gamma=float(self.cfg.risk.gamma))
         out = np.zeros(episodes.actions.shape, bool)
         T = min(episodes.horizon, Q.shape[0])
         step = episodes.step_mask()[:, :T]
@@ -600,7 +600,8 @@ class TabularTask(Task):
             return None
         demos = Episodes.concat(parts) if len(parts) > 1 else parts[0]
         eps = self.relearn_slack(method)
-        keep = self.allowed_steps(demos, eps)
+        V, Q = finite_horizon_vi(self.mdp, gamma=float(self.cfg.risk.gamma))  # [H + 1, S], [H, S, A]
+        keep = self.allowed_steps(demos, eps, (V, Q))
         if not keep.any():
             return None
         has = keep.any(1)
@@ -608,7 +609,6 @@ class TabularTask(Task):
                             demos.states, demos.features,
                             {**demos.extras, STEP_KEEP: keep}).subset(has)
         rec = self.recover(evidence, setup)
-        V, Q = finite_horizon_vi(self.mdp, gamma=float(self.cfg.risk.gamma))
         policy = self._user_policy(rec.arrays["rewards"], Q >= V[:-1, :, None] - eps - 1e-9)
         steps = int(demos.step_mask().sum())
         rec.summary.update(method="segments", epsilon=eps, kept_steps=int(keep.sum()),
