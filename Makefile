@@ -5,7 +5,7 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 DEV_STAMP := $(VENV)/.installed-dev
 
-.PHONY: run test lint bench bench-highway bench-drivers bench-highway-fidelity bench-segments bench-scale bench-targets bench-calibration bench-peers clean
+.PHONY: run test test-slow lint bench bench-highway bench-drivers bench-highway-fidelity bench-segments bench-scale bench-targets bench-calibration bench-peers clean
 
 LOG := $(VENV)/install.log
 # set-up output goes to $(LOG), and is shown only when a step fails
@@ -29,6 +29,9 @@ run: $(STAMP)  ## the whole pipeline on the embedded default (env=grid)
 
 test: $(DEV_STAMP)  ## the default test suite, on 2 worker processes (pytest-xdist)
 	$(BIN)/python -m pytest -q -n 2
+
+test-slow: $(DEV_STAMP)  ## the long end-to-end checks (marked slow); .ci/run runs them after make test
+	$(BIN)/python -m pytest -q -n 2 -m slow
 
 lint: $(DEV_STAMP)  ## ruff, and the layer contracts of docs/architecture.md (import-linter)
 	$(BIN)/ruff check tiebreak tests bench

@@ -1,6 +1,9 @@
+import contextlib
+import io
 import os
 import subprocess
 import sys
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -50,6 +53,42 @@ def run_cli(*args: str, cwd: Path, check: bool = False) -> subprocess.CompletedP
         raise AssertionError(f"tiebreak {' '.join(args)} failed ({proc.returncode}):\n"
                              f"{proc.stderr[-3000:]}")
     return proc
+
+
+@dataclass
+class Ran:
+    """What a command run in this process printed and the code it exited with (the fields of
+    :class:`subprocess.CompletedProcess` the tests read)."""
+
+    returncode: int
+    stdout: str
+    stderr: str
+
+
+def run_cli_here(*args: str, cwd: Path) -> Ran:
+    """``tiebreak *args`` run in this process through the CLI's own ``main`` (its exit code, its
+    stdout and stderr captured), from ``cwd``: a refusal case without a fresh interpreter.
+    The exit-code contract of a real process is kept by the subprocess tests (:func:`run_cli`)."""
+    from tiebreak.cli import main
+
+    out, err = io.StringIO(), io.StringIO()
+    saved = os.getcwd(), list(sys.argv), dict(os.environ)
+    os.environ["COLUMNS"] = "200"
+    os.chdir(cwd)
+    sys.argv = ["tiebreak", *args]
+    code = 0
+    try:
+        with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+            try:
+                main()
+            except SystemExit as e:
+                code = e.code if isinstance(e.code, int) else (0 if e.code is None else 1)
+    finally:
+        os.chdir(saved[0])
+        sys.argv = saved[1]
+        os.environ.clear()
+        os.environ.update(saved[2])
+    return Ran(code, out.getvalue(), err.getvalue())
 
 
 def one_line_error(proc, code: int = 2, says: str | None = None) -> str:

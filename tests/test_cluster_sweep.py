@@ -4,6 +4,8 @@ plot."""
 
 import csv
 
+import pytest
+
 from tests.conftest import run_cli
 
 
@@ -16,6 +18,7 @@ def test_slurm_launcher_takes_partition_time_and_cpus(tmp_path):
         assert line in out
 
 
+@pytest.mark.slow  # end to end in subprocesses: .ci/run runs it (make test-slow)
 def test_submitit_sweep_writes_a_summary_and_a_percentile_plot(tmp_path):
     run_cli("run", "-m", "hydra/launcher=submitit_local", "demos.seed=0,1",
             "risk.percentile=5,10", "scale=smoke", "plots=false", cwd=tmp_path, check=True)

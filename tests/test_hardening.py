@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from tests.conftest import one_line_error, run_cli
+from tests.conftest import one_line_error, run_cli, run_cli_here
 
 BAD = [
     # (overrides, says) -- each must exit 2 with one line and write nothing
@@ -76,11 +76,20 @@ BAD = [
 
 @pytest.mark.parametrize("overrides, says", BAD, ids=[b[1][:40] for b in BAD])
 def test_refused_before_anything_is_written(tmp_path, overrides, says):
-    proc = run_cli("run", *overrides, cwd=tmp_path)
+    proc = run_cli_here("run", *overrides, cwd=tmp_path)  # (in this process: the CLI's main)
     one_line_error(proc, 2, says)
     written = [p for p in (tmp_path / "outputs").rglob("*") if p.is_file()] \
         if (tmp_path / "outputs").exists() else []
     assert written == [] and not (tmp_path / "X").exists()
+
+
+@pytest.mark.parametrize("overrides, says", [b for b in BAD if b[1].startswith((
+    "hydra.callbacks is not", "hydra.launcher.setup is not", "rollout.n=1000000000 needs"))])
+def test_a_refusal_exits_2_from_a_process_of_its_own(tmp_path, overrides, says):
+    """The exit-code contract in a real process (the refusal catalogue runs in process)."""
+    proc = run_cli("run", *overrides, cwd=tmp_path)
+    one_line_error(proc, 2, says)
+    assert not (tmp_path / "outputs").exists() and not (tmp_path / "X").exists()
 
 
 def test_a_huge_map_is_refused_with_its_estimate(tmp_path):

@@ -3,11 +3,12 @@ env.factory and env.kind, a small file cannot hang composition, no resolver read
 environment, names are matched whole, and the remaining one-line errors."""
 
 import os
+import sys
 import time
 
 import pytest
 
-from tests.conftest import one_line_error, run_cli
+from tests.conftest import one_line_error, run_cli, run_cli_here
 from tests.test_hardening import _config_dir
 
 BAD = [
@@ -46,9 +47,11 @@ BAD = [
 
 @pytest.mark.parametrize("overrides, says", BAD, ids=[b[1][:40] for b in BAD])
 def test_refused_in_one_line_before_anything_runs(tmp_path, overrides, says):
-    proc = run_cli("run", *overrides, cwd=tmp_path)
+    assert "this" not in sys.modules  # (else importing it again would print nothing)
+    proc = run_cli_here("run", *overrides, cwd=tmp_path)  # (in this process: the CLI's main)
     one_line_error(proc, 2, says)
-    assert "Zen of Python" not in proc.stdout + proc.stderr  # `this` was never imported
+    assert "this" not in sys.modules  # `this` was never imported
+    assert "Zen of Python" not in proc.stdout + proc.stderr
     assert not (tmp_path / "outputs").exists() and HOME_VALUE not in proc.stdout
 
 

@@ -11,6 +11,7 @@ from tests.conftest import run_cli
 SMOKE = ["env=highway", "scale=smoke"]
 
 
+@pytest.mark.slow  # end to end in subprocesses: .ci/run runs it (make test-slow)
 def test_run_highway_smoke_json(tmp_path):
     proc = run_cli("run", *SMOKE, "--json", cwd=tmp_path, check=True)
     out = json.loads(proc.stdout)

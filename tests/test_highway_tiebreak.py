@@ -1,5 +1,6 @@
 """relearn=tiebreak on highway: the tie-break planner is the plain planner at its two ends
-(epsilon 0 with the true reward; epsilon infinite: the user's reward alone), and the evaluate
+(epsilon 0 with the true reward; epsilon infinite: the user's reward alone) and neither in
+between, and the evaluate
 loop estimates preference_kept with an interval from rollouts."""
 
 import json
@@ -36,7 +37,11 @@ def test_the_tiebreak_planner_is_the_planner_at_both_ends():
     theta = [0.0] * 6 + [2.0, 0.0, -1.0]  # a speed-loving driver (gaps, speed, heading, crash)
     user = _planner({"kind": "linear", "theta": theta})
     tie_inf = _episodes({**user, "tiebreak": {"epsilon": 1e9}})
-    _same(tie_inf, _episodes(user))
+    plain_user = _episodes(user)
+    _same(tie_inf, plain_user)
+    # in between it is neither: the slack admits some of the user's choices, not all
+    mid = _episodes({**user, "tiebreak": {"epsilon": 2.0}}).actions
+    assert (mid != plain_user.actions).any() and (mid != _episodes(true).actions).any()
 
 
 def test_highway_tiebreak_remedy_reports_preference_kept_with_an_interval(tmp_path):

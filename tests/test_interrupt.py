@@ -16,6 +16,7 @@ ARGS = ["run", "scale=smoke", "irl=maxent", "irl.optimizer=adam", "irl.tolerance
         "irl.l2=0.01", "irl.iterations=30000", "plots=false"]
 
 
+@pytest.mark.slow  # end to end in subprocesses: .ci/run runs it (make test-slow)
 @pytest.mark.parametrize("sig", [signal.SIGKILL, signal.SIGINT])
 def test_kill_mid_stage_then_resume(tmp_path, sig):
     env = {**os.environ, "COLUMNS": "200"}

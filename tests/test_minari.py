@@ -17,7 +17,8 @@ def _import(names, env="grid"):
 
 @pytest.mark.parametrize("env, personas", [
     ("grid", ["goal_only", "bomb", "detour", "passage"]),
-    ("cliff_walking", ["edge", "margin", "careful"]),
+    pytest.param("cliff_walking", ["edge", "margin", "careful"],
+                 marks=pytest.mark.slow),  # (the same path as the grid's: make test-slow)
 ])
 def test_round_trip_gives_identical_arrays_and_verdicts(tmp_path, env, personas):
     import minari
@@ -68,7 +69,7 @@ def test_a_dataset_of_another_horizon_or_kind_is_refused(tmp_path):
 
 
 def test_keyboard_episodes_of_different_lengths_load_as_one_set(tmp_path):
-    from tiebreak.tasks.highway import keyboard_episode, load_recorded
+    from tiebreak.demos.recorded import keyboard_episode, load_recorded
 
     for i, L in enumerate((3, 5)):
         ep = {"actions": np.full(L, 3), "rewards": np.ones(L), "infos_features":

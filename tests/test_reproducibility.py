@@ -2,6 +2,8 @@
 
 import json
 
+import pytest
+
 from tests.conftest import run_cli
 
 
@@ -12,6 +14,7 @@ def _files(root):
             and p.relative_to(root).parts[1] not in ("runs", "tensorboard")}  # logs, not results
 
 
+@pytest.mark.slow  # end to end in subprocesses: .ci/run runs it (make test-slow)
 def test_two_runs_are_byte_identical(tmp_path):
     a, b = tmp_path / "a", tmp_path / "b"
     a.mkdir()

@@ -38,6 +38,7 @@ def test_local_episodes_do_not_depend_on_chunks_or_workers():
         _same(one, pool)
 
 
+@pytest.mark.slow  # end to end in subprocesses: .ci/run runs it (make test-slow)
 def test_ray_gives_the_local_episodes():
     ray = pytest.importorskip("ray")
     from tiebreak.tasks.highway_runner import run_parallel
@@ -56,6 +57,7 @@ def test_ray_gives_the_local_episodes():
         ray.shutdown()
 
 
+@pytest.mark.slow  # end to end in subprocesses: .ci/run runs it (make test-slow)
 def test_runner_is_not_part_of_any_artifact_key(tmp_path):
     pytest.importorskip("ray")
     args = ["train-optimal", *SHORT, "learner.eval_episodes=2", "--json"]

@@ -17,6 +17,11 @@ from omegaconf import MISSING, DictConfig, OmegaConf
 from tiebreak.errors import ConfigError
 
 
+def plain(node: Any) -> Any:
+    """An OmegaConf node as plain Python containers (anything else unchanged)."""
+    return OmegaConf.to_container(node, resolve=True) if OmegaConf.is_config(node) else node
+
+
 @dataclass
 class CellSpec:
     reward: float | None = None  # paid on arrival; None: the env's step_penalty

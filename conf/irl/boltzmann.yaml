@@ -9,7 +9,8 @@ anchor: null        # true: the task's true reward is a feature outside the pena
                     # the user's reward towards a multiple of it (a preference deviates from it), not
                     # 0; null: true where the true reward is paid on arrival, false per transition
 l2: null            # L2 penalty on the weights; null: chosen from l2_grid by held-out likelihood
-l2_grid: [1.0, 0.1, 0.01, 0.001]
+l2_grid: [1.0, 0.1, 0.01, 0.001, 1.0e-4, 1.0e-5, 1.0e-6]  # walked strongest first, stopping at the
+                    # first decline: the weak end is fitted only while the held-out score still rises
 folds: 5            # cross-validation folds over the demonstrations (demo i in fold i % folds)
 selection: auto     # how l2=null scores the penalties: ic (an information criterion, one fit each),
                     # cv (folds), auto (ic up to 256 weights: a Hessian costs a pass per weight)

@@ -4,7 +4,8 @@ import pytest
 from tests.conftest import tiny_mdp
 from tiebreak.demos.personas import Persona
 from tiebreak.irl.boltzmann import BoltzmannModel, _steps, boltzmann_irl_mdp
-from tiebreak.irl.maxent import SoftPlanner, demo_log_likelihood
+from tiebreak.irl.linear import demo_log_likelihood
+from tiebreak.irl.soft_planner import SoftPlanner
 from tiebreak.mdp import boltzmann_policy, expected_return, finite_horizon_vi, greedy_policy
 
 
@@ -49,6 +50,16 @@ def test_small_temperature_is_the_boltzmann_rational_likelihood_and_one_is_maxen
     assert soft == pytest.approx(-demo_log_likelihood(plan.pi, demos), rel=1e-9)
 
 
+def assert_walk(scores: dict[float, float], grid, chosen: float) -> None:
+    """The penalty walk scored a prefix of the grid (strongest first), chose its best, and
+    stopped at the grid's end or at the first penalty scoring lower than the one before."""
+    walked = list(scores)
+    assert walked == sorted(grid, reverse=True)[:len(walked)]
+    assert chosen == max(walked, key=lambda lam: (round(scores[lam], 9), lam))
+    if len(walked) < len(grid):
+        assert scores[walked[-1]] < scores[walked[-2]]
+
+
 def test_recovers_a_boltzmann_rational_demonstrator(grid_mdp):
     """On the thesis grid (one-hot state features) the hard planner for the recovered reward
     is near the true optimum, and the fit reports its penalty, scores and convergence."""
@@ -56,7 +67,8 @@ def test_recovers_a_boltzmann_rational_demonstrator(grid_mdp):
     demos = Persona("expert", 10.0, ()).demonstrate(m, m.rewards, 40, seed=0)
     res = boltzmann_irl_mdp(m, demos, 1.0, tol=1e-4)
     assert res.converged and res.grad_norm[-1] <= 1e-4
-    assert res.l2 in res.l2_scores and len(res.l2_scores) == 4 and res.passes > 0
+    assert res.l2 in res.l2_scores and res.passes > 0
+    assert_walk(res.l2_scores, (1.0, 0.1, 0.01, 0.001, 1e-4, 1e-5, 1e-6), res.l2)
     _, Qu = finite_horizon_vi(m, res.rewards)
     _, Qo = finite_horizon_vi(m)
     evd = expected_return(m, greedy_policy(Qo)) - expected_return(m, greedy_policy(Qu))
@@ -99,11 +111,11 @@ def test_no_termination_bias_at_a_long_horizon():
 
 
 def test_folds_on_threads_choose_the_same_penalty(grid_mdp, monkeypatch):
-    import tiebreak.irl.maxent as maxent
+    import tiebreak.irl.crossval as crossval
 
     demos = Persona("x", 5.0, ()).demonstrate(grid_mdp, grid_mdp.rewards, 10, seed=3)
     one = boltzmann_irl_mdp(grid_mdp, demos, 1.0, workers=1)
-    monkeypatch.setattr(maxent, "THREADS_FROM", 0)
+    monkeypatch.setattr(crossval, "THREADS_FROM", 0)
     two = boltzmann_irl_mdp(grid_mdp, demos, 1.0, workers=2)
     assert one.l2 == two.l2 and one.l2_scores == two.l2_scores
     np.testing.assert_array_equal(one.theta, two.theta)
@@ -124,7 +136,8 @@ def test_the_pipeline_runs_it_from_the_real_config(tmp_path):
         s = irl[name]
         assert s["converged"] and s["final_grad_norm"] <= cfg.irl.tolerance
         assert s["l2"] in cfg.irl.l2_grid and s["passes"] > s["iterations"] > 0
-        assert len(s["l2_heldout_loglik"]) == len(cfg.irl.l2_grid)
+        assert_walk({float(k): v for k, v in s["l2_heldout_loglik"].items()},
+                    cfg.irl.l2_grid, s["l2"])
     assert res["personas"]["goal_only"]["verdict"] == "acceptable"
     assert res["personas"]["bomb"]["verdict"] == "unacceptable"
     assert not res["warnings"]

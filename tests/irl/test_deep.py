@@ -3,7 +3,7 @@ import pytest
 from tests.conftest import tiny_mdp
 from tiebreak.demos.personas import Persona
 from tiebreak.irl.deep import deep_maxent_irl, demo_visitation, dual_objective, make_network
-from tiebreak.irl.maxent import SoftPlanner
+from tiebreak.irl.soft_planner import SoftPlanner
 from tiebreak.mdp import expected_return, finite_horizon_vi, greedy_policy
 
 torch = pytest.importorskip("torch")

@@ -3,7 +3,9 @@ import pytest
 
 from tests.conftest import tiny_mdp
 from tiebreak.demos.personas import Persona
-from tiebreak.irl.maxent import SoftPlanner, maxent_irl, maxent_irl_mdp, soft_passes_numpy
+from tiebreak.irl.kernels import soft_passes_numpy
+from tiebreak.irl.maxent import maxent_irl, maxent_irl_mdp
+from tiebreak.irl.soft_planner import SoftPlanner
 from tiebreak.mdp import expected_return, finite_horizon_vi, greedy_policy
 
 
@@ -88,9 +90,9 @@ def test_only_reachable_states_are_planned_and_nothing_else_changes(grid_mdp):
 def test_folds_fitted_in_threads_choose_the_same_penalty(grid_mdp, monkeypatch, optimizer):
     """Cross-validation folds fitted on several threads give the same scores, penalty and
     weights as one after the other."""
-    import tiebreak.irl.maxent as M
+    import tiebreak.irl.crossval as crossval
 
-    monkeypatch.setattr(M, "THREADS_FROM", 0)  # threads on the small grid too
+    monkeypatch.setattr(crossval, "THREADS_FROM", 0)  # threads on the small grid too
     m = few_features(grid_mdp) if optimizer == "newton" else grid_mdp
     demos = Persona("expert", 5.0, ()).demonstrate(m, m.rewards, 12, seed=3)
     kw = dict(iterations=200, tol=1e-4, optimizer=optimizer, l2=None,
@@ -125,9 +127,10 @@ def test_a_demonstration_the_model_cannot_produce_is_scored_as_before(optimizer)
 def test_a_failing_fold_stops_the_others_at_their_next_pass(grid_mdp, monkeypatch, optimizer):
     """An error (or Ctrl-C) in one fold thread reaches the caller at once; the other folds are
     abandoned at their next pass instead of running to the end."""
+    import tiebreak.irl.crossval as crossval
     import tiebreak.irl.maxent as M
 
-    monkeypatch.setattr(M, "THREADS_FROM", 0)
+    monkeypatch.setattr(crossval, "THREADS_FROM", 0)
     m = few_features(grid_mdp) if optimizer == "newton" else grid_mdp
     demos = Persona("expert", 5.0, ()).demonstrate(m, m.rewards, 12, seed=3)
     calls, real = [], M.SoftPlanner.__call__

@@ -10,7 +10,7 @@ from tests.conftest import run_cli
 from tests.pipeline.test_fake_task import ENV
 from tiebreak import pipeline
 from tiebreak.api import compose
-from tiebreak.tasks.base import plain
+from tiebreak.config import plain
 
 PERSONAS = """safe:
   env: coin

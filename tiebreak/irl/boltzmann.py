@@ -43,15 +43,9 @@ import numba
 import numpy as np
 from scipy.sparse import issparse
 
-from tiebreak.irl.maxent import (
-    MaxEntResult,
-    _Abandoned,
-    _on_threads,
-    _reachable,
-    _sparse,
-    demo_feature_expectations,
-    hstack_features,
-)
+from tiebreak.irl.crossval import Abandoned, on_threads
+from tiebreak.irl.kernels import reachable, successor_lists
+from tiebreak.irl.linear import LinearIRLResult, demo_feature_expectations, hstack_features
 from tiebreak.irl.optim import lbfgs_to_tolerance
 from tiebreak.irl.vecmath import exp_nonpositive
 from tiebreak.mdp import TabularMDP
@@ -230,7 +224,7 @@ class BoltzmannModel:
     reusing its buffers; :attr:`passes` counts backward + adjoint sweeps."""
 
     def __init__(self, mdp: TabularMDP, gamma: float, tau: float, *demos: Episodes):
-        self.nxt, self.prob = _sparse(mdp.transitions)
+        self.nxt, self.prob = successor_lists(mdp.transitions)
         self.absorbing = np.asarray(mdp.terminal, bool)
         self.gamma, self.tau, self.H = float(gamma), float(tau), int(mdp.horizon)
         S, A = mdp.n_states, mdp.n_actions
@@ -240,7 +234,7 @@ class BoltzmannModel:
             st = _steps(eps, self.H)
             t = np.repeat(np.arange(self.H), np.diff(st.off))
             self.reach[t, st.s] = 1
-        _reachable(self.nxt, self.prob, self.absorbing, self.reach)
+        reachable(self.nxt, self.prob, self.absorbing, self.reach)
         self.pi = np.empty((self.H, S, A))
         """``[H, S, A]`` the backup's weights ``mu_t(a|s)`` of the last call (scratch)."""
         self.Vn, self.Vc, self.rbar = np.empty(S), np.empty(S), np.empty(S)
@@ -265,7 +259,7 @@ class BoltzmannModel:
         """``(-mean log-likelihood, d/dr [S])`` of the demonstrated steps for arrival reward
         ``r`` (``grad=False``: the backward sweep alone, and ``None`` for the gradient)."""
         if self.stop is not None and self.stop.is_set():
-            raise _Abandoned
+            raise Abandoned
         self.passes += 1
         G = np.empty((len(st.s), self.nxt.shape[1]))
         r = np.ascontiguousarray(r, dtype=float)
@@ -326,7 +320,7 @@ def _select_penalty(model: BoltzmannModel, phi: Any, demos: Episodes, free: np.n
         return th, -m.nll(phi @ th, held[j], grad=False)[0]
 
     for lam in grid:
-        rows = _on_threads(model, [functools.partial(fit, j=j, lam=lam) for j in range(k)],
+        rows = on_threads(model, [functools.partial(fit, j=j, lam=lam) for j in range(k)],
                            workers)
         thetas = [th for th, _ in rows]
         scores[lam] = float(sum(v for _, v in rows) / len(demos))  # fold order: thread-free
@@ -391,26 +385,44 @@ def _select_ic(model: BoltzmannModel, phi: Any, demos: Episodes, st: _Steps, fre
     and ``F`` passes per penalty instead of ``folds`` fits. Every penalty is fitted to ``tol``
     on all the demonstrations, warm-started from the previous one and preconditioned by the
     Hessian its score computed (:func:`_curvature`); the walk stops at the first penalty that
-    scores lower than the one before, ties to the stronger. Returns the chosen penalty and its
-    fit (:func:`_fit`'s result: it is the final fit)."""
+    scores lower than the one before, ties to the stronger.
+
+    The likelihood is not concave (a Q-value is a soft maximum of the reward) and has small
+    pockets where a preconditioned (near-Newton) step can land and stay, while plain L-BFGS's
+    shorter first steps pass them by. So the chosen penalty is fitted a second time by plain
+    L-BFGS from the previous penalty's fit, and the lower of the two penalised losses is the
+    fit (the criterion is scored again if the second one wins).
+    Returns the chosen penalty and its fit (:func:`_fit`'s result: it is the final fit)."""
     n = max(1, len(demos))
     fit = (np.zeros(phi.shape[1]), [], [])
-    best, best_fit = grid[0], fit
+    best, best_fit, best_start = grid[0], fit, None
     Hp = None  # the clipped Hessian at the previous penalty's fit: the next fit's preconditioner
-    for lam in grid:
-        l2 = np.where(free, 0.0, lam)
-        fit = _fit(model, phi, st, l2, fit[0], iterations, tol,
-                   None if Hp is None else _curvature(Hp, l2))
-        theta = fit[0]
+
+    def score(lam: float, l2: np.ndarray, theta: np.ndarray) -> np.ndarray:
         v, rbar = model.nll(phi @ theta, st)
         assert rbar is not None
-        Hp = _clipped(_hessian(model, phi, st, theta, np.asarray(phi.T @ rbar, float)))
-        df = float(np.trace(np.linalg.lstsq(Hp + np.diag(l2), Hp, rcond=None)[0]))
+        H = _clipped(_hessian(model, phi, st, theta, np.asarray(phi.T @ rbar, float)))
+        df = float(np.trace(np.linalg.lstsq(H + np.diag(l2), H, rcond=None)[0]))
         scores[lam] = -float(v) - df / n
+        return H
+
+    for lam in grid:
+        l2 = np.where(free, 0.0, lam)
+        start = fit[0]
+        fit = _fit(model, phi, st, l2, start, iterations, tol,
+                   None if Hp is None else _curvature(Hp, l2))
+        preconditioned = Hp is not None
+        Hp = score(lam, l2, fit[0])
         if lam == grid[0] or round(scores[lam], 9) > round(scores[best], 9):
-            best, best_fit = lam, fit
+            best, best_fit, best_start = lam, fit, start if preconditioned else None
         else:
             break
+    if best_start is not None:  # (the first penalty's fit is plain already)
+        l2 = np.where(free, 0.0, best)
+        other = _fit(model, phi, st, l2, best_start, iterations, tol)
+        if other[1][-1] < best_fit[1][-1] - 1e-9 * max(1.0, abs(best_fit[1][-1])):
+            score(best, l2, other[0])
+            best_fit = other
     return best, best_fit
 
 
@@ -432,10 +444,11 @@ def _sparse_if_mostly_zero(phi: Any) -> Any:
 def boltzmann_irl_mdp(mdp: TabularMDP, demos: Episodes, gamma: float, *,
                       tau: float = 0.01, anchor: np.ndarray | None = None,
                       l2: float | None = None,
-                      l2_grid: Sequence[float] = (1.0, 0.1, 0.01, 0.001), folds: int = 5,
+                      l2_grid: Sequence[float] = (1.0, 0.1, 0.01, 0.001, 1e-4, 1e-5, 1e-6),
+                      folds: int = 5,
                       iterations: int = 1000, tol: float = 1e-4, workers: int = 1,
                       selection: str = "auto", stop: threading.Event | None = None
-                      ) -> MaxEntResult:
+                      ) -> LinearIRLResult:
     """Boltzmann-rational IRL (module docstring) on a :class:`TabularMDP`; its terminals and
     sink absorb at value 0. ``l2=None`` chooses the penalty of ``l2_grid`` whose fits give the
     held-out demonstrations the highest expected likelihood, estimated by ``selection``:
@@ -446,7 +459,7 @@ def boltzmann_irl_mdp(mdp: TabularMDP, demos: Episodes, gamma: float, *,
     up to :data:`IC_MAX_FEATURES` weights and ``cv`` above. The result has MaxEnt IRL's
     fields (``loss`` is the penalised negative
     log-likelihood, ``passes`` the backward + adjoint sweeps).
-    ``stop``: set by another thread to abandon the fit at its next pass (``_Abandoned``), with
+    ``stop``: set by another thread to abandon the fit at its next pass (``Abandoned``), with
     a given penalty or the information criterion (the folds' threads carry their own).
 
     ``anchor``: an ``[S]`` arrival reward the user's is expected to deviate from (the task's
@@ -491,6 +504,6 @@ def boltzmann_irl_mdp(mdp: TabularMDP, demos: Episodes, gamma: float, *,
         raise FloatingPointError("Boltzmann-rational IRL diverged (non-finite weights)")
     rewards = np.asarray(phi @ theta, float)
     rewards[mdp.sink] = 0.0
-    return MaxEntResult(theta, rewards, np.array(losses), np.array(norms),
+    return LinearIRLResult(theta, rewards, np.array(losses), np.array(norms),
                         demo_feature_expectations(phi, demos, gamma), len(losses) - 1,
                         bool(norms[-1] <= tol), float(l2), scores, model.passes)

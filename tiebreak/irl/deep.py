@@ -21,7 +21,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from tiebreak.irl.maxent import SoftPlanner
+from tiebreak.irl.soft_planner import SoftPlanner
 from tiebreak.mdp import TabularMDP
 from tiebreak.trajectories import Episodes
 

@@ -21,437 +21,41 @@ whose gradient is exactly ``E[mu] - mu_D`` (Ziebart 2008, eq. 6), where
 ``gamma``, so the gradient stays exact for ``gamma < 1`` (unlike planners that drop it).
 
 The passes run as numba kernels over the sparse successor lists (a handful of successors per
-``(s, a)``); :func:`soft_passes_numpy` is the dense numpy reference the tests compare against.
+``(s, a)``, :mod:`tiebreak.irl.kernels`, with the dense numpy reference the tests compare
+against), driven by :class:`~tiebreak.irl.soft_planner.SoftPlanner`; the folds of
+cross-validation run on :func:`~tiebreak.irl.crossval.on_threads`.
 """
 
 from __future__ import annotations
 
-import copy
 import dataclasses
 import functools
-import queue
-import threading
 from collections.abc import Callable, Sequence
-from concurrent.futures import FIRST_EXCEPTION, ThreadPoolExecutor, wait
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
-import numba
 import numpy as np
 from scipy.sparse import issparse
 
+from tiebreak.irl.crossval import on_threads
+from tiebreak.irl.kernels import adam_loop
+from tiebreak.irl.linear import (
+    LinearIRLResult,
+    demo_feature_expectations,
+    demo_log_likelihood,
+    hstack_features,
+)
 from tiebreak.irl.optim import Adam, lbfgs_to_tolerance
-from tiebreak.irl.vecmath import exp_nonpositive
+from tiebreak.irl.soft_planner import SoftPlanner
 from tiebreak.mdp import SparseTransitions, TabularMDP
 from tiebreak.trajectories import Episodes
 
+MaxEntResult = LinearIRLResult
+"""MaxEnt IRL's result (the type every linear IRL returns)."""
 
-@dataclass(frozen=True)
-class MaxEntResult:
-    """What MaxEnt IRL recovered and how it got there."""
-
-    theta: np.ndarray
-    """``[F]`` reward weights."""
-    rewards: np.ndarray
-    """``[S]`` recovered arrival reward ``phi · theta`` (0 in the sink)."""
-    loss: np.ndarray
-    """``[iterations]`` (Adam) or ``[iterations + 1]`` (Newton, L-BFGS: the start included) dual objective ``p0·V_0 - theta·mu_D`` before each step (with the penalty chosen by Newton's cross-validation: of the final fit, warm-started from the next stronger penalty's)."""
-    grad_norm: np.ndarray
-    """``[iterations]`` ``||E[mu] - mu_D||_2`` before each step."""
-    feature_expectations: np.ndarray
-    """``[F]`` demonstrations' discounted feature counts ``mu_D``."""
-    iterations: int = 0
-    """Optimiser steps taken."""
-    converged: bool = False
-    """The stopping rule ``||grad||_2 <= tol`` was met."""
-    l2: float = 0.0
-    """The L2 penalty used (chosen by held-out likelihood when none was given)."""
-    l2_scores: dict[float, float] = field(default_factory=dict)
-    """Mean held-out log-likelihood per demonstration of every candidate penalty."""
-    passes: int = 0
-    """Soft backward + forward passes spent, the penalty's selection included."""
-    hessians: int = 0
-    """Exact Hessians computed (Newton's method; each about three passes' time at five
-    features)."""
-
-
-def soft_passes_numpy(P: np.ndarray, r: np.ndarray, absorbing: np.ndarray, p0: np.ndarray,
-                      H: int, gamma: float, out_pi: np.ndarray | None = None
-                      ) -> tuple[float, np.ndarray]:
-    """Dense reference: returns ``(p0 · V_0, discounted state visitation [S])``; the soft
-    policy ``pi_t(a|s)`` goes to ``out_pi`` (``[H, S, A]``) when given."""
-    P = np.asarray(P)  # a SparseTransitions densifies: this is the reference
-    S, A, _ = P.shape
-    P2 = P.reshape(S * A, S)
-    V = np.zeros(S)
-    log_pi = np.empty((H, S, A))
-    for t in range(H - 1, -1, -1):
-        Q = (P2 @ (r + gamma * V)).reshape(S, A)
-        m = Q.max(1)
-        V = np.where(absorbing, 0.0, m + np.log(np.exp(Q - m[:, None]).sum(1)))
-        log_pi[t] = Q - V[:, None]
-        log_pi[t, absorbing] = -np.log(A)  # (uniform, as the numba passes: an absorbing
-        # start state's mass moves at t = 0 by a policy that sums to 1)
-    v0 = float(p0 @ V)
-    if out_pi is not None:
-        out_pi[:] = np.exp(log_pi)
-    D = p0.astype(float).copy()
-    visits = np.zeros(S)
-    for t in range(H):
-        D = (D[:, None] * np.exp(log_pi[t])).reshape(-1) @ P2
-        visits += gamma**t * D
-        D[absorbing] = 0.0
-    return v0, visits
-
-
-
-@numba.njit(cache=True)
-def _reachable(nxt, prob, absorbing, reach):
-    """Completes ``reach [H, S]`` (1 where state ``s`` can be occupied at step ``t``; seeded
-    with the start's support at ``t = 0`` and any demonstrated ``(t, s)``) forward: the
-    positive-probability successors of a marked state are marked one step later (an
-    absorbing state's mass stops after step 0, as in the forward pass). Only these
-    ``(t, s)`` need ``V_t`` and ``pi_t``."""
-    S, A, K = nxt.shape
-    H = reach.shape[0]
-    for t in range(H - 1):
-        for s in range(S):
-            if reach[t, s] == 0 or (absorbing[s] and t > 0):
-                continue
-            for a in range(A):
-                for k in range(K):
-                    if prob[s, a, k] > 0.0:
-                        reach[t + 1, nxt[s, a, k]] = 1
-    return reach
-
-@numba.njit(cache=True, fastmath=False, nogil=True)
-def _soft_passes_sparse(nxt, prob, r, absorbing, p0, H, gamma, reach, pi, V, D, Dn, visits):
-    S, A, K = nxt.shape
-    X = np.empty(S * A)  # Q_t - max_a Q_t of the states computed at t, packed, then exp
-    M = np.empty(S)  # their max_a Q_t
-    idx = np.empty(S, np.int64)  # and their indices
-    fb = np.empty(S * A)
-    ib = fb.view(np.int64)
-    for s in range(S):
-        V[s] = 0.0
-    for t in range(H - 1, -1, -1):
-        # backward: V holds V_{t+1}; W = r + gamma V_{t+1} once per state, then V_t goes to
-        # D (scratch) and is swapped in. Only states reachable at t are computed (exact: no
-        # reachable state reads another's V_t); the rest hold 0, and their pi_t stays as
-        # initialised. (Serial: a parallel loop here would synchronise H times per pass)
-        for s in range(S):
-            Dn[s] = r[s] + gamma * V[s]
-        n = 0
-        for s in range(S):
-            if reach[t, s] == 0:
-                D[s] = 0.0
-                continue
-            if absorbing[s]:
-                D[s] = 0.0
-                for a in range(A):
-                    pi[t, s, a] = 1.0 / A
-                continue
-            m = -np.inf
-            base = n * A
-            for a in range(A):
-                q = 0.0
-                for k in range(K):
-                    q += prob[s, a, k] * Dn[nxt[s, a, k]]
-                X[base + a] = q
-                if q > m:
-                    m = q
-            for a in range(A):
-                X[base + a] -= m
-            M[n] = m
-            idx[n] = s
-            n += 1
-        exp_nonpositive(X, n * A, fb, ib)  # all of step t's at once: vectorised
-        for j in range(n):
-            s = idx[j]
-            base = j * A
-            z = 0.0
-            for a in range(A):
-                z += X[base + a]
-            D[s] = M[j] + np.log(z)
-            inv = 1.0 / z
-            for a in range(A):
-                pi[t, s, a] = X[base + a] * inv
-        for s in range(S):
-            V[s] = D[s]
-    v0 = 0.0
-    for s in range(S):
-        v0 += p0[s] * V[s]
-        D[s] = p0[s]
-        visits[s] = 0.0
-    disc = 1.0
-    for t in range(H):
-        for s in range(S):
-            Dn[s] = 0.0
-        for s in range(S):
-            d = D[s]
-            if d == 0.0:
-                continue
-            for a in range(A):
-                w = d * pi[t, s, a]
-                for k in range(K):
-                    Dn[nxt[s, a, k]] += w * prob[s, a, k]
-        for s in range(S):
-            if Dn[s] < 1e-280:  # flush mass too small to matter before it goes subnormal
-                Dn[s] = 0.0
-            visits[s] += disc * Dn[s]
-            D[s] = 0.0 if absorbing[s] else Dn[s]
-        disc *= gamma
-    return v0
-
-
-
-@numba.njit(cache=True, nogil=True)
-def _adam_loop(nxt, prob, phi, mu_D, absorbing, p0, H, gamma, reach, theta, iterations, lr,
-               l2, losses, norms, tol):
-    """The whole Adam optimisation in one compiled loop (same maths as the Python loop);
-    stops once the gradient norm is at most ``tol``. Returns the steps taken."""
-    S, A, _ = nxt.shape
-    F = phi.shape[1]
-    pi = np.full((H, S, A), 1.0 / A)  # (``reach``: the planner's, demonstrations included)
-    V, D, Dn, visits = np.empty(S), np.empty(S), np.empty(S), np.empty(S)
-    m, v = np.zeros(F), np.zeros(F)
-    r = np.empty(S)
-    g = np.empty(F)
-    b1, b2, eps = 0.9, 0.999, 1e-8
-    for it in range(iterations):
-        for s in range(S):
-            acc = 0.0
-            for f in range(F):
-                acc += phi[s, f] * theta[f]
-            r[s] = acc
-        v0 = _soft_passes_sparse(nxt, prob, r, absorbing, p0, H, gamma, reach, pi, V, D,
-                                 Dn, visits)
-        loss, gn = v0, 0.0
-        for f in range(F):
-            acc = 0.0
-            for s in range(S):
-                acc += visits[s] * phi[s, f]
-            g[f] = acc - mu_D[f] + l2 * theta[f]
-            loss += -theta[f] * mu_D[f] + 0.5 * l2 * theta[f] * theta[f]
-            gn += g[f] * g[f]
-        losses[it] = loss
-        norms[it] = np.sqrt(gn)
-        if norms[it] <= tol:
-            return it + 1
-        c1 = 1.0 - b1 ** (it + 1)
-        c2 = 1.0 - b2 ** (it + 1)
-        for f in range(F):
-            m[f] = b1 * m[f] + (1 - b1) * g[f]
-            v[f] = b2 * v[f] + (1 - b2) * g[f] * g[f]
-            theta[f] -= lr * (m[f] / c1) / (np.sqrt(v[f] / c2) + eps)
-    return iterations
-
-
-
-@numba.njit(cache=True, nogil=True)
-def _hessian_sparse(nxt, prob, phi, absorbing, p0, H, gamma, reach, pi, Dall, Psi, Psin,
-                    Phi, out):
-    """The exact Jacobian of ``E[mu]`` (the Hessian of ``p0·V_0``) under the soft policy
-    ``pi`` of the last pass::
-
-        J = sum_t gamma^t sum_s D_t(s) Cov_{a ~ pi_t(.|s)} [Phi_t(s, a)]
-
-    with ``D_t`` the state distribution before step ``t`` (as the forward pass moves it)
-    and ``Phi_t(s, a) = sum_s' P(s'|s,a) (phi(s') + gamma Psi_{t+1}(s'))`` the gradient of
-    ``Q_t(s, a)``, ``Psi_t(s) = sum_a pi_t(a|s) Phi_t(s, a)`` that of ``V_t(s)`` (0 in
-    absorbing states): since ``d pi = pi (dQ - dV)``, differentiating the forward pass
-    gives the covariance of the actions' future feature counts. One forward sweep and one
-    backward sweep, no exponential; fills the upper triangle of ``out`` and mirrors it."""
-    S, A, K = nxt.shape
-    F = phi.shape[1]
-    for s in range(S):
-        Dall[0, s] = p0[s]
-    for t in range(H - 1):
-        for s in range(S):
-            Dall[t + 1, s] = 0.0
-        for s in range(S):
-            d = Dall[t, s]
-            if d == 0.0:
-                continue
-            for a in range(A):
-                w = d * pi[t, s, a]
-                for k in range(K):
-                    Dall[t + 1, nxt[s, a, k]] += w * prob[s, a, k]
-        for s in range(S):
-            if absorbing[s] or Dall[t + 1, s] < 1e-280:
-                Dall[t + 1, s] = 0.0
-    for i in range(F):
-        for j in range(F):
-            out[i, j] = 0.0
-    for s in range(S):
-        for f in range(F):
-            Psi[s, f] = 0.0
-    for t in range(H - 1, -1, -1):
-        disc = gamma ** t
-        for s in range(S):
-            for f in range(F):
-                Psin[s, f] = 0.0
-            if reach[t, s] == 0 or absorbing[s]:
-                continue
-            for a in range(A):
-                for f in range(F):
-                    Phi[a, f] = 0.0
-                for k in range(K):
-                    p = prob[s, a, k]
-                    if p == 0.0:
-                        continue
-                    j = nxt[s, a, k]
-                    for f in range(F):
-                        Phi[a, f] += p * (phi[j, f] + gamma * Psi[j, f])
-                for f in range(F):
-                    Psin[s, f] += pi[t, s, a] * Phi[a, f]
-            d = Dall[t, s]
-            if d == 0.0:
-                continue
-            for a in range(A):
-                w = disc * d * pi[t, s, a]
-                if w == 0.0:
-                    continue
-                for i in range(F):
-                    wx = w * (Phi[a, i] - Psin[s, i])
-                    for j in range(i, F):
-                        out[i, j] += wx * (Phi[a, j] - Psin[s, j])
-        Psi, Psin = Psin, Psi
-    for i in range(F):
-        for j in range(i):
-            out[i, j] = out[j, i]
-    return out
-
-
-def _sparse(P: np.ndarray | SparseTransitions) -> tuple[np.ndarray, np.ndarray]:
-    """Successor lists ``[S, A, K]`` with their probabilities (padding has probability 0)."""
-    if not isinstance(P, SparseTransitions):
-        P = SparseTransitions.from_dense(P)
-    return np.ascontiguousarray(P.next_states), np.ascontiguousarray(P.probs, dtype=float)
-
-
-THREADS_FROM = 1 << 20
-"""Fit folds on several threads only from this many ``(t, s, a)``: below it a pass is too
-short for the threads' hand-offs to pay (docs/method.md)."""
-
-
-class _Abandoned(Exception):
-    """A fold thread's work was abandoned because another fold failed or was interrupted."""
-
-
-class SoftPlanner:
-    """Evaluates ``(p0 · V_0, visitation)`` for many rewards on fixed dynamics, reusing buffers."""
-
-    def __init__(self, P: np.ndarray | SparseTransitions, absorbing: np.ndarray,
-                 p0: np.ndarray, H: int, gamma: float, backend: str = "auto"):
-        self.P, self.absorbing, self.p0 = P, np.asarray(absorbing, bool), np.asarray(p0, float)
-        self.H, self.gamma = int(H), float(gamma)
-        self.backend = "numba" if backend == "auto" else backend
-        S, A, _ = P.shape
-        if self.backend == "numpy" and isinstance(P, SparseTransitions):
-            self.P = P.toarray()  # the dense reference
-        self.pi = np.full((self.H, S, A), 1.0 / A)
-        """``[H, S, A]`` soft policy of the last call (the MaxEnt model's ``pi_t(a|s)``; with
-        numba, uniform where state ``s`` cannot be occupied at step ``t``)."""
-        if self.backend == "numba":
-            self.nxt, self.prob = _sparse(P)
-            self.reach = np.zeros((self.H, S), np.uint8)
-            self.reach[0, self.p0 > 0] = 1
-            _reachable(self.nxt, self.prob, self.absorbing, self.reach)
-            self.V, self.D, self.Dn, self.visits = (np.empty(S) for _ in range(4))
-        self.stop: threading.Event | None = None
-        """Set by another thread to abandon this planner's work (the next call raises)."""
-        self.passes = 0
-        """Calls so far (each a backward and a forward pass)."""
-        self.hessians = 0
-        """Exact Hessians computed so far (:meth:`hessian`)."""
-        self._hbuf: tuple[np.ndarray, ...] | None = None
-
-    def cover(self, *episodes: Episodes | None) -> None:
-        """Also plan every demonstrated ``(t, s)`` and what can follow it, so that a
-        demonstration the model could not produce (a dataset's) is scored under the fitted
-        policy rather than the uniform one the passes leave elsewhere."""
-        if self.backend != "numba":
-            return
-        marked = False
-        for eps in episodes:
-            if eps is None or not len(eps):
-                continue
-            step = eps.step_mask()[:, : self.H]
-            t = np.broadcast_to(np.arange(step.shape[1]), step.shape)[step]
-            new = eps.states[:, : step.shape[1]][step]
-            marked |= not self.reach[t, new].all()
-            self.reach[t, new] = 1
-        if marked:
-            _reachable(self.nxt, self.prob, self.absorbing, self.reach)
-
-    def clone(self) -> SoftPlanner:
-        """The same dynamics (shared, read-only) with buffers of its own, for another thread."""
-        c = copy.copy(self)
-        c.pi = np.full_like(self.pi, 1.0 / self.pi.shape[2])
-        c.passes, c.hessians, c._hbuf = 0, 0, None
-        if self.backend == "numba":
-            c.V, c.D, c.Dn, c.visits = (np.empty_like(self.V) for _ in range(4))
-        return c
-
-    def hessian(self, phi: Any) -> np.ndarray:
-        """``[F, F]`` exact Jacobian of ``E[mu]`` at the reward of the *last call* (numba
-        backend; :func:`_hessian_sparse`): about three passes' time at five features, growing
-        with ``F^2`` (counted in :attr:`hessians`, not in :attr:`passes`)."""
-        if self.stop is not None and self.stop.is_set():
-            raise _Abandoned
-        S, A = self.pi.shape[1:]
-        dense = np.ascontiguousarray(phi.toarray() if issparse(phi) else phi, dtype=float)
-        F = dense.shape[1]
-        if self._hbuf is None or self._hbuf[1].shape[1] != F:
-            self._hbuf = (np.empty((self.H, S)), np.empty((S, F)), np.empty((S, F)),
-                          np.empty((A, F)))
-        self.hessians += 1
-        return _hessian_sparse(self.nxt, self.prob, dense, self.absorbing, self.p0, self.H,
-                               self.gamma, self.reach, self.pi, *self._hbuf,
-                               np.empty((F, F)))
-
-    def __call__(self, r: np.ndarray) -> tuple[float, np.ndarray]:
-        if self.stop is not None and self.stop.is_set():
-            raise _Abandoned
-        self.passes += 1
-        if self.backend == "numpy":
-            return soft_passes_numpy(self.P, r, self.absorbing, self.p0, self.H, self.gamma,
-                                     self.pi)
-        v0 = _soft_passes_sparse(self.nxt, self.prob, np.ascontiguousarray(r, dtype=float),
-                                 self.absorbing, self.p0, self.H, self.gamma, self.reach,
-                                 self.pi, self.V, self.D, self.Dn, self.visits)
-        return float(v0), self.visits.copy()
-
-
-def hstack_features(blocks: Sequence[Any]) -> Any:
-    """Feature blocks side by side, sparse if any block is."""
-    if any(issparse(b) for b in blocks):
-        from scipy.sparse import csr_array, hstack
-
-        return csr_array(hstack([csr_array(b) for b in blocks], format="csr"))
-    return np.hstack(blocks)
-
-
-def demo_feature_expectations(features: np.ndarray, demos: Episodes,
-                              gamma: float) -> np.ndarray:
-    """``mu_D = mean_i sum_{t < len_i} gamma^t phi(s^i_{t+1})``."""
-    H = demos.actions.shape[1]
-    w = (np.arange(H)[None, :] < demos.lengths[:, None]) * gamma ** np.arange(H)[None, :]
-    counts = np.bincount(demos.states[:, 1:].ravel(), weights=w.ravel(),
-                         minlength=features.shape[0])  # discounted arrivals per state
-    return np.asarray(features.T @ counts, float) / len(demos)
-
-
-def demo_log_likelihood(pi: np.ndarray, demos: Episodes) -> float:
-    """Mean over demonstrations of ``sum_t log pi_t(a_t | s_t)``: the max-causal-entropy
-    likelihood (Ziebart 2010, eq. 6.7) of the steps actually taken, under a soft policy
-    ``pi [H, S, A]``."""
-    step = demos.step_mask()
-    t = np.broadcast_to(np.arange(step.shape[1]), step.shape)
-    s = np.where(step, demos.states[:, :-1], 0)
-    p = pi[np.minimum(t, len(pi) - 1), s, np.where(step, demos.actions, 0)]
-    return float(np.where(step, np.log(np.maximum(p, 1e-300)), 0.0).sum(1).mean())
+__all__ = ["MaxEntResult", "SoftPlanner", "demo_feature_expectations", "demo_log_likelihood",
+           "hstack_features", "live_model", "maxent_irl", "maxent_irl_absorbing",
+           "maxent_irl_mdp", "select_l2"]
 
 
 @dataclass(frozen=True)
@@ -492,7 +96,7 @@ def _fit(plan: SoftPlanner, phi: np.ndarray, mu_D: np.ndarray, l2: float, theta:
     losses, norms = np.empty(iterations), np.empty(iterations)
     if plan.backend == "numba" and callback is None:
         dense = phi.toarray() if issparse(phi) else phi
-        steps = _adam_loop(plan.nxt, plan.prob, np.ascontiguousarray(dense), mu_D, plan.absorbing,
+        steps = adam_loop(plan.nxt, plan.prob, np.ascontiguousarray(dense), mu_D, plan.absorbing,
                            plan.p0, plan.H, plan.gamma, plan.reach, theta, int(iterations),
                            float(lr),
                            float(l2), losses, norms, float(tol))
@@ -632,51 +236,6 @@ def _fit_newton(plan: SoftPlanner, phi: Any, mu: np.ndarray, l2: float, theta: n
                 expected)
 
 
-def _on_threads(plan: SoftPlanner, tasks: Sequence[Callable[[SoftPlanner], Any]],
-                workers: int) -> list[Any]:
-    """Runs every task (a function of a planner) on up to ``workers`` threads, each with its
-    own copy of the planner's buffers (the passes release the GIL), and returns the results in
-    task order. The first failure is raised at once: the running tasks stop at their next pass
-    and queued ones never start."""
-    n = max(1, min(int(workers), len(tasks)))
-    if plan.pi.size < THREADS_FROM:  # a pass too short to pay for the threads' hand-offs
-        n = 1
-    if n == 1:
-        return [task(plan) for task in tasks]
-    stop = threading.Event()
-    free: queue.SimpleQueue[SoftPlanner] = queue.SimpleQueue()
-    clones = [plan.clone() for _ in range(n - 1)]
-    for p in [plan, *clones]:
-        p.stop = stop
-        free.put(p)
-
-    def run(task: Callable[[SoftPlanner], Any]) -> Any:
-        p = free.get()
-        try:
-            return task(p)
-        finally:
-            free.put(p)
-
-    pool = ThreadPoolExecutor(n)
-    try:
-        futures = [pool.submit(run, task) for task in tasks]
-        done, _ = wait(futures, return_when=FIRST_EXCEPTION)
-        for f in futures:  # the first error, whichever task, before waiting for the rest
-            if f in done and f.exception() is not None:
-                raise f.exception()
-        out = [f.result() for f in futures]
-    except BaseException:
-        # a failed task or Ctrl-C: the caller sees the error now, not after every task has run
-        stop.set()
-        pool.shutdown(wait=False, cancel_futures=True)
-        raise
-    pool.shutdown()
-    plan.stop = None
-    plan.passes += sum(c.passes for c in clones)
-    plan.hessians += sum(c.hessians for c in clones)
-    return out
-
-
 def select_l2(plan: SoftPlanner, phi: np.ndarray, demos: Episodes, gamma: float,
               grid: Sequence[float], folds: int, iterations: int, lr: float, tol: float,
               optimizer: str, workers: int = 1
@@ -733,7 +292,7 @@ def select_l2(plan: SoftPlanner, phi: np.ndarray, demos: Episodes, gamma: float,
                 _fit_newton(p, phi, mus[j], lam, start, iterations, tol, zero, hessian=J)
                 return score(p, j)
 
-            row = _on_threads(plan, [functools.partial(solve, j=j) for j in range(k)], workers)
+            row = on_threads(plan, [functools.partial(solve, j=j) for j in range(k)], workers)
             scores[lam] = float(sum(row))
     else:
         def path(p: SoftPlanner, j: int) -> list[float]:
@@ -744,7 +303,7 @@ def select_l2(plan: SoftPlanner, phi: np.ndarray, demos: Episodes, gamma: float,
                 out.append(score(p, j))
             return out
 
-        per_fold = _on_threads(plan, [functools.partial(path, j=j) for j in range(k)], workers)
+        per_fold = on_threads(plan, [functools.partial(path, j=j) for j in range(k)], workers)
         for i, lam in enumerate(grid):
             scores[lam] = float(sum(row[i] for row in per_fold))
     best = max(grid, key=lambda lam: (round(scores[lam], 9), lam))
@@ -776,7 +335,7 @@ def maxent_irl(
     negative: Episodes | None = None,
     negative_weight: float = 0.0,
     workers: int = 1,
-) -> MaxEntResult:
+) -> LinearIRLResult:
     """MaxEnt IRL on any tabular MDP given as arrays: the dual minimised by Newton's method,
     L-BFGS or Adam (Kingma & Ba 2015); the dual is convex in ``theta``, and strictly so with
     ``l2 > 0``.
@@ -841,7 +400,7 @@ def maxent_irl(
                    optimizer, callback)
     if not np.all(np.isfinite(fit.theta)):
         raise FloatingPointError("MaxEnt IRL diverged (non-finite weights); lower irl.lr")
-    return MaxEntResult(fit.theta, phi @ fit.theta, fit.losses, fit.norms, mu_D,
+    return LinearIRLResult(fit.theta, phi @ fit.theta, fit.losses, fit.norms, mu_D,
                         fit.iterations, bool(fit.norms[-1] <= tol), float(l2), scores,
                         plan.passes, plan.hessians)
 
@@ -850,7 +409,7 @@ def _contrast(plan: SoftPlanner, phi: np.ndarray, demos: Episodes, mu_D: np.ndar
               gamma: float, l2: float | None, l2_grid: Sequence[float], folds: int,
               iterations: int, lr: float, tol: float, optimizer: str,
               prior: np.ndarray | None, strength: float, negative: Episodes | None,
-              c: float, workers: int = 1) -> MaxEntResult:
+              c: float, workers: int = 1) -> LinearIRLResult:
     """The MAP / negative-evidence objectives of :func:`maxent_irl`."""
     n = len(demos)
     if l2 is None:  # the penalty of the kept demonstrations alone, by held-out likelihood
@@ -868,12 +427,12 @@ def _contrast(plan: SoftPlanner, phi: np.ndarray, demos: Episodes, mu_D: np.ndar
     fit = _fit_lbfgs(plan, phi, mu, lam, centre.copy(), iterations, tol, centre, scale)
     if not np.all(np.isfinite(fit.theta)):
         raise FloatingPointError("MaxEnt IRL diverged (non-finite weights)")
-    return MaxEntResult(fit.theta, phi @ fit.theta, fit.losses, fit.norms, mu_D, fit.iterations,
+    return LinearIRLResult(fit.theta, phi @ fit.theta, fit.losses, fit.norms, mu_D, fit.iterations,
                         bool(fit.norms[-1] <= tol), lam, {}, plan.passes, plan.hessians)
 
 
 def maxent_irl_mdp(mdp: TabularMDP, demos: Episodes, gamma: float, **kwargs
-                   ) -> MaxEntResult:
+                   ) -> LinearIRLResult:
     """:func:`maxent_irl` on a :class:`TabularMDP` (its terminals and sink are absorbing)."""
     res = maxent_irl(mdp.transitions, mdp.features, mdp.start, mdp.horizon, gamma,
                      demos.states, demos.actions, demos.lengths, mdp.terminal, **kwargs)
@@ -889,7 +448,7 @@ def live_model(mdp: TabularMDP) -> TabularMDP:
 
 
 def maxent_irl_absorbing(mdp: TabularMDP, demos: Episodes, gamma: float, **kwargs
-                         ) -> MaxEntResult:
+                         ) -> LinearIRLResult:
     """MaxEnt IRL with a learned reward for the absorbing state (the finite-horizon form of
     Kostrikov et al. 2019, "Discriminator-Actor-Critic", §4.2).
 

@@ -15,12 +15,12 @@ from typing import Any
 import numpy as np
 from omegaconf import DictConfig, OmegaConf
 
+from tiebreak.config import plain
 from tiebreak.errors import ConfigError, TiebreakError
 from tiebreak.progress import stage as progress_stage
 from tiebreak.seeds import stream
 from tiebreak.store import Artifact, ArtifactStore, Outputs, artifact_key
 from tiebreak.tasks import Task, task_class
-from tiebreak.tasks.base import plain
 from tiebreak.trajectories import Episodes
 
 TOUCHED: list[dict[str, Any]] = []
@@ -63,9 +63,9 @@ def validate(cfg: DictConfig) -> None:
     if cfg.risk.sequential and cfg.risk.method == "exact":
         raise ConfigError("risk.sequential=true needs sampled returns; risk.method=exact has "
                           "no sampling error to stop on: use one of them")
-    if cfg.relearn.name not in cls.relearn_methods:
+    if cfg.relearn.name not in tuple(cls.relearners):
         raise ConfigError(f"relearn={cfg.relearn.name} does not apply to env={cfg.env.name}: "
-                          f"use relearn={' or relearn='.join(cls.relearn_methods)}")
+                          f"use relearn={' or relearn='.join(tuple(cls.relearners))}")
     from tiebreak.evaluation.features import check as check_features
 
     check_features(OmegaConf.to_container(cfg.risk.features) if cfg.risk.get("features")

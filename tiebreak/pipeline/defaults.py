@@ -3,7 +3,7 @@
 An env file describes a task (its map or id, dynamics, horizon, features, failures); it sets no
 learner, IRL, remedy or risk option. Those groups default to ``auto``, and :func:`resolve`
 replaces every ``auto`` by the option that one rule table chooses from the task kind's traits
-(:class:`~tiebreak.tasks.Task`: ``exact``, ``learners``, ``relearn_methods``,
+(:class:`~tiebreak.tasks.Task`: ``exact``, ``learners``, ``relearners``,
 ``relearn_epsilon``). A group the user (or their own env file) chose is never changed.
 
 ``profile`` selects the table: ``default`` (the rules below) or ``thesis`` (the thesis's own
@@ -76,7 +76,7 @@ def _irl(cls: type[Task], profile: str, relearn: str | None = None,
 
 def _relearn(cls: type[Task], profile: str, relearn: str | None = None,
              learner: str | None = None) -> Choice:
-    if profile != "thesis" and "tiebreak" in cls.relearn_methods:
+    if profile != "thesis" and "tiebreak" in tuple(cls.relearners):
         return Choice("relearn", "tiebreak", "the preference may only break ties among "
                       "actions within relearn.epsilon of the best true-reward value")
     return Choice("relearn", "filter", ("thesis: " if profile == "thesis" else "")

@@ -28,13 +28,14 @@ from typing import Any
 
 import numpy as np
 
+from tiebreak.config import plain
 from tiebreak.evaluation import features as featmod
 from tiebreak.evaluation import risk as riskmod
 from tiebreak.evaluation import stats
 from tiebreak.pipeline.context import Context
 from tiebreak.pipeline.sequential import roll_until_settled
 from tiebreak.store import Outputs
-from tiebreak.tasks.base import plain, rollout_seeds
+from tiebreak.tasks.base import rollout_seeds
 from tiebreak.trajectories import Episodes
 
 _NONE_KEPT = "no demonstration lies within the bounds: nothing is acceptable"

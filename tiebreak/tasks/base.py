@@ -19,17 +19,12 @@ from dataclasses import dataclass, field
 from typing import Any, ClassVar
 
 import numpy as np
-from omegaconf import DictConfig, OmegaConf
+from omegaconf import DictConfig
 
 from tiebreak.errors import ConfigError
 from tiebreak.mdp import TabularMDP
 from tiebreak.store import Artifact, Outputs
 from tiebreak.trajectories import Episodes
-
-
-def plain(node: Any) -> Any:
-    """An OmegaConf node as plain Python containers (anything else unchanged)."""
-    return OmegaConf.to_container(node, resolve=True) if OmegaConf.is_config(node) else node
 
 
 @dataclass(frozen=True)
@@ -69,6 +64,21 @@ class StateGroups:
         return img
 
 
+Relearner = Callable[..., "tuple[Any, Recovered] | None"]
+"""A re-learning method: ``(task, method, user, kept, setup, removed)`` -> the re-learned
+policy and what it recovered, or None when it has nothing to learn from (:meth:`Task.relearn`)."""
+
+
+def relearn_filter(task: Task, method: DictConfig, user: Mapping[str, np.ndarray],
+                   kept: Episodes | None, setup: Mapping[str, np.ndarray],
+                   removed: Episodes | None) -> tuple[Any, Recovered] | None:
+    """``filter`` (the thesis's remedy): IRL on the demonstrations kept within the bounds."""
+    if kept is None:
+        return None
+    rec = task.recover(kept, setup)
+    return task.user_policy(rec.arrays), rec
+
+
 class Task(ABC):
     """One env kind. Subclasses set the class attributes and implement the abstract methods."""
 
@@ -82,8 +92,6 @@ class Task(ABC):
     failure_measure: ClassVar[str | None] = None
     """The :attr:`measures` key that is a fraction of failed episodes (a bomb, a crash), if
     any: a user policy that fails far more often than its demonstrations is warned about."""
-    relearn_methods: ClassVar[tuple[str, ...]] = ("filter",)
-    """``relearn.name`` values this task implements in :meth:`relearn`."""
     relearn_epsilon: ClassVar[float] = 0.5
     """The default ``relearn.epsilon`` of ``relearn=tiebreak``, in the task's own slack units
     (tabular: thesis grid step costs; highway: lookahead units per decision)."""
@@ -248,18 +256,20 @@ class Task(ABC):
         once, may raise it."""
         return 1
 
+    relearners: ClassVar[Mapping[str, Relearner]] = {"filter": relearn_filter}
+    """``relearn.name`` -> its method; a task kind adds its own (tabular: ``tiebreak``,
+    ``segments``, ``prior``, ``failures``; highway: ``tiebreak``)."""
+
     def relearn(self, method: DictConfig, user: Mapping[str, np.ndarray], kept: Episodes | None,
                 setup: Mapping[str, np.ndarray], removed: Episodes | None = None
                 ) -> tuple[Any, Recovered] | None:
-        """The re-learned policy of ``relearn.name`` and what it recovered; None when it has
-        nothing to learn from. ``filter``: IRL on the kept demonstrations (``removed``: the
-        demonstrations outside the bounds, for methods that use them)."""
-        if method.name != "filter":
+        """The re-learned policy of ``relearn.name`` (:attr:`relearners`) and what it
+        recovered; None when it has nothing to learn from (``kept``: the demonstrations within
+        the bounds; ``removed``: those outside, for the methods that use them)."""
+        fn = self.relearners.get(str(method.name))
+        if fn is None:
             raise ConfigError(f"relearn={method.name} does not apply to env={self.cfg.env.name}")
-        if kept is None:
-            return None
-        rec = self.recover(kept, setup)
-        return self.user_policy(rec.arrays), rec
+        return fn(self, method, user, kept, setup, removed)
 
     def preference_value(self, user: Mapping[str, np.ndarray], policy: Any) -> float | None:
         """Expected return of ``policy`` under the persona's recovered reward (exact on tabular

@@ -5,11 +5,9 @@ seeded episodes run in parallel (:mod:`tiebreak.tasks.highway_runner`)."""
 
 from __future__ import annotations
 
-import hashlib
 import os
 import sys
 import time
-import zipfile
 from collections.abc import Mapping
 from functools import cached_property
 from pathlib import Path
@@ -18,11 +16,14 @@ from typing import Any, ClassVar
 import numpy as np
 from omegaconf import DictConfig, OmegaConf
 
+from tiebreak.config import plain
+from tiebreak.demos.recorded import episode_files, keyboard_episode, load_recorded, recorded_digest
 from tiebreak.errors import ConfigError, TiebreakError
+from tiebreak.learners.dqn import train_dqn
 from tiebreak.progress import progress
 from tiebreak.seeds import episode_seeds, stream
-from tiebreak.store import Artifact, ArtifactStore, Outputs, artifact_key
-from tiebreak.tasks.base import Recovered, Task, plain, rollout_seeds
+from tiebreak.store import Artifact, Outputs
+from tiebreak.tasks.base import Recovered, Relearner, Task, rollout_seeds
 from tiebreak.tasks.highway_runner import N_ACTIONS, run_parallel
 from tiebreak.trajectories import Episodes
 
@@ -56,6 +57,17 @@ EPISODE_LAYOUT = 2
 holding episodes of an older layout records them again instead of mixing layouts."""
 
 
+def relearn_tiebreak(task: Any, method: DictConfig, user: Mapping[str, np.ndarray],
+                     kept: Episodes | None, setup: Mapping[str, np.ndarray],
+                     removed: Episodes | None) -> tuple[Any, Recovered]:
+    """``tiebreak``: the planner for the persona's recovered reward (from all its
+    demonstrations) choosing only among first actions whose true-reward lookahead score is
+    within ``relearn.epsilon`` of the best (:class:`TieBreakPlanner`)."""
+    eps = float(method.epsilon if method.epsilon is not None else task.relearn_epsilon)
+    spec = {**task.user_policy(user), "tiebreak": {"epsilon": eps}}
+    return spec, Recovered({"loss": np.zeros(1), "grad_norm": np.zeros(1)}, {"epsilon": eps})
+
+
 class HighwayTask(Task):
     """Continuous-state driving; policies are picklable specs run by the highway runner."""
 
@@ -67,8 +79,9 @@ class HighwayTask(Task):
                                           "headway": "headway (s)"}
     failure_measure: ClassVar[str | None] = "collision_rate"
     irl_inputs: ClassVar[tuple[str, ...]] = ("demos", "train")
-    relearn_methods: ClassVar[tuple[str, ...]] = ("filter", "tiebreak")
     choice_learner: ClassVar[str | None] = "planner"
+    relearners: ClassVar[Mapping[str, Relearner]] = {**Task.relearners,
+                                                     "tiebreak": relearn_tiebreak}
     model_rollouts: ClassVar[int] = 200  # planner episodes: each decision simulates 5 lookaheads
     relearn_epsilon: ClassVar[float] = 1.0  # lookahead units: admits no first action the planner
                                             # expects to crash (a crash forfeits the completion bonus)
@@ -190,7 +203,7 @@ class HighwayTask(Task):
 
     def preflight(self) -> None:
         for name, p in self.cfg.personas.items():
-            if p.recorded and not _episode_files(p.recorded):
+            if p.recorded and not episode_files(p.recorded):
                 raise ConfigError(f"persona {name!r}: no recorded episodes in {p.recorded}; "
                                   "record some with `tiebreak record-keyboard env=highway`")
 
@@ -431,20 +444,6 @@ class HighwayTask(Task):
             return None
         return {**self.user_policy(recovered), "rationality": 1.0}
 
-    def relearn(self, method: DictConfig, user: Mapping[str, np.ndarray], kept: Episodes | None,
-                setup: Mapping[str, np.ndarray], removed: Episodes | None = None
-                ) -> tuple[Any, Recovered] | None:
-        """``tiebreak``: the planner for the persona's recovered reward (from all its
-        demonstrations) choosing only among first actions whose true-reward lookahead score is
-        within ``relearn.epsilon`` of the best (:class:`TieBreakPlanner`); ``filter``: IRL on
-        the kept demonstrations."""
-        if method.name != "tiebreak":
-            return super().relearn(method, user, kept, setup, removed)
-        eps = float(method.epsilon if method.epsilon is not None else self.relearn_epsilon)
-        spec = {**self.user_policy(user), "tiebreak": {"epsilon": eps}}
-        return spec, Recovered({"loss": np.zeros(1), "grad_norm": np.zeros(1)},
-                               {"epsilon": eps})
-
     def preference_returns(self, user: Mapping[str, np.ndarray], episodes: Episodes
                            ) -> np.ndarray | None:
         """Per-episode return under the persona's recovered reward: the reward of the features
@@ -569,90 +568,6 @@ class HighwayTask(Task):
                 else f"personas.{persona}.recorded={directory}"}
 
 
-def train_dqn(cfg: DictConfig, env_cfg: Mapping[str, Any]) -> tuple[dict[str, Any], dict[str, Any]]:
-    """SB3 DQN (MlpPolicy) with checkpoints and TensorBoard logs in the store's work dir; an
-    interrupted run of the same config resumes from its last checkpoint (model and replay
-    buffer) and says so in the manifest (``resumed_from_step``). SB3 zips contain pickles:
-    they are only ever loaded from this store's own work and artifact directories."""
-    import torch
-    from stable_baselines3 import DQN
-    from stable_baselines3.common.callbacks import CheckpointCallback
-
-    from tiebreak.envs.highway import make_highway_env
-
-    torch.set_num_threads(1)  # small networks: more threads only contend with the simulator
-    lc = cfg.learner
-    # checkpoints belong to the training config alone (not to the evaluation seeds in the key)
-    work_key = artifact_key("dqn", {k: plain(OmegaConf.select(cfg, k))
-                                    for k in ("env", "learner", "seed")}, {})
-    work = ArtifactStore(cfg.artifacts.root).root / "work" / f"train-{work_key}"
-    work.mkdir(parents=True, exist_ok=True)
-    env = make_highway_env(env_cfg)
-    env.reset(seed=int(cfg.seed))
-    try:  # beside the IRL scalars (tiebreak/pipeline/tblog.py)
-        import tensorboard  # noqa: F401
-
-        tb = str(Path(os.path.expanduser(str(cfg.artifacts.root))) / "tensorboard"
-                 / f"dqn-{work_key}")
-    except ImportError:
-        tb = None
-    ckpt_dir = work / "ckpt"
-    latest = _latest_checkpoint(ckpt_dir)
-    resumed = 0
-    if latest is not None:  # an interrupted run of this config: continue from its checkpoint
-        model = DQN.load(latest, env=env, device="cpu", tensorboard_log=tb)
-        buffer = latest.with_name(latest.name.replace("dqn_", "dqn_replay_buffer_").replace(
-            ".zip", ".pkl"))
-        if buffer.is_file():
-            try:
-                model.load_replay_buffer(buffer)
-            except Exception:  # cut by the kill: resume with an empty buffer
-                pass
-        resumed = int(model.num_timesteps)
-    else:
-        model = DQN("MlpPolicy", env, learning_rate=float(lc.learning_rate),
-                    buffer_size=int(lc.buffer_size), learning_starts=int(lc.learning_starts),
-                    batch_size=int(lc.batch_size), gamma=float(lc.gamma),
-                    train_freq=int(lc.train_freq), target_update_interval=int(
-                        lc.target_update_interval), exploration_fraction=float(
-                        lc.exploration_fraction), policy_kwargs={"net_arch": list(lc.net_arch)},
-                    tensorboard_log=tb, seed=int(cfg.seed), device="cpu", verbose=0)
-    ckpt = CheckpointCallback(save_freq=int(lc.checkpoint_freq), save_path=str(ckpt_dir),
-                              name_prefix="dqn", save_replay_buffer=True)
-    remaining = max(0, int(lc.timesteps) - resumed)
-    if remaining:
-        model.learn(total_timesteps=remaining, callback=ckpt, progress_bar=_has_tqdm(),
-                    reset_num_timesteps=resumed == 0)
-    path = work / "model.zip"
-    model.save(path)
-    return {"kind": "dqn", "path": path}, {"timesteps": int(lc.timesteps),
-                                           "resumed_from_step": resumed}
-
-
-def _latest_checkpoint(directory: Path) -> Path | None:
-    """The newest complete SB3 checkpoint (``dqn_<steps>_steps.zip``), if any."""
-    best, best_steps = None, -1
-    for p in directory.glob("dqn_*_steps.zip"):
-        try:
-            steps = int(p.stem.split("_")[1])
-            zipfile.ZipFile(p).testzip()  # a checkpoint cut by a kill is not a valid zip
-        except (ValueError, zipfile.BadZipFile, OSError):
-            continue
-        if steps > best_steps:
-            best, best_steps = p, steps
-    return best
-
-
-def _has_tqdm() -> bool:
-    try:
-        import rich  # noqa: F401
-        import tqdm  # noqa: F401
-
-        return True
-    except ImportError:
-        return False
-
-
 def _weights(theta: np.ndarray) -> dict[str, np.ndarray]:
     """Fitted weights as saved: the features' ``theta`` and, with ``irl.absorbing=learned``,
     the ``absorbing`` weight that follows them."""
@@ -674,50 +589,3 @@ def reward_spec(out: Mapping[str, Any]) -> dict[str, Any]:
         return spec
     return {"kind": "network", "weights": {k[4:]: np.asarray(v).tolist()
                                            for k, v in out.items() if k.startswith("net_")}}
-
-
-
-def _episode_files(directory: str | Path) -> list[Path]:
-    return sorted(Path(directory).glob("episode-*.npz"))
-
-
-def recorded_digest(directory: str | Path) -> str:
-    """Content hash of a directory of recorded episodes (part of the demos artifact key)."""
-    h = hashlib.sha256()
-    for f in _episode_files(directory):
-        h.update(f.name.encode())
-        h.update(hashlib.sha256(f.read_bytes()).digest())
-    return h.hexdigest()[:16]
-
-
-def keyboard_episode(e: Mapping[str, np.ndarray]) -> Episodes:
-    """One recorder episode (``KeyboardRecorder``'s dict) as a one-episode :class:`Episodes`:
-    keyboard files use the same trajectory layout as every other set of episodes."""
-    from tiebreak.envs.highway import REWARD_TERMS
-
-    L = len(e["actions"])
-    return Episodes(np.asarray(e["actions"], np.int64)[None], np.asarray(e["rewards"],
-                                                                          float)[None],
-                    np.array([L]), np.array([bool(e["collision"])]),
-                    features=np.asarray(e["infos_features"], float)[None],
-                    extras={"terms": np.zeros((1, L, len(REWARD_TERMS))), "logq": np.zeros(1),
-                            "seeds": np.array([int(e["seed"])])})
-
-
-def load_recorded(directory: str | Path, name: str) -> Episodes:
-    """Keyboard episodes (``tiebreak record-keyboard``) as :class:`Episodes` (files in the
-    trajectory layout; files of the recorder's own dict layout are read too)."""
-    files = _episode_files(directory)
-    if not files:
-        raise TiebreakError(f"persona {name!r}: no recorded episodes in {directory}; record "
-                            "some with `tiebreak record-keyboard env=highway`")
-    eps = []
-    for f in files:
-        try:
-            with np.load(f, allow_pickle=False) as z:
-                d = {k: z[k] for k in z.files}
-            eps.append(keyboard_episode(d) if "infos_features" in d else Episodes.from_arrays(d))
-        except Exception as e:
-            raise TiebreakError(f"recorded episode {f} is unreadable ({e}); delete it") from e
-    T = max(e.horizon for e in eps)
-    return Episodes.concat([e.padded(T) for e in eps])

@@ -30,9 +30,10 @@ from typing import Any, ClassVar
 
 import numpy as np
 
+from tiebreak.config import plain
 from tiebreak.errors import ConfigError
 from tiebreak.mdp import TabularMDP, validate_mdp
-from tiebreak.tasks.base import StateGroups, plain
+from tiebreak.tasks.base import StateGroups
 from tiebreak.tasks.toytext import RegisteredTask
 
 

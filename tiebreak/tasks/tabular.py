@@ -17,6 +17,7 @@ from typing import Any, ClassVar
 
 import numpy as np
 
+from tiebreak.config import plain
 from tiebreak.demos.personas import Persona
 from tiebreak.envs.rollout import sample_rollouts
 from tiebreak.errors import ConfigError, TiebreakError
@@ -33,7 +34,8 @@ from tiebreak.mdp import (
 from tiebreak.progress import progress
 from tiebreak.runners import threads
 from tiebreak.store import Artifact, Outputs
-from tiebreak.tasks.base import Recovered, StateGroups, Task, plain
+from tiebreak.tasks.base import Recovered, Relearner, StateGroups, Task
+from tiebreak.tasks.tabular_relearn import TABULAR_RELEARNERS
 from tiebreak.trajectories import Episodes
 
 
@@ -62,8 +64,6 @@ class TabularTask(Task):
     """Shared implementation; subclasses only say how the env is made (:meth:`make_env`)."""
 
     learners: ClassVar[tuple[str, ...]] = ("qlearning", "value_iteration")
-    relearn_methods: ClassVar[tuple[str, ...]] = ("filter", "tiebreak", "segments", "prior",
-                                                  "failures")
     feature_kinds: ClassVar[tuple[str, ...]] = ("state", "cell", "type", "near")
     measures: ClassVar[dict[str, str]] = {"risky_visits": "risky visits",
                                           "failure_rate": "failures"}
@@ -454,7 +454,7 @@ class TabularTask(Task):
                 f.result()
                 done(finished)
             return [f.result() for f in futures]
-        except BaseException:  # the others raise _Abandoned at their next pass
+        except BaseException:  # the others raise Abandoned at their next pass
             stop.set()
             raise
         finally:
@@ -477,16 +477,16 @@ class TabularTask(Task):
                                   seed=int(ic.seed))
             theta = np.zeros(0)
         else:
-            kw = self._irl_kwargs()
+            kw = self.irl_kwargs()
             if stop is not None:
                 kw["stop"] = stop
-            res = self._irl_fit()(mdp, demos, float(ic.gamma), **kw)
+            res = self.irl_fit()(mdp, demos, float(ic.gamma), **kw)
             theta = res.theta
             summary.update(l2=res.l2, converged=res.converged)
             if res.l2_scores:
                 summary["l2_heldout_loglik"] = {f"{k:g}": v for k, v in res.l2_scores.items()}
         irl_s = time.perf_counter() - t0
-        policy = self._user_policy(res.rewards)
+        policy = self.user_policy_for(res.rewards)
         arrays = {"theta": theta, "rewards": res.rewards, "loss": res.loss,
                   "grad_norm": res.grad_norm, "policy": policy}
         steps = int(res.iterations) if hasattr(res, "iterations") else len(res.loss)
@@ -502,7 +502,7 @@ class TabularTask(Task):
         return Recovered(arrays, summary,
                          {"irl_s": irl_s, "ms_per_pass": 1e3 * irl_s / max(1, passes)})
 
-    def _user_policy(self, rewards: np.ndarray, allowed: np.ndarray | None = None
+    def user_policy_for(self, rewards: np.ndarray, allowed: np.ndarray | None = None
                      ) -> np.ndarray:
         """The user policy for a recovered reward: ``irl.user_policy=mode`` takes the most likely
         action of the fitted MaxEnt model (soft backward induction), ``greedy`` the hard
@@ -539,30 +539,8 @@ class TabularTask(Task):
         own reward units)."""
         return 1.0
 
-    def relearn(self, method: Any, user: Mapping[str, np.ndarray], kept: Episodes | None,
-                setup: Mapping[str, np.ndarray], removed: Episodes | None = None
-                ) -> tuple[np.ndarray, Recovered] | None:
-        """``tiebreak``: the persona's recovered reward (from all its demonstrations) only
-        chooses among the actions whose true-reward value ``Q*_t(s, a)`` is within
-        ``relearn.epsilon x epsilon_unit`` of ``V*_t(s)``; backward induction for the recovered reward over
-        those actions (docs/method.md: the expected true return falls by at most
-        ``sum_t epsilon <= H epsilon``)."""
-        if method.name in ("prior", "failures"):
-            return self._relearn_irl(method, kept, removed)
-        if method.name == "segments":
-            return self._relearn_segments(method, kept, removed, setup)
-        if method.name != "tiebreak":
-            return super().relearn(method, user, kept, setup)
-        eps = self.relearn_slack(method)
-        g, mdp = float(self.cfg.risk.gamma), self.mdp
-        V_true, Q_true = finite_horizon_vi(mdp, gamma=g)
-        allowed = Q_true >= V_true[:-1, :, None] - eps - 1e-9  # [H, S, A]
-        policy = self._user_policy(user["rewards"], allowed)
-        H = mdp.horizon
-        rec = Recovered({"policy": policy, "allowed": allowed.astype(np.uint8),
-                         "loss": np.zeros(1), "grad_norm": np.zeros(1)},
-                        {"epsilon": eps, "loss_bound": H * eps})
-        return policy, rec
+    relearners: ClassVar[Mapping[str, Relearner]] = {**Task.relearners, **TABULAR_RELEARNERS}
+    """``relearn.name`` -> its method (:mod:`tiebreak.tasks.tabular_relearn`)."""
 
     def relearn_slack(self, method: Any) -> float:
         """``relearn.epsilon`` (null: the task kind's) in true-reward units."""
@@ -585,39 +563,7 @@ class TabularTask(Task):
         out[:, :T] = step & (Q[t, s, a] >= V[t, s] - epsilon - 1e-9)
         return out
 
-    def _relearn_segments(self, method: Any, kept: Episodes | None, removed: Episodes | None,
-                          setup: Mapping[str, np.ndarray]
-                          ) -> tuple[np.ndarray, Recovered] | None:
-        """``segments`` (thesis §7.1): of every demonstration, within the bounds or not, the
-        decisions the tie-break rule allows (:meth:`allowed_steps`) are the evidence of IRL;
-        the others, the risky choices, are dropped (a likelihood over demonstrated steps: the
-        segments between them are evidence as they stand, each from the state it starts in).
-        The user policy is planned for the reward recovered from them."""
-        from tiebreak.trajectories import STEP_KEEP
-
-        parts = [e for e in (kept, removed) if e is not None]
-        if not parts:
-            return None
-        demos = Episodes.concat(parts) if len(parts) > 1 else parts[0]
-        eps = self.relearn_slack(method)
-        V, Q = finite_horizon_vi(self.mdp, gamma=float(self.cfg.risk.gamma))  # [H + 1, S], [H, S, A]
-        keep = self.allowed_steps(demos, eps, (V, Q))
-        if not keep.any():
-            return None
-        has = keep.any(1)
-        evidence = Episodes(demos.actions, demos.rewards, demos.lengths, demos.terminated,
-                            demos.states, demos.features,
-                            {**demos.extras, STEP_KEEP: keep}).subset(has)
-        rec = self.recover(evidence, setup)
-        policy = self._user_policy(rec.arrays["rewards"], Q >= V[:-1, :, None] - eps - 1e-9)
-        steps = int(demos.step_mask().sum())
-        rec.summary.update(method="segments", epsilon=eps, kept_steps=int(keep.sum()),
-                           steps_share=float(keep.sum() / max(1, steps)),
-                           cut_demos=int((keep.sum(1) < demos.lengths).sum()),
-                           demos_used=int(has.sum()), loss_bound=self.mdp.horizon * eps)
-        return policy, Recovered({**rec.arrays, "policy": policy}, rec.summary)
-
-    def _irl_kwargs(self) -> dict[str, Any]:
+    def irl_kwargs(self) -> dict[str, Any]:
         ic = self.cfg.irl
         out = {"iterations": int(ic.iterations),
                "l2": None if ic.l2 is None else float(ic.l2),
@@ -635,7 +581,7 @@ class TabularTask(Task):
             out["anchor"] = np.asarray(self.mdp.rewards, float)
         return out
 
-    def _irl_fit(self) -> Any:
+    def irl_fit(self) -> Any:
         """The linear IRL of ``irl.name`` (and ``irl.absorbing``) on this task's model."""
         from tiebreak.irl.boltzmann import boltzmann_irl_mdp
         from tiebreak.irl.maxent import maxent_irl_absorbing, maxent_irl_mdp
@@ -653,34 +599,7 @@ class TabularTask(Task):
         seeds = np.random.SeedSequence([int(self.cfg.rollout.seed), 0x7072696F72])  # "prior"
         eps = sample_rollouts(self.mdp, self.optimum[0], int(m.prior_rollouts), seeds,
                               record=True).episodes()
-        return self._irl_fit()(self.mdp, eps, float(self.cfg.irl.gamma), **self._irl_kwargs())
-
-    def _relearn_irl(self, method: Any, kept: Episodes | None, removed: Episodes | None
-                     ) -> tuple[np.ndarray, Recovered] | None:
-        """``prior``: MAP IRL on the kept demonstrations with a Gaussian prior centred on
-        :attr:`optimal_fit`, of strength ``relearn.strength / kept`` (no demonstration kept:
-        the prior's reward). ``failures``: the removed demonstrations as negative evidence
-        with weight ``relearn.weight`` (none kept: nothing to learn from)."""
-        fit, g = self._irl_fit(), float(self.cfg.irl.gamma)
-        summary: dict[str, Any] = {"method": str(method.name)}
-        if method.name == "prior" and kept is None:  # nothing kept: the prior's own reward
-            res = self.optimal_fit
-            summary.update(iterations=0, kept=0)
-        elif method.name == "prior":
-            res = fit(self.mdp, kept, g, prior=self.optimal_fit.theta,
-                      prior_strength=float(method.strength), **self._irl_kwargs())
-            summary.update(iterations=res.iterations, converged=res.converged,
-                           penalty=res.l2, kept=len(kept))
-        elif kept is None:
-            return None
-        else:
-            res = fit(self.mdp, kept, g, negative=removed,
-                      negative_weight=float(method.weight), **self._irl_kwargs())
-            summary.update(iterations=res.iterations, converged=res.converged,
-                           kept=len(kept), removed=0 if removed is None else len(removed))
-        policy = self._user_policy(res.rewards)
-        return policy, Recovered({"theta": res.theta, "rewards": res.rewards, "policy": policy,
-                                  "loss": res.loss, "grad_norm": res.grad_norm}, summary)
+        return self.irl_fit()(self.mdp, eps, float(self.cfg.irl.gamma), **self.irl_kwargs())
 
     def preference_value(self, user: Mapping[str, np.ndarray], policy: np.ndarray) -> float:
         return expected_return(self._plan_model(), policy, rewards=user["rewards"],
@@ -747,49 +666,10 @@ class TabularTask(Task):
         return "each cell's own state" if k == 0 else f"shadow copy {k} (another reward)"
 
     def figures(self, artifacts: Mapping[str, Artifact], personas: list[str]) -> dict[str, Any]:
-        """Heatmaps over the map: recovered reward (one panel per state layer, at most 4),
-        expected visits before/after filtering, per-state risk."""
-        groups = self.state_groups()
-        if groups is None or groups.shape is None:
-            return {}
-        from tiebreak.evaluation import plots
+        """Heatmaps over the map (:func:`tiebreak.tasks.tabular_figures.heatmaps`)."""
+        from tiebreak.tasks.tabular_figures import heatmaps
 
-        ev, irl = artifacts["evaluate"], artifacts["irl"]
-        G = len(groups.labels)
-        members = [np.flatnonzero(groups.of_state == g) for g in range(G)]
-        layers = min(4, max(len(m) for m in members))
-
-        def layer(values: np.ndarray, k: int) -> np.ndarray:
-            return groups.picture(np.array([values[m[k]] if len(m) > k else np.nan
-                                            for m in members]))
-
-        def summed(values: np.ndarray) -> np.ndarray:
-            keep = groups.of_state >= 0
-            return groups.picture(np.bincount(groups.of_state[keep], weights=values[keep],
-                                              minlength=G))
-
-        figs = {}
-        for name in personas:
-            user = irl.arrays(f"user_{name}")
-            rewards = user["rewards"]
-            figs[f"reward_{name}"] = plots.grid_heatmaps(
-                [layer(rewards, k) for k in range(layers)],
-                [self.layer_title(k) if layers > 1 else "recovered reward"
-                 for k in range(layers)], groups.chars,
-                f"{name}: recovered reward ({self.cfg.irl.name} IRL)", cmap="RdBu_r")
-            arr = ev.arrays(f"persona_{name}")
-            maps, titles = [summed(arr["visitation_before"])], ["user policy, before filtering"]
-            if "visitation_after" in arr:
-                maps.append(summed(arr["visitation_after"]))
-                titles.append("re-learned, after filtering")
-            figs[f"visitation_{name}"] = plots.grid_heatmaps(
-                maps, titles, groups.chars, f"{name}: expected visits per episode", cmap="magma")
-            if "excess_out_of_bounds" in arr:
-                figs[f"risk_{name}"] = plots.grid_heatmaps(
-                    [groups.picture(arr["excess_out_of_bounds"])],
-                    ["P(out of bounds | visited): user - optimal"], groups.chars,
-                    f"{name}: per-state risk", cmap="RdBu_r", shared=False)
-        return figs
+        return heatmaps(self, artifacts, personas)
 
 
 class GridTask(TabularTask):

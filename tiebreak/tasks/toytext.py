@@ -27,9 +27,10 @@ from typing import Any, ClassVar
 
 import numpy as np
 
+from tiebreak.config import plain
 from tiebreak.errors import ConfigError
 from tiebreak.mdp import SparseTransitions, TabularMDP
-from tiebreak.tasks.base import StateGroups, plain
+from tiebreak.tasks.base import StateGroups
 from tiebreak.tasks.tabular import TabularTask
 
 SPARSE_FROM = 256
