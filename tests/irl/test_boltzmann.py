@@ -355,3 +355,17 @@ def test_the_criterion_walk_gives_the_unpreconditioned_fit():
     res = boltzmann_irl_mdp(m, demos, 1.0, selection="ic", tol=1e-7)
     direct = boltzmann_irl_mdp(m, demos, 1.0, l2=res.l2, l2_grid=[res.l2], tol=1e-7)
     np.testing.assert_allclose(res.theta, direct.theta, atol=1e-4)
+
+
+def test_the_refit_at_the_chosen_penalty_wins_only_clearly_and_converged():
+    """The plain refit replaces the walk's fit only with a clearly lower penalised loss (not
+    by the noise between two converged fits of one basin) and never at the cost of
+    convergence."""
+    from tiebreak.irl.boltzmann import _better
+
+    th = np.zeros(2)
+    walk = (th, [90.0, 84.25], [1.0, 5e-5])
+    assert _better((th, [84.15], [2e-5]), walk, 1e-4)  # another basin, converged
+    assert not _better((th, [84.25 - 1e-8], [2e-5]), walk, 1e-4)  # the same basin
+    assert not _better((th, [84.0], [3e-3]), walk, 1e-4)  # lower but unconverged
+    assert _better((th, [84.0], [3e-3]), (th, [84.25], [5e-3]), 1e-4)  # neither converged

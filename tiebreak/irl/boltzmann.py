@@ -390,8 +390,10 @@ def _select_ic(model: BoltzmannModel, phi: Any, demos: Episodes, st: _Steps, fre
     The likelihood is not concave (a Q-value is a soft maximum of the reward) and has small
     pockets where a preconditioned (near-Newton) step can land and stay, while plain L-BFGS's
     shorter first steps pass them by. So the chosen penalty is fitted a second time by plain
-    L-BFGS from the previous penalty's fit, and the lower of the two penalised losses is the
-    fit (the criterion is scored again if the second one wins).
+    L-BFGS from the previous penalty's fit (to :data:`CV_TOLERANCE` x ``tol`` first, and on
+    to ``tol`` only if it is already lower), and the clearly lower of the two penalised
+    losses is the fit (:func:`_better`); the criterion chose the penalty, and its score
+    stays the walk's.
     Returns the chosen penalty and its fit (:func:`_fit`'s result: it is the final fit)."""
     n = max(1, len(demos))
     fit = (np.zeros(phi.shape[1]), [], [])
@@ -419,11 +421,23 @@ def _select_ic(model: BoltzmannModel, phi: Any, demos: Episodes, st: _Steps, fre
             break
     if best_start is not None:  # (the first penalty's fit is plain already)
         l2 = np.where(free, 0.0, best)
-        other = _fit(model, phi, st, l2, best_start, iterations, tol)
-        if other[1][-1] < best_fit[1][-1] - 1e-9 * max(1.0, abs(best_fit[1][-1])):
-            score(best, l2, other[0])
-            best_fit = other
+        # to the folds' looser tolerance first: only a fit already below the walk's loss there
+        # (another basin) is worth the last digits
+        other = _fit(model, phi, st, l2, best_start, iterations, CV_TOLERANCE * tol)
+        if _better(other, best_fit, CV_TOLERANCE * tol):
+            other = _fit(model, phi, st, l2, other[0], iterations, tol)
+            if _better(other, best_fit, tol):
+                best_fit = other
     return best, best_fit
+
+
+def _better(a: tuple[np.ndarray, list[float], list[float]],
+            b: tuple[np.ndarray, list[float], list[float]], tol: float) -> bool:
+    """Whether fit ``a`` reached a clearly lower penalised loss than fit ``b`` (by more than
+    1e-6 of it: two converged fits of one basin differ by far less), without giving up
+    convergence (``a`` is converged, or ``b`` was not either)."""
+    lower = a[1][-1] < b[1][-1] - 1e-6 * max(1.0, abs(b[1][-1]))
+    return lower and (a[2][-1] <= tol or b[2][-1] > tol)
 
 
 def _sparse_if_mostly_zero(phi: Any) -> Any:
