@@ -34,6 +34,7 @@ from tiebreak.mdp import (
 from tiebreak.progress import progress
 from tiebreak.runners import threads
 from tiebreak.store import Artifact, Outputs
+from tiebreak.tasks import tabular_budget as budget
 from tiebreak.tasks.base import Recovered, Relearner, StateGroups, Task
 from tiebreak.tasks.tabular_relearn import TABULAR_RELEARNERS
 from tiebreak.trajectories import Episodes
@@ -41,23 +42,6 @@ from tiebreak.trajectories import Episodes
 
 def as_time_indexed(policy: np.ndarray, horizon: int) -> np.ndarray:
     return np.ascontiguousarray(np.broadcast_to(policy, (horizon, *policy.shape[-2:])))
-
-
-NS_PER_STEP = 15.0
-"""Nanoseconds per ``(t, s, a)`` of one IRL pass (backward and adjoint sweeps): the scale of
-:meth:`TabularTask.cost_warning`'s estimate (its figures: docs/results.md)."""
-PASSES = (200, 2000)
-"""The range of passes a persona's penalty path takes (docs/results.md)."""
-LONG_IRL_S = 1800.0
-"""Estimated IRL time past which a run says so before it starts."""
-
-
-RELEARN_BYTES = 24.0
-"""Bytes per ``(t, s, a)`` a persona's re-learning holds at its peak (``relearn=tiebreak``: the
-true reward's ``Q`` and the recovered reward's backward induction, with their masks)."""
-THREADED_TABLES = float(2**30)
-"""Personas are judged on threads only while each one's re-learning tables stay within this
-(1 GiB; a 300x300 map's are about 9 GiB, and two at once would not fit a 24 GB machine)."""
 
 
 class TabularTask(Task):
@@ -114,46 +98,13 @@ class TabularTask(Task):
     @classmethod
     def estimate_bytes(cls, cfg: Any) -> dict[str, float]:
         out = super().estimate_bytes(cfg)
-        gen = cfg.env.get("generate")
-        rows = [r.split() if " " in r.strip() else list(r.strip()) for r in cfg.env.map or []]
-        S = None
-        if gen:  # a generated map: every cell but the walls
-            cells = int(gen.rows) * int(gen.cols if gen.cols is not None else gen.rows)
-            S = int(cells * (1 - float(gen.wall))) + 1
-        elif rows:
-            chars = [c for r in rows for c in r]
-            legend = cfg.env.legend or {}
-            walls = sum(1 for c in chars if c in legend and legend[c].wall)
-            once_cells = sum(1 for c in chars if c in legend and legend[c].once)
-            S = (len(chars) - walls) * 2 ** min(once_cells, 8) + 1
-        if S is not None:  # the sparse model (3 successors), features, IRL and policy tables
-            H, A = cls.horizon_of(cfg), 4
-            kinds = str(cfg.env.features).split("+")
-            F = sum(2 if k in ("state", "cell") else 16 for k in kinds)  # one-hots are sparse
-            hsa = float(H) * S * A
-            # bytes per (t, s, a) at the peak stage: one float soft policy per thread fitting
-            # IRL folds, or two backward inductions' Q at once (relearn=tiebreak) with their
-            # masks and the greedy policy's temporaries; the uint8 one-hot policies (optimal,
-            # each persona's user and re-learned) are all kept
-            fits = max(cls.irl_threads(cfg), min(threads(cfg.get("runner")), len(
-                cfg.personas)) if cfg.irl.name == "boltzmann" else 1)  # folds, or personas
-            judged = cls.evaluate_threads(cfg, hsa)  # personas re-learned at once
-            transient = hsa * max(8.0 * fits + 8.0, RELEARN_BYTES * judged)
-            kept = hsa * (1 + 2 * len(cfg.personas)) + 2 * 8.0 * H * S
-            transient += 8.0 * H * S * fits  # Newton's Hessian: D_t per thread
-            out["env.map"] = 3 * 16.0 * S * A * 3 + 8.0 * S * F + transient + kept
+        need = budget.map_bytes(cfg, cls.horizon_of(cfg))
+        if need is not None:
+            out["env.map"] = need
         return out
 
-    @staticmethod
-    def irl_threads(cfg: Any) -> int:
-        """Threads fitting linear IRL's cross-validation folds at once (each holds a float
-        ``[H, S, A]`` policy table): ``min(runner.workers, irl.folds)`` when the penalty is
-        chosen by held-out likelihood, else 1."""
-        ic = cfg.irl
-        if ic.name not in ("maxent", "boltzmann") or ic.get("l2") is not None or (
-                not ic.get("l2_grid") or int(ic.get("folds") or 0) < 2):
-            return 1
-        return min(threads(cfg.get("runner")), int(ic.folds))
+    irl_threads = staticmethod(budget.irl_threads)
+    evaluate_threads = staticmethod(budget.evaluate_threads)
 
     # ----------------------------------------------------------------- model
 
@@ -243,30 +194,8 @@ class TabularTask(Task):
             sys.stderr.write(f"warning: {line}\n")
 
     def cost_warning(self) -> str | None:
-        """A line when the IRL stage is estimated to take more than
-        :data:`LONG_IRL_S`: a pass (backward and adjoint sweeps) covers ``H x S x A``
-        ``(t, s, a)`` at about :data:`NS_PER_STEP` each, and a persona's penalty path takes
-        :data:`PASSES` passes on the maps measured (docs/results.md, "Defaults on tasks nobody
-        tuned"). None for IRL that has no such path (a given ``irl.l2``, deep IRL)."""
-        ic = self.cfg.irl
-        if ic.name not in ("maxent", "boltzmann") or ic.get("l2") is not None:
-            return None
-        mdp = self.mdp
-        work = float(mdp.horizon) * mdp.n_states * mdp.n_actions
-        per_pass = work * NS_PER_STEP * 1e-9
-        n = len(self.cfg.personas) + (self.cfg.relearn.name == "prior")
-        lo, hi = (per_pass * k * n for k in PASSES)
-        if hi < LONG_IRL_S:
-            return None
-
-        def span(x: float) -> str:
-            return f"{x / 60:.0f} min" if x < 5400 else f"{x / 3600:.1f} h"
-
-        return (f"env={self.cfg.env.name}: an IRL pass covers {work:,.0f} (t, s, a) "
-                f"(horizon {mdp.horizon} x {mdp.n_states:,} states x {mdp.n_actions} actions, "
-                f"about {per_pass:.1f} s), and {n} fit(s) of {PASSES[0]}-{PASSES[1]:,} passes "
-                f"put the irl stage at about {span(lo)} to {span(hi)} on one core; shrink the "
-                "map or env.horizon, or give irl.l2 to skip the penalty path")
+        """:func:`tiebreak.tasks.tabular_budget.cost_warning` for this task's model."""
+        return budget.cost_warning(self.cfg, self.mdp)
 
     # ----------------------------------------------------------------- stages
 
@@ -417,14 +346,6 @@ class TabularTask(Task):
             if not by_criterion(weights, str(ic.get("selection") or "auto")):
                 return 1
         return threads(self.cfg.get("runner"))
-
-    @classmethod
-    def evaluate_threads(cls, cfg: Any, hsa: float) -> int:
-        """Personas the evaluate loop judges at once: ``runner.workers`` (at most one per
-        persona), while each one's re-learning tables (:data:`RELEARN_BYTES` per ``(t, s, a)``
-        of ``hsa``) stay within :data:`THREADED_TABLES`; one persona at a time above."""
-        n = min(threads(cfg.get("runner")), max(1, len(cfg.personas)))
-        return n if RELEARN_BYTES * hsa <= THREADED_TABLES else 1
 
     def evaluate_workers(self) -> int:
         """:meth:`evaluate_threads`: a persona's evaluation is exact distributions and
