@@ -15,9 +15,11 @@ the same episodes on every runner and any number of workers.
 
 from __future__ import annotations
 
+import contextlib
 import multiprocessing as mp
 import os
-from collections.abc import Callable, Mapping, Sequence
+import threading
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from typing import Any
 
 from tiebreak.errors import ConfigError
@@ -33,6 +35,34 @@ def threads(runner: Mapping[str, Any] | None) -> int:
     """Threads for in-process parallel work (MaxEnt IRL's cross-validation folds):
     ``runner.workers``, or the CPU count."""
     return max(1, int((runner or DEFAULT).get("workers") or cpus()))
+
+
+_blas = threading.Lock()
+_blas_users = 0
+_blas_limit: Any = None
+
+
+@contextlib.contextmanager
+def serial_blas() -> Iterator[None]:
+    """BLAS on one thread while this block's own threads compute (nested and concurrent uses
+    share one limit, lifted when the last one leaves). Otherwise every small BLAS call inside
+    an optimiser step wakes BLAS's own thread pool, whose threads spin against ours for the
+    same cores, and threaded fits run slower than one thread."""
+    global _blas_users, _blas_limit
+    with _blas:
+        if _blas_users == 0:
+            from threadpoolctl import threadpool_limits
+
+            _blas_limit = threadpool_limits(1, user_api="blas")
+        _blas_users += 1
+    try:
+        yield
+    finally:
+        with _blas:
+            _blas_users -= 1
+            if _blas_users == 0:
+                _blas_limit.restore_original_limits()
+                _blas_limit = None
 
 
 def cpus() -> int:

@@ -49,6 +49,7 @@ from tiebreak.irl.linear import LinearIRLResult, demo_feature_expectations, hsta
 from tiebreak.irl.optim import lbfgs_to_tolerance
 from tiebreak.irl.vecmath import exp_nonpositive
 from tiebreak.mdp import TabularMDP
+from tiebreak.runners import serial_blas
 from tiebreak.trajectories import Episodes
 
 FLUSH = 1e-15
@@ -455,6 +456,7 @@ def _sparse_if_mostly_zero(phi: Any) -> Any:
     return csr_array(phi)
 
 
+@serial_blas()  # the same numbers on any number of fold threads (runners.serial_blas)
 def boltzmann_irl_mdp(mdp: TabularMDP, demos: Episodes, gamma: float, *,
                       tau: float = 0.01, anchor: np.ndarray | None = None,
                       l2: float | None = None,

@@ -10,14 +10,18 @@ from collections.abc import Callable, Sequence
 from concurrent.futures import FIRST_EXCEPTION, ThreadPoolExecutor, wait
 from typing import Any
 
+from tiebreak.runners import serial_blas
+
 
 class Abandoned(Exception):
     """A fold thread's work was abandoned because another fold failed or was interrupted."""
 
 
-THREADS_FROM = 1 << 20
-"""Fit folds on several threads only from this many ``(t, s, a)``: below it a pass is too
-short for the threads' hand-offs to pay (docs/method.md)."""
+THREADS_FROM = 1 << 15
+"""Fit folds on several threads only from this many ``(t, s, a)``: below it a pass is so short
+that the optimiser's Python between passes (which holds the GIL) is most of a fold's time. The
+fits run with BLAS on one thread (:func:`~tiebreak.runners.serial_blas`), without which even
+long passes gain nothing from threads."""
 
 
 def on_threads(plan: Any, tasks: Sequence[Callable[[Any], Any]], workers: int) -> list[Any]:
@@ -46,19 +50,20 @@ def on_threads(plan: Any, tasks: Sequence[Callable[[Any], Any]], workers: int) -
             free.put(p)
 
     pool = ThreadPoolExecutor(n)
-    try:
-        futures = [pool.submit(run, task) for task in tasks]
-        done, _ = wait(futures, return_when=FIRST_EXCEPTION)
-        for f in futures:  # the first error, whichever task, before waiting for the rest
-            if f in done and f.exception() is not None:
-                raise f.exception()
-        out = [f.result() for f in futures]
-    except BaseException:
-        # a failed task or Ctrl-C: the caller sees the error now, not after every task has run
-        stop.set()
-        pool.shutdown(wait=False, cancel_futures=True)
-        raise
-    pool.shutdown()
+    with serial_blas():
+        try:
+            futures = [pool.submit(run, task) for task in tasks]
+            done, _ = wait(futures, return_when=FIRST_EXCEPTION)
+            for f in futures:  # the first error, whichever task, before waiting for the rest
+                if f in done and f.exception() is not None:
+                    raise f.exception()
+            out = [f.result() for f in futures]
+        except BaseException:
+            # a failed task or Ctrl-C: the caller sees the error now, not after every task
+            stop.set()
+            pool.shutdown(wait=False, cancel_futures=True)
+            raise
+        pool.shutdown()
     plan.stop = None
     plan.passes += sum(c.passes for c in clones)
     plan.hessians += sum(c.hessians for c in clones)

@@ -48,6 +48,7 @@ from tiebreak.irl.linear import (
 from tiebreak.irl.optim import Adam, lbfgs_to_tolerance
 from tiebreak.irl.soft_planner import SoftPlanner
 from tiebreak.mdp import SparseTransitions, TabularMDP
+from tiebreak.runners import serial_blas
 from tiebreak.trajectories import Episodes
 
 MaxEntResult = LinearIRLResult
@@ -310,6 +311,7 @@ def select_l2(plan: SoftPlanner, phi: np.ndarray, demos: Episodes, gamma: float,
     return best, scores, full.get(best)
 
 
+@serial_blas()  # the same numbers on any number of fold threads (runners.serial_blas)
 def maxent_irl(
     transitions: np.ndarray,
     features: np.ndarray,

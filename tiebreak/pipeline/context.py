@@ -18,6 +18,7 @@ from omegaconf import DictConfig, OmegaConf
 from tiebreak.config import plain
 from tiebreak.errors import ConfigError, TiebreakError
 from tiebreak.progress import stage as progress_stage
+from tiebreak.runners import serial_blas
 from tiebreak.seeds import stream
 from tiebreak.store import Artifact, ArtifactStore, Outputs, artifact_key
 from tiebreak.tasks import Task, task_class
@@ -196,7 +197,10 @@ class Context:
     def compute(self, stage: str, fn: Callable[[Context], Outputs]) -> Artifact:
         config, inputs = self.spec(stage)
         def run() -> Outputs:
-            with progress_stage(stage):
+            # BLAS on one thread in every stage: the numbers then do not depend on how many
+            # threads of ours run beside it (runner.workers), and small BLAS calls inside
+            # threaded fits do not wake a pool that spins against them
+            with progress_stage(stage), serial_blas():
                 return fn(self)
 
         return touch(self.store.get_or_compute(stage, config, inputs, run,

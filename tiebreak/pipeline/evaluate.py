@@ -34,6 +34,7 @@ from tiebreak.evaluation import risk as riskmod
 from tiebreak.evaluation import stats
 from tiebreak.pipeline.context import Context
 from tiebreak.pipeline.sequential import roll_until_settled
+from tiebreak.runners import serial_blas
 from tiebreak.store import Outputs
 from tiebreak.tasks.base import rollout_seeds
 from tiebreak.trajectories import Episodes
@@ -493,8 +494,9 @@ def evaluate_outputs(ctx: Context) -> Outputs:
 
         pool = ThreadPoolExecutor(workers)
         try:
-            futures = [pool.submit(judge_persona, name) for name in names]
-            judged_all = [f.result() for f in futures]
+            with serial_blas():
+                futures = [pool.submit(judge_persona, name) for name in names]
+                judged_all = [f.result() for f in futures]
         except BaseException:  # a failure or Ctrl-C: the queued personas do not start
             pool.shutdown(wait=False, cancel_futures=True)
             raise

@@ -32,7 +32,7 @@ from tiebreak.mdp import (
     validate_mdp,
 )
 from tiebreak.progress import progress
-from tiebreak.runners import threads
+from tiebreak.runners import serial_blas, threads
 from tiebreak.store import Artifact, Outputs
 from tiebreak.tasks import tabular_budget as budget
 from tiebreak.tasks.base import Recovered, Relearner, StateGroups, Task
@@ -363,18 +363,20 @@ class TabularTask(Task):
         release the GIL); the first failure, or Ctrl-C, stops the others at their next pass."""
         n = min(self.irl_workers(), len(jobs))
         if n <= 1:
-            return super().recover_all(jobs, done)
+            with serial_blas():  # the numbers of the threaded path (runners.serial_blas)
+                return super().recover_all(jobs, done)
         from concurrent.futures import ThreadPoolExecutor, as_completed
 
         _ = self.mdp.matrix, self.anchored  # cached before the threads share them
         stop = threading.Event()
         pool = ThreadPoolExecutor(n)
         try:
-            futures = [pool.submit(self.recover, d, s, stop) for d, s in jobs]
-            for finished, f in enumerate(as_completed(futures), 1):
-                f.result()
-                done(finished)
-            return [f.result() for f in futures]
+            with serial_blas():
+                futures = [pool.submit(self.recover, d, s, stop) for d, s in jobs]
+                for finished, f in enumerate(as_completed(futures), 1):
+                    f.result()
+                    done(finished)
+                return [f.result() for f in futures]
         except BaseException:  # the others raise Abandoned at their next pass
             stop.set()
             raise
