@@ -46,8 +46,8 @@ bench-scale: $(STAMP)  ## time and peak memory of every stage against grid size,
 bench-targets: $(STAMP)  ## the defaults' speed targets (user maps, generated 60x60, Taxi) beside irl=maxent
 	$(BIN)/python bench/bench_scale.py --targets --limit=240
 
-bench-calibration: $(STAMP)  ## the verdict's error: defaults vs exact oracle verdicts on 300 untuned cases (bench/out/calibration.json)
-	$(BIN)/python bench/bench_calibration.py --workers 2 --more 90
+bench-calibration: $(STAMP)  ## the verdict's error: defaults vs exact oracle verdicts on 400 untuned cases (bench/out/calibration.json)
+	$(BIN)/python bench/bench_calibration.py --workers 2 --more 90 --extra 100
 
 # imitation 1.0.1 pins gymnasium 0.29 and stable-baselines3 2.2: it gets a venv of its own
 PEERS := .venv-peers

@@ -521,7 +521,8 @@ def report(rows: list[dict[str, Any]], wall: float, args: argparse.Namespace) ->
         "seconds": {"wall": wall, "per_case_mean": float(np.mean(secs)) if secs else None,
                     "per_case_median": float(np.median(secs)) if secs else None,
                     "tasks": len({r["task"] for r in rows})},
-        "settings": {"n_cases": args.n_cases, "more": args.more, "per_task": args.per_task,
+        "settings": {"n_cases": args.n_cases, "more": args.more,
+                     "extra": getattr(args, "extra", 0), "per_task": args.per_task,
                      "seed": args.seed,
                      "quick": args.quick, "max_size": args.max_size, "workers": args.workers},
         "case_rows": rows,
@@ -586,6 +587,9 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     ap.add_argument("--more", type=int, default=0,
                     help="cases of a second plan (seed + 1) after the first, which --resume "
                          "keeps (90: 300 in all)")
+    ap.add_argument("--extra", type=int, default=0,
+                    help="cases of a third plan (seed + 2) after the second, which --resume "
+                         "keeps (100: 400 in all with --more 90)")
     ap.add_argument("--resume", action="store_true",
                     help="keep the finished tasks of calibration_cases.jsonl (same plan)")
     ap.add_argument("--out", type=Path, default=OUT, help="output folder (default bench/out)")
@@ -595,9 +599,11 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     args.out.mkdir(parents=True, exist_ok=True)
     log = args.out / f"{stem}_cases.jsonl"
     tasks = plan(args.n_cases, args.per_task, args.seed, args.quick, args.max_size)
-    if args.more > 0:  # a second plan, numbered after the first: the first's tasks unchanged
-        tasks += [replace(t, index=t.index + len(tasks)) for t in plan(
-            args.more, args.per_task, args.seed + 1, args.quick, args.max_size)]
+    # further plans, each numbered after the ones before: the earlier plans' tasks unchanged
+    for k, n in enumerate((args.more, args.extra), 1):
+        if n > 0:
+            tasks += [replace(t, index=t.index + len(tasks)) for t in plan(
+                n, args.per_task, args.seed + k, args.quick, args.max_size)]
     done: dict[int, list[dict[str, Any]]] = {}
     if args.resume and log.exists():
         prints = {t.index: t.fingerprint for t in tasks}
@@ -611,7 +617,7 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
         log.write_text("")
     todo = [t for t in tasks if t.index not in done]
     rows = [r for rs in done.values() for r in rs]
-    total, t0 = args.n_cases + max(0, args.more), time.perf_counter()
+    total, t0 = args.n_cases + max(0, args.more) + max(0, args.extra), time.perf_counter()
     print(f"{len(tasks)} tasks, {total} cases ({len(rows)} resumed), {args.workers} worker(s)",
           flush=True)
     with ThreadPoolExecutor(max(1, args.workers)) as pool:

@@ -1,3 +1,5 @@
+from __future__ import annotations
+
 import contextlib
 import io
 import os
@@ -43,12 +45,21 @@ def tiny_mdp(seed: int = 0, S: int = 5, A: int = 3, H: int = 6, F: int | None = 
     return TabularMDP(P, R, term, start, H, phi, S - 1)
 
 
-def run_cli(*args: str, cwd: Path, check: bool = False) -> subprocess.CompletedProcess:
-    root = str(Path(__file__).resolve().parent.parent)  # a user task module (tests.pipeline)
-    env = {**os.environ, "COLUMNS": "200",
-           "PYTHONPATH": os.pathsep.join(filter(None, [root, os.environ.get("PYTHONPATH")]))}
-    proc = subprocess.run([sys.executable, "-m", "tiebreak.cli", *args], cwd=cwd, env=env,
-                          capture_output=True, text=True, timeout=600)
+def run_cli(*args: str, cwd: Path, check: bool = False, real: bool = False
+            ) -> subprocess.CompletedProcess | Ran:
+    """``tiebreak *args`` from ``cwd``: in this process (:func:`run_cli_here`), or in a fresh
+    interpreter where ``real`` (a test of what only a real process shows: its exit status
+    to the shell, its signals, its own ``sys.modules``) or where ``TIEBREAK_TESTS_REAL=1``
+    runs every command so. ``check``: a non-zero exit fails the test with its stderr."""
+    if real or os.environ.get("TIEBREAK_TESTS_REAL") == "1":
+        root = str(Path(__file__).resolve().parent.parent)  # a user task module (tests.pipeline)
+        env = {**os.environ, "COLUMNS": "200",
+               "PYTHONPATH": os.pathsep.join(filter(None, [root, os.environ.get("PYTHONPATH")]))}
+        proc: subprocess.CompletedProcess | Ran = subprocess.run(
+            [sys.executable, "-m", "tiebreak.cli", *args], cwd=cwd, env=env,
+            capture_output=True, text=True, timeout=600)
+    else:
+        proc = run_cli_here(*args, cwd=cwd)
     if check and proc.returncode != 0:
         raise AssertionError(f"tiebreak {' '.join(args)} failed ({proc.returncode}):\n"
                              f"{proc.stderr[-3000:]}")

@@ -89,6 +89,7 @@ def test_value_iteration_learner(tmp_path):
     assert out["summary"]["value_gap"] == 0.0 and out["summary"]["learner"] == "value_iteration"
 
 
+@pytest.mark.slow  # a multirun end to end (make test-slow)
 def test_percentile_sweep_reuses_upstream(tmp_path):
     run_cli("run", *SMOKE, cwd=tmp_path, check=True)
     proc = run_cli("evaluate", "-m", "risk.percentile=2.5,10", *SMOKE, "--json", cwd=tmp_path,
@@ -101,6 +102,7 @@ def test_percentile_sweep_reuses_upstream(tmp_path):
     assert len(list((tmp_path / "outputs" / "evaluate").glob("*/manifest.json"))) == 3
 
 
+@pytest.mark.slow  # the launchers end to end (make test-slow)
 @pytest.mark.parametrize("launcher", ["joblib", "submitit_local"])
 def test_parallel_launchers_share_upstream(tmp_path, launcher):
     extra = ["hydra.launcher.n_jobs=2"] if launcher == "joblib" else [

@@ -206,6 +206,7 @@ def test_html_report_escapes_what_comes_from_config():
     assert "&lt;img src=x onerror=alert(1)&gt;" in page and "unlisted" not in page
 
 
+@pytest.mark.slow  # processes killed and reaped (make test-slow)
 def test_multirun_workers_die_with_the_main_process(tmp_path):
     proc = subprocess.Popen([sys.executable, "-m", "tiebreak.cli", "run", "-m",
                              "demos.seed=11,12,13,14", "rollout.n=400000",

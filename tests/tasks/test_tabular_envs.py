@@ -186,6 +186,6 @@ def test_seals_missing_says_how_to_install(tmp_path, monkeypatch):
     fake = tmp_path / "fake"
     (fake / "seals").mkdir(parents=True)
     (fake / "seals" / "__init__.py").write_text("raise ImportError('No module named seals')\n")
-    monkeypatch.setenv("PYTHONPATH", str(fake))  # shadows the installed seals
-    _refused(run_cli("run", "env=seals_cliffworld", *METHOD, *SMALL, cwd=tmp_path),
+    monkeypatch.setenv("PYTHONPATH", str(fake))  # shadows the installed seals (a new process)
+    _refused(run_cli("run", "env=seals_cliffworld", *METHOD, *SMALL, cwd=tmp_path, real=True),
              "pip install 'tiebreak[seals]'")
