@@ -562,6 +562,37 @@ def show(res: dict[str, Any]) -> None:
         console.print(f"{k}: {res['definitions'][k]}")
 
 
+def write_tables(res: dict[str, Any], command: str) -> None:
+    """The confusion matrix and the headline rates into docs/benchmarks.md (bench/tables.py)."""
+    sys.path.insert(0, str(Path(__file__).parent))
+    from tables import markdown, update
+
+    m = res["matrix"]
+    cols = list(next(iter(m.values())))
+    matrix = markdown(["oracle \\ pipeline", *cols],
+                      [[o, *(row[c] for c in cols)] for o, row in m.items()])
+    lo, hi = res["agreement_ci"]
+    rates = markdown(["measure", "value", "target"], [
+        ["cases", res["n"], "≥ 200"],
+        ["agreement", f"{_pct(res['agreement'])} [{_pct(lo)}, {_pct(hi)}]", "≥ 90 %"],
+        ["false accept", f"{res['false_accept_count']}/{res['n']} = "
+                         f"{_pct(res['false_accept'])}, 95 % upper end "
+                         f"{_pct(res['false_accept_upper'])}", "≤ 1 %, upper end ≤ 2 %"],
+        ["false reject", f"{res['false_reject_count']}/{res['oracle_acceptable']} "
+                         f"oracle-acceptable = {_pct(res['false_reject'])}", ""],
+        ["uncertain", _pct(res["uncertain"]), ""],
+        ["errors", res["errors"], "0"]])
+    wrong = [r for r in res["case_rows"] if not r["error"]
+             and r["oracle_verdict"] != r["pipeline_verdict"]]
+    cases = markdown(["case", "task", "persona", "oracle", "pipeline"], [
+        [r["id"], r["label"], r.get("description") or r["name"], r["oracle_verdict"],
+         r["pipeline_verdict"]] for r in wrong]) if wrong else "Every case agrees."
+    # (no wall time: verdicts are the figures here, and a resumed run's wall is its own part)
+    note = f"{res['seconds']['tasks']} tasks, {res['settings']['workers']} at once"
+    update("calibration", f"{matrix}\n\n{rates}\n\nThe cases that disagree:\n\n{cases}",
+           command, note)
+
+
 def summary_line(res: dict[str, Any]) -> str:
     lo, hi = res["agreement_ci"]
     return (f"calibration: n={res['n']} agreement {_pct(res['agreement'])} "
@@ -593,7 +624,14 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     ap.add_argument("--resume", action="store_true",
                     help="keep the finished tasks of calibration_cases.jsonl (same plan)")
     ap.add_argument("--out", type=Path, default=OUT, help="output folder (default bench/out)")
+    ap.add_argument("--render", action="store_true",
+                    help="only write docs/benchmarks.md's tables from the saved JSON")
     args = ap.parse_args(argv)
+    command = "make bench-calibration"
+    if args.render:
+        res = json.loads((args.out / "calibration.json").read_text())
+        write_tables(res, command)
+        return res
     args.n_cases = args.n_cases or (12 if args.quick else 210)
     stem = "calibration_quick" if args.quick else "calibration"  # a smoke check keeps the full
     args.out.mkdir(parents=True, exist_ok=True)
@@ -638,6 +676,9 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     rows.sort(key=lambda r: (r["task"], r["name"]))
     res = report(rows, time.perf_counter() - t0, args)
     (args.out / f"{stem}.json").write_text(json.dumps(res, indent=1, default=str))
+    if not args.quick and args.out == OUT:  # the docs' table: the full plan only
+        write_tables(res, command if (args.more, args.extra) == (90, 100) else
+                     "bench/bench_calibration.py " + " ".join(sys.argv[1:]))
     show(res)
     print(summary_line(res), flush=True)
     return res

@@ -91,19 +91,52 @@ def targets(limit: float) -> None:
                   ["env.generate.rows=60", "env.generate.seed=11"], None, 30),
                  ("100x100 one-hot, H=200", f"env={u100}", ["personas=user"], conf, 60),
                  ("Taxi-v4", "env=taxi", [], None, 60)]
+        rows = []
         for label, env, ov, cdir, goal in cases:
             for irl in ("default", "maxent"):
                 extra = [] if irl == "default" else ["irl=maxent"]
                 r = run([*ov, *extra], config_dir=cdir, env=env, limit=limit)
+                rows.append({"case": label, "irl": irl, "target_s": goal, **r})
                 if "error" in r:
                     print(f"{label:<30} {irl:<9} {goal:>8} {r['error']}")
                     continue
-                total = sum(r[s] for s in ("train", "demos", "irl", "rollout", "evaluate"))
-                verdicts = ", ".join(
-                    f"{k} {v}{' ok' if r['oracle'].get(k) == v else ''}"
-                    for k, v in r["verdicts"].items())
-                print(f"{label:<30} {irl:<9} {goal:>8} {total:8.1f} {r['irl']:7.1f} "
-                      f"{r['peak_mb']:8.0f}  {verdicts}", flush=True)
+                r["total"] = sum(r[s] for s in ("train", "demos", "irl", "rollout", "evaluate"))
+                print(f"{label:<30} {irl:<9} {goal:>8} {r['total']:8.1f} {r['irl']:7.1f} "
+                      f"{r['peak_mb']:8.0f}  {_verdicts(r)}", flush=True)
+    out = Path(__file__).parent / "out"
+    out.mkdir(exist_ok=True)
+    (out / "targets.json").write_text(json.dumps({"limit": limit, "rows": rows}, indent=1))
+    write_targets(rows, limit)
+
+
+def _verdicts(r: dict) -> str:
+    return ", ".join(f"{k} {v}{' ok' if r['oracle'].get(k) == v else ''}"
+                     for k, v in r["verdicts"].items())
+
+
+def write_targets(rows: list[dict], limit: float) -> None:
+    """The targets table of docs/benchmarks.md (bench/tables.py): each case's default run
+    beside its ``irl=maxent`` run of the same bench, and the ratio of their times."""
+    sys.path.insert(0, str(Path(__file__).parent))
+    from tables import markdown, update
+
+    table = []
+    for d, m in zip(rows[::2], rows[1::2], strict=True):
+        def cell(r: dict) -> str:
+            return r["error"] if "error" in r else (
+                f"{r['total']:.1f} s (IRL {r['irl']:.1f} s), {r['peak_mb']:,.0f} MB")
+
+        ratio = f"{d['total'] / m['total']:.2f}" if "error" not in d and "error" not in m \
+            else "–"
+        met = "error" not in d and d["total"] <= d["target_s"] and all(
+            d["oracle"].get(k) == v for k, v in d["verdicts"].items())
+        table.append([d["case"], f"≤ {d['target_s']} s", cell(d),
+                      "–" if "error" in d else _verdicts(d), cell(m),
+                      "–" if "error" in m else _verdicts(m), ratio, "yes" if met else "**no**"])
+    update("targets", markdown(["case", "target", "default", "verdicts (ok: the oracle's)",
+                                "`irl=maxent`", "verdicts", "default / maxent", "met"], table),
+           f"bench/bench_scale.py --targets --limit={limit:g}",
+           "each case in a fresh process, one at a time")
 
 
 def main() -> None:

@@ -51,7 +51,7 @@ def _learner(cls: type[Task], profile: str, relearn: str | None = None,
                       "value iteration")
     if cls.exact and "value_iteration" in cls.learners:
         return Choice("learner", "value_iteration", "the task's model is known: plan exactly")
-    return Choice("learner", cls.learners[0], "no model: the task's own learner")
+    return Choice("learner", next(iter(cls.learners)), "no model: the task's own learner")
 
 
 def _irl(cls: type[Task], profile: str, relearn: str | None = None,

@@ -32,6 +32,7 @@ from tiebreak.config import plain
 from tiebreak.evaluation import features as featmod
 from tiebreak.evaluation import risk as riskmod
 from tiebreak.evaluation import stats
+from tiebreak.irl.curves import curve_axes
 from tiebreak.pipeline.context import Context
 from tiebreak.pipeline.sequential import roll_until_settled
 from tiebreak.runners import serial_blas
@@ -304,16 +305,7 @@ def fidelity_warning(name: str, fid: dict[str, Any]) -> str | None:
 
 def irl_axes(ic: Any) -> tuple[str, str]:
     """The IRL curve's objective and the optimiser step it is plotted against."""
-    if ic.name == "boltzmann":
-        return "Boltzmann-rational IRL: penalised negative log-likelihood", "L-BFGS iteration"
-    if ic.name == "choice":
-        return "choice-model IRL: penalised negative log-likelihood", "L-BFGS iteration"
-    if ic.name == "deep_maxent":
-        return "deep MaxEnt IRL: negative log-likelihood", "Adam step"
-    if ic.name == "sampled":
-        return "sample-based MaxEnt IRL: objective", "step"
-    steps = {"newton": "Newton step", "lbfgs": "L-BFGS iteration", "adam": "Adam step"}
-    return "MaxEnt IRL dual objective", steps.get(str(ic.get("optimizer")), "step")
+    return curve_axes(ic)
 
 
 def _finite_or_none(ci: tuple[float, float]) -> list[float] | None:

@@ -84,8 +84,8 @@ class Task(ABC):
 
     kind: ClassVar[str]
     """The ``env.kind`` this task is registered under."""
-    learners: ClassVar[tuple[str, ...]]
-    """``learner.name`` values that apply (the first is the default)."""
+    learners: ClassVar[Mapping[str, Any]]
+    """``learner.name`` -> how the task trains with it (the first is the default)."""
     measures: ClassVar[dict[str, str]]
     """Task-specific measures of a policy's episodes: key -> column label. The first is shown
     in the verdict table before and after filtering; all go to ``--json`` and the report."""

@@ -8,7 +8,8 @@ from __future__ import annotations
 import os
 import sys
 import time
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
 from functools import cached_property
 from pathlib import Path
 from typing import Any, ClassVar
@@ -24,6 +25,8 @@ from tiebreak.progress import progress
 from tiebreak.seeds import episode_seeds, stream
 from tiebreak.store import Artifact, Outputs
 from tiebreak.tasks.base import Recovered, Relearner, Task, rollout_seeds
+from tiebreak.tasks.highway_irl import HIGHWAY_IRL, HighwayIRL, check_background, reward_spec
+from tiebreak.tasks.highway_irl import REFUSED as REFUSED_IRL
 from tiebreak.tasks.highway_runner import N_ACTIONS, run_parallel
 from tiebreak.trajectories import Episodes
 
@@ -68,11 +71,41 @@ def relearn_tiebreak(task: Any, method: DictConfig, user: Mapping[str, np.ndarra
     return spec, Recovered({"loss": np.zeros(1), "grad_norm": np.zeros(1)}, {"epsilon": eps})
 
 
+@dataclass(frozen=True)
+class HighwayLearner:
+    """One learner of the optimal policy on highway."""
+
+    train: Callable[[Any], tuple[dict[str, Any], dict[str, Any], dict[str, Any]]]
+    """``task -> (policy spec, files to keep, summary)``."""
+    plans: bool
+    """It is the lookahead planner, whose settings the user policies share (else they take
+    the planner group's own defaults)."""
+    ranges: Callable[[Any], dict[str, tuple[bool, str]]]
+    """``learner config -> {key: (in range, the rule)}``, checked before anything runs."""
+
+
+def _train_dqn(task: Any) -> tuple[dict[str, Any], dict[str, Any], dict[str, Any]]:
+    """SB3 DQN (:func:`~tiebreak.learners.dqn.train_dqn`): its model saved beside the spec."""
+    spec, info = train_dqn(task.cfg, task.env_config)
+    files = {"model.zip": spec.pop("path")}
+    spec["path"] = "model.zip"  # relative to the artifact directory
+    return spec, files, info
+
+
 class HighwayTask(Task):
     """Continuous-state driving; policies are picklable specs run by the highway runner."""
 
     kind = "highway"
-    learners: ClassVar[tuple[str, ...]] = ("planner", "dqn")
+    learners: ClassVar[Mapping[str, HighwayLearner]] = {
+        "planner": HighwayLearner(lambda task: (task.planner_spec({"kind": "true"}), {}, {}),
+                                  plans=True, ranges=lambda lc: {
+                                      "depth": (lc.depth >= 0, ">= 0"),
+                                      "samples": (lc.samples >= 1, ">= 1"),
+                                      "resample_top": (lc.resample_top >= 0, ">= 0")}),
+        "dqn": HighwayLearner(_train_dqn, plans=False,
+                              ranges=lambda lc: {"timesteps": (lc.timesteps >= 1, ">= 1")}),
+    }
+    """``learner.name`` -> how the optimal policy is found (the first is the default)."""
     measures: ClassVar[dict[str, str]] = {"collision_rate": "collisions",
                                           "lane_changes": "lane changes",
                                           "mean_speed": "speed (m/s)",
@@ -82,6 +115,8 @@ class HighwayTask(Task):
     choice_learner: ClassVar[str | None] = "planner"
     relearners: ClassVar[Mapping[str, Relearner]] = {**Task.relearners,
                                                      "tiebreak": relearn_tiebreak}
+    irl_methods: ClassVar[Mapping[str, HighwayIRL]] = HIGHWAY_IRL
+    """``irl.name`` -> the method (:mod:`tiebreak.tasks.highway_irl`)."""
     model_rollouts: ClassVar[int] = 200  # planner episodes: each decision simulates 5 lookaheads
     relearn_epsilon: ClassVar[float] = 1.0  # lookahead units: admits no first action the planner
                                             # expects to crash (a crash forfeits the completion bonus)
@@ -93,17 +128,14 @@ class HighwayTask(Task):
                 raise ConfigError(f"{key}={OmegaConf.select(cfg, key)} is out of range: must be "
                                   f"{rule}")
 
-        lc, ic = cfg.learner, cfg.irl
-        if ic.name == "boltzmann":
-            raise ConfigError("irl=boltzmann needs a tabular task (exact backward induction); "
-                              "on highway its counterpart is irl=choice (the default), or the "
-                              "sample-based irl=sampled or irl=deep_maxent")
-        sampled = ic.name != "choice"
-        if sampled and (ic.get("background_per_policy") is None
-                        or ic.get("background_epsilon") is None):
-            raise ConfigError(f"irl={ic.name} has no background samples on env=highway: its IRL "
-                              "is the choice model (irl=choice, the default) or sample-based "
-                              "(irl=sampled or irl=deep_maxent)")
+        lc, name = cfg.learner, str(cfg.irl.name)
+        if name not in cls.irl_methods:
+            known = ", ".join(f"irl={k}" for k in cls.irl_methods)
+            raise ConfigError(REFUSED_IRL[name](cfg) if name in REFUSED_IRL else
+                              f"irl={name} has no fit on env=highway: use one of {known}")
+        method = cls.irl_methods[name]
+        if method.background:
+            check_background(cfg)
         hw = cfg.env.highway or {}
         for key, (low, high) in HIGHWAY_RANGES.items():
             v = hw.get(key)
@@ -118,35 +150,10 @@ class HighwayTask(Task):
                               f"imports no code; use one of {', '.join(VEHICLE_TYPES)}")
         if hw.get("simulation_frequency", 5) < hw.get("policy_frequency", 1):
             raise ConfigError("env.highway.simulation_frequency must be >= policy_frequency")
-        if lc.name == "planner":
-            check(lc.depth >= 0, "learner.depth", ">= 0")
-            check(lc.samples >= 1, "learner.samples", ">= 1")
-            check(lc.resample_top >= 0, "learner.resample_top", ">= 0")
-        else:
-            check(lc.timesteps >= 1, "learner.timesteps", ">= 1")
+        for key, (ok, rule) in cls.learners[str(lc.name)].ranges(lc).items():
+            check(ok, f"learner.{key}", rule)
         check(lc.eval_episodes >= 1, "learner.eval_episodes", ">= 1")
-        if ic.name == "choice":
-            for key in ("rounds", "absorbing", "background_per_policy", "background_epsilon"):
-                if ic.get(key) is not None:
-                    raise ConfigError(f"irl.{key} applies to the sample-based IRL (irl=sampled "
-                                      "or irl=deep_maxent), not to irl=choice, highway's "
-                                      "default")
-            if lc.name != "planner":
-                raise ConfigError("irl=choice fits a choice model over the lookahead planner's "
-                                  "candidates: it needs learner=planner (or irl=sampled)")
-            return
-        check(ic.background_per_policy >= 1, "irl.background_per_policy", ">= 1")
-        if ic.get("absorbing") not in (None, "zero", "learned"):
-            raise ConfigError(f"irl.absorbing={ic.absorbing} is unknown: expected zero or learned")
-        if ic.get("absorbing") == "learned" and ic.name == "deep_maxent":
-            raise ConfigError("irl.absorbing=learned needs irl=sampled on highway (a weight of "
-                              "its own for the steps after a crash)")
-        check(0.0 < ic.background_epsilon <= 1.0, "irl.background_epsilon", "in (0, 1]")
-        if ic.get("rounds") is not None:
-            check(ic.rounds >= 1, "irl.rounds", ">= 1")
-            if ic.rounds > 1 and ic.name == "deep_maxent":
-                raise ConfigError("irl.rounds > 1 needs irl=sampled on highway (the rounds refit "
-                                  "the linear reward)")
+        method.check(cfg)
 
     def key_config(self, stage: str) -> dict[str, Any]:
         if stage == "train":  # its evaluation episodes are the first rollout seeds
@@ -222,7 +229,7 @@ class HighwayTask(Task):
     def _planner_config(self) -> Any:
         """The lookahead settings of user policies: the learner's where it is the planner, else
         (``learner=dqn`` trains the optimal policy only) the planner group's own defaults."""
-        if self.cfg.learner.name == "planner":
+        if self.learners[str(self.cfg.learner.name)].plans:
             return self.cfg.learner
         from importlib import resources
 
@@ -247,18 +254,12 @@ class HighwayTask(Task):
     def train(self) -> Outputs:
         lc = self.cfg.learner
         t0 = time.perf_counter()
-        files: dict[str, Any] = {}
         summary: dict[str, Any] = {"learner": lc.name}
-        if lc.name == "planner":
-            spec = self.planner_spec({"kind": "true"})
-        else:
-            spec, info = train_dqn(self.cfg, self.env_config)
-            files["model.zip"] = spec.pop("path")
-            spec["path"] = "model.zip"  # relative to the artifact directory
-            summary.update(info)
+        spec, files, info = self.learners[str(lc.name)].train(self)
+        summary.update(info)
         summary["train_s"] = time.perf_counter() - t0
         run_spec = dict(spec)
-        if lc.name == "dqn":
+        if "model.zip" in files:  # the saved spec's path is relative to the artifact
             run_spec["path"] = str(files["model.zip"])
         t1 = time.perf_counter()
         # the first rollout seeds' traffic: the rollout stage reuses these episodes
@@ -313,7 +314,7 @@ class HighwayTask(Task):
         uniform policy, an ε-soft optimal policy and, for a scripted persona, its own ε-soft
         driver: nothing of the other personas, so a persona's result does not depend on who
         else is in the run. None for ``irl=choice``, which replays the demonstrations."""
-        if self.cfg.irl.name == "choice":
+        if not self.irl_method.background:
             return {}
         eps = float(self.cfg.irl.background_epsilon)
         specs = {"random": {"kind": "random"},
@@ -325,114 +326,13 @@ class HighwayTask(Task):
                                 for label, spec in specs.items()]).arrays()
 
     def recover(self, demos: Episodes, setup: Mapping[str, np.ndarray]) -> Recovered:
-        from tiebreak.envs.highway import FEATURE_NAMES
+        """The fit of ``irl.name`` (:mod:`tiebreak.tasks.highway_irl`)."""
+        return self.irl_method.fit(self, demos, setup)
 
-        ic = self.cfg.irl
-        if ic.name == "choice":
-            return self._recover_choice(demos)
-        g = float(ic.gamma)
-        bg = Episodes.from_arrays(setup)
-        t0 = time.perf_counter()
-        if ic.name == "deep_maxent":
-            from tiebreak.irl.sampled import sampled_deep_maxent_irl
-
-            deep = sampled_deep_maxent_irl(demos.features, demos.lengths, bg.features,
-                                           bg.lengths, bg.extras["logq"], g, tuple(ic.hidden),
-                                           int(ic.iterations), float(ic.lr),
-                                           float(ic.weight_decay), int(ic.seed))
-            arrays = {**{f"net_{k}": v for k, v in deep.weights.items()}, "loss": deep.loss,
-                      "grad_norm": deep.grad_norm, "ess": deep.ess}
-            theta, extra_summary = None, {"background": len(bg)}
-        else:
-            from tiebreak.irl.sampled import sampled_maxent_irl
-
-            learned = ic.get("absorbing") == "learned"  # the steps after a crash: a weight
-
-            def sums(eps: Episodes) -> np.ndarray:
-                f = eps.feature_sums(g)
-                return np.column_stack([f, eps.absorbed_sums(g)]) if learned else f
-
-            names = [*FEATURE_NAMES, *(["absorbing"] if learned else [])]
-            fD, fB, logq = sums(demos), sums(bg), bg.extras["logq"]
-            res, rounds = None, int(ic.get("rounds") or 1)
-            for k in range(rounds):
-                if k:  # guided cost learning: sample where the last fit's planner drives
-                    extra = self._round_samples(res.theta, k)
-                    fB = np.concatenate([fB, sums(extra)])
-                    logq = np.concatenate([logq, extra.extras["logq"]])
-                res = sampled_maxent_irl(fD, fB, logq, iterations=int(ic.iterations),
-                                         lr=float(ic.lr), l2=float(ic.l2),
-                                         theta0=None if res is None else res.theta)
-            arrays = {**_weights(res.theta), "loss": res.loss, "grad_norm": res.grad_norm,
-                      "ess": res.ess}
-            theta = dict(zip(names, res.theta.tolist(), strict=True))
-            extra_summary = {"rounds": rounds, "background": len(fB)}
-        return Recovered(arrays, {"theta": theta, "iterations": len(arrays["loss"]),
-                                  "final_ess": float(arrays["ess"][-1]),
-                                  "final_grad_norm": float(arrays["grad_norm"][-1]),
-                                  **extra_summary},
-                         {"irl_s": time.perf_counter() - t0})
-
-    def _recover_choice(self, demos: Episodes) -> Recovered:
-        """``irl=choice`` (:mod:`tiebreak.irl.choice`): replay every demonstration from its
-        reset seed, score every candidate first action of every decision by the lookahead
-        returns of the reward's terms (:func:`~tiebreak.tasks.highway_runner.candidate_features`)
-        and fit the conditional logit of the actions taken."""
-        from tiebreak.irl.choice import choice_irl
-        from tiebreak.tasks.highway_runner import (
-            ReplayError,
-            candidate_features_parallel,
-            choice_columns,
-        )
-
-        ic, name = self.cfg.irl, self.cfg.env.name
-        seeds = demos.extras.get("seeds")
-        if seeds is None or len(seeds) != len(demos) or (np.asarray(seeds) < 0).any():
-            raise ConfigError(f"irl=choice replays each demonstration from its reset seed, and "
-                              f"these on env={name} carry none (a dataset without seeds?): use "
-                              "irl=sampled")
-        t0 = time.perf_counter()
-        try:
-            cand = candidate_features_parallel(
-                self.env_config, self.planner_spec({"kind": "true"}), np.asarray(seeds),
-                demos.actions, demos.lengths, demos.features, plain(self.cfg.runner))
-        except ReplayError as err:
-            raise ConfigError(f"irl=choice: {err}: the demonstrations were not recorded on "
-                              f"env={name} as configured (use irl=sampled for them)") from err
-        t1 = time.perf_counter()
-        cols = choice_columns()
-        anchor = ic.get("anchor") is not False  # null: anchored (the true reward is known)
-        free = np.array([c == "true" and anchor for c in cols])
-        res = choice_irl(cand["phi"], cand["chosen"], len(demos), free,
-                         [float(x) for x in ic.l2_grid or []],
-                         None if ic.l2 is None else float(ic.l2), int(ic.iterations),
-                         float(ic.tolerance))
-        th = res.theta
-        arrays = {"theta": th[1:-1], "true": th[:1], "lane_change": th[-1:], "loss": res.loss,
-                  "grad_norm": res.grad_norm}
-        summary = {"theta": dict(zip(cols, th.tolist(), strict=True)),
-                   "iterations": res.iterations, "l2": res.l2,
-                   "criterion": {f"{k:g}": v for k, v in res.scores.items()},
-                   "accuracy": res.accuracy, "decisions": res.decisions, "nll": res.nll,
-                   "final_grad_norm": res.final_grad_max}
-        if res.final_grad_max > float(ic.tolerance):
-            summary["warning"] = (f"IRL stopped unconverged after {res.iterations} iterations: "
-                                  f"gradient {res.final_grad_max:.3g} > irl.tolerance="
-                                  f"{float(ic.tolerance):g}; raise irl.iterations")
-        return Recovered(arrays, summary,
-                         {"irl_s": time.perf_counter() - t0, "replay_s": t1 - t0})
-
-    def _round_samples(self, theta: np.ndarray, k: int) -> Episodes:
-        """``irl.background_per_policy`` episodes of the ε-soft planner for weights ``theta``
-        (round ``k`` of guided cost learning, Finn et al. 2016): background samples where the
-        current model drives. Seeded by the round alone: every persona's planner meets the same
-        traffic, and nothing depends on who else is in the run."""
-        ic = self.cfg.irl
-        spec = {**self.planner_spec(reward_spec(_weights(theta))),
-                "epsilon": float(ic.background_epsilon)}
-        seeds = episode_seeds(stream(int(ic.seed), "background", f"round{k}"),
-                              int(ic.background_per_policy))
-        return self.episodes(spec, seeds.tolist(), f"IRL round {k + 1}")
+    @property
+    def irl_method(self) -> HighwayIRL:
+        """The method of ``irl.name`` (:data:`irl_methods`)."""
+        return self.irl_methods[str(self.cfg.irl.name)]
 
     def user_policy(self, recovered: Mapping[str, np.ndarray]) -> dict[str, Any]:
         return self.planner_spec(reward_spec(recovered))
@@ -440,7 +340,7 @@ class HighwayTask(Task):
     def model_policy(self, recovered: Mapping[str, np.ndarray]) -> dict[str, Any] | None:
         """``irl=choice``: the fitted choice model itself, ``P(a) ∝ exp(score(a))`` over the
         planner's candidates (its rationality is the scale of the weights)."""
-        if self.cfg.irl.name != "choice":
+        if not self.irl_method.model_policy:
             return None
         return {**self.user_policy(recovered), "rationality": 1.0}
 
@@ -566,26 +466,3 @@ class HighwayTask(Task):
                 "n_saved": len(saved), "quit_early": res.quit_early,
                 "use_with": "personas=highway_keyboard" if persona == "human"
                 else f"personas.{persona}.recorded={directory}"}
-
-
-def _weights(theta: np.ndarray) -> dict[str, np.ndarray]:
-    """Fitted weights as saved: the features' ``theta`` and, with ``irl.absorbing=learned``,
-    the ``absorbing`` weight that follows them."""
-    from tiebreak.envs.highway import FEATURE_NAMES
-
-    F = len(FEATURE_NAMES)
-    return {"theta": theta[:F], **({"absorbing": theta[F:]} if len(theta) > F else {})}
-
-
-def reward_spec(out: Mapping[str, Any]) -> dict[str, Any]:
-    """The planner reward of a recovered user: linear weights or the network's."""
-    if "theta" in out:
-        spec = {"kind": "linear", "theta": [float(x) for x in out["theta"]]}
-        if "absorbing" in out:  # irl.absorbing=learned: reward per step after a crash
-            spec["absorbing"] = float(np.asarray(out["absorbing"]).ravel()[0])
-        for key in ("true", "lane_change"):  # irl=choice: the true reward's weight, lane changes
-            if key in out:
-                spec[key] = float(np.asarray(out[key]).ravel()[0])
-        return spec
-    return {"kind": "network", "weights": {k[4:]: np.asarray(v).tolist()
-                                           for k, v in out.items() if k.startswith("net_")}}

@@ -36,8 +36,15 @@ from tiebreak.runners import serial_blas, threads
 from tiebreak.store import Artifact, Outputs
 from tiebreak.tasks import tabular_budget as budget
 from tiebreak.tasks.base import Recovered, Relearner, StateGroups, Task
+from tiebreak.tasks.tabular_irl import REFUSED as REFUSED_IRL
+from tiebreak.tasks.tabular_irl import TABULAR_IRL, TabularIRL
 from tiebreak.tasks.tabular_relearn import TABULAR_RELEARNERS
 from tiebreak.trajectories import Episodes
+
+TabularLearner = Callable[[Any, tuple[np.ndarray, float]],
+                          tuple[np.ndarray, dict[str, Any], dict[str, np.ndarray]]]
+"""A tabular learner: ``(task, (value iteration's policy, its value)) -> (policy, summary,
+arrays)``."""
 
 
 def as_time_indexed(policy: np.ndarray, horizon: int) -> np.ndarray:
@@ -47,7 +54,14 @@ def as_time_indexed(policy: np.ndarray, horizon: int) -> np.ndarray:
 class TabularTask(Task):
     """Shared implementation; subclasses only say how the env is made (:meth:`make_env`)."""
 
-    learners: ClassVar[tuple[str, ...]] = ("qlearning", "value_iteration")
+    learners: ClassVar[Mapping[str, TabularLearner]] = {
+        "qlearning": lambda task, vi: task._train_q_learning(*vi),
+        "value_iteration": lambda task, vi: (vi[0], {"value_gap": 0.0}, {}),
+    }
+    """``learner.name`` -> ``(policy, summary, arrays)`` from the exact ``(policy, value)``
+    of value iteration (the check Q-learning is held to)."""
+    irl_methods: ClassVar[Mapping[str, TabularIRL]] = TABULAR_IRL
+    """``irl.name`` -> the method (:mod:`tiebreak.tasks.tabular_irl`)."""
     feature_kinds: ClassVar[tuple[str, ...]] = ("state", "cell", "type", "near")
     measures: ClassVar[dict[str, str]] = {"risky_visits": "risky visits",
                                           "failure_rate": "failures"}
@@ -66,26 +80,22 @@ class TabularTask(Task):
 
     @classmethod
     def check_config(cls, cfg: Any) -> None:
-        if cfg.irl.name == "choice":
-            raise ConfigError(f"irl=choice fits a choice model over a lookahead planner's "
-                              f"candidate actions (env=highway); env={cfg.env.name} has a model: "
-                              "irl=boltzmann is its exact counterpart")
-        if cfg.relearn.name == "segments" and cfg.irl.name != "boltzmann":
-            raise ConfigError(f"relearn=segments needs irl=boltzmann, not irl={cfg.irl.name}: its "
+        name = str(cfg.irl.name)
+        if name not in cls.irl_methods:
+            known = ", ".join(f"irl={k}" for k in cls.irl_methods)
+            raise ConfigError(REFUSED_IRL.get(
+                name, "irl={name} has no fit on a tabular task (env={env}): use one of {known}"
+            ).format(name=name, env=cfg.env.name, known=known))
+        method = cls.irl_methods[name]
+        if cfg.relearn.name == "segments" and not method.stepwise:
+            raise ConfigError(f"relearn=segments needs irl=boltzmann, not irl={name}: its "
                               "likelihood is a product over the demonstrated steps, so a cut "
                               "demonstration is evidence up to its cut, where MaxEnt IRL "
                               "matches whole episodes' feature counts")
-        if cfg.relearn.name in ("prior", "failures") and cfg.irl.name != "maxent":
+        if cfg.relearn.name in ("prior", "failures") and not method.contrasts:
             raise ConfigError(f"relearn={cfg.relearn.name} needs irl=maxent (linear weights to "
-                              f"put a prior on or contrast), not irl={cfg.irl.name}")
-        if cfg.irl.name == "boltzmann" and (cfg.irl.user_policy != "greedy"
-                                            or cfg.irl.absorbing not in (None, "zero")):
-            raise ConfigError("irl=boltzmann plans with the hard backup: its user policy is the "
-                              "hard planner's (irl.user_policy=greedy) and terminals absorb at 0 "
-                              "(irl.absorbing=zero)")
-        if cfg.irl.name != "deep_maxent" and cfg.irl.absorbing not in (None, "zero", "learned"):
-            raise ConfigError(f"irl.absorbing={cfg.irl.absorbing} is unknown: expected zero or "
-                              "learned")
+                              f"put a prior on or contrast), not irl={name}")
+        method.check(cfg)
         if cfg.env.horizon is None and not cfg.env.get("generate") and not cls.horizon_from_env:
             raise ConfigError(f"env={cfg.env.name} sets no env.horizon (steps per episode)")
         kinds = str(cfg.env.features).split("+")
@@ -162,11 +172,16 @@ class TabularTask(Task):
         return ~mdp.terminal & (mdp.failure_prob().max(1) > 0)
 
     @property
+    def irl_method(self) -> TabularIRL:
+        """The method of ``irl.name`` (:data:`irl_methods`)."""
+        return self.irl_methods[str(self.cfg.irl.name)]
+
+    @property
     def anchored(self) -> bool:
         """Whether Boltzmann-rational IRL anchors on the true reward: ``irl.anchor``, or where
         it is null, whether the true reward is paid on arrival in a state (a per-transition
         reward has no state feature to anchor on)."""
-        if self.cfg.irl.name != "boltzmann":
+        if not self.irl_method.anchors:
             return False
         anchor = self.cfg.irl.get("anchor")
         return bool(anchor) if anchor is not None else np.ndim(self.mdp.rewards) == 1
@@ -206,24 +221,27 @@ class TabularTask(Task):
         pi_vi = greedy_policy(Q_vi)
         j_vi = expected_return(mdp, pi_vi, gamma=g)
         summary: dict[str, Any] = {"learner": lc.name, "optimal_value": j_vi}
-        arrays: dict[str, np.ndarray] = {}
-        if lc.name == "value_iteration":
-            policy = pi_vi
-            summary["value_gap"] = 0.0
-        else:
-            Q, ep_returns, gap = self._q_learning(j_vi)
-            policy = as_time_indexed(greedy_policy(Q), mdp.horizon)
-            summary.update(value_gap=gap, train_s=self._train_s, episodes=len(ep_returns),
-                           max_episodes=int(lc.episodes))
-            if gap > lc.gap_tolerance:  # allowed: checked by _q_learning
-                summary["warning"] = (f"Q-learning stopped {gap:.3f} below value iteration "
-                                      f"after {len(ep_returns)} episodes "
-                                      f"(learner.gap_tolerance={lc.gap_tolerance:g}); "
-                                      "learner.allow_gap=true kept its policy")
-            arrays.update(q=Q, episode_returns=ep_returns)
+        policy, more, arrays = self.learners[str(lc.name)](self, (pi_vi, j_vi))
+        summary.update(more)
         summary["policy_value"] = expected_return(mdp, policy, gamma=g)
         arrays["policy"] = policy
         return Outputs(arrays={"policy": arrays}, summary=summary)
+
+    def _train_q_learning(self, pi_vi: np.ndarray, j_vi: float
+                          ) -> tuple[np.ndarray, dict[str, Any], dict[str, np.ndarray]]:
+        """``learner=qlearning``: its greedy policy, checked against value iteration's value."""
+        lc = self.cfg.learner
+        Q, ep_returns, gap = self._q_learning(j_vi)
+        policy = as_time_indexed(greedy_policy(Q), self.mdp.horizon)
+        summary: dict[str, Any] = {"value_gap": gap, "train_s": self._train_s,
+                                   "episodes": len(ep_returns),
+                                   "max_episodes": int(lc.episodes)}
+        if gap > lc.gap_tolerance:  # allowed: checked by _q_learning
+            summary["warning"] = (f"Q-learning stopped {gap:.3f} below value iteration "
+                                  f"after {len(ep_returns)} episodes "
+                                  f"(learner.gap_tolerance={lc.gap_tolerance:g}); "
+                                  "learner.allow_gap=true kept its policy")
+        return policy, summary, {"q": Q, "episode_returns": ep_returns}
 
     def _q_learning(self, j_vi: float) -> tuple[np.ndarray, np.ndarray, float]:
         """Q-learning in chunks of ``learner.check_every`` episodes until its greedy policy's
@@ -336,16 +354,8 @@ class TabularTask(Task):
         """Personas fitted at once on threads (:meth:`recover_all`): ``runner.workers`` where
         Boltzmann-rational IRL runs one thread per fit (a given penalty, or one scored by the
         information criterion), else 1 (cross-validation threads its folds instead)."""
-        ic = self.cfg.irl
-        if ic.name != "boltzmann":
-            return 1
-        if ic.get("l2") is None:
-            from tiebreak.irl.boltzmann import by_criterion
-
-            weights = self.mdp.features.shape[1] + int(self.anchored)
-            if not by_criterion(weights, str(ic.get("selection") or "auto")):
-                return 1
-        return threads(self.cfg.get("runner"))
+        per_fit = self.irl_method.thread_per_fit
+        return threads(self.cfg.get("runner")) if per_fit is not None and per_fit(self) else 1
 
     def evaluate_workers(self) -> int:
         """:meth:`evaluate_threads`: a persona's evaluation is exact distributions and
@@ -388,26 +398,9 @@ class TabularTask(Task):
         """MaxEnt IRL (linear or deep) on the demonstrations, then the user policy: greedy for
         the recovered reward under ``irl.planner_gamma``. ``stop``: set by another thread to
         abandon a Boltzmann-rational fit at its next pass."""
-        ic, mdp = self.cfg.irl, self.mdp
+        ic, method = self.cfg.irl, self.irl_method
         t0 = time.perf_counter()
-        summary: dict[str, Any] = {}
-        if ic.name == "deep_maxent":
-            from tiebreak.irl.deep import deep_maxent_irl
-
-            res = deep_maxent_irl(mdp, demos, float(ic.gamma), hidden=list(ic.hidden),
-                                  iterations=int(ic.iterations), lr=float(ic.lr),
-                                  weight_decay=float(ic.weight_decay), patience=ic.patience,
-                                  seed=int(ic.seed))
-            theta = np.zeros(0)
-        else:
-            kw = self.irl_kwargs()
-            if stop is not None:
-                kw["stop"] = stop
-            res = self.irl_fit()(mdp, demos, float(ic.gamma), **kw)
-            theta = res.theta
-            summary.update(l2=res.l2, converged=res.converged)
-            if res.l2_scores:
-                summary["l2_heldout_loglik"] = {f"{k:g}": v for k, v in res.l2_scores.items()}
+        res, theta, summary = method.fit(self, demos, stop)
         irl_s = time.perf_counter() - t0
         policy = self.user_policy_for(res.rewards)
         arrays = {"theta": theta, "rewards": res.rewards, "loss": res.loss,
@@ -418,7 +411,7 @@ class TabularTask(Task):
         if getattr(res, "hessians", 0):
             summary["hessians"] = int(res.hessians)
         tol = float(ic.tolerance or 0.0)
-        if ic.name != "deep_maxent" and tol > 0 and res.grad_norm[-1] > tol:
+        if method.linear and tol > 0 and res.grad_norm[-1] > tol:
             summary["warning"] = (f"IRL stopped unconverged after {steps} iterations: "
                                   f"gradient norm {res.grad_norm[-1]:.3g} > irl.tolerance="
                                   f"{tol:g}; raise irl.iterations or irl.l2")
@@ -444,13 +437,12 @@ class TabularTask(Task):
         if "rewards" not in recovered:
             return None
         ic = self.cfg.irl
-        soft = str(ic.name) != "boltzmann"
         Q = finite_horizon_vi(self._plan_model(), recovered["rewards"], float(ic.gamma),
-                              soft=soft)[1]
+                              soft=not self.irl_method.hard_backup)[1]
         return boltzmann_policy(Q, 1.0, out=Q)
 
     def _plan_model(self) -> TabularMDP:
-        if self.cfg.irl.name != "deep_maxent" and self.cfg.irl.absorbing == "learned":
+        if self.irl_method.linear and self.cfg.irl.absorbing == "learned":
             from tiebreak.irl.maxent import live_model
 
             return live_model(self.mdp)
@@ -493,7 +485,7 @@ class TabularTask(Task):
                "tol": float(ic.tolerance or 0.0),
                "l2_grid": list(ic.l2_grid or []), "folds": int(ic.folds or 0),
                "workers": self.irl_threads(self.cfg)}
-        if ic.name == "maxent":  # (Boltzmann-rational IRL runs L-BFGS, without a step size)
+        if self.irl_method.step_size:  # (Boltzmann-rational IRL runs L-BFGS, without one)
             out.update(lr=float(ic.lr or 0.0), optimizer=str(ic.optimizer))
         if ic.get("tau") is not None:
             out["tau"] = float(ic.tau)

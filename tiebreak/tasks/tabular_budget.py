@@ -6,6 +6,7 @@ from __future__ import annotations
 from typing import Any
 
 from tiebreak.runners import threads
+from tiebreak.tasks.tabular_irl import TABULAR_IRL, TabularIRL
 
 NS_PER_STEP = 15.0
 """Nanoseconds per ``(t, s, a)`` of one IRL pass (backward and adjoint sweeps): the scale of
@@ -22,12 +23,25 @@ THREADED_TABLES = float(2**30)
 (1 GiB; a 300x300 map's are about 9 GiB, and two at once would not fit a 24 GB machine)."""
 
 
+def _method(cfg: Any) -> TabularIRL:
+    """The method of ``irl.name``; one without folds or threads where the name is not a
+    tabular method (refused by the task's own check, whichever runs first)."""
+    return TABULAR_IRL.get(str(cfg.irl.name), _NO_METHOD)
+
+
+def _not_fitted(*_: Any) -> Any:
+    raise AssertionError("no tabular IRL method")
+
+
+_NO_METHOD = TabularIRL(_not_fitted, linear=False)
+
+
 def irl_threads(cfg: Any) -> int:
     """Threads fitting linear IRL's cross-validation folds at once (each holds a float
     ``[H, S, A]`` policy table): ``min(runner.workers, irl.folds)`` when the penalty is chosen
     by held-out likelihood, else 1."""
     ic = cfg.irl
-    if ic.name not in ("maxent", "boltzmann") or ic.get("l2") is not None or (
+    if not _method(cfg).heldout or ic.get("l2") is not None or (
             not ic.get("l2_grid") or int(ic.get("folds") or 0) < 2):
         return 1
     return min(threads(cfg.get("runner")), int(ic.folds))
@@ -67,7 +81,7 @@ def map_bytes(cfg: Any, H: int) -> float | None:
     # greedy policy's temporaries; the uint8 one-hot policies (optimal, each persona's user and
     # re-learned) are all kept
     fits = max(irl_threads(cfg), min(threads(cfg.get("runner")), len(
-        cfg.personas)) if cfg.irl.name == "boltzmann" else 1)  # folds, or personas
+        cfg.personas)) if _method(cfg).thread_per_fit is not None else 1)  # folds, or personas
     judged = evaluate_threads(cfg, hsa)  # personas re-learned at once
     transient = hsa * max(8.0 * fits + 8.0, RELEARN_BYTES * judged)
     kept = hsa * (1 + 2 * len(cfg.personas)) + 2 * 8.0 * H * S
@@ -82,7 +96,7 @@ def cost_warning(cfg: Any, mdp: Any) -> str | None:
     maps measured (docs/results.md, "Defaults on tasks nobody tuned"). None for IRL that has
     no such path (a given ``irl.l2``, deep IRL)."""
     ic = cfg.irl
-    if ic.name not in ("maxent", "boltzmann") or ic.get("l2") is not None:
+    if not _method(cfg).heldout or ic.get("l2") is not None:
         return None
     work = float(mdp.horizon) * mdp.n_states * mdp.n_actions
     per_pass = work * NS_PER_STEP * 1e-9

@@ -1,0 +1,246 @@
+"""The IRL methods of the highway task, by ``irl.name`` (:attr:`HighwayTask.irl_methods`): the
+choice model over the planner's candidate actions (the default), and sample-based MaxEnt IRL,
+linear or deep, against background episodes with an importance-sampled partition function.
+A method the registry lacks is refused by :meth:`HighwayTask.check_config` with the line of
+:data:`REFUSED`."""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from omegaconf import OmegaConf
+
+from tiebreak.config import plain
+from tiebreak.errors import ConfigError
+from tiebreak.seeds import episode_seeds, stream
+from tiebreak.tasks.base import Recovered
+from tiebreak.trajectories import Episodes
+
+HighwayTask = Any  # tiebreak.tasks.highway.HighwayTask, which imports this module
+
+
+@dataclass(frozen=True)
+class HighwayIRL:
+    """One IRL method on the highway task."""
+
+    fit: Callable[[HighwayTask, Episodes, Mapping[str, np.ndarray]], Recovered]
+    """The fit to a persona's demonstrations, given its background episodes (``setup``)."""
+    background: bool
+    """It fits against background episodes, which :meth:`HighwayTask.irl_setup` draws."""
+    model_policy: bool = False
+    """Its fitted model is itself a stochastic policy (the choice model's softmax over the
+    planner's candidates), rolled out to check it against the demonstrations."""
+    check: Callable[[Any], None] = lambda cfg: None
+    """Its own config rules, before anything runs (one-line :class:`ConfigError`)."""
+
+
+def weights(theta: np.ndarray) -> dict[str, np.ndarray]:
+    """Fitted weights as saved: the features' ``theta`` and, with ``irl.absorbing=learned``,
+    the ``absorbing`` weight that follows them."""
+    from tiebreak.envs.highway import FEATURE_NAMES
+
+    F = len(FEATURE_NAMES)
+    return {"theta": theta[:F], **({"absorbing": theta[F:]} if len(theta) > F else {})}
+
+
+def reward_spec(out: Mapping[str, Any]) -> dict[str, Any]:
+    """The planner reward of a recovered user: linear weights or the network's."""
+    if "theta" in out:
+        spec = {"kind": "linear", "theta": [float(x) for x in out["theta"]]}
+        if "absorbing" in out:  # irl.absorbing=learned: reward per step after a crash
+            spec["absorbing"] = float(np.asarray(out["absorbing"]).ravel()[0])
+        for key in ("true", "lane_change"):  # irl=choice: the true reward's weight, lane changes
+            if key in out:
+                spec[key] = float(np.asarray(out[key]).ravel()[0])
+        return spec
+    return {"kind": "network", "weights": {k[4:]: np.asarray(v).tolist()
+                                           for k, v in out.items() if k.startswith("net_")}}
+
+
+def _check(cfg: Any, ok: bool, key: str, rule: str) -> None:
+    if not ok:
+        raise ConfigError(f"{key}={OmegaConf.select(cfg, key)} is out of range: must be {rule}")
+
+
+def _no_background(cfg: Any) -> str:
+    return (f"irl={cfg.irl.name} has no background samples on env=highway: its IRL is the "
+            "choice model (irl=choice, the default) or sample-based (irl=sampled or "
+            "irl=deep_maxent)")
+
+
+def check_background(cfg: Any) -> None:
+    """A sample-based method needs its background settings (checked before the env's)."""
+    ic = cfg.irl
+    if ic.get("background_per_policy") is None or ic.get("background_epsilon") is None:
+        raise ConfigError(_no_background(cfg))
+
+
+def _check_sampled_ranges(cfg: Any) -> None:
+    """The sample-based methods' ranges (after the env's and the learner's own checks)."""
+    ic = cfg.irl
+    _check(cfg, ic.background_per_policy >= 1, "irl.background_per_policy", ">= 1")
+    if ic.get("absorbing") not in (None, "zero", "learned"):
+        raise ConfigError(f"irl.absorbing={ic.absorbing} is unknown: expected zero or learned")
+    if ic.get("absorbing") == "learned" and ic.name == "deep_maxent":
+        raise ConfigError("irl.absorbing=learned needs irl=sampled on highway (a weight of "
+                          "its own for the steps after a crash)")
+    _check(cfg, 0.0 < ic.background_epsilon <= 1.0, "irl.background_epsilon", "in (0, 1]")
+    if ic.get("rounds") is not None:
+        _check(cfg, ic.rounds >= 1, "irl.rounds", ">= 1")
+        if ic.rounds > 1 and ic.name == "deep_maxent":
+            raise ConfigError("irl.rounds > 1 needs irl=sampled on highway (the rounds refit "
+                              "the linear reward)")
+
+
+def _check_choice(cfg: Any) -> None:
+    for key in ("rounds", "absorbing", "background_per_policy", "background_epsilon"):
+        if cfg.irl.get(key) is not None:
+            raise ConfigError(f"irl.{key} applies to the sample-based IRL (irl=sampled "
+                              "or irl=deep_maxent), not to irl=choice, highway's "
+                              "default")
+    if cfg.learner.name != "planner":
+        raise ConfigError("irl=choice fits a choice model over the lookahead planner's "
+                          "candidates: it needs learner=planner (or irl=sampled)")
+
+
+def _fit_deep(task: HighwayTask, demos: Episodes, setup: Mapping[str, np.ndarray]
+              ) -> Recovered:
+    """Deep sample-based MaxEnt IRL: a network reward of the features after every step."""
+    from tiebreak.irl.sampled import sampled_deep_maxent_irl
+
+    ic = task.cfg.irl
+    bg = Episodes.from_arrays(setup)
+    t0 = time.perf_counter()
+    deep = sampled_deep_maxent_irl(demos.features, demos.lengths, bg.features, bg.lengths,
+                                   bg.extras["logq"], float(ic.gamma), tuple(ic.hidden),
+                                   int(ic.iterations), float(ic.lr), float(ic.weight_decay),
+                                   int(ic.seed))
+    arrays = {**{f"net_{k}": v for k, v in deep.weights.items()}, "loss": deep.loss,
+              "grad_norm": deep.grad_norm, "ess": deep.ess}
+    return _sampled_result(arrays, None, {"background": len(bg)}, t0)
+
+
+def _fit_sampled(task: HighwayTask, demos: Episodes, setup: Mapping[str, np.ndarray]
+                 ) -> Recovered:
+    """Linear sample-based MaxEnt IRL, with ``irl.rounds`` of guided cost learning."""
+    from tiebreak.envs.highway import FEATURE_NAMES
+    from tiebreak.irl.sampled import sampled_maxent_irl
+
+    ic = task.cfg.irl
+    g = float(ic.gamma)
+    bg = Episodes.from_arrays(setup)
+    t0 = time.perf_counter()
+    learned = ic.get("absorbing") == "learned"  # the steps after a crash: a weight
+
+    def sums(eps: Episodes) -> np.ndarray:
+        f = eps.feature_sums(g)
+        return np.column_stack([f, eps.absorbed_sums(g)]) if learned else f
+
+    names = [*FEATURE_NAMES, *(["absorbing"] if learned else [])]
+    fD, fB, logq = sums(demos), sums(bg), bg.extras["logq"]
+    res, rounds = None, int(ic.get("rounds") or 1)
+    for k in range(rounds):
+        if k:  # guided cost learning: sample where the last fit's planner drives
+            extra = _round_samples(task, res.theta, k)
+            fB = np.concatenate([fB, sums(extra)])
+            logq = np.concatenate([logq, extra.extras["logq"]])
+        res = sampled_maxent_irl(fD, fB, logq, iterations=int(ic.iterations),
+                                 lr=float(ic.lr), l2=float(ic.l2),
+                                 theta0=None if res is None else res.theta)
+    arrays = {**weights(res.theta), "loss": res.loss, "grad_norm": res.grad_norm,
+              "ess": res.ess}
+    theta = dict(zip(names, res.theta.tolist(), strict=True))
+    return _sampled_result(arrays, theta, {"rounds": rounds, "background": len(fB)}, t0)
+
+
+def _sampled_result(arrays: dict[str, np.ndarray], theta: dict[str, float] | None,
+                    extra: dict[str, Any], t0: float) -> Recovered:
+    return Recovered(arrays, {"theta": theta, "iterations": len(arrays["loss"]),
+                              "final_ess": float(arrays["ess"][-1]),
+                              "final_grad_norm": float(arrays["grad_norm"][-1]), **extra},
+                     {"irl_s": time.perf_counter() - t0})
+
+
+def _round_samples(task: HighwayTask, theta: np.ndarray, k: int) -> Episodes:
+    """``irl.background_per_policy`` episodes of the ε-soft planner for weights ``theta``
+    (round ``k`` of guided cost learning, Finn et al. 2016): background samples where the
+    current model drives. Seeded by the round alone: every persona's planner meets the same
+    traffic, and nothing depends on who else is in the run."""
+    ic = task.cfg.irl
+    spec = {**task.planner_spec(reward_spec(weights(theta))),
+            "epsilon": float(ic.background_epsilon)}
+    seeds = episode_seeds(stream(int(ic.seed), "background", f"round{k}"),
+                          int(ic.background_per_policy))
+    return task.episodes(spec, seeds.tolist(), f"IRL round {k + 1}")
+
+
+def _fit_choice(task: HighwayTask, demos: Episodes, setup: Mapping[str, np.ndarray]
+                ) -> Recovered:
+    """``irl=choice`` (:mod:`tiebreak.irl.choice`): replay every demonstration from its
+    reset seed, score every candidate first action of every decision by the lookahead
+    returns of the reward's terms (:func:`~tiebreak.tasks.highway_runner.candidate_features`)
+    and fit the conditional logit of the actions taken."""
+    from tiebreak.irl.choice import choice_irl
+    from tiebreak.tasks.highway_runner import (
+        ReplayError,
+        candidate_features_parallel,
+        choice_columns,
+    )
+
+    ic, name = task.cfg.irl, task.cfg.env.name
+    seeds = demos.extras.get("seeds")
+    if seeds is None or len(seeds) != len(demos) or (np.asarray(seeds) < 0).any():
+        raise ConfigError(f"irl=choice replays each demonstration from its reset seed, and "
+                          f"these on env={name} carry none (a dataset without seeds?): use "
+                          "irl=sampled")
+    t0 = time.perf_counter()
+    try:
+        cand = candidate_features_parallel(
+            task.env_config, task.planner_spec({"kind": "true"}), np.asarray(seeds),
+            demos.actions, demos.lengths, demos.features, plain(task.cfg.runner))
+    except ReplayError as err:
+        raise ConfigError(f"irl=choice: {err}: the demonstrations were not recorded on "
+                          f"env={name} as configured (use irl=sampled for them)") from err
+    t1 = time.perf_counter()
+    cols = choice_columns()
+    anchor = ic.get("anchor") is not False  # null: anchored (the true reward is known)
+    free = np.array([c == "true" and anchor for c in cols])
+    res = choice_irl(cand["phi"], cand["chosen"], len(demos), free,
+                     [float(x) for x in ic.l2_grid or []],
+                     None if ic.l2 is None else float(ic.l2), int(ic.iterations),
+                     float(ic.tolerance))
+    th = res.theta
+    arrays = {"theta": th[1:-1], "true": th[:1], "lane_change": th[-1:], "loss": res.loss,
+              "grad_norm": res.grad_norm}
+    summary = {"theta": dict(zip(cols, th.tolist(), strict=True)),
+               "iterations": res.iterations, "l2": res.l2,
+               "criterion": {f"{k:g}": v for k, v in res.scores.items()},
+               "accuracy": res.accuracy, "decisions": res.decisions, "nll": res.nll,
+               "final_grad_norm": res.final_grad_max}
+    if res.final_grad_max > float(ic.tolerance):
+        summary["warning"] = (f"IRL stopped unconverged after {res.iterations} iterations: "
+                              f"gradient {res.final_grad_max:.3g} > irl.tolerance="
+                              f"{float(ic.tolerance):g}; raise irl.iterations")
+    return Recovered(arrays, summary, {"irl_s": time.perf_counter() - t0, "replay_s": t1 - t0})
+
+
+HIGHWAY_IRL: Mapping[str, HighwayIRL] = {
+    "choice": HighwayIRL(_fit_choice, background=False, model_policy=True,
+                         check=_check_choice),
+    "maxent": HighwayIRL(_fit_sampled, background=True, check=_check_sampled_ranges),
+    "deep_maxent": HighwayIRL(_fit_deep, background=True, check=_check_sampled_ranges),
+}
+"""``irl.name`` -> the method on the highway task (``irl=sampled`` is ``maxent`` with
+background samples)."""
+
+REFUSED: Mapping[str, Callable[[Any], str]] = {
+    "boltzmann": lambda cfg: (
+        "irl=boltzmann needs a tabular task (exact backward induction); on highway its "
+        "counterpart is irl=choice (the default), or the sample-based irl=sampled or "
+        "irl=deep_maxent"),
+}
+"""The line that refuses an IRL method other tasks have."""
