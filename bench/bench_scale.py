@@ -74,6 +74,11 @@ def show(label: str, r: dict) -> None:
           f"{r.get('passes', 0):6d}  {verdicts}")
 
 
+STAGES = ("train", "demos", "irl", "rollout", "evaluate")
+TARGET_MB = {"100x100 one-hot, H=200": 2048}
+"""Peak-memory targets (MB) beside the time targets."""
+
+
 def targets(limit: float) -> None:
     """The defaults' speed targets: the default pipeline and ``irl=maxent`` side by side."""
     sys.path.insert(0, str(Path(__file__).parent))
@@ -96,11 +101,12 @@ def targets(limit: float) -> None:
             for irl in ("default", "maxent"):
                 extra = [] if irl == "default" else ["irl=maxent"]
                 r = run([*ov, *extra], config_dir=cdir, env=env, limit=limit)
+                if "error" not in r:
+                    r["total"] = sum(r[s] for s in STAGES)
                 rows.append({"case": label, "irl": irl, "target_s": goal, **r})
                 if "error" in r:
                     print(f"{label:<30} {irl:<9} {goal:>8} {r['error']}")
                     continue
-                r["total"] = sum(r[s] for s in ("train", "demos", "irl", "rollout", "evaluate"))
                 print(f"{label:<30} {irl:<9} {goal:>8} {r['total']:8.1f} {r['irl']:7.1f} "
                       f"{r['peak_mb']:8.0f}  {_verdicts(r)}", flush=True)
     out = Path(__file__).parent / "out"
@@ -128,9 +134,12 @@ def write_targets(rows: list[dict], limit: float) -> None:
 
         ratio = f"{d['total'] / m['total']:.2f}" if "error" not in d and "error" not in m \
             else "–"
+        mb = TARGET_MB.get(d["case"])
         met = "error" not in d and d["total"] <= d["target_s"] and all(
-            d["oracle"].get(k) == v for k, v in d["verdicts"].items())
-        table.append([d["case"], f"≤ {d['target_s']} s", cell(d),
+            d["oracle"].get(k) == v for k, v in d["verdicts"].items()) and (
+            mb is None or d["peak_mb"] <= mb)
+        goal = f"≤ {d['target_s']} s" + (f", ≤ {mb / 1024:g} GB" if mb else "")
+        table.append([d["case"], goal, cell(d),
                       "–" if "error" in d else _verdicts(d), cell(m),
                       "–" if "error" in m else _verdicts(m), ratio, "yes" if met else "**no**"])
     update("targets", markdown(["case", "target", "default", "verdicts (ok: the oracle's)",
@@ -145,6 +154,10 @@ def main() -> None:
         for a in sys.argv:
             if a.startswith("--limit="):
                 limit = float(a.split("=", 1)[1])
+        if "--render" in sys.argv:  # docs/benchmarks.md's table from the saved run
+            saved = json.loads((Path(__file__).parent / "out" / "targets.json").read_text())
+            write_targets(saved["rows"], float(saved["limit"]))
+            return
         targets(limit)
         return
     sizes = [int(x) for x in (sys.argv[1:] or ["10", "20", "40", "60", "100"])]
