@@ -23,7 +23,7 @@ def main() -> None:
     ap.add_argument("--first-seed", type=int, default=0)
     args = ap.parse_args()
     sys.path.insert(0, str(ROOT))
-    from tiebreak.tasks.highway_runner import run_parallel
+    from tiebreak.tasks.highway_episodes import run_parallel
 
     env = yaml.safe_load((ROOT / "conf" / "env" / "highway.yaml").read_text())["env"]
     env_cfg = {k: env[k] for k in ("highway", "noise", "reward", "features")}

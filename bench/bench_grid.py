@@ -18,11 +18,11 @@ from rich.table import Table
 
 from tiebreak.demos.personas import Persona
 from tiebreak.envs.grid import GridGameEnv
-from tiebreak.envs.rollout import sample_rollouts
+from tiebreak.envs.tabular_rollouts import sample_rollouts
 from tiebreak.evaluation import stats
 from tiebreak.evaluation.exact import return_distribution
 from tiebreak.irl.maxent import maxent_irl_mdp
-from tiebreak.learners.tabular import q_learning
+from tiebreak.learners.qlearning import q_learning
 from tiebreak.mdp import finite_horizon_vi, greedy_policy
 
 

@@ -1,5 +1,5 @@
 """Highway benchmark: simulator speed side by side (highway-env's code paths, the
-tiebreak.envs.fastsim code paths and the compiled kernel of tiebreak.envs.batchsim; planner with
+tiebreak.envs.highway_fastpaths code paths and the compiled kernel of tiebreak.envs.lookahead_kernel; planner with
 and without top-2 resampling), then the wall time of `tiebreak run env=highway` and per-stage
 timings.
 
@@ -22,7 +22,7 @@ from rich.table import Table
 
 MODES = {  # highway config and planner batching of each code path
     "highway-env": ({"fast_sim": False, "compiled_sim": False}, False),
-    "fastsim": ({"fast_sim": True, "compiled_sim": False}, False),
+    "highway_fastpaths": ({"fast_sim": True, "compiled_sim": False}, False),
     "compiled": ({"fast_sim": True, "compiled_sim": True}, True),
 }
 
@@ -44,7 +44,7 @@ def _env_steps_per_s(mode: str, episodes: int = 8) -> float:
 
 def _planner_s_per_decision(mode: str, top: int, decisions: int = 40, depth: int = 5) -> float:
     from tiebreak.envs.highway import make_highway_env
-    from tiebreak.tasks.highway_runner import _Policy
+    from tiebreak.tasks.highway_episodes import _Policy
 
     cfg = {"highway": MODES[mode][0]}
     env = make_highway_env(cfg)
@@ -72,7 +72,7 @@ def _planner_s_per_decision(mode: str, top: int, decisions: int = 40, depth: int
 def _episode_s(mode: str, episodes: int = 6) -> float:
     """Wall time of one default planner episode (decisions and env steps), one process."""
     import tiebreak.learners.planner as planner
-    from tiebreak.tasks.highway_runner import run_episodes
+    from tiebreak.tasks.highway_episodes import run_episodes
 
     spec = {"kind": "planner", "reward": {"kind": "true"}, "samples": 2, "resample_top": 2,
             "depth": 5, "prune": [-60.0, 100.0], "gamma": 1.0}
@@ -92,12 +92,12 @@ def _episode_s(mode: str, episodes: int = 6) -> float:
 def sim_speed() -> None:
     """One process, one core, same episodes: figures and ratios side by side."""
     table = Table(title="highway simulator speed (one core)")
-    for col in ("measure", *MODES, "compiled vs fastsim", "compiled vs highway-env"):
+    for col in ("measure", *MODES, "compiled vs highway_fastpaths", "compiled vs highway-env"):
         table.add_column(col)
 
     def row(name: str, values: dict[str, float], fmt: str, higher_better: bool) -> None:
         r = [values["compiled"] / values[m] if higher_better else values[m] / values["compiled"]
-             for m in ("fastsim", "highway-env")]
+             for m in ("highway_fastpaths", "highway-env")]
         table.add_row(name, *(format(values[m], fmt) for m in MODES), *(f"{x:.1f}x" for x in r))
 
     row("env steps/s (1 Hz decisions, 5 frames each)",

@@ -15,7 +15,7 @@ SHORT = ["env=highway", "scale=smoke", "env.highway.duration=5"]
 
 def _episodes(spec):
     from tiebreak.tasks.highway import HighwayTask
-    from tiebreak.tasks.highway_runner import run_episodes
+    from tiebreak.tasks.highway_episodes import run_episodes
 
     task = HighwayTask(compose(SHORT))
     return run_episodes(task.env_config, spec, [5, 6, 7])

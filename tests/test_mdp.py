@@ -3,8 +3,8 @@ import itertools
 import numpy as np
 
 from tests.conftest import tiny_mdp
-from tiebreak.envs.rollout import sample_rollouts
-from tiebreak.learners.tabular import q_learning
+from tiebreak.envs.tabular_rollouts import sample_rollouts
+from tiebreak.learners.qlearning import q_learning
 from tiebreak.mdp import expected_return, finite_horizon_vi, greedy_policy
 
 

@@ -29,7 +29,7 @@ def _same(a, b):
 
 
 def test_local_episodes_do_not_depend_on_chunks_or_workers():
-    from tiebreak.tasks.highway_runner import run_parallel
+    from tiebreak.tasks.highway_episodes import run_parallel
 
     env_cfg, seeds = _env_cfg(), [11, 12, 13, 14, 15]
     for spec in SPECS:
@@ -41,7 +41,7 @@ def test_local_episodes_do_not_depend_on_chunks_or_workers():
 @pytest.mark.slow  # end to end in subprocesses: .ci/run runs it (make test-slow)
 def test_ray_gives_the_local_episodes():
     ray = pytest.importorskip("ray")
-    from tiebreak.tasks.highway_runner import run_parallel
+    from tiebreak.tasks.highway_episodes import run_parallel
 
     env_cfg, seeds = _env_cfg(), [21, 22, 23, 24]
     runner = {"name": "ray", "chunk": 1, "address": None, "num_cpus": 2,

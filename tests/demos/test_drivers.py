@@ -1,6 +1,6 @@
 import numpy as np
 
-from tiebreak.tasks.highway_runner import run_episodes
+from tiebreak.tasks.highway_episodes import run_episodes
 
 CFG = {"highway": {"duration": 15}}
 CRASHER = {"target_speed": 33.0, "headway": 0.3, "min_gap": 2.0, "overtake_eagerness": 0.9,

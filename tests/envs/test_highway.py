@@ -115,7 +115,7 @@ def test_zero_noise_equals_plain_highway_fast():
     obs_p, _ = plain.reset(seed=4)
     obs_o, _ = ours.reset(seed=4)
     np.testing.assert_array_equal(obs_p, obs_o)
-    fast = _env(NO_NOISE)  # fastsim: the same model up to rounding
+    fast = _env(NO_NOISE)  # highway_fastpaths: the same model up to rounding
     np.testing.assert_allclose(_all_positions(fast, 3), _all_positions(plain, 3), atol=1e-9)
 
 
@@ -137,7 +137,7 @@ def _episode(env, seed):
 
 @pytest.mark.parametrize("seed", [0, 1, 2, 5])
 def test_fast_sim_matches_highway_env_code_paths(seed):
-    """tiebreak.envs.fastsim (float arithmetic, per-frame neighbour index, numpy observation)
+    """tiebreak.envs.highway_fastpaths (float arithmetic, per-frame neighbour index, numpy observation)
     reproduces highway-env's dynamics, collisions and observations on noisy 20-vehicle
     episodes (crashes included) up to floating-point rounding."""
     slow = make_highway_env({"highway": {"fast_sim": False}})
@@ -149,16 +149,16 @@ def test_fast_sim_matches_highway_env_code_paths(seed):
 
 
 def test_fast_sim_falls_back_on_an_unverified_highway_env(monkeypatch, capsys):
-    """On another highway-env minor version fastsim says so in one line and the env runs on
-    highway-env's own code (on 1.10 and 1.11 fastsim would fail at the first step)."""
+    """On another highway-env minor version highway_fastpaths says so in one line and the env runs on
+    highway-env's own code (on 1.10 and 1.11 highway_fastpaths would fail at the first step)."""
     from importlib import metadata
 
-    from tiebreak.envs import fastsim
+    from tiebreak.envs import highway_fastpaths
 
     real = metadata.version
     monkeypatch.setattr(metadata, "version",
                         lambda name: "1.11.0" if name == "highway-env" else real(name))
-    fastsim.supported.cache_clear()
+    highway_fastpaths.supported.cache_clear()
     try:
         env = make_highway_env({})
         env.reset(seed=0)
@@ -167,7 +167,7 @@ def test_fast_sim_falls_back_on_an_unverified_highway_env(monkeypatch, capsys):
         err = capsys.readouterr().err.strip().splitlines()
         assert len(err) == 1 and "highway-env 1.11.0" in err[0] and "own code" in err[0]
     finally:
-        fastsim.supported.cache_clear()
+        highway_fastpaths.supported.cache_clear()
 
 
 # ----------------------------------------------------------------------------- config / API

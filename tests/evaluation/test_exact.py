@@ -3,7 +3,7 @@ import itertools
 import numpy as np
 
 from tests.conftest import tiny_mdp
-from tiebreak.envs.rollout import sample_rollouts
+from tiebreak.envs.tabular_rollouts import sample_rollouts
 from tiebreak.evaluation.exact import return_distribution, wasserstein1
 from tiebreak.mdp import TabularMDP, expected_return, finite_horizon_vi, greedy_policy
 

@@ -59,7 +59,7 @@ def test_the_planners_score_is_linear_in_the_candidate_features():
     noise sample: the choice model fits the choices that planner makes."""
     from tiebreak.envs.highway import make_highway_env
     from tiebreak.learners.planner import LookaheadPlanner
-    from tiebreak.tasks.highway_runner import _choice_fns, leaf_bonus, reward_fn
+    from tiebreak.tasks.highway_episodes import _choice_fns, leaf_bonus, reward_fn
 
     cfg = {"highway": {"vehicles_count": 12, "duration": 12}}
     env = make_highway_env(cfg)
@@ -80,7 +80,7 @@ def test_the_planners_score_is_linear_in_the_candidate_features():
 
 
 def test_demonstrations_replay_and_a_foreign_episode_is_refused():
-    from tiebreak.tasks.highway_runner import candidate_features, run_episodes
+    from tiebreak.tasks.highway_episodes import candidate_features, run_episodes
 
     cfg = {"highway": {"vehicles_count": 10, "duration": 8}}
     eps = run_episodes(cfg, {"kind": "scripted", "params": {"impulsive": 0.2}}, [5, 6])
@@ -100,7 +100,7 @@ def test_the_task_refuses_demonstrations_it_cannot_replay():
     from tiebreak.api import compose
     from tiebreak.errors import ConfigError
     from tiebreak.tasks.highway import HighwayTask
-    from tiebreak.tasks.highway_runner import run_episodes
+    from tiebreak.tasks.highway_episodes import run_episodes
     from tiebreak.trajectories import Episodes
 
     task = HighwayTask(compose(["env=highway", "scale=smoke", "env.highway.duration=4"]))

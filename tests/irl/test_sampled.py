@@ -47,7 +47,7 @@ def test_highway_recovers_a_scripted_soft_optimal_drivers_reward():
     """Demos of a Boltzmann-rational planner for a known linear reward theta* · phi; the
     sample-based IRL recovers the sign and the ranking of the main weight (speed)."""
     from tiebreak.envs.highway import FEATURE_NAMES
-    from tiebreak.tasks.highway_runner import run_episodes
+    from tiebreak.tasks.highway_episodes import run_episodes
     from tiebreak.trajectories import Episodes
 
     cfg = {"highway": {"vehicles_count": 10, "duration": 10}}

@@ -2,7 +2,7 @@ import numpy as np
 
 from tiebreak.envs.highway import make_highway_env
 from tiebreak.learners.planner import LookaheadPlanner
-from tiebreak.tasks.highway_runner import reward_fn
+from tiebreak.tasks.highway_episodes import reward_fn
 
 CFG = {"highway": {"vehicles_count": 8, "duration": 10}}
 

@@ -10,7 +10,7 @@ import pytest
 
 from tests.conftest import run_cli
 from tiebreak.api import compose
-from tiebreak.envs.rollout import sample_rollouts
+from tiebreak.envs.tabular_rollouts import sample_rollouts
 from tiebreak.evaluation.exact import return_distribution
 from tiebreak.mdp import expected_return, finite_horizon_vi, greedy_policy
 from tiebreak.pipeline import Context

@@ -9,7 +9,7 @@ from typing import Any
 
 import numpy as np
 
-from tiebreak.envs.rollout import sample_rollouts
+from tiebreak.envs.tabular_rollouts import sample_rollouts
 from tiebreak.mdp import TabularMDP, boltzmann_policy, finite_horizon_vi
 from tiebreak.trajectories import Episodes
 

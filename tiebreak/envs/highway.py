@@ -48,15 +48,15 @@ from highway_env.road.lane import StraightLane
 from highway_env.vehicle.behavior import IDMVehicle
 from highway_env.vehicle.controller import ControlledVehicle, MDPVehicle
 
-from tiebreak.envs import batchsim
-from tiebreak.envs.fastsim import (
+from tiebreak.envs import lookahead_kernel
+from tiebreak.envs.highway_fastpaths import (
     FastIDMMixin,
     FastKinematicObservation,
     FastRoad,
     FastSteeringMixin,
     speed_up,
 )
-from tiebreak.envs.fastsim import supported as fastsim_supported
+from tiebreak.envs.highway_fastpaths import supported as highway_fastpaths_supported
 
 __all__ = [
     "DEFAULT_CONFIG",
@@ -98,8 +98,8 @@ DEFAULT_CONFIG: dict[str, Any] = {
         "ego_spacing": 1.5,
         "initial_lane_id": None,  # None: random lane
         "other_vehicles_type": "tiebreak.envs.highway.NoisyIDMVehicle",
-        "fast_sim": True,  # tiebreak.envs.fastsim code paths (the same model, faster steps)
-        "compiled_sim": True,  # with fast_sim: env steps in tiebreak.envs.batchsim's kernel
+        "fast_sim": True,  # tiebreak.envs.highway_fastpaths code paths (the same model, faster steps)
+        "compiled_sim": True,  # with fast_sim: env steps in tiebreak.envs.lookahead_kernel's kernel
     },
     # Gaussian control noise on all vehicles, redrawn every simulation frame
     "noise": {
@@ -189,7 +189,7 @@ def _add_noise(vehicle: ControlledVehicle) -> None:
 class NoisyIDMVehicle(FastIDMMixin, IDMVehicle):
     """IDM/MOBIL vehicle whose commanded acceleration and steering get Gaussian noise."""
 
-    BATCHSIM_MODEL = "idm"  # tiebreak.envs.batchsim's kernel models exactly this class
+    BATCHSIM_MODEL = "idm"  # tiebreak.envs.lookahead_kernel's kernel models exactly this class
 
     def act(self, action: dict | str | None = None) -> None:
         if isinstance(self.road, FastRoad):
@@ -253,16 +253,16 @@ class NoisyHighwayEnv(HighwayEnvFast):
             speed_up(self.road)
 
     def _fast(self) -> bool:
-        return bool(self.config.get("fast_sim", False)) and fastsim_supported()
+        return bool(self.config.get("fast_sim", False)) and highway_fastpaths_supported()
 
     def _simulate(self, action: Any = None) -> None:
-        """Steps through :func:`tiebreak.envs.batchsim.advance` (the same model compiled) when
+        """Steps through :func:`tiebreak.envs.lookahead_kernel.advance` (the same model compiled) when
         ``compiled_sim`` is on and nothing is rendered; anything it does not model, and every
         intermediate frame a viewer would draw, runs highway-env's own loop."""
         if (action is not None and self.config.get("compiled_sim", False) and self._fast()
                 and self.render_mode is None and getattr(self, "viewer", None) is None
                 and not self.road.record_history and not self.config.get("manual_control")):
-            if batchsim.advance(self, action):
+            if lookahead_kernel.advance(self, action):
                 return
         super()._simulate(action)
 
@@ -393,33 +393,33 @@ def true_reward_terms(env: gym.Env, action: Any, truncated: bool,
 def true_terms_batch(raw: np.ndarray, actions: np.ndarray,
                      params: Mapping | None = None) -> np.ndarray:
     """:func:`true_reward_terms` (not truncated, so ``completion`` is 0) of a batch of the raw
-    observables :func:`tiebreak.envs.batchsim.simulate` returns: ``raw`` ``[..., N_RAW]``,
+    observables :func:`tiebreak.envs.lookahead_kernel.simulate` returns: ``raw`` ``[..., N_RAW]``,
     ``actions`` broadcastable to ``raw[..., 0]``; ``[..., 5]`` in :data:`REWARD_TERMS` order."""
     p = {**DEFAULT_CONFIG["reward"], **_plain(params or {})}
     lo, hi = p["speed_range"]
-    speed = np.clip(0.0 + (raw[..., batchsim.R_VFWD] - lo) * (1.0 - 0.0) / (hi - lo), 0.0, 1.0)
-    safe = p["safe_distance"] + p["safe_time_gap"] * np.maximum(raw[..., batchsim.R_SPEED], 0.0)
+    speed = np.clip(0.0 + (raw[..., lookahead_kernel.R_VFWD] - lo) * (1.0 - 0.0) / (hi - lo), 0.0, 1.0)
+    safe = p["safe_distance"] + p["safe_time_gap"] * np.maximum(raw[..., lookahead_kernel.R_SPEED], 0.0)
     with np.errstate(divide="ignore", invalid="ignore"):
         distance = np.where(safe > 0,
-                            np.clip(1.0 - raw[..., batchsim.R_AHEAD] / safe, 0.0, 1.0), 0.0)
+                            np.clip(1.0 - raw[..., lookahead_kernel.R_AHEAD] / safe, 0.0, 1.0), 0.0)
     lane_change = np.isin(actions, LANE_CHANGE_ACTIONS).astype(float)
     lane_change = np.broadcast_to(lane_change, speed.shape)
-    crashed = raw[..., batchsim.R_CRASHED]
+    crashed = raw[..., lookahead_kernel.R_CRASHED]
     return np.stack([speed, distance, lane_change, crashed, np.zeros_like(speed)], axis=-1)
 
 
 def features_batch(raw: np.ndarray, params: Mapping | None = None) -> np.ndarray:
     """:func:`features` of a batch of raw observables (``[..., N_RAW]`` -> ``[..., 9]``)."""
     p = {**DEFAULT_CONFIG["features"], **_plain(params or {})}
-    g = raw[..., batchsim.R_GAPS:batchsim.R_GAPS + 2 * N_LANES]
+    g = raw[..., lookahead_kernel.R_GAPS:lookahead_kernel.R_GAPS + 2 * N_LANES]
     phi_gap = np.where(np.isnan(g), 0.0, np.minimum(g, p["max_gap"]) / p["max_gap"])
-    v = raw[..., batchsim.R_VFWD]
+    v = raw[..., lookahead_kernel.R_VFWD]
     lo, hi = p["speed_range"]
     outside = np.maximum(np.maximum(lo - v, v - hi), 0.0)
     phi_speed = np.maximum(1.0 - outside / p["speed_decay"], 0.0)
-    phi_heading = 1.0 - np.minimum(np.abs(raw[..., batchsim.R_HEADING]) / p["max_heading"], 1.0)
+    phi_heading = 1.0 - np.minimum(np.abs(raw[..., lookahead_kernel.R_HEADING]) / p["max_heading"], 1.0)
     return np.concatenate([phi_gap, phi_speed[..., None], phi_heading[..., None],
-                           raw[..., batchsim.R_CRASHED, None]], axis=-1)
+                           raw[..., lookahead_kernel.R_CRASHED, None]], axis=-1)
 
 
 class TrueRewardWrapper(gym.Wrapper):

@@ -21,7 +21,7 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from tiebreak.evaluation import sequential, stats
+from tiebreak.evaluation import confidence_sequences, stats
 from tiebreak.evaluation.stats import tolerance
 
 ACCEPTABLE, PARTIAL, UNACCEPTABLE = "acceptable", "partial", "unacceptable"
@@ -129,7 +129,7 @@ def judge(user: np.ndarray, optimal: np.ndarray, bounds: Bounds, rc: object,
     :func:`sides`' keys) and ``shortfall`` the expected shortfalls ``(user, optimal)``; a Monte
     Carlo verdict whose interval straddles a threshold is ``uncertain`` and says how many
     rollouts would settle it. With ``risk.sequential`` the interval is the time-uniform one of
-    :mod:`tiebreak.evaluation.sequential` (valid at the look the sequential rollouts stopped
+    :mod:`tiebreak.evaluation.confidence_sequences` (valid at the look the sequential rollouts stopped
     at) and an unsettled verdict is ``uncertain``. ``verdict_reason`` is ``tail`` where the
     tail rule made the verdict ``partial``, else None.
     """
@@ -146,7 +146,7 @@ def judge(user: np.ndarray, optimal: np.ndarray, bounds: Bounds, rc: object,
     if not exact and rc.get("sequential"):
         ci = sequential_interval(user, optimal, bounds, rc)
         out["within_ci"] = list(ci)
-        if not sequential.settled(ci, float(rc.acceptable), float(rc.unacceptable)):
+        if not confidence_sequences.settled(ci, float(rc.acceptable), float(rc.unacceptable)):
             out["verdict"] = UNCERTAIN
     elif not exact and int(rc.bootstrap) > 0:
         _, ci = stats.bootstrap(optimal, user, bounds.percentile, float(rc.confidence),
@@ -230,11 +230,11 @@ UNCERTAIN = "uncertain"
 def sequential_interval(user: np.ndarray, optimal: np.ndarray, bounds: Bounds,
                         rc: object) -> tuple[float, float]:
     """The time-uniform interval of a user policy's within-bounds fraction
-    (:func:`tiebreak.evaluation.sequential.within_cs`) at level ``risk.confidence``."""
+    (:func:`tiebreak.evaluation.confidence_sequences.within_cs`) at level ``risk.confidence``."""
     alpha = 1.0 - float(rc.confidence)
     lower = [v - bounds.tolerance for v in
-             sequential.percentile_interval(optimal, bounds.percentile, alpha / 2)]
-    return sequential.within_cs(user, bounds.upper, tuple(lower), alpha, _tol(bounds))
+             confidence_sequences.percentile_interval(optimal, bounds.percentile, alpha / 2)]
+    return confidence_sequences.within_cs(user, bounds.upper, tuple(lower), alpha, _tol(bounds))
 
 
 def state_risk(states: np.ndarray, out_of_bounds: np.ndarray, groups: np.ndarray,

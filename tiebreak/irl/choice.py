@@ -5,7 +5,7 @@ planner's lookahead in place of the optimal Q-function).
 At each demonstrated decision ``m`` the planner scores every candidate first action ``a`` by a
 lookahead return; for a reward linear in named terms the score is ``theta · Phi_m(a)``, with
 ``Phi_m(a)`` the lookahead returns of the terms themselves
-(:func:`tiebreak.tasks.highway_runner.candidate_features`). The demonstrator is modelled as
+(:func:`tiebreak.tasks.highway_episodes.candidate_features`). The demonstrator is modelled as
 choosing ``P(a | m) ∝ exp(theta · Phi_m(a))`` (the rationality is the scale of ``theta``), and
 ``theta`` minimises the penalised negative log-likelihood per demonstration::
 

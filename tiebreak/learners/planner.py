@@ -17,7 +17,7 @@ Two details matter:
 * vehicles far from the ego vehicle are dropped from the copy (they cannot interact within the
   lookahead), which halves the cost of a simulated step.
 
-Where :mod:`tiebreak.envs.batchsim` models the env exactly (the noisy highway) and every reward
+Where :mod:`tiebreak.envs.lookahead_kernel` models the env exactly (the noisy highway) and every reward
 has a ``batch`` form (a function of the raw observables), the copies of one round of samples are
 simulated together in one compiled call, with the same seeds, noise and returns as the deep
 copies (tests compare them); anything else is simulated on deep copies.
@@ -106,19 +106,19 @@ class LookaheadPlanner:
                        bonuses: list[float]) -> np.ndarray | None:
         """``[len(fns), len(todo)]`` lookahead returns of first actions ``todo`` under each
         reward (one noise sample each, all rewards on the same copies) from one
-        :func:`tiebreak.envs.batchsim.simulate` call; ``None`` where it does not apply."""
+        :func:`tiebreak.envs.lookahead_kernel.simulate` call; ``None`` where it does not apply."""
         if not self.batched or not all(hasattr(f, "batch") for f in fns):
             return None
-        from tiebreak.envs import batchsim
+        from tiebreak.envs import lookahead_kernel
 
-        state = batchsim.extract(env, self.prune, self.depth)
+        state = lookahead_kernel.extract(env, self.prune, self.depth)
         if state is None:
             return None
         D = self.depth + 1
         seeds = [self.rng.integers(2**63) for _ in todo]  # one per copy, as _copy draws them
-        m = batchsim.draws_per_copy(state, D)
+        m = lookahead_kernel.draws_per_copy(state, D)
         noise = np.stack([np.random.default_rng(s).normal(size=m) for s in seeds])
-        raw, done = batchsim.simulate(state, np.asarray(todo), self.continuation, D, noise)
+        raw, done = lookahead_kernel.simulate(state, np.asarray(todo), self.continuation, D, noise)
         actions = np.full((len(todo), D), self.continuation)
         actions[:, 0] = todo
         cfg = env.unwrapped.config
@@ -130,7 +130,7 @@ class LookaheadPlanner:
         discs[0] = 1.0
         lefts = (cfg["duration"] - times) * cfg["policy_frequency"]  # after each decision
         left = lefts[D - 1]
-        survived = (done == D) & (raw[:, D - 1, batchsim.R_CRASHED] == 0)
+        survived = (done == D) & (raw[:, D - 1, lookahead_kernel.R_CRASHED] == 0)
         held = np.minimum(np.maximum(lefts[done - 1], 0.0), self.leaf_horizon)  # at a crash
         out = np.zeros((len(fns), len(todo)))
         for q, (fn, bonus) in enumerate(zip(fns, bonuses, strict=True)):

@@ -95,7 +95,7 @@ def _bounds(ctx: Context, optimal: np.ndarray, opt_policy: Any
     out: dict[str, Any] = {**bounds.to_dict(), "method": str(rc.method), "lower_ci": None,
                            "sequential": bool(rc.sequential)}
     if rc.sequential:  # the order-statistic interval the sequential verdicts rest on
-        from tiebreak.evaluation.sequential import percentile_interval
+        from tiebreak.evaluation.confidence_sequences import percentile_interval
 
         out["lower_ci"] = [v - slack if np.isfinite(v) else None for v in  # JSON: null
                            percentile_interval(optimal, p, (1.0 - float(rc.confidence)) / 2)]

@@ -1,6 +1,6 @@
 """Sequential rollouts (``risk.sequential``): policies are rolled out in batches until the
 time-uniform interval of their within-bounds fraction lies clear of the verdict thresholds
-(:mod:`tiebreak.evaluation.sequential`), or ``risk.max_rollouts`` is reached (then the verdict
+(:mod:`tiebreak.evaluation.confidence_sequences`), or ``risk.max_rollouts`` is reached (then the verdict
 is ``uncertain``). Written once against the task protocol: any task's ``rollout`` serves."""
 
 from __future__ import annotations
@@ -10,8 +10,8 @@ from typing import Any
 
 import numpy as np
 
+from tiebreak.evaluation import confidence_sequences as seq
 from tiebreak.evaluation import risk as riskmod
-from tiebreak.evaluation import sequential as seq
 from tiebreak.pipeline.context import Context
 from tiebreak.tasks.base import sequential_seeds
 from tiebreak.trajectories import Episodes

@@ -187,7 +187,7 @@ def sweep_config(ctx: Context) -> dict[str, Any]:
 
 def tiebreak_sweep(cfg: DictConfig) -> Artifact:
     """Evaluate the pipeline over ``sweep.costs`` of ``env.cost`` (see pipeline/sweep.py)."""
-    from tiebreak.evaluation.sweep import plot
+    from tiebreak.evaluation.critical_costs import plot
     from tiebreak.pipeline.sweep import sweep
 
     ctx = Context(cfg)

@@ -10,7 +10,7 @@ import numpy as np
 from omegaconf import DictConfig, OmegaConf
 
 from tiebreak.errors import ConfigError
-from tiebreak.evaluation.sweep import crossing
+from tiebreak.evaluation.critical_costs import crossing
 from tiebreak.progress import progress
 
 

@@ -1,7 +1,7 @@
 """The highway task (``env.kind=highway``; thesis §4.2): highway-env's highway-fast-v0 with
 control noise, a lookahead planner (or SB3 DQN) for the optimal policy, scripted or keyboard
 drivers as personas, sample-based MaxEnt IRL with an importance-sampled partition function, and
-seeded episodes run in parallel (:mod:`tiebreak.tasks.highway_runner`)."""
+seeded episodes run in parallel (:mod:`tiebreak.tasks.highway_episodes`)."""
 
 from __future__ import annotations
 
@@ -25,9 +25,9 @@ from tiebreak.progress import progress
 from tiebreak.seeds import episode_seeds, stream
 from tiebreak.store import Artifact, Outputs
 from tiebreak.tasks.base import Recovered, Relearner, Task, rollout_seeds
+from tiebreak.tasks.highway_episodes import N_ACTIONS, run_parallel
 from tiebreak.tasks.highway_irl import HIGHWAY_IRL, HighwayIRL, check_background, reward_spec
 from tiebreak.tasks.highway_irl import REFUSED as REFUSED_IRL
-from tiebreak.tasks.highway_runner import N_ACTIONS, run_parallel
 from tiebreak.trajectories import Episodes
 
 

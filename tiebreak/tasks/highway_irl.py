@@ -182,10 +182,10 @@ def _fit_choice(task: HighwayTask, demos: Episodes, setup: Mapping[str, np.ndarr
                 ) -> Recovered:
     """``irl=choice`` (:mod:`tiebreak.irl.choice`): replay every demonstration from its
     reset seed, score every candidate first action of every decision by the lookahead
-    returns of the reward's terms (:func:`~tiebreak.tasks.highway_runner.candidate_features`)
+    returns of the reward's terms (:func:`~tiebreak.tasks.highway_episodes.candidate_features`)
     and fit the conditional logit of the actions taken."""
     from tiebreak.irl.choice import choice_irl
-    from tiebreak.tasks.highway_runner import (
+    from tiebreak.tasks.highway_episodes import (
         ReplayError,
         candidate_features_parallel,
         choice_columns,

@@ -19,9 +19,9 @@ import numpy as np
 
 from tiebreak.config import plain
 from tiebreak.demos.personas import Persona
-from tiebreak.envs.rollout import sample_rollouts
+from tiebreak.envs.tabular_rollouts import sample_rollouts
 from tiebreak.errors import ConfigError, TiebreakError
-from tiebreak.learners.tabular import q_learning
+from tiebreak.learners.qlearning import q_learning
 from tiebreak.mdp import (
     TabularMDP,
     boltzmann_policy,

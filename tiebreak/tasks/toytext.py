@@ -279,8 +279,8 @@ class ToyTextTask(RegisteredTask):
     @cached_property
     def mdp(self) -> TabularMDP:
         """The table's model; as successor lists from :data:`SPARSE_FROM` states on (a toy-text
-        state has a few successors: Taxi's dense [1005, 6, 1005] table made every backward
-        pass about 30x slower than its successor lists)."""
+        state has a few successors, so a dense ``[S, A, S]`` table is mostly zeros that every
+        backward pass would multiply)."""
         from tiebreak.mdp import validate_mdp
 
         mdp, origin = self._model

@@ -23,7 +23,7 @@ call:
 kernel does not model (curved or several road segments, road objects, other vehicle classes,
 routes, a lane end within reach, other actions); the planner then simulates deep copies as
 before. Tests compare lookahead returns and whole planner episodes with the per-copy code
-(highway-env's own classes with :mod:`tiebreak.envs.fastsim`), to 1e-9.
+(highway-env's own classes with :mod:`tiebreak.envs.highway_fastpaths`), to 1e-9.
 """
 
 from __future__ import annotations
@@ -96,7 +96,7 @@ def extract(env: Any, prune: tuple[float, float], depth: int) -> State | None:
     env exactly (the planner then copies the env)."""
     from highway_env.envs.common.action import DiscreteMetaAction
 
-    from tiebreak.envs.fastsim import FastRoad, FastStraightLane
+    from tiebreak.envs.highway_fastpaths import FastRoad, FastStraightLane
 
     base = getattr(env, "unwrapped", env)
     road = getattr(base, "road", None)
@@ -291,7 +291,7 @@ def _lane_distance(xs, ii, L, a, b):
 
 @_jit
 def _desired_gap(xs, P, k, e, f):
-    """``IDMVehicle.desired_gap`` of vehicle k's parameters, projected (fastsim's order)."""
+    """``IDMVehicle.desired_gap`` of vehicle k's parameters, projected (highway_fastpaths's order)."""
     ab = -P[k, P_CMAX] * P[k, P_CMIN]
     he, hf = xs[e, H], xs[f, H]
     ce, se = math.cos(he), math.sin(he)
@@ -318,7 +318,7 @@ def _acceleration(xs, ii, P, L, k, e, f):
 
 @_jit
 def _steering(xs, P, L, k, lane):
-    """``ControlledVehicle.steering_control`` (fastsim's ``FastSteeringMixin`` order)."""
+    """``ControlledVehicle.steering_control`` (highway_fastpaths's ``FastSteeringMixin`` order)."""
     lon, lat = _local(L, lane, xs[k, X], xs[k, Y])
     future_heading = L[lane, L_HEAD]  # straight lane: heading_at is constant
     speed = _not_zero(xs[k, V])
@@ -406,7 +406,7 @@ def _ego_act(xs, ii, P, L, act, k, meta, ts):
 
 @_jit
 def _idm_act(xs, ii, P, L, act, k):
-    """``IDMVehicle.act`` (fastsim's ``_idm_act``); a crashed vehicle keeps its action."""
+    """``IDMVehicle.act`` (highway_fastpaths's ``_idm_act``); a crashed vehicle keeps its action."""
     if ii[k, CRASHED] != 0:
         return
     if ii[k, LC] != 0:
@@ -448,7 +448,7 @@ def _step(xs, ii, P, L, act, k, dt):
 
 @_jit
 def _polygon(xs, P, k, out):
-    """``RoadObject.polygon`` (fastsim's ``_polygon``) into ``out`` ``[5, 2]``."""
+    """``RoadObject.polygon`` (highway_fastpaths's ``_polygon``) into ``out`` ``[5, 2]``."""
     c, s = math.cos(xs[k, H]), math.sin(xs[k, H])
     x, y = xs[k, X], xs[k, Y]
     hl, hw = P[k, P_LEN] / 2, P[k, P_WID] / 2
@@ -467,7 +467,7 @@ def _interval_distance(min_a, max_a, min_b, max_b):
 
 @_jit
 def _sat(a, b, rx, ry):
-    """``utils.are_polygons_intersecting`` (fastsim's ``_sat``): intersecting, will intersect,
+    """``utils.are_polygons_intersecting`` (highway_fastpaths's ``_sat``): intersecting, will intersect,
     translation; ``rx, ry``: displacement of a relative to b."""
     intersecting, will_intersect = True, True
     min_distance, ax, ay = np.inf, 0.0, 0.0

@@ -125,7 +125,7 @@ def reward_fn(spec: Mapping[str, Any], env_cfg: Mapping[str, Any]) -> Callable[[
     optionally, ``lane_change`` times the lane-change indicator of the action and ``true``
     times the true reward, whose completion bonus :func:`leaf_bonus` scales alike), or a
     network of the features. Each has a ``batch(raw, actions)`` form over the raw observables of
-    :mod:`tiebreak.envs.batchsim`, so the planner can score all its copies at once."""
+    :mod:`tiebreak.envs.lookahead_kernel`, so the planner can score all its copies at once."""
     from tiebreak.envs.highway import (
         REWARD_TERMS,
         features,

@@ -87,7 +87,7 @@ def bernoulli_cs(successes: int, t: int, alpha: float, prior: float = PRIOR_COUN
 
     ``M_t(S/t) <= 1`` (the mixture of likelihood ratios against the maximum-likelihood mean),
     so ``S/t`` is inside; on either side of ``S/t``, ``log M_t`` crosses a level ``>= log 2``
-    once (checked by ``tests/evaluation/test_sequential.py`` on a dense grid), so each end is
+    once (checked by ``tests/evaluation/test_confidence_sequences.py`` on a dense grid), so each end is
     the one root between ``S/t`` and 0 or 1, found by Brent's method and rounded outwards."""
     if t == 0:
         return 0.0, 1.0

@@ -56,7 +56,7 @@ def supported() -> bool:
         version = "unknown"
     ok = version == VERIFIED or version.startswith(VERIFIED + ".")
     if not ok:
-        print(f"warning: highway-env {version} is not the version fastsim was verified against "
+        print(f"warning: highway-env {version} is not the version highway_fastpaths was verified against "
               f"({VERIFIED}.x): using highway-env's own code (slower)", file=sys.stderr)
     return ok
 
@@ -265,9 +265,10 @@ def _sat(a: list, b: list, da: tuple[float, float], db: tuple[float, float]):
 
 
 class FastSteeringMixin:
-    """Lane-keeping control of highway-env's ``ControlledVehicle`` on Python floats (``np.clip``
-    on a scalar costs ~5 µs; these calls were a fifth of a simulation frame). Active on a
-    :class:`FastRoad`; on any other road highway-env's methods run unchanged."""
+    """Lane-keeping control of highway-env's ``ControlledVehicle`` on Python floats (numpy's
+    scalar calls, ``np.clip`` on one number, cost more than the arithmetic they wrap, and run
+    for every vehicle at every frame). Active on a :class:`FastRoad`; on any other road
+    highway-env's methods run unchanged."""
 
     def steering_control(self, target_lane_index: Any) -> float:
         if not isinstance(self.road, FastRoad):

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 from scipy.stats import norm
 
-from tiebreak.evaluation import sequential as seq
+from tiebreak.evaluation import confidence_sequences as seq
 
 
 @pytest.mark.parametrize("t", [1, 2, 7, 50, 500, 5000])

@@ -1,8 +1,8 @@
 import numpy as np
 
 from tiebreak.api import compose
+from tiebreak.evaluation.critical_costs import crossing
 from tiebreak.evaluation.exact import return_distribution
-from tiebreak.evaluation.sweep import crossing
 from tiebreak.pipeline import Context
 from tiebreak.pipeline.stages import tiebreak_sweep
 

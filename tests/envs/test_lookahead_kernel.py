@@ -1,12 +1,12 @@
-"""The compiled lookahead (tiebreak.envs.batchsim) against the planner's deep copies of the env
-(highway-env's classes with tiebreak's fastsim code paths): same seeds, same returns."""
+"""The compiled lookahead (tiebreak.envs.lookahead_kernel) against the planner's deep copies of the env
+(highway-env's classes with tiebreak's highway_fastpaths code paths): same seeds, same returns."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from tiebreak.envs import batchsim
+from tiebreak.envs import lookahead_kernel
 from tiebreak.envs.highway import (
     REWARD_TERMS,
     features,
@@ -16,7 +16,7 @@ from tiebreak.envs.highway import (
     true_terms_batch,
 )
 from tiebreak.learners.planner import LookaheadPlanner, TieBreakPlanner
-from tiebreak.tasks.highway_runner import reward_fn
+from tiebreak.tasks.highway_episodes import reward_fn
 
 PY = {"highway": {"compiled_sim": False}}  # env steps in highway-env's own loop (the reference)
 KW = {"depth": 5, "samples": 2, "resample_top": 2, "prune": (-60.0, 100.0)}
@@ -68,7 +68,7 @@ def test_batched_lookahead_scores_equal_the_deep_copies(kind, cfg):
             break
         a = LookaheadPlanner(fn, batched=False, seed=n, leaf_bonus=10.0, **KW)
         b = LookaheadPlanner(fn, batched=True, seed=n, leaf_bonus=10.0, **KW)
-        assert batchsim.extract(e, KW["prune"], KW["depth"]) is not None
+        assert lookahead_kernel.extract(e, KW["prune"], KW["depth"]) is not None
         sa, sb = a.scores(e), b.scores(e)
         assert np.array_equal(np.isfinite(sa), np.isfinite(sb))
         assert np.allclose(sa[np.isfinite(sa)], sb[np.isfinite(sb)], rtol=0, atol=1e-9)
@@ -81,7 +81,7 @@ def test_tiebreak_planner_pair_scores_equal_the_deep_copies():
     env = make_highway_env(DENSE)
     rng = np.random.default_rng(3)
     for i, e in enumerate(_states(env, [5, 6], 5, rng)):
-        assert batchsim.extract(e, KW["prune"], KW["depth"]) is not None
+        assert lookahead_kernel.extract(e, KW["prune"], KW["depth"]) is not None
         a = TieBreakPlanner(fns["true"], fns["absorbing"], 1.0, true_bonus=10.0, batched=False,
                             seed=i, **KW)
         b = TieBreakPlanner(fns["true"], fns["absorbing"], 1.0, true_bonus=10.0, batched=True,
@@ -100,12 +100,12 @@ def test_crashing_copies_equal_the_deep_copies():
     rng = np.random.default_rng(4)
     crashed = 0
     for e in _states(env, [1, 2, 3], 6, rng):
-        state = batchsim.extract(e, (-60.0, 100.0), 5)
+        state = lookahead_kernel.extract(e, (-60.0, 100.0), 5)
         first = np.array([0, 2, 3, 4, 1])
         seeds = rng.integers(2**63, size=len(first))
-        m = batchsim.draws_per_copy(state, 6)
+        m = lookahead_kernel.draws_per_copy(state, 6)
         noise = np.stack([np.random.default_rng(s).normal(size=m) for s in seeds])
-        raw, done = batchsim.simulate(state, first, 3, 6, noise)  # FASTER after the first
+        raw, done = lookahead_kernel.simulate(state, first, 3, 6, noise)  # FASTER after the first
         for c, a in enumerate(first):
             base = e.unwrapped
             vehicles = base.road.vehicles
@@ -136,7 +136,7 @@ def test_crashing_copies_equal_the_deep_copies():
 def test_what_the_kernel_does_not_model_falls_back_to_copies():
     env = make_highway_env({"highway": {"fast_sim": False}})
     env.reset(seed=0)
-    assert batchsim.extract(env, (-60.0, 100.0), 5) is None
+    assert lookahead_kernel.extract(env, (-60.0, 100.0), 5) is None
     planner = LookaheadPlanner(_rewards()["true"], seed=0, **KW)
     assert np.isfinite(planner.scores(env)).any()
     # a reward without a batch form is scored on copies too
@@ -164,14 +164,14 @@ def test_compiled_env_steps_equal_highway_envs_loop(density, monkeypatch):
     fast = make_highway_env({"highway": hw})
     rng = np.random.default_rng(5)
     crashes, compiled, steps = 0, [0, 0], 0
-    advance = batchsim.advance
+    advance = lookahead_kernel.advance
 
     def counted(env, action):
         done = advance(env, action)
         compiled[int(done)] += 1
         return done
 
-    monkeypatch.setattr(batchsim, "advance", counted)
+    monkeypatch.setattr(lookahead_kernel, "advance", counted)
     for seed in range(4):
         oa, _ = ref.reset(seed=seed)
         ob, _ = fast.reset(seed=seed)
