@@ -66,6 +66,14 @@ def run_cli(*args: str, cwd: Path, check: bool = False, real: bool = False
     return proc
 
 
+@pytest.fixture(autouse=True)
+def _slow_tests_run_real_processes(request, monkeypatch):
+    """The slow end-to-end tests (``make test-slow``) run every command in a fresh interpreter,
+    as a user's shell does; the default suite runs them in process (:func:`run_cli`)."""
+    if request.node.get_closest_marker("slow"):
+        monkeypatch.setenv("TIEBREAK_TESTS_REAL", "1")
+
+
 @dataclass
 class Ran:
     """What a command run in this process printed and the code it exited with (the fields of

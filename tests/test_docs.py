@@ -46,3 +46,43 @@ def test_a_documented_output_is_what_the_command_prints(tmp_path, args, block):
         assert abs(p["within_fraction"] - within) <= 0.005 + 1e-9, name
         if after is not None:
             assert p["after_filter"]["verdict"] == after, name
+
+
+def _slug(heading: str) -> str:
+    """GitHub's anchor of a heading: lower case, punctuation dropped, spaces to hyphens."""
+    return re.sub(r"[^\w\- ]", "", heading.strip().lower()).replace(" ", "-")
+
+
+def test_every_link_to_a_section_finds_its_heading():
+    """A link ``file.md#anchor`` in README.md or docs/*.md names a heading of that file (the
+    tool's warnings and the docs point at sections by name: a renamed one must not orphan
+    them)."""
+    files = [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]
+    anchors = {}
+    for f in files:
+        text = re.sub(r"```.*?```", "", f.read_text(), flags=re.S)
+        anchors[f.resolve()] = {_slug(m[2]) for m in re.finditer(r"^(#+)\s+(.*)$", text, re.M)}
+    missing = []
+    for f in files:
+        for m in re.finditer(r"\]\(([^)#\s]*)#([^)]+)\)", f.read_text()):
+            target = (f.parent / m[1]).resolve() if m[1] else f.resolve()
+            if target in anchors and m[2] not in anchors[target]:
+                missing.append(f"{f.name} → {target.name}#{m[2]}")
+    assert missing == []
+
+
+CITED = ("Zero-width bounds", "Too few distinct returns", "Fidelity")
+"""The sections of docs/method.md that the run's warnings send a user to."""
+
+
+def test_the_sections_the_warnings_name_exist():
+    """A warning ends with "see docs/method.md, 'Section'": that section is a heading there,
+    and each cited name is one the warnings' source really cites."""
+    headings = {m[1].strip() for m in re.finditer(r"^#+\s+(.*)$",
+                                                  (ROOT / "docs" / "method.md").read_text(),
+                                                  re.M)}
+    source = (ROOT / "tiebreak" / "pipeline" / "evaluate.py").read_text()
+    joined = re.sub(r"\"\s*\n\s*f?\"", "", source)  # adjacent string literals, joined
+    for name in CITED:
+        assert name in headings, name
+        assert f"docs/method.md, '{name}'" in joined, name

@@ -63,9 +63,12 @@ def test_runner_is_not_part_of_any_artifact_key(tmp_path):
     args = ["train-optimal", *SHORT, "learner.eval_episodes=2", "--json"]
     (tmp_path / "a").mkdir()
     (tmp_path / "b").mkdir()
-    local = json.loads(run_cli(*args, cwd=tmp_path / "a", check=True).stdout)
-    on_ray = json.loads(run_cli(*args, "runner=ray", "runner.num_cpus=2", "runner.chunk=1",
-                                cwd=tmp_path / "b", check=True).stdout)
+    local = json.loads(run_cli(*args, cwd=tmp_path / "a", check=True, real=True).stdout)
+    proc = run_cli(*args, "runner=ray", "runner.num_cpus=2", "runner.chunk=1",
+                   cwd=tmp_path / "b", check=True, real=True)
+    on_ray = json.loads(proc.stdout)
+    # Ray says nothing of its own (an earlier Ray printed a line about an auth token)
+    assert not [line for line in proc.stderr.splitlines() if "token" in line.lower()]
     assert local["artifact"] == on_ray["artifact"]
     a = np.load(tmp_path / "a" / local["path"] / "evaluation.npz")
     b = np.load(tmp_path / "b" / on_ray["path"] / "evaluation.npz")
