@@ -8,8 +8,8 @@ import time
 
 import pytest
 
+from tests.cli.test_refusals import _config_dir
 from tests.conftest import one_line_error, run_cli, run_cli_here
-from tests.test_hardening import _config_dir
 
 BAD = [
     # (overrides, says) -- each must exit 2 with one line before anything is written
