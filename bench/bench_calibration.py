@@ -576,8 +576,9 @@ def write_tables(res: dict[str, Any], command: str) -> None:
         ["cases", res["n"], "≥ 200"],
         ["agreement", f"{_pct(res['agreement'])} [{_pct(lo)}, {_pct(hi)}]", "≥ 90 %"],
         ["false accept", f"{res['false_accept_count']}/{res['n']} = "
-                         f"{_pct(res['false_accept'])}, 95 % upper end "
-                         f"{_pct(res['false_accept_upper'])}", "≤ 1 %, upper end ≤ 2 %"],
+                         f"{_pct(res['false_accept'])}, upper end of its two-sided 95 % "
+                         f"Clopper–Pearson interval {_pct(res['false_accept_upper'])}",
+         "≤ 1 %, upper end ≤ 2 %"],
         ["false reject", f"{res['false_reject_count']}/{res['oracle_acceptable']} "
                          f"oracle-acceptable = {_pct(res['false_reject'])}", ""],
         ["uncertain", _pct(res["uncertain"]), ""],
@@ -676,9 +677,10 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     rows.sort(key=lambda r: (r["task"], r["name"]))
     res = report(rows, time.perf_counter() - t0, args)
     (args.out / f"{stem}.json").write_text(json.dumps(res, indent=1, default=str))
-    if not args.quick and args.out == OUT:  # the docs' table: the full plan only
-        write_tables(res, command if (args.more, args.extra) == (90, 100) else
-                     "bench/bench_calibration.py " + " ".join(sys.argv[1:]))
+    full = (args.n_cases, args.more, args.extra, args.per_task, args.seed, args.max_size) == (
+        210, 90, 100, 3, 0, 40)
+    if full and not args.quick and args.out == OUT:  # the docs' table: `make`'s plan only
+        write_tables(res, command)
     show(res)
     print(summary_line(res), flush=True)
     return res

@@ -83,3 +83,48 @@ def test_runner_is_not_part_of_any_artifact_key(tmp_path):
 def test_bad_runner_settings_are_one_line(override, message):
     with pytest.raises(ConfigError, match=message):
         validate(compose([override]))
+
+
+def test_serial_blas_holds_one_limit_for_nested_concurrent_and_failing_uses():
+    """BLAS runs on one thread while any holder is inside, and gets its own setting back when
+    the last leaves: nested, from several threads, after an exception, as a decorator."""
+    import threading
+
+    from threadpoolctl import threadpool_info
+
+    from tiebreak.runners import serial_blas
+
+    def blas() -> set[int]:
+        return {i["num_threads"] for i in threadpool_info() if i["user_api"] == "blas"}
+
+    before = blas()
+    with serial_blas():
+        assert blas() == {1}
+        with serial_blas():
+            assert blas() == {1}
+        assert blas() == {1}  # the inner exit keeps the outer's limit
+    assert blas() == before
+    seen: list[set[int]] = []
+
+    def hold() -> None:  # a fit on a thread of its own, inside the caller's hold
+        with serial_blas():
+            seen.append(blas())
+        seen.append(blas())  # its exit does not lift the caller's limit
+
+    with serial_blas():
+        workers = [threading.Thread(target=hold) for _ in range(2)]
+        for w in workers:
+            w.start()
+        for w in workers:
+            w.join()
+        assert blas() == {1}
+    assert seen == [{1}] * 4 and blas() == before
+    with pytest.raises(RuntimeError), serial_blas():
+        raise RuntimeError("a failed fit")
+    assert blas() == before
+
+    @serial_blas()
+    def fit() -> set[int]:
+        return blas()
+
+    assert fit() == {1} and fit() == {1} and blas() == before

@@ -47,14 +47,17 @@ def serial_blas() -> Iterator[None]:
     """BLAS on one thread while this block's own threads compute (nested and concurrent uses
     share one limit, lifted when the last one leaves). Otherwise every small BLAS call inside
     an optimiser step wakes BLAS's own thread pool, whose threads spin against ours for the
-    same cores, and threaded fits run slower than one thread."""
+    same cores, and threaded fits run slower than one thread. Enter it in the thread that
+    starts the others (the stage, the fold loop): OpenBLAS takes a limit set from the main
+    thread for every thread, and one first set from a worker thread not at all."""
     global _blas_users, _blas_limit
     with _blas:
         if _blas_users == 0:
             from threadpoolctl import threadpool_limits
 
+            # (covers the BLAS libraries loaded so far: numpy's and scipy's load on import)
             _blas_limit = threadpool_limits(1, user_api="blas")
-        _blas_users += 1
+        _blas_users += 1  # after the limit: a failure above leaves no holder counted
     try:
         yield
     finally:

@@ -24,8 +24,8 @@ def test_run_grid_json_schema_and_findings(workdir):
     """The default config end to end: the thesis's three cases emerge (the partial one is
     ``passage``; the thesis's ``detour`` sits on the unacceptable threshold, where its own
     optimum scores 0.20)."""
-    proc = run_cli("run", "env=grid", "--json", cwd=workdir, check=True)
-    out = _json(proc)  # stdout is JSON and nothing else
+    proc = run_cli("run", "env=grid", "--json", cwd=workdir, check=True, real=True)
+    out = _json(proc)  # stdout is JSON and nothing else (a real process: warnings included)
     b = out["bounds"]
     assert set(b) >= {"lower", "upper", "percentile", "delta"}
     assert b["percentile"] == 5.0 and b["lower"] < b["upper"]

@@ -87,7 +87,7 @@ def test_refused_before_anything_is_written(tmp_path, overrides, says):
     "hydra.callbacks is not", "hydra.launcher.setup is not", "rollout.n=1000000000 needs"))])
 def test_a_refusal_exits_2_from_a_process_of_its_own(tmp_path, overrides, says):
     """The exit-code contract in a real process (the refusal catalogue runs in process)."""
-    proc = run_cli("run", *overrides, cwd=tmp_path)
+    proc = run_cli("run", *overrides, cwd=tmp_path, real=True)
     one_line_error(proc, 2, says)
     assert not (tmp_path / "outputs").exists() and not (tmp_path / "X").exists()
 

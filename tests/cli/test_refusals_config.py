@@ -111,7 +111,8 @@ def test_a_small_file_cannot_hang_composition(tmp_path, text, says):
     assert len(text.encode()) < 2000
     conf = _config_dir(tmp_path, {"personas/evil.yaml": text})
     t0 = time.monotonic()
-    proc = run_cli("--config-dir", str(conf), "run", "personas=evil", "--cfg", cwd=tmp_path)
+    proc = run_cli("--config-dir", str(conf), "run", "personas=evil", "--cfg", cwd=tmp_path,
+                   real=True)  # (a process of its own: a regression hangs or bloats it, not pytest)
     assert time.monotonic() - t0 < 30
     lines = proc.stderr.strip().splitlines()
     assert proc.returncode == 2 and len(lines) == 1 and says in lines[0], lines
@@ -128,7 +129,7 @@ def test_only_small_regular_files_are_read_from_a_config_dir(tmp_path, make):
         bad.symlink_to("/dev/zero")
     else:
         bad.write_text("# padding\n" * 200_000)
-    proc = run_cli("--config-dir", str(conf), "run", "--cfg", cwd=tmp_path)
+    proc = run_cli("--config-dir", str(conf), "run", "--cfg", cwd=tmp_path, real=True)
     lines = proc.stderr.strip().splitlines()
     says = "is 2,000,000 bytes: a config file may have at most 1,048,576" if make == "big" else (
         "is not a regular file")

@@ -17,7 +17,7 @@ def test_a_diverging_scale_is_centred_at_zero():
 
 
 def test_the_irl_curve_is_plotted_against_its_optimisers_step():
-    from tiebreak.pipeline.evaluate import irl_axes
+    from tiebreak.irl.curves import curve_axes as irl_axes
 
     assert irl_axes(OmegaConf.create({"name": "boltzmann"}))[1] == "L-BFGS iteration"
     assert irl_axes(OmegaConf.create({"name": "maxent", "optimizer": "newton"}))[1] == (
@@ -26,6 +26,12 @@ def test_the_irl_curve_is_plotted_against_its_optimisers_step():
     assert irl_axes(OmegaConf.create({"name": "choice"}))[1] == "L-BFGS iteration"
     fig = plots.irl_curves({"a": (np.arange(3.0), np.ones(3))}, "objective", "Newton step")
     assert fig.axes[0].get_xlabel() == "Newton step"
+    from tiebreak.api import compose
+    from tiebreak.pipeline import Context
+
+    # highway's irl=sampled is a MaxEnt objective of its own, fitted by Adam steps
+    task = Context(compose(["env=highway", "scale=smoke", "irl=sampled"])).task
+    assert task.irl_curve() == ("sample-based MaxEnt IRL: objective", "Adam step")
 
 
 def test_grid_layers_say_what_was_collected(tmp_path):

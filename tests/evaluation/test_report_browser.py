@@ -1,7 +1,7 @@
 """The HTML report in a real browser: headless Chromium (Debian's, driven by playwright) loads
 it at 1280 px with no console error, no page error, no image that fails to load and no
 horizontal scrolling. ``.ci/run`` installs Chromium; without it or playwright the test is
-skipped, and the markup tests in test_cli.py still run."""
+skipped, and the markup tests in tests/cli/test_commands.py still run."""
 
 from __future__ import annotations
 

@@ -30,6 +30,8 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.optimize import minimize
 
+from tiebreak.runners import serial_blas
+
 
 @dataclass(frozen=True)
 class ChoiceResult:
@@ -91,6 +93,7 @@ def _hessian(X: np.ndarray, p: np.ndarray, n: int) -> np.ndarray:
     return (second - mean.T @ mean) / n
 
 
+@serial_blas()  # the same numbers on any number of threads (runners.serial_blas)
 def choice_irl(phi: np.ndarray, chosen: np.ndarray, episodes: int, free: np.ndarray,
                l2_grid: list[float], l2: float | None = None, iterations: int = 500,
                tolerance: float = 1e-6) -> ChoiceResult:

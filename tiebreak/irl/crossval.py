@@ -50,7 +50,7 @@ def on_threads(plan: Any, tasks: Sequence[Callable[[Any], Any]], workers: int) -
             free.put(p)
 
     pool = ThreadPoolExecutor(n)
-    with serial_blas():
+    with serial_blas():  # held until the abandoned tasks have been told to stop
         try:
             futures = [pool.submit(run, task) for task in tasks]
             done, _ = wait(futures, return_when=FIRST_EXCEPTION)

@@ -26,6 +26,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from tiebreak.irl.optim import Adam
+from tiebreak.runners import serial_blas
 
 
 @dataclass(frozen=True)
@@ -42,6 +43,7 @@ class SampledMaxEntResult:
     """``[F]`` ``mu_D``."""
 
 
+@serial_blas()  # the same numbers on any number of threads (runners.serial_blas)
 def sampled_maxent_irl(demo_features: np.ndarray, background_features: np.ndarray,
                        background_logq: np.ndarray | None = None, iterations: int = 300,
                        lr: float = 0.05, l2: float = 0.0,

@@ -32,7 +32,6 @@ from tiebreak.config import plain
 from tiebreak.evaluation import features as featmod
 from tiebreak.evaluation import risk as riskmod
 from tiebreak.evaluation import stats
-from tiebreak.irl.curves import curve_axes
 from tiebreak.pipeline.context import Context
 from tiebreak.pipeline.sequential import roll_until_settled
 from tiebreak.runners import serial_blas
@@ -303,11 +302,6 @@ def fidelity_warning(name: str, fid: dict[str, Any]) -> str | None:
             "the persona did (docs/method.md, 'Fidelity')")
 
 
-def irl_axes(ic: Any) -> tuple[str, str]:
-    """The IRL curve's objective and the optimiser step it is plotted against."""
-    return curve_axes(ic)
-
-
 def _finite_or_none(ci: tuple[float, float]) -> list[float] | None:
     return list(ci) if np.all(np.isfinite(ci)) else None
 
@@ -485,14 +479,14 @@ def evaluate_outputs(ctx: Context) -> Outputs:
         from concurrent.futures import ThreadPoolExecutor
 
         pool = ThreadPoolExecutor(workers)
-        try:
-            with serial_blas():
+        with serial_blas():
+            try:
                 futures = [pool.submit(judge_persona, name) for name in names]
                 judged_all = [f.result() for f in futures]
-        except BaseException:  # a failure or Ctrl-C: the queued personas do not start
-            pool.shutdown(wait=False, cancel_futures=True)
-            raise
-        pool.shutdown()
+            except BaseException:  # a failure or Ctrl-C: the queued personas do not start
+                pool.shutdown(wait=False, cancel_futures=True)
+                raise
+            pool.shutdown()
     else:
         judged_all = [judge_persona(name) for name in names]
     for name, (entry, saved, extra, warning) in zip(names, judged_all, strict=True):
@@ -530,7 +524,7 @@ def plot_outputs(ctx: Context) -> Outputs:
         curves[name] = (user["loss"], user["grad_norm"])
         users[name] = (saved["returns_before"], f"{p['verdict']} {p['within_fraction']:.2f}")
     figures["user_returns"] = plots.user_returns(optimal, users, bounds)
-    figures["irl_curves"] = plots.irl_curves(curves, *irl_axes(ctx.cfg.irl))
+    figures["irl_curves"] = plots.irl_curves(curves, *ctx.task.irl_curve())
     figures.update(ctx.task.figures(arts, list(res["personas"])))
     plt.close("all")
     return Outputs(figures=figures, summary={"figures": sorted(figures),

@@ -287,6 +287,12 @@ class Task(ABC):
     def user_policy(self, recovered: Mapping[str, np.ndarray]) -> Any:
         """The user policy of saved :attr:`Recovered.arrays`."""
 
+    def irl_curve(self) -> tuple[str, str]:
+        """What the IRL curve plots: its objective and the optimiser step on its x axis."""
+        from tiebreak.irl.curves import curve_axes
+
+        return curve_axes(self.cfg.irl)
+
     def model_policy(self, recovered: Mapping[str, np.ndarray]) -> Any:
         """The fitted IRL model's own stochastic policy (the demonstrator it believes in, noise
         included), rolled out to tell a noisy demonstrator from a recovered reward that misses

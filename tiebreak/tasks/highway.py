@@ -80,8 +80,9 @@ class HighwayLearner:
     plans: bool
     """It is the lookahead planner, whose settings the user policies share (else they take
     the planner group's own defaults)."""
-    ranges: Callable[[Any], dict[str, tuple[bool, str]]]
-    """``learner config -> {key: (in range, the rule)}``, checked before anything runs."""
+    ranges: Mapping[str, tuple[Callable[[Any], bool], str]]
+    """``{key: (whether the learner config has it in range, the rule)}``, checked in order
+    before anything runs."""
 
 
 def _train_dqn(task: Any) -> tuple[dict[str, Any], dict[str, Any], dict[str, Any]]:
@@ -98,12 +99,13 @@ class HighwayTask(Task):
     kind = "highway"
     learners: ClassVar[Mapping[str, HighwayLearner]] = {
         "planner": HighwayLearner(lambda task: (task.planner_spec({"kind": "true"}), {}, {}),
-                                  plans=True, ranges=lambda lc: {
-                                      "depth": (lc.depth >= 0, ">= 0"),
-                                      "samples": (lc.samples >= 1, ">= 1"),
-                                      "resample_top": (lc.resample_top >= 0, ">= 0")}),
+                                  plans=True, ranges={
+                                      "depth": (lambda lc: lc.depth >= 0, ">= 0"),
+                                      "samples": (lambda lc: lc.samples >= 1, ">= 1"),
+                                      "resample_top": (lambda lc: lc.resample_top >= 0,
+                                                       ">= 0")}),
         "dqn": HighwayLearner(_train_dqn, plans=False,
-                              ranges=lambda lc: {"timesteps": (lc.timesteps >= 1, ">= 1")}),
+                              ranges={"timesteps": (lambda lc: lc.timesteps >= 1, ">= 1")}),
     }
     """``learner.name`` -> how the optimal policy is found (the first is the default)."""
     measures: ClassVar[dict[str, str]] = {"collision_rate": "collisions",
@@ -150,8 +152,8 @@ class HighwayTask(Task):
                               f"imports no code; use one of {', '.join(VEHICLE_TYPES)}")
         if hw.get("simulation_frequency", 5) < hw.get("policy_frequency", 1):
             raise ConfigError("env.highway.simulation_frequency must be >= policy_frequency")
-        for key, (ok, rule) in cls.learners[str(lc.name)].ranges(lc).items():
-            check(ok, f"learner.{key}", rule)
+        for key, (ok, rule) in cls.learners[str(lc.name)].ranges.items():
+            check(ok(lc), f"learner.{key}", rule)  # in order: the first out of range says so
         check(lc.eval_episodes >= 1, "learner.eval_episodes", ">= 1")
         method.check(cfg)
 
@@ -328,6 +330,9 @@ class HighwayTask(Task):
     def recover(self, demos: Episodes, setup: Mapping[str, np.ndarray]) -> Recovered:
         """The fit of ``irl.name`` (:mod:`tiebreak.tasks.highway_irl`)."""
         return self.irl_method.fit(self, demos, setup)
+
+    def irl_curve(self) -> tuple[str, str]:
+        return self.irl_method.curve or super().irl_curve()
 
     @property
     def irl_method(self) -> HighwayIRL:

@@ -36,6 +36,8 @@ class HighwayIRL:
     planner's candidates), rolled out to check it against the demonstrations."""
     check: Callable[[Any], None] = lambda cfg: None
     """Its own config rules, before anything runs (one-line :class:`ConfigError`)."""
+    curve: tuple[str, str] | None = None
+    """What its IRL curve plots, where not :mod:`tiebreak.irl.curves`'s entry of its name."""
 
 
 def weights(theta: np.ndarray) -> dict[str, np.ndarray]:
@@ -231,7 +233,8 @@ def _fit_choice(task: HighwayTask, demos: Episodes, setup: Mapping[str, np.ndarr
 HIGHWAY_IRL: Mapping[str, HighwayIRL] = {
     "choice": HighwayIRL(_fit_choice, background=False, model_policy=True,
                          check=_check_choice),
-    "maxent": HighwayIRL(_fit_sampled, background=True, check=_check_sampled_ranges),
+    "maxent": HighwayIRL(_fit_sampled, background=True, check=_check_sampled_ranges,
+                         curve=("sample-based MaxEnt IRL: objective", "Adam step")),
     "deep_maxent": HighwayIRL(_fit_deep, background=True, check=_check_sampled_ranges),
 }
 """``irl.name`` -> the method on the highway task (``irl=sampled`` is ``maxent`` with

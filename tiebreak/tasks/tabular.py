@@ -380,18 +380,18 @@ class TabularTask(Task):
         _ = self.mdp.matrix, self.anchored  # cached before the threads share them
         stop = threading.Event()
         pool = ThreadPoolExecutor(n)
-        try:
-            with serial_blas():
+        with serial_blas():  # held until the other fits have stopped
+            try:
                 futures = [pool.submit(self.recover, d, s, stop) for d, s in jobs]
                 for finished, f in enumerate(as_completed(futures), 1):
                     f.result()
                     done(finished)
                 return [f.result() for f in futures]
-        except BaseException:  # the others raise Abandoned at their next pass
-            stop.set()
-            raise
-        finally:
-            pool.shutdown(wait=True, cancel_futures=True)
+            except BaseException:  # the others raise Abandoned at their next pass
+                stop.set()
+                raise
+            finally:
+                pool.shutdown(wait=True, cancel_futures=True)
 
     def recover(self, demos: Episodes, setup: Mapping[str, np.ndarray],
                 stop: threading.Event | None = None) -> Recovered:

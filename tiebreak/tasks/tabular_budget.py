@@ -93,7 +93,8 @@ def cost_warning(cfg: Any, mdp: Any) -> str | None:
     """A line when the IRL stage is estimated to take more than :data:`LONG_IRL_S`: a pass
     (backward and adjoint sweeps) covers ``H x S x A`` ``(t, s, a)`` at about
     :data:`NS_PER_STEP` each, and a persona's penalty path takes :data:`PASSES` passes on the
-    maps measured (docs/results.md, "Defaults on tasks nobody tuned"). None for IRL that has
+    maps measured (each IRL summary's ``passes``: docs/results.md, "Boltzmann-rational IRL on
+    large maps"). None for IRL that has
     no such path (a given ``irl.l2``, deep IRL)."""
     ic = cfg.irl
     if not _method(cfg).heldout or ic.get("l2") is not None:
