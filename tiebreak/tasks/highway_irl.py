@@ -6,6 +6,7 @@ A method the registry lacks is refused by :meth:`HighwayTask.check_config` with 
 
 from __future__ import annotations
 
+import functools
 import time
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
@@ -81,19 +82,20 @@ def check_background(cfg: Any) -> None:
         raise ConfigError(_no_background(cfg))
 
 
-def _check_sampled_ranges(cfg: Any) -> None:
-    """The sample-based methods' ranges (after the env's and the learner's own checks)."""
+def _check_sampled_ranges(cfg: Any, network: bool = False) -> None:
+    """The sample-based methods' ranges (after the env's and the learner's own checks);
+    ``network``: the deep method, which has neither a learned absorbing weight nor rounds."""
     ic = cfg.irl
     _check(cfg, ic.background_per_policy >= 1, "irl.background_per_policy", ">= 1")
     if ic.get("absorbing") not in (None, "zero", "learned"):
         raise ConfigError(f"irl.absorbing={ic.absorbing} is unknown: expected zero or learned")
-    if ic.get("absorbing") == "learned" and ic.name == "deep_maxent":
+    if ic.get("absorbing") == "learned" and network:
         raise ConfigError("irl.absorbing=learned needs irl=sampled on highway (a weight of "
                           "its own for the steps after a crash)")
     _check(cfg, 0.0 < ic.background_epsilon <= 1.0, "irl.background_epsilon", "in (0, 1]")
     if ic.get("rounds") is not None:
         _check(cfg, ic.rounds >= 1, "irl.rounds", ">= 1")
-        if ic.rounds > 1 and ic.name == "deep_maxent":
+        if ic.rounds > 1 and network:
             raise ConfigError("irl.rounds > 1 needs irl=sampled on highway (the rounds refit "
                               "the linear reward)")
 
@@ -235,7 +237,8 @@ HIGHWAY_IRL: Mapping[str, HighwayIRL] = {
                          check=_check_choice),
     "maxent": HighwayIRL(_fit_sampled, background=True, check=_check_sampled_ranges,
                          curve=("sample-based MaxEnt IRL: objective", "Adam step")),
-    "deep_maxent": HighwayIRL(_fit_deep, background=True, check=_check_sampled_ranges),
+    "deep_maxent": HighwayIRL(_fit_deep, background=True,
+                              check=functools.partial(_check_sampled_ranges, network=True)),
 }
 """``irl.name`` -> the method on the highway task (``irl=sampled`` is ``maxent`` with
 background samples)."""
