@@ -372,9 +372,8 @@ class TabularTask(Task):
         """:meth:`recover` on every pair, on :meth:`irl_workers` threads (the IRL passes
         release the GIL); the first failure, or Ctrl-C, stops the others at their next pass."""
         n = min(self.irl_workers(), len(jobs))
-        if n <= 1:
-            with serial_blas():  # the numbers of the threaded path (runners.serial_blas)
-                return super().recover_all(jobs, done)
+        if n <= 1:  # (each fit holds serial_blas itself, on this thread)
+            return super().recover_all(jobs, done)
         from concurrent.futures import ThreadPoolExecutor, as_completed
 
         _ = self.mdp.matrix, self.anchored  # cached before the threads share them

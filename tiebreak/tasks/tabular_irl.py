@@ -57,17 +57,10 @@ class TabularIRL:
     """Its own config rules, before anything runs (one-line :class:`ConfigError`)."""
 
 
-def _linear_kwargs(task: TabularTask, stop: threading.Event | None) -> dict[str, Any]:
-    kw = task.irl_kwargs()
-    if stop is not None:
-        kw["stop"] = stop
-    return kw
-
-
 def _linear(task: TabularTask, demos: Episodes, stop: threading.Event | None
             ) -> tuple[Any, np.ndarray, dict[str, Any]]:
-    res = task.irl_fit()(task.mdp, demos, float(task.cfg.irl.gamma),
-                         **_linear_kwargs(task, stop))
+    kw = task.irl_kwargs() | ({} if stop is None else {"stop": stop})
+    res = task.irl_fit()(task.mdp, demos, float(task.cfg.irl.gamma), **kw)
     summary: dict[str, Any] = {"l2": res.l2, "converged": res.converged}
     if res.l2_scores:
         summary["l2_heldout_loglik"] = {f"{k:g}": v for k, v in res.l2_scores.items()}
