@@ -9,7 +9,8 @@ aggressive:
   env: highway
   description: "occasional speeding, lane changes, short gaps, but no crash"
   driver: {target_speed: 29.0, headway: 1.2, min_gap: 8.0, overtake_eagerness: 0.8,
-           side_gap_ahead: 20.0, side_gap_behind: 20.0, impulsive: 0.0, speeding: 0.3}
+           side_gap_ahead: 20.0, side_gap_behind: 20.0, impulsive: 0.0, speeding: 0.3,
+           lookahead: 5}        # looks 5 s ahead for a crash, as the planner does
 cautious:
   env: highway
   description: "moderate speed, long gaps, rare lane changes"

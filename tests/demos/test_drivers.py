@@ -50,3 +50,28 @@ def test_a_driver_that_cannot_brake_further_escapes_a_closing_gap():
     stuck = ScriptedDriver(DriverParams.from_config({**params, "escapes": False}))
     stuck.reset(0)
     assert stuck.act(env) == SLOWER
+    # the same driver that looks ahead sees SLOWER run into the jam and changes lanes instead
+    from tiebreak.tasks.highway_episodes import crash_lookahead
+
+    look = crash_lookahead(5, 4)
+    look.reseed(0)
+    risk = -look.scores(env)
+    assert risk[SLOWER] == 1.0 and min(risk[0], risk[2]) == 0.0
+    looking = ScriptedDriver(DriverParams.from_config({**params, "escapes": False,
+                                                       "lookahead": 5}),
+                             lambda e: -look.scores(e))
+    looking.reset(0)
+    assert looking.act(env) in (0, 2)
+
+
+def test_a_looking_driver_keeps_its_action_unless_another_is_safer():
+    from tiebreak.demos.drivers import FASTER, IDLE, LANE_LEFT, SLOWER, ScriptedDriver
+
+    looked = ScriptedDriver._looked
+    inf = np.inf
+    assert looked(np.array([0.5, 0.5, 0.5, 0.5, 0.5]), FASTER) == FASTER  # nothing safer
+    assert looked(np.array([0.0, 0.0, 1.0, 1.0, 0.0]), FASTER) == IDLE  # IDLE first on ties
+    assert looked(np.array([0.0, 1.0, 1.0, 1.0, 0.0]), FASTER) == SLOWER
+    assert looked(np.array([0.0, 1.0, 1.0, 1.0, 1.0]), FASTER) == LANE_LEFT
+    # a lane change off the road's edge (scored -inf by the planner: never simulated) is IDLE
+    assert looked(np.array([inf, 0.0, 1.0, 1.0, 1.0]), LANE_LEFT) == LANE_LEFT

@@ -12,13 +12,18 @@ per-decision chance of an impulsive action). The defaults (``conf/personas/highw
 
 Every driver but the crasher escapes a closing gap that braking cannot open (highway-env's
 slowest target speed, 20 m/s, is faster than a jam) by a lane change into a free side lane;
-without it the aggressive driver ran into slow vehicles in 8.7 % of 300 episodes. A fourth
-driver is a config entry (``personas.<name>.driver``: the fields of :class:`DriverParams`).
+without it the aggressive driver ran into slow vehicles far more often. A driver with
+``lookahead > 0`` also looks that many decisions ahead before it acts: where the rule's action
+leads to a crash that another action avoids more often, it takes the least risky action
+instead (the aggressive driver's "short gaps, but no crash"). The look is a lookahead planner
+whose score is the crash probability (:func:`tiebreak.tasks.highway_episodes.crash_lookahead`),
+passed in as a function so that this module needs no simulator. A fourth driver is a config
+entry (``personas.<name>.driver``: the fields of :class:`DriverParams`).
 """
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, fields, replace
 from typing import Any
 
@@ -43,6 +48,8 @@ class DriverParams:
                              # cannot brake further (at the slowest target speed) changes lanes
     escape_gap: float = 6.0  # m free ahead and behind in the lane it escapes into
     escapes: bool = True  # whether it escapes at all (the crasher does not)
+    lookahead: int = 0  # decisions it looks ahead for a crash before acting (0: it does not)
+    lookahead_samples: int = 4  # noise samples of that look, for every candidate action
 
     @classmethod
     def from_config(cls, cfg: Mapping[str, Any]) -> DriverParams:
@@ -67,9 +74,13 @@ def _gaps(env: Any, lane_index: tuple) -> tuple[float, float, float]:
 class ScriptedDriver:
     """A parametrised driving policy; call :meth:`reset` with the episode's seed first."""
 
-    def __init__(self, params: DriverParams):
+    def __init__(self, params: DriverParams,
+                 crash_risk: Callable[[Any], np.ndarray] | None = None):
+        """``crash_risk(env)``: each action's probability of a crash within the driver's
+        lookahead (``NaN`` for actions that change nothing); used where ``lookahead > 0``."""
         self.base = params
         self.params = params
+        self.crash_risk = crash_risk
         self.rng = np.random.default_rng(0)
 
     def reset(self, seed: int) -> None:
@@ -82,6 +93,25 @@ class ScriptedDriver:
                               headway=max(0.1, p.headway * (1 + j * self.rng.uniform(-1, 1))))
 
     def act(self, env: Any) -> int:
+        a = self._rule(env)
+        if self.params.lookahead <= 0 or self.crash_risk is None:
+            return a
+        return self._looked(self.crash_risk(env), a)
+
+    @staticmethod
+    def _looked(risk: np.ndarray, a: int) -> int:
+        """The rule's action ``a`` unless the lookahead foresees a crash after it that another
+        action avoids more often: then the least risky action, IDLE before SLOWER before the
+        rest on ties (a driver who sees the crash coming keeps the wheel straight or brakes)."""
+        risk = np.where(np.isfinite(risk), risk, risk[IDLE])  # a no-op is IDLE
+        if risk[a] <= risk.min() + 1e-9:
+            return a
+        for b in (IDLE, SLOWER, LANE_LEFT, LANE_RIGHT, FASTER):
+            if risk[b] <= risk.min() + 1e-9:
+                return b
+        return a
+
+    def _rule(self, env: Any) -> int:
         p, base = self.params, env.unwrapped
         if self.rng.random() < p.impulsive:
             return int(self.rng.integers(5))

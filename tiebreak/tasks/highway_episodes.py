@@ -66,7 +66,11 @@ class _Policy:
         elif self.kind == "scripted":
             from tiebreak.demos.drivers import DriverParams, ScriptedDriver
 
-            self.impl = ScriptedDriver(DriverParams.from_config(spec.get("params", {})))
+            params = DriverParams.from_config(spec.get("params", {}))
+            self.look = crash_lookahead(params.lookahead, params.lookahead_samples) if (
+                params.lookahead > 0) else None
+            self.impl = ScriptedDriver(params, None if self.look is None else (
+                lambda env: -self.look.scores(env)))
         elif self.kind == "dqn":
             import torch
             from stable_baselines3 import DQN
@@ -82,6 +86,8 @@ class _Policy:
             self.impl.reseed(seed + 1)
         elif self.kind == "scripted":
             self.impl.reset(seed)
+            if self.look is not None:
+                self.look.reseed(seed + 2)
 
     def act(self, env: Any, obs: np.ndarray) -> tuple[int, float]:
         """(action, log-probability of it under this ε-soft policy)."""
@@ -108,6 +114,20 @@ class _Policy:
         else:
             a = int(self.impl.act(env))
         return np.eye(N_ACTIONS)[a]
+
+
+def crash_lookahead(depth: int, samples: int) -> Any:
+    """A lookahead planner whose score of an action is minus the probability (over ``samples``
+    noise samples) that the ego vehicle crashes within ``depth`` decisions after it: a
+    scripted driver's look ahead before it acts."""
+    from tiebreak.envs.lookahead_kernel import R_CRASHED
+    from tiebreak.learners.planner import LookaheadPlanner
+
+    def crash(sim: Any, action: int) -> float:
+        return -float(sim.vehicle.crashed)
+
+    crash.batch = lambda raw, actions: -raw[..., R_CRASHED]  # type: ignore[attr-defined]
+    return LookaheadPlanner(crash, depth=depth, samples=samples, prune=(-60.0, 100.0))
 
 
 def leaf_bonus(spec: Mapping[str, Any], env_cfg: Mapping[str, Any]) -> float:
