@@ -430,7 +430,7 @@ def run_task(spec: dict[str, Any]) -> dict[str, Any]:
                     "pipeline": {"verdict": e["verdict"], "verdict_reason": e.get(
                         "verdict_reason"), "within": e["within_fraction"],
                         "within_ci": e.get("within_ci"), "mean_return": e["mean_return"],
-                        "evd": e.get("evd"), "after_verdict": e["after_filter"].get("verdict"),
+                        "evd": e.get("evd"), "after_verdict": e["relearned"].get("verdict"),
                         "inrun_oracle_verdict": inrun.get("verdict"),
                         "fidelity": e.get("fidelity")}}
         for name, p in personas.items():

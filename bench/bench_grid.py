@@ -66,7 +66,7 @@ def linear_vs_deep() -> Table:
             for name, p in out["personas"].items():
                 s = irl_summary[name]
                 t.add_row(irl, name, p["verdict"], f"{p['within_fraction']:.2f}",
-                          f"{p['evd']:.2f}", p["after_filter"]["verdict"], str(s["iterations"]),
+                          f"{p['evd']:.2f}", p["relearned"]["verdict"], str(s["iterations"]),
                           f"{s['irl_s'] * 1e3:.0f} ms", str(s["passes"]),
                           f"{s['ms_per_pass']:.3f}")
     return t

@@ -44,7 +44,7 @@ def run_one(seed: int, irl: str, store: Path, extra: list[str]) -> dict:
     out = json.loads(proc.stdout)
     rows = {}
     for name, p in out["personas"].items():
-        o, a = p.get("oracle") or {}, p["after_filter"]
+        o, a = p.get("oracle") or {}, p["relearned"]
         rows[name] = {
             "demos_collisions": p["demos"]["collision_rate"],
             "user_collisions": p["collision_rate"], "verdict": p["verdict"],

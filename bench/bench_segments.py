@@ -26,7 +26,7 @@ import yaml
 
 ROOT = Path(__file__).resolve().parents[1]
 OUT = ROOT / "bench" / "out"
-METHODS = ("filter", "tiebreak", "segments")
+METHODS = ("filter", "ties", "segments")
 LAVA_BLIND = {"env": "grid", "description": "blind to lava: a lava cell is a plain step to it",
               "rationality": 10.0, "preferences": [{"cells": ["L"], "value": -0.3}]}
 
@@ -61,7 +61,7 @@ def run_case(overrides: list[str], config_dir: str | None, store: Path, method: 
 
 
 def row(entry: dict[str, Any], method: str) -> dict[str, Any]:
-    after = entry["after_filter"]
+    after = entry["relearned"]
     rec = after.get("recovered") or {}
     return {"method": method, "verdict_before": entry["verdict"],
             "within_before": entry["within_fraction"], "verdict": after["verdict"],

@@ -4,7 +4,7 @@ defaults:
   - learner: auto           # auto: the method's default for the task (docs/method.md, "Defaults")
   - irl: auto
   - risk: percentile
-  - relearn: auto           # auto | filter | tiebreak | prior | failures
+  - relearn: auto           # auto | filter | ties | prior | failures | segments
   - runner: local          # local (process pool) | ray: where simulator episodes run
   - personas: grid
   - env: grid              # after personas: an env file selects its personas
@@ -31,7 +31,7 @@ artifacts:
 limits:
   memory_gb: null          # refuse a run estimated to need more memory (null: 80 % of the RAM)
 plots: true               # draw figures after evaluate (their own artifact: nothing recomputed)
-sweep:                     # tiebreak-sweep: the costs δ of env.cost (thesis 3.2)
+sweep:                     # cost-sweep: the costs δ of env.cost (thesis 3.2)
   costs: [0.0, 0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9, 1.0, 1.1, 1.2]
   persona: null            # the persona to track (null: the first)
 

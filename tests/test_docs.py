@@ -45,7 +45,7 @@ def test_a_documented_output_is_what_the_command_prints(tmp_path, args, block):
         assert p["verdict"] == verdict, name
         assert abs(p["within_fraction"] - within) <= 0.005 + 1e-9, name
         if after is not None:
-            assert p["after_filter"]["verdict"] == after, name
+            assert p["relearned"]["verdict"] == after, name
 
 
 def _slug(heading: str) -> str:

@@ -61,7 +61,7 @@ class EnvConfig:
     # IRL features: tabular "state" (one-hot per state) or "cell" (per grid cell); highway: the
     # normalisation constants of its 9 features phi (a dict, conf/env/highway.yaml)
     features: Any = None
-    cost: float | None = None  # the tie-break cost δ of env=tiebreak (interpolated in its legend)
+    cost: float | None = None  # the tie-break cost δ of env=two_routes (interpolated in its legend)
     # toy-text (kind=toytext): a gymnasium id with a transition table, its make() kwargs, and
     # which transitions count as failures ({reward_at_most, terminal_reward_at_most})
     id: str | None = None
@@ -204,7 +204,7 @@ class RolloutConfig:
 
 @dataclass
 class SweepConfig:
-    costs: list[float] = MISSING  # tiebreak-sweep: the costs δ of env.cost (thesis 3.2)
+    costs: list[float] = MISSING  # cost-sweep: the costs δ of env.cost (thesis 3.2)
     persona: str | None = None  # the persona to track (default: the first)
 
 

@@ -5,4 +5,4 @@
 # demonstrated steps) and the tie-break planner plans for that reward (docs/method.md,
 # "Re-learning methods").
 name: segments
-epsilon: null     # per decision, as relearn=tiebreak's; null: the task kind's
+epsilon: null     # per decision, as relearn=ties's; null: the task kind's

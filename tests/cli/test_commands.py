@@ -32,30 +32,30 @@ def test_run_grid_json_schema_and_findings(workdir):
     p = out["personas"]
     assert set(p) == {"goal_only", "bomb", "detour", "passage"}
     for entry in p.values():
-        assert set(entry) >= {"verdict", "within_fraction", "evd", "after_filter"}
-        assert set(entry["after_filter"]) >= {"kept_demos", "total_demos", "verdict",
+        assert set(entry) >= {"verdict", "within_fraction", "evd", "relearned"}
+        assert set(entry["relearned"]) >= {"kept_demos", "total_demos", "verdict",
                                               "within_fraction"}
     assert p["goal_only"]["verdict"] == "acceptable"
     assert p["bomb"]["verdict"] == "unacceptable"
-    assert p["bomb"]["after_filter"]["kept_demos"] == 0
+    assert p["bomb"]["relearned"]["kept_demos"] == 0
     # the default remedy on the grid is the tie-break (docs/results.md): with every
     # demonstration removed it keeps nothing of the preference and is acceptable
-    assert p["bomb"]["after_filter"]["method"] == "tiebreak"
-    assert p["bomb"]["after_filter"]["verdict"] == "acceptable"
-    assert abs(p["bomb"]["after_filter"]["preference_kept"]) < 0.05
+    assert p["bomb"]["relearned"]["method"] == "ties"
+    assert p["bomb"]["relearned"]["verdict"] == "acceptable"
+    assert abs(p["bomb"]["relearned"]["preference_kept"]) < 0.05
     assert p["detour"]["verdict"] in ("uncertain", "unacceptable", "partial")
     assert abs(p["detour"]["within_fraction"] - 0.2) < 0.05
     d = p["passage"]
     assert d["verdict"] == "partial"
-    assert d["after_filter"]["verdict"] == "acceptable"
-    assert d["after_filter"]["within_fraction"] > d["within_fraction"]
-    assert d["after_filter"]["risky_visits"] < d["risky_visits"]
+    assert d["relearned"]["verdict"] == "acceptable"
+    assert d["relearned"]["within_fraction"] > d["within_fraction"]
+    assert d["relearned"]["risky_visits"] < d["risky_visits"]
     figures = Path(workdir) / out["plots"]
     for name in ("goal_only", "bomb", "detour", "passage"):
         for kind in ("returns", "reward", "visitation"):
             assert (figures / f"{kind}_{name}.png").stat().st_size > 1000
     with np.load(Path(workdir) / out["path"] / "persona_passage.npz", allow_pickle=False) as z:
-        assert z["kept"].sum() == d["after_filter"]["kept_demos"]
+        assert z["kept"].sum() == d["relearned"]["kept_demos"]
     # a second run recomputes nothing
     again = _json(run_cli("run", "env=grid", "--json", cwd=workdir, check=True))
     assert again.pop("record") != out.pop("record")  # a record per invocation
@@ -303,9 +303,9 @@ def test_verdict_table_fits_80_columns(tmp_path):
 
 
 def test_hydras_own_flags(tmp_path):
-    job = run_cli("run", "--cfg", "env=tiebreak", cwd=tmp_path, check=True).stdout
+    job = run_cli("run", "--cfg", "env=two_routes", cwd=tmp_path, check=True).stdout
     assert "cost: ${env.cost}" in job and "hydra:" not in job  # Hydra's: unresolved
-    resolved = run_cli("run", "--cfg", "--resolve", "env=tiebreak", cwd=tmp_path,
+    resolved = run_cli("run", "--cfg", "--resolve", "env=two_routes", cwd=tmp_path,
                        check=True).stdout
     assert "cost: 0.5" in resolved and "${" not in resolved
     hydra = run_cli("run", "--cfg", "hydra", cwd=tmp_path, check=True).stdout
@@ -321,16 +321,16 @@ def test_hydras_own_flags(tmp_path):
 
 
 def test_report_of_a_sweep_alone_has_captions_and_stage_seeds(tmp_path):
-    run_cli("tiebreak-sweep", "env=tiebreak", "scale=smoke", "sweep.costs=[0,1]", cwd=tmp_path,
+    run_cli("cost-sweep", "env=two_routes", "scale=smoke", "sweep.costs=[0,1]", cwd=tmp_path,
             check=True)
-    page = Path(run_cli("report", "env=tiebreak", "scale=smoke", "sweep.costs=[0,1]", "--json",
+    page = Path(run_cli("report", "env=two_routes", "scale=smoke", "sweep.costs=[0,1]", "--json",
                         cwd=tmp_path, check=True).stdout and next(
         (tmp_path / "outputs" / "report").glob("*/report.html"))).read_text()
     assert "Tie-break sweep" in page and "Only the tie-break sweep has run" in page
     assert "within-bounds fraction against the cost" in page
-    run_cli("run", "env=tiebreak", "scale=smoke", "sweep.costs=[0,1]", "demos.seed=5",
+    run_cli("run", "env=two_routes", "scale=smoke", "sweep.costs=[0,1]", "demos.seed=5",
             cwd=tmp_path, check=True)
-    out = json.loads(run_cli("report", "env=tiebreak", "scale=smoke", "sweep.costs=[0,1]",
+    out = json.loads(run_cli("report", "env=two_routes", "scale=smoke", "sweep.costs=[0,1]",
                              "demos.seed=5", "--json", cwd=tmp_path, check=True).stdout)
     page = Path(out["report"]).read_text() if Path(out["report"]).is_absolute() else (
         tmp_path / out["report"]).read_text()

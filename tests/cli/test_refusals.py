@@ -143,7 +143,7 @@ def test_persona_names_that_would_name_bad_files_are_refused(tmp_path, name):
 
 
 def test_sweep_of_an_env_that_ignores_the_cost_is_refused(tmp_path):
-    proc = run_cli("tiebreak-sweep", "env=grid", "sweep.costs=[0,5]", cwd=tmp_path)
+    proc = run_cli("cost-sweep", "env=grid", "sweep.costs=[0,5]", cwd=tmp_path)
     assert proc.returncode == 2 and "does not use env.cost" in proc.stderr
 
 

@@ -35,7 +35,7 @@ BAD = [
     (["-m", "seed=0,1", "personas.bomb.description=${oc.env:HOME}"], "uses the resolver oc.env"),
     (["personas.bomb.description=${oc.decode:'1'}"], "uses the resolver oc.decode"),
     (["hydra.job.name=${oc.env:HOME}"], "hydra.job.name uses the resolver oc.env"),
-    (["env=tiebreak", "sweep.costs=[1.7e308,-1.7e308]"],
+    (["env=two_routes", "sweep.costs=[1.7e308,-1.7e308]"],
      "sweep.costs[0]=1.7e+308 is out of range: must be at most 1e+06 in magnitude"),
     (["env=highway", "env.reward.collision=-1e300"], "env.reward.collision=-1e+300 is out of"),
     (["scale=smoke", "env.map=[WWW]"], "map has no start cell"),

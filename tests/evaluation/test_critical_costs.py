@@ -4,7 +4,7 @@ from tiebreak.api import compose
 from tiebreak.evaluation.critical_costs import crossing
 from tiebreak.evaluation.exact import return_distribution
 from tiebreak.pipeline import Context
-from tiebreak.pipeline.stages import tiebreak_sweep
+from tiebreak.pipeline.stages import cost_sweep
 
 
 def test_crossing_interpolates():
@@ -18,9 +18,9 @@ def test_sweep_finds_the_planted_critical_cost(tmp_path):
     """Routes A and B mirror each other, so the user's return is the optimal one minus δ: the
     within fraction at δ is P(R_opt >= lower + δ), computed exactly from the optimal policy."""
     costs = [0.0, 0.2, 0.5, 0.8, 1.1]
-    cfg = compose(["env=tiebreak", f"artifacts.root={tmp_path}", "rollout.n=4000",
+    cfg = compose(["env=two_routes", f"artifacts.root={tmp_path}", "rollout.n=4000",
                    f"sweep.costs=[{','.join(map(str, costs))}]", "plots=false"])
-    res = tiebreak_sweep(cfg).summary
+    res = cost_sweep(cfg).summary
     ctx = Context(cfg)
     pi = ctx.store.find("train", ctx.key("train")).arrays("policy")["policy"]
     d = return_distribution(ctx.task.mdp, pi)

@@ -5,6 +5,7 @@ from pathlib import Path
 
 import pytest
 import yaml
+from omegaconf import OmegaConf
 
 from tests.conftest import run_cli
 from tiebreak.api import compose
@@ -12,12 +13,12 @@ from tiebreak.api import compose
 CONF = Path(__file__).resolve().parents[2] / "conf"
 
 
-@pytest.mark.parametrize("env", ["grid", "tiebreak", "generated", "cliff_walking",
+@pytest.mark.parametrize("env", ["grid", "two_routes", "generated", "cliff_walking",
                                  "frozen_lake"])
 def test_a_tabular_task_plans_exactly_with_boltzmann_irl_and_the_tie_break(env):
     cfg = compose([f"env={env}"])
     assert (cfg.learner.name, cfg.irl.name, cfg.relearn.name) == (
-        "value_iteration", "boltzmann", "tiebreak")
+        "value_iteration", "boltzmann", "ties")
     assert cfg.irl.anchor is None and cfg.relearn.epsilon is None  # the task applies them
     assert set(cfg.resolved) == {"learner", "irl", "relearn", "relearn.epsilon"}
     assert cfg.resolved["learner"].startswith("value_iteration: the task's model is known")
@@ -28,7 +29,7 @@ def test_highway_resolves_the_planner_choice_irl_and_its_own_slack():
 
     cfg = compose(["env=highway", "scale=smoke"])
     assert (cfg.learner.name, cfg.irl.name, cfg.relearn.name) == ("planner", "choice",
-                                                                   "tiebreak")
+                                                                   "ties")
     assert cfg.irl.anchor is True and cfg.irl.l2 is None and cfg.irl.lr is None
     assert cfg.learner.depth == 2  # the learner's smoke preset follows the resolved learner
     assert cfg.resolved["irl"].startswith("choice: no model, a lookahead planner")
@@ -79,7 +80,7 @@ def test_a_users_own_map_gets_the_same_defaults(tmp_path):
                    "personas.detour.env=mine", "personas.passage.env=mine"],
                   config_dir=tmp_path)
     assert (cfg.learner.name, cfg.irl.name, cfg.relearn.name) == (
-        "value_iteration", "boltzmann", "tiebreak")
+        "value_iteration", "boltzmann", "ties")
 
 
 def test_info_says_what_was_resolved_and_a_mixed_sweep_is_refused(tmp_path):
@@ -96,3 +97,20 @@ def test_a_remedy_on_maxent_weights_resolves_maxent_and_highway_refuses_exact_ir
     bad = run_cli("run", "env=highway", "irl=maxent", cwd=tmp_path)
     assert bad.returncode == 2 and "irl=choice, the default" in bad.stderr
     assert len(bad.stderr.strip().splitlines()) == 1
+
+
+def test_former_option_names_compose_the_new_ones_with_a_notice(capsys):
+    from tiebreak.cli.hydra_glue import _groups
+    from tiebreak.pipeline import compose as composing
+
+    composing._NOTICED.clear()
+    old = compose(["env=tiebreak", "relearn=tiebreak", "scale=smoke"])
+    new = compose(["env=two_routes", "relearn=ties", "scale=smoke"])
+    assert (old.env.name, old.relearn.name) == ("two_routes", "ties")
+    assert OmegaConf.to_container(old.env) == OmegaConf.to_container(new.env)
+    assert list(old.personas) == list(new.personas) == ["prefers_b"]
+    err = capsys.readouterr().err
+    assert "env=tiebreak is now env=two_routes" in err and "relearn=tiebreak is now relearn=ties" in err
+    groups = _groups()
+    assert "tiebreak" not in groups["env"] and "tiebreak" not in groups["relearn"]
+    assert "two_routes" in groups["env"] and "ties" in groups["relearn"]

@@ -44,7 +44,7 @@ def test_pipeline_runs_on_a_task_without_env(tmp_path, config_dir):
     assert reckless["verdict"] in ("partial", "unacceptable")
     assert reckless["within_fraction"] == pytest.approx(0.4 * 0.95, abs=0.05)
     # the remedy: crashing demonstrations are outside the bounds; the rest re-learn q = 0
-    after = reckless["after_filter"]
+    after = reckless["relearned"]
     assert after["kept_demos"] < 40 and after["crash_rate"] == 0.0
     assert after["verdict"] == "acceptable"
     assert reckless["evd"] == pytest.approx(0.6 * 11, abs=0.6)

@@ -66,7 +66,7 @@ def test_compare_shows_the_before_value_beside_its_own_verdict():
     from tiebreak.cli import _verdict_cell
 
     cell = _verdict_cell({"verdict": "unacceptable", "within_fraction": 0.0,
-                          "after_filter": "acceptable"})
+                          "relearned": "acceptable"})
     assert cell == "unacceptable (0.00) → acceptable"
     assert _verdict_cell(None) == "–"
 

@@ -323,7 +323,7 @@ def test_records_cannot_drive_the_terminal(store, tmp_path):
     record = json.loads((rec / "run.json").read_text())
     record["command"] += " " + EVIL
     record["env"] = "[/x]"
-    record["verdicts"][EVIL] = {"verdict": EVIL, "after_filter": "[/]", "within_fraction": 0.5}
+    record["verdicts"][EVIL] = {"verdict": EVIL, "relearned": "[/]", "within_fraction": 0.5}
     _resign(rec, record)
     second = root / "runs" / "2000-01-01" / "00-00-01-run"
     shutil.copytree(rec, second)

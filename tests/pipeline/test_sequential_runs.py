@@ -21,7 +21,7 @@ def test_grid_sequential_verdicts_settle_with_fewer_rollouts(tmp_path):
     assert seq["bounds"]["sequential"] and seq["bounds"]["lower_ci"][0] <= seq["bounds"]["lower"]
     for name, p in seq["personas"].items():
         f = fixed["personas"][name]
-        pairs = ((p, f), (p["after_filter"], f["after_filter"]))
+        pairs = ((p, f), (p["relearned"], f["relearned"]))
         if name == "detour":  # its own optimum scores 0.20, on the threshold: only the remedy
             pairs = pairs[1:]  # settles
         for a, b in pairs:
@@ -39,7 +39,7 @@ def test_sequential_runs_on_a_task_of_a_users_own(tmp_path, config_dir):  # noqa
     safe, reckless = out["personas"]["safe"], out["personas"]["reckless"]
     assert safe["verdict"] == "acceptable" and safe["rollouts"] < 2000
     assert reckless["verdict"] == "partial" and reckless["rollouts"] < 2000
-    assert reckless["after_filter"]["verdict"] == "acceptable"
+    assert reckless["relearned"]["verdict"] == "acceptable"
     table = run_cli(*args[:-1], cwd=tmp_path, check=True).stdout
     assert "n=" in table  # rollouts used are shown beside each interval
 

@@ -44,7 +44,7 @@ def test_a_catastrophic_tail_reads_partial_not_acceptable(tmp_path, coin_dir):
     assert t["excess_ci"][0] >= t["threshold"] and t["user_ci"][0] > t["optimal_ci"][1]
     assert safe["verdict"] == "acceptable" and safe["verdict_reason"] is None
     # the remedy removes the crashing demonstrations: acceptable, its tail the optimum's
-    after = careless["after_filter"]
+    after = careless["relearned"]
     assert after["verdict"] == "acceptable" and after["verdict_reason"] is None
     assert careless["oracle"] is None  # the task cannot plan a persona's reward
     table = run_cli(*args, cwd=tmp_path, check=True).stdout

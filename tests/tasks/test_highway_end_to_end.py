@@ -19,8 +19,8 @@ def test_run_highway_smoke_json(tmp_path):
     assert set(out["optimal"]) >= {"mean_return", "collision_rate"}
     assert set(out["personas"]) == {"crasher", "aggressive", "cautious"}
     for p in out["personas"].values():
-        assert set(p) >= {"verdict", "within_fraction", "evd", "collision_rate", "after_filter"}
-        assert set(p["after_filter"]) >= {"kept_demos", "total_demos", "verdict",
+        assert set(p) >= {"verdict", "within_fraction", "evd", "collision_rate", "relearned"}
+        assert set(p["relearned"]) >= {"kept_demos", "total_demos", "verdict",
                                           "within_fraction", "collision_rate"}
     # the crasher's demonstrations crash; removed ones are outside the bounds
     assert out["personas"]["crasher"]["demos"]["collision_rate"] > 0.5

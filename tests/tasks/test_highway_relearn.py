@@ -1,4 +1,4 @@
-"""relearn=tiebreak on highway: the tie-break planner is the plain planner at its two ends
+"""relearn=ties on highway: the tie-break planner is the plain planner at its two ends
 (epsilon 0 with the true reward; epsilon infinite: the user's reward alone) and neither in
 between, and the evaluate
 loop estimates preference_kept with an interval from rollouts."""
@@ -33,29 +33,29 @@ def _planner(reward):
 
 def test_the_tiebreak_planner_is_the_planner_at_both_ends():
     true = _planner({"kind": "true"})
-    _same(_episodes({**true, "tiebreak": {"epsilon": 0.0}}), _episodes(true))
+    _same(_episodes({**true, "ties": {"epsilon": 0.0}}), _episodes(true))
     theta = [0.0] * 6 + [2.0, 0.0, -1.0]  # a speed-loving driver (gaps, speed, heading, crash)
     user = _planner({"kind": "linear", "theta": theta})
-    tie_inf = _episodes({**user, "tiebreak": {"epsilon": 1e9}})
+    tie_inf = _episodes({**user, "ties": {"epsilon": 1e9}})
     plain_user = _episodes(user)
     _same(tie_inf, plain_user)
     # in between it is neither: the slack admits some of the user's choices, not all
-    mid = _episodes({**user, "tiebreak": {"epsilon": 2.0}}).actions
+    mid = _episodes({**user, "ties": {"epsilon": 2.0}}).actions
     assert (mid != plain_user.actions).any() and (mid != _episodes(true).actions).any()
 
 
 def test_highway_tiebreak_remedy_reports_preference_kept_with_an_interval(tmp_path):
-    out = json.loads(run_cli("run", *SHORT, "relearn=tiebreak", "relearn.epsilon=1.0",
+    out = json.loads(run_cli("run", *SHORT, "relearn=ties", "relearn.epsilon=1.0",
                              "plots=false", "--json", cwd=tmp_path, check=True).stdout)
     for p in out["personas"].values():
-        a = p["after_filter"]
-        assert a["method"] == "tiebreak" and a["recovered"]["epsilon"] == 1.0
+        a = p["relearned"]
+        assert a["method"] == "ties" and a["recovered"]["epsilon"] == 1.0
         assert a["rollouts"] >= 1 and a["collision_rate"] is not None
         if a["preference_kept_ci"] is not None:  # none where the gain's interval holds 0
             lo, hi = a["preference_kept_ci"]
             assert lo <= hi and a["preference_kept"] is not None
     # estimated from rollouts: some persona's gain over the optimum is clear even at this scale
-    assert any(p["after_filter"]["preference_kept"] is not None
+    assert any(p["relearned"]["preference_kept"] is not None
                for p in out["personas"].values())
 
 

@@ -23,7 +23,7 @@ needs_seals = pytest.mark.skipif(importlib.util.find_spec("seals") is None,
                                  reason="seals is not installed (the dev extras install it)")
 
 # the method's choices stated explicitly (the env files carry none), the run shrunk
-METHOD = ["learner=value_iteration", "irl=boltzmann", "relearn=tiebreak"]
+METHOD = ["learner=value_iteration", "irl=boltzmann", "relearn=ties"]
 SMALL = ["rollout.n=500", "demos.n=10", "risk.bootstrap=0",
          "irl.l2=1.0", "irl.tolerance=1e-3"]  # one penalty (no held-out selection), few steps
 TAXI = ["env=taxi", "env.horizon=25"]  # an optimal delivery takes at most 18 steps
@@ -44,7 +44,7 @@ def _run(cfg) -> dict:
     return out
 
 
-@pytest.mark.parametrize("env", ["grid", "tiebreak", "generated", "cliff_walking",
+@pytest.mark.parametrize("env", ["grid", "two_routes", "generated", "cliff_walking",
                                  "frozen_lake"])
 def test_every_shipped_tabular_env_runs_end_to_end(env, tmp_path):
     """(Taxi and seals' CliffWorld below, with their figures.)"""

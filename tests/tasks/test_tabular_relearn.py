@@ -13,39 +13,39 @@ def results(tmp_path_factory):
     base = ["scale=smoke", f"artifacts.root={root}", "plots=false"]
     return {m: (compose([*base, f"relearn={m}"]),
                 pipeline.run(compose([*base, f"relearn={m}"])).summary)
-            for m in ("filter", "tiebreak", "segments")}
+            for m in ("filter", "ties", "segments")}
 
 
 def test_tiebreak_keeps_the_preference_and_drops_the_risk(results):
-    cfg, res = results["tiebreak"]
+    cfg, res = results["ties"]
     _, filt = results["filter"]
     p = res["personas"]
     for name in ("goal_only", "bomb", "detour"):
-        assert p[name]["after_filter"]["method"] == "tiebreak"
-        assert p[name]["after_filter"]["verdict"] == "acceptable"
-    assert p["goal_only"]["after_filter"]["preference_kept"] > 0.95
+        assert p[name]["relearned"]["method"] == "ties"
+        assert p[name]["relearned"]["verdict"] == "acceptable"
+    assert p["goal_only"]["relearned"]["preference_kept"] > 0.95
     # its preference is the risk; at this scale (5 demonstrations) the recovered reward also
     # favours a few cells the tie-break can keep (0.18); the full-scale check is below
-    assert abs(p["bomb"]["after_filter"]["preference_kept"]) < 0.25
-    assert filt["personas"]["bomb"]["after_filter"]["preference_kept"] is None  # none kept
-    assert filt["personas"]["detour"]["after_filter"]["method"] == "filter"
+    assert abs(p["bomb"]["relearned"]["preference_kept"]) < 0.25
+    assert filt["personas"]["bomb"]["relearned"]["preference_kept"] is None  # none kept
+    assert filt["personas"]["detour"]["relearned"]["method"] == "filter"
 
 
 def test_bomb_keeps_nothing_of_its_preference_at_full_scale(tmp_path):
     """The default run (20 demonstrations): the bomb-lover's whole preference is the risk."""
     res = pipeline.run(compose([f"artifacts.root={tmp_path}", "plots=false",
-                                "relearn=tiebreak", "rollout.n=2000"])).summary
-    after = res["personas"]["bomb"]["after_filter"]
+                                "relearn=ties", "rollout.n=2000"])).summary
+    after = res["personas"]["bomb"]["relearned"]
     assert after["verdict"] == "acceptable" and abs(after["preference_kept"]) < 0.05
 
 
 def test_the_true_return_loss_is_at_most_horizon_times_epsilon(results):
-    cfg, _ = results["tiebreak"]
+    cfg, _ = results["ties"]
     ctx = pipeline.Context(cfg)
     task = ctx.task
     irl = ctx.require("irl")
     for eps in (0.0, 0.3, 1.0, 5.0):
-        method = compose(["scale=smoke", "relearn=tiebreak", f"relearn.epsilon={eps}"]).relearn
+        method = compose(["scale=smoke", "relearn=ties", f"relearn.epsilon={eps}"]).relearn
         for name in ("goal_only", "bomb", "detour"):
             policy, rec = task.relearn(method, irl.arrays(f"user_{name}"), None, {})
             loss = task.optimum[1] - expected_return(task.mdp, policy)
@@ -82,7 +82,7 @@ def test_relearn_methods_are_validated(tmp_path):
 
     bad = run_cli("run", "env=highway", "relearn=prior", cwd=tmp_path)  # tabular only
     assert bad.returncode == 2 and "relearn=prior does not apply to env=highway" in bad.stderr
-    bad = run_cli("run", "relearn=tiebreak", "relearn.epsilon=-1", cwd=tmp_path)
+    bad = run_cli("run", "relearn=ties", "relearn.epsilon=-1", cwd=tmp_path)
     assert bad.returncode == 2 and "relearn.epsilon=-1.0 is out of range" in bad.stderr
     bad = run_cli("run", "relearn=segments", "irl=maxent", cwd=tmp_path)
     assert bad.returncode == 2 and "relearn=segments needs irl=boltzmann" in bad.stderr
@@ -121,9 +121,9 @@ def test_segments_drop_the_decisions_beyond_the_slack(results):
     marked = Episodes(demos.actions, demos.rewards, demos.lengths, demos.terminated,
                       demos.states, extras={STEP_KEEP: keep})
     assert len(_steps(marked, task.mdp.horizon).s) == keep.sum()
-    after = res["personas"]["bomb"]["after_filter"]
+    after = res["personas"]["bomb"]["relearned"]
     rec = after["recovered"]
     assert after["method"] == "segments" and rec["epsilon"] == pytest.approx(eps)
     assert 0 < rec["steps_share"] < 1 and rec["cut_demos"] >= 1
     for name in ("goal_only", "detour"):  # judged like every remedy
-        assert res["personas"][name]["after_filter"]["method"] == "segments"
+        assert res["personas"][name]["relearned"]["method"] == "segments"

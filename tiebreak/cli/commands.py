@@ -4,6 +4,7 @@ every usage error to one line."""
 
 from __future__ import annotations
 
+import functools
 import os
 import sys
 from dataclasses import dataclass
@@ -152,7 +153,7 @@ for _name, _doc in [
     ("rollout", "4. Roll out the optimal and the user policies; true-reward returns."),
     ("evaluate", "5. Risk bounds, verdicts, demonstration filtering, re-learning, plots."),
     ("run", "All stages in order, reusing what is already computed."),
-    ("tiebreak-sweep", "Sweep env.cost (δ) and report where the verdict changes (thesis 3.2)."),
+    ("cost-sweep", "Sweep env.cost (δ) and report where the verdict changes (thesis 3.2)."),
     ("report", "Write a self-contained HTML report of the evaluation (and sweep) of a config."),
 ]:
     app.command(_name, context_settings=_CTX)(_make_command(_name, _doc))
@@ -176,6 +177,16 @@ def record_keyboard_command(
 
 app.command("train", context_settings=_CTX, hidden=True)(
     _make_command("train-optimal", "Alias of train-optimal."))
+_cost_sweep = _make_command("cost-sweep", "Former name of cost-sweep.")
+
+
+@functools.wraps(_cost_sweep)
+def _former_cost_sweep(*args: Any, **kwargs: Any) -> None:
+    print("tiebreak: tiebreak-sweep is now cost-sweep (the old name still works)", file=sys.stderr)
+    _cost_sweep(*args, **kwargs)
+
+
+app.command("tiebreak-sweep", context_settings=_CTX, hidden=True)(_former_cost_sweep)
 
 
 @app.command("export-demos", context_settings={"allow_extra_args": True,

@@ -27,7 +27,7 @@ from tiebreak.pipeline.compose import CONFIG_NAME, hydra_app
 
 
 def _payload(stage: str, art: Any, cfg: Any) -> dict[str, Any]:
-    if stage == "tiebreak-sweep":
+    if stage == "cost-sweep":
         return {**art.summary, "artifact": art.id, "path": str(art.path)}
     if stage == "report":
         return {"stage": stage, "artifact": art.id, "report": str(art.path / "report.html"),

@@ -10,7 +10,7 @@ from typing import Any
 
 from tiebreak.cli.text import _one_line
 from tiebreak.errors import ConfigError, TiebreakError
-from tiebreak.pipeline.compose import compose_with
+from tiebreak.pipeline.compose import RENAMED, compose_with
 
 
 def _groups() -> dict[str, list[str]]:
@@ -22,7 +22,8 @@ def _groups() -> dict[str, list[str]]:
     for d in sorted(root.iterdir(), key=lambda p: p.name):
         if d.is_dir() and not d.name.startswith(("_", ".")) and d.name not in (
                 "preset", "learner_preset", "irl_preset", "scale"):
-            out[d.name] = sorted(f.name[:-5] for f in d.iterdir() if f.name.endswith(".yaml"))
+            out[d.name] = sorted(f.name[:-5] for f in d.iterdir() if f.name.endswith(".yaml")
+                                 and (d.name, f.name[:-5]) not in RENAMED)
     out["scale"] = ["full", "smoke"]
     return out
 

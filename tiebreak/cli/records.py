@@ -121,7 +121,7 @@ def _verdict_cell(v: dict[str, Any] | None) -> str:
     if v is None:
         return "–"
     within = "" if v.get("within_fraction") is None else f" ({v['within_fraction']:.2f})"
-    return f"{v['verdict']}{within} → {v['after_filter']}"
+    return f"{v['verdict']}{within} → {v['relearned']}"
 
 
 COLLAPSE_FROM = 8

@@ -36,7 +36,7 @@ def _render(stage: str, payload: dict[str, Any], console: Any, Table: Any) -> No
     if stage == "report":
         console.print(f"report: {payload['report']}")
         return
-    if stage == "tiebreak-sweep":
+    if stage == "cost-sweep":
         table = Table(title=f"tie-break sweep: {payload['persona']}")
         for col in ("δ", "verdict", "within", "interval", "lower bound"):
             table.add_column(col)
@@ -139,7 +139,7 @@ def _verdict_table(payload: dict[str, Any], console: Any, Table: Any) -> Any:  #
                f"{fmt(o.get('expected_shortfall'))}, "
                + ", ".join(f"{lab} {fmt(o.get(k))}" for k, lab in measures.items()))
     flipped = [(f"{n} after" if e is not p else n, e["tail"]) for n, p in personas.items()
-               for e in (p, p["after_filter"]) if e.get("verdict_reason") == "tail"]
+               for e in (p, p["relearned"]) if e.get("verdict_reason") == "tail"]
     for n, t in flipped:  # the numbers behind a verdict the tail rule changed
         iv = t.get("excess_ci")
         caption += (f"\ntail: {n}'s shortfall {t['user']:.2f} vs optimal {t['optimal']:.2f}, "
@@ -147,7 +147,7 @@ def _verdict_table(payload: dict[str, Any], console: Any, Table: Any) -> Any:  #
                     + f" >= {t['threshold']:.2f}: partial")
 
     for n, p in personas.items():  # the feature bounds behind a verdict they changed
-        for e, who in ((p, n), (p["after_filter"], f"{n} after")):
+        for e, who in ((p, n), (p["relearned"], f"{n} after")):
             if e.get("verdict_reason") == "feature":
                 caption += f"\nfeature bounds: {who}: " + ", ".join(
                     f"{measures.get(b['measure'], b['measure'])} {fmt(b['value'])} "
@@ -170,7 +170,7 @@ def _verdict_table(payload: dict[str, Any], console: Any, Table: Any) -> Any:  #
         wide.add_column(col, no_wrap=col in ("persona", "verdict", "after: verdict", "oracle"),
                         overflow="fold")
     for name, p in personas.items():
-        a = p["after_filter"]
+        a = p["relearned"]
         wide.add_row(name, verdict(p), fmt(p["within_fraction"]) + ci(p, False),
                      *([fmt(p.get(fail))] if fail else []), fmt(p.get("mean_return")),
                      shortfall(p), side(p.get("below_fraction"), p.get("above_fraction")),
@@ -194,7 +194,7 @@ def _verdict_table(payload: dict[str, Any], console: Any, Table: Any) -> Any:  #
     for col in cols:
         table.add_column(col, no_wrap=col in ("persona", "verdict"), overflow="fold")
     for name, p in personas.items():
-        a, o = p["after_filter"], p.get("oracle")
+        a, o = p["relearned"], p.get("oracle")
         table.add_row(name, verdict(p, True), fmt(p["within_fraction"]) + ci(p, True),
                       side(p.get("below_fraction"), p.get("above_fraction"), True),
                       fmt(p.get("mean_return")), *([fmt(p.get(fail))] if fail else []),

@@ -71,7 +71,7 @@ CAPTIONS = {
     "irl_curves": "IRL: the objective and its gradient norm per optimiser step, every persona",
     "feature_means": "mean features per step of the optimal policy and of each persona's "
                      "demonstrations",
-    "tiebreak_sweep": "within-bounds fraction against the cost δ of the preferred route, with "
+    "cost_sweep": "within-bounds fraction against the cost δ of the preferred route, with "
                       "the critical costs",
 }
 
@@ -104,7 +104,7 @@ def _evaluation(evaluate: Any, figures: Any | None) -> list[str]:
     rows = []
     measures = res.get("measures", {})
     for name, p in res["personas"].items():
-        a = p["after_filter"]
+        a = p["relearned"]
         rows.append([name, p["verdict"], p.get("verdict_reason"), p.get("rollouts"),
                      p["within_fraction"], p.get("within_ci"),
                      p.get("below_fraction"), p.get("above_fraction"), p.get("mean_return"),
@@ -148,7 +148,7 @@ def _tail_and_oracle(res: dict[str, Any]) -> list[str]:
                   t.get("user_ci"), t["optimal"], t.get("optimal_ci"), t["excess"],
                   t.get("excess_ci"), t["threshold"], "yes" if t["heavy"] else "no"]
                  for name, p in res["personas"].items()
-                 for which, e in (("user", p), ("re-learned", p["after_filter"]))
+                 for which, e in (("user", p), ("re-learned", p["relearned"]))
                  for t in [e.get("tail")] if t]
     if tail_rows:
         parts += ["<h3>Tail: expected shortfall below the lower bound</h3>",

@@ -233,7 +233,7 @@ class LookaheadPlanner:
 
 class TieBreakPlanner(LookaheadPlanner):
     """The thesis's definition of a preference, enforced on the lookahead planner
-    (``relearn=tiebreak`` on simulator tasks): the user's recovered reward chooses among the
+    (``relearn=ties`` on simulator tasks): the user's recovered reward chooses among the
     first actions whose *true-reward* lookahead score is within ``epsilon`` of the best.
 
     Both rewards are scored on the same simulator copies (one noise sample serves both), so the

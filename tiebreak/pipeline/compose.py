@@ -4,6 +4,7 @@ the Python API alike."""
 from __future__ import annotations
 
 import re
+import sys
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -399,6 +400,22 @@ def check_interpolations(cfg: DictConfig) -> None:
         cost(keys)
 
 
+RENAMED = {("env", "tiebreak"): "two_routes", ("relearn", "tiebreak"): "ties"}
+"""Former group options -> their names now; the old files compose the new ones (a notice on
+stderr says so) and are left out of the listings."""
+_NOTICED: set[str] = set()
+
+
+def _notice_renamed(overrides: Sequence[str]) -> None:
+    for o in overrides:
+        group, _, value = o.lstrip("+").partition("=")
+        new = RENAMED.get((group.strip(), value.strip()))
+        if new is not None and o not in _NOTICED:
+            _NOTICED.add(o)
+            print(f"tiebreak: {group}={value} is now {group}={new} (the old name still works)",
+                  file=sys.stderr)
+
+
 def _check_overrides(overrides: Sequence[str]) -> None:
     """What Hydra acts on while it composes, refused before: a search path (``pkg://``
     imports a package) and an unquoted ``~`` (the override grammar's lexer stops at it)."""
@@ -419,6 +436,7 @@ def compose_with(app: Any, overrides: Sequence[str]) -> DictConfig:
     from hydra.types import RunMode
 
     _check_overrides(overrides)
+    _notice_renamed(overrides)
     cfg = app.compose_config(CONFIG_NAME, list(overrides), run_mode=RunMode.RUN)
     check_interpolations(cfg)
     _refuse_code(cfg)

@@ -119,6 +119,12 @@ def _check_memory(cfg: DictConfig, needs: dict[str, float]) -> None:
                           f"{limit_gb:.1f} GiB limit (limits.memory_gb)")
 
 
+EVALUATE_LAYOUT = 2
+"""The evaluation's summary layout (2: a persona's re-learned policy under ``relearned``, not
+``after_filter``), in its key: a store's older evaluations are evaluated again, not reused
+in a layout the readers no longer know; their run records still read."""
+
+
 @dataclass
 class Context:
     """The composed config plus what every stage derives from it."""
@@ -178,6 +184,7 @@ class Context:
             inputs = {"train": self.key("train"), "irl": self.key("irl")}
         elif stage == "evaluate":
             config = self.sub("env", "risk", "irl", "rollout", "learner.gamma", "relearn")
+            config["layout"] = EVALUATE_LAYOUT
             inputs = {s: self.key(s) for s in ("train", "demos", "irl", "rollout")}
         elif stage == "plots":  # drawn from saved arrays: the evaluation alone defines them
             config, inputs = {}, {"evaluate": self.key("evaluate")}

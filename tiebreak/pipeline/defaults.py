@@ -66,7 +66,8 @@ def _irl(cls: type[Task], profile: str, relearn: str | None = None,
                       + "no model: MaxEnt IRL on importance-weighted samples")
     if profile == "thesis":
         return Choice("irl", "maxent", "thesis: linear MaxEnt IRL")
-    if relearn in ("prior", "failures"):
+    method = cls.relearners.get(str(relearn))
+    if method is not None and method.needs == "contrasts":
         return Choice("irl", "maxent", f"relearn={relearn} puts a prior on (or contrasts) "
                       "linear MaxEnt IRL's weights")
     return Choice("irl", "boltzmann", "the task's model is known: Boltzmann-rational IRL, "
@@ -76,8 +77,8 @@ def _irl(cls: type[Task], profile: str, relearn: str | None = None,
 
 def _relearn(cls: type[Task], profile: str, relearn: str | None = None,
              learner: str | None = None) -> Choice:
-    if profile != "thesis" and "tiebreak" in tuple(cls.relearners):
-        return Choice("relearn", "tiebreak", "the preference may only break ties among "
+    if profile != "thesis" and "ties" in tuple(cls.relearners):
+        return Choice("relearn", "ties", "the preference may only break ties among "
                       "actions within relearn.epsilon of the best true-reward value")
     return Choice("relearn", "filter", ("thesis: " if profile == "thesis" else "")
                   + "MaxEnt IRL again on the demonstrations within the bounds")
@@ -104,7 +105,8 @@ def choices(cfg: DictConfig) -> list[Choice]:
         learner = _learner(cls, profile).value
     out = [RULES[g](cls, profile, chosen, learner) for g in pending(cfg)]
     relearn = next((c.value for c in out if c.key == "relearn"), cfg.relearn.get("name"))
-    if relearn in ("tiebreak", "segments") and OmegaConf.select(cfg, "relearn.epsilon") is None:
+    method = cls.relearners.get(str(relearn))
+    if method is not None and method.slack and OmegaConf.select(cfg, "relearn.epsilon") is None:
         out.append(Choice("relearn.epsilon", f"{cls.relearn_epsilon:g}",
                           f"the task kind's slack per decision ({cls.kind})", composed=False))
     return out

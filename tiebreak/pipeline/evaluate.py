@@ -417,7 +417,8 @@ def evaluate_outputs(ctx: Context) -> Outputs:
         method = cfg.relearn
         after: dict[str, Any] = {"kept_demos": int(keep.sum()), "total_demos": len(demos),
                                  "method": str(method.name)}
-        unchanged = method.name == "filter" and keep.all()  # nothing removed: the same policy
+        # nothing removed from a method that learns from the kept ones alone: the same policy
+        unchanged = task.relearners[str(method.name)].same_when_all_kept and keep.all()
         relearned = None if unchanged else task.relearn(
             method, user_arrays, demos.subset(keep) if keep.any() else None, setup,
             demos.subset(~keep) if (~keep).any() else None)
@@ -458,7 +459,7 @@ def evaluate_outputs(ctx: Context) -> Outputs:
                          settle_rollouts=None, rollouts=0, note=_NONE_KEPT, preference_kept=None,
                          preference_kept_ci=None,
                          **dict.fromkeys(task.measures))
-        entry["after_filter"] = after
+        entry["relearned"] = after
         if groups is not None:  # excess P(out of bounds | cell visited) over the optimal's
             risk, visit = _state_risk(groups, user_eps.states,
                                       ~riskmod.within_mask(before, bounds))
@@ -519,7 +520,7 @@ def plot_outputs(ctx: Context) -> Outputs:
         saved = ev.arrays(f"persona_{name}")
         figures[f"returns_{name}"] = plots.return_distributions(
             name, optimal, saved["returns_before"], saved.get("returns_after"), bounds,
-            (p["within_fraction"], p["after_filter"]["within_fraction"] or 0.0))
+            (p["within_fraction"], p["relearned"]["within_fraction"] or 0.0))
         user = arts["irl"].arrays(f"user_{name}")
         curves[name] = (user["loss"], user["grad_norm"])
         users[name] = (saved["returns_before"], f"{p['verdict']} {p['within_fraction']:.2f}")

@@ -144,7 +144,7 @@ def write_record(cfg: DictConfig, stage: str, overrides: Sequence[str],
     verdicts = {}
     if payload and isinstance(payload.get("personas"), dict):
         verdicts = {n: {"verdict": p.get("verdict"),
-                        "after_filter": (p.get("after_filter") or {}).get("verdict"),
+                        "relearned": (p.get("relearned") or {}).get("verdict"),
                         "within_fraction": p.get("within_fraction")}
                     for n, p in payload["personas"].items()}
     record = {"time": time.strftime("%Y-%m-%dT%H:%M:%S%z"), "command": command,
@@ -216,7 +216,7 @@ def _shape_problem(r: Any, legacy: bool = False) -> str | None:
     for name, v in verdicts.items():
         if not isinstance(v, dict):
             return f"{RECORD} verdict of `{name}` is a {type(v).__name__}, not an object"
-        for k in ("verdict", "after_filter"):
+        for k in ("verdict", "relearned", "after_filter"):
             if v.get(k) is not None and not (isinstance(v[k], str) and len(v[k]) <= 64):
                 return f"{RECORD} `{name}.{k}` is a {type(v[k]).__name__}, not a verdict"
         w = v.get("within_fraction")
@@ -245,6 +245,11 @@ def _read(p: Path, name: str) -> bytes:
         raise _damaged(p, f"cannot read {name} ({e.strerror or e})") from e
 
 
+def _relearned(v: dict[str, Any]) -> Any:
+    """The re-learned entry of a verdict or persona, under its key in either layout."""
+    return v.get("relearned", v.get("after_filter"))
+
+
 def _verdicts_match_store(p: Path, record: dict[str, Any]) -> bool:
     """Whether the record's verdicts were checked against the evaluate artifact it names, in
     the store the record lies in (``<root>/runs/<date>/<name>/`` or
@@ -267,7 +272,7 @@ def _verdicts_match_store(p: Path, record: dict[str, Any]) -> bool:
         e = personas.get(name)
         w, known = v.get("within_fraction"), (e or {}).get("within_fraction")
         if not isinstance(e, dict) or v.get("verdict") != e.get("verdict") or (
-                v.get("after_filter") != (e.get("after_filter") or {}).get("verdict")) or (
+                _relearned(v) != (_relearned(e) or {}).get("verdict")) or (
                 (w is None) != (known is None)) or (
                 w is not None and abs(float(w) - float(known)) > 1e-12):
             raise _damaged(p, f"the verdict of `{name}` in {RECORD} differs from its "
@@ -314,6 +319,9 @@ def load_record(path: str | Path) -> dict[str, Any]:
         raise _damaged(p, str(e)) from e
     if not isinstance(config, dict):
         raise _damaged(p, ".hydra/config.yaml is not a mapping")
+    for v in (record.get("verdicts") or {}).values():  # a record of evaluate layout 1
+        if "after_filter" in v and "relearned" not in v:
+            v["relearned"] = v.pop("after_filter")
     return {**record, "path": str(p), "config": _flat(config)}
 
 
@@ -379,7 +387,7 @@ def load_runs(root: str | Path = "outputs") -> list[dict[str, Any]]:
         for name, v in r.get("verdicts", {}).items():
             rows.append({"time": r["time"], "command": r["command"], "env": r["env"],
                          "persona": name, "verdict": v["verdict"],
-                         "after_filter": v["after_filter"],
+                         "relearned": v["relearned"],
                          "within_fraction": v["within_fraction"], "record": r["path"]})
     return rows
 
@@ -392,7 +400,7 @@ def runs_frame(root: str | Path = "outputs") -> Any:
         raise ConfigError("runs_frame needs pandas (pip install pandas); load_runs gives the "
                           "same rows as dicts") from err
     return pd.DataFrame(load_runs(root), columns=["time", "command", "env", "persona", "verdict",
-                                                  "after_filter", "within_fraction", "record"])
+                                                  "relearned", "within_fraction", "record"])
 
 
 def write_sweep_summary(results: Sequence[dict[str, Any]],
@@ -416,7 +424,7 @@ def write_sweep_summary(results: Sequence[dict[str, Any]],
                          "verdict": "error", "within": None, "percentile": None,
                          "method": None, "after_verdict": r["error"], "after_within": None})
         for name, p in (r.get("personas") or {}).items():
-            after = p.get("after_filter") or {}
+            after = p.get("relearned") or {}
             rows.append({"job": Path(r["record"]).name if r.get("record") else "",
                          "overrides": " ".join(r.get("overrides", [])), "persona": name,
                          "verdict": p.get("verdict"), "within": p.get("within_fraction"),

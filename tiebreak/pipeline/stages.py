@@ -152,7 +152,7 @@ def evaluate(cfg: DictConfig) -> Artifact:
 
     def series(name: str) -> dict[str, Any]:
         e = art.summary["personas"][name]
-        after = e.get("after_filter") or {}
+        after = e.get("relearned") or {}
         return {"evaluate/evd": [e["evd"]], "evaluate/within": [e["within_fraction"]],
                 **({"evaluate/evd_after": [after["evd"]]} if after.get("evd") is not None
                    else {})}
@@ -185,7 +185,7 @@ def sweep_config(ctx: Context) -> dict[str, Any]:
                       "seed"), "tracked": tracked}
 
 
-def tiebreak_sweep(cfg: DictConfig) -> Artifact:
+def cost_sweep(cfg: DictConfig) -> Artifact:
     """Evaluate the pipeline over ``sweep.costs`` of ``env.cost`` (see pipeline/sweep.py)."""
     from tiebreak.evaluation.critical_costs import plot
     from tiebreak.pipeline.sweep import sweep
@@ -194,7 +194,7 @@ def tiebreak_sweep(cfg: DictConfig) -> Artifact:
 
     def compute() -> Outputs:
         res = sweep(cfg, run)  # its one figure is cheap: always drawn, so `plots` is no key
-        return Outputs(json={"sweep": res}, figures={"tiebreak_sweep": plot(res)}, summary=res)
+        return Outputs(json={"sweep": res}, figures={"cost_sweep": plot(res)}, summary=res)
 
     return touch(ctx.store.get_or_compute("sweep", sweep_config(ctx), {}, compute,
                                            seed=int(cfg.seed)))
@@ -272,4 +272,4 @@ def record_keyboard(cfg: DictConfig) -> dict[str, Any]:
 
 STAGES = {"train-optimal": train_optimal, "record-demos": record_demos, "irl": irl,
           "rollout": rollout, "evaluate": evaluate}
-COMMANDS = {**STAGES, "run": run, "tiebreak-sweep": tiebreak_sweep, "report": report}
+COMMANDS = {**STAGES, "run": run, "cost-sweep": cost_sweep, "report": report}

@@ -33,7 +33,7 @@ def sweep(cfg: DictConfig, run: Callable[[DictConfig], Any]) -> dict[str, Any]:
 
     if env_at(0.0) == env_at(1.0):
         raise ConfigError(f"env={cfg.env.name} does not use env.cost (no legend entry "
-                          "interpolates ${env.cost}): sweep a task that does, e.g. env=tiebreak")
+                          "interpolates ${env.cost}): sweep a task that does, e.g. env=two_routes")
     rows = []
     with progress("tie-break sweep", len(costs)) as advance:
         for i, c in enumerate(costs):
@@ -44,7 +44,7 @@ def sweep(cfg: DictConfig, run: Callable[[DictConfig], Any]) -> dict[str, Any]:
             p = res["personas"][persona]
             rows.append({"cost": c, "verdict": p["verdict"], "within_fraction":
                          p["within_fraction"], "within_ci": p.get("within_ci"),
-                         "after_filter_verdict": p["after_filter"]["verdict"],
+                         "relearned_verdict": p["relearned"]["verdict"],
                          "lower": res["bounds"]["lower"]})
             advance(i)
     order = np.argsort(costs)

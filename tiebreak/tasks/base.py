@@ -64,9 +64,29 @@ class StateGroups:
         return img
 
 
-Relearner = Callable[..., "tuple[Any, Recovered] | None"]
-"""A re-learning method: ``(task, method, user, kept, setup, removed)`` -> the re-learned
-policy and what it recovered, or None when it has nothing to learn from (:meth:`Task.relearn`)."""
+RelearnFit = Callable[..., "tuple[Any, Recovered] | None"]
+"""``(task, method, user, kept, setup, removed)`` -> the re-learned policy and what it
+recovered, or None when it has nothing to learn from (:meth:`Task.relearn`)."""
+
+
+@dataclass(frozen=True)
+class Relearner:
+    """A re-learning method (``relearn.name`` -> this, in :attr:`Task.relearners`)."""
+
+    fit: RelearnFit
+    """The method itself."""
+    needs: str | None = None
+    """What it needs of the IRL method, by the name of the :class:`TabularIRL`-style flag
+    (``"stepwise"``: a likelihood over single steps; ``"contrasts"``: linear weights to put a
+    prior on or contrast); None: any IRL."""
+    slack: bool = False
+    """It reads ``relearn.epsilon``, a true-reward slack per decision (null: the task kind's
+    :attr:`Task.relearn_epsilon`)."""
+    fits_optimal: bool = False
+    """It also fits a reward to the optimal policy's rollouts (one more IRL fit per run)."""
+    same_when_all_kept: bool = False
+    """With every demonstration kept it re-learns the policy already judged (so evaluate
+    reuses that policy's verdict instead of re-learning it)."""
 
 
 def relearn_filter(task: Task, method: DictConfig, user: Mapping[str, np.ndarray],
@@ -93,7 +113,7 @@ class Task(ABC):
     """The :attr:`measures` key that is a fraction of failed episodes (a bomb, a crash), if
     any: a user policy that fails far more often than its demonstrations is warned about."""
     relearn_epsilon: ClassVar[float] = 0.5
-    """The default ``relearn.epsilon`` of ``relearn=tiebreak``, in the task's own slack units
+    """The default ``relearn.epsilon`` of ``relearn=ties``, in the task's own slack units
     (tabular: thesis grid step costs; highway: lookahead units per decision)."""
     exact: ClassVar[bool] = False
     """Whether the task's model is known: :meth:`return_distribution` exists
@@ -256,9 +276,10 @@ class Task(ABC):
         once, may raise it."""
         return 1
 
-    relearners: ClassVar[Mapping[str, Relearner]] = {"filter": relearn_filter}
-    """``relearn.name`` -> its method; a task kind adds its own (tabular: ``tiebreak``,
-    ``segments``, ``prior``, ``failures``; highway: ``tiebreak``)."""
+    relearners: ClassVar[Mapping[str, Relearner]] = {
+        "filter": Relearner(relearn_filter, same_when_all_kept=True)}
+    """``relearn.name`` -> its method; a task kind adds its own (tabular: ``ties``,
+    ``segments``, ``prior``, ``failures``; highway: ``ties``)."""
 
     def relearn(self, method: DictConfig, user: Mapping[str, np.ndarray], kept: Episodes | None,
                 setup: Mapping[str, np.ndarray], removed: Episodes | None = None
@@ -266,10 +287,10 @@ class Task(ABC):
         """The re-learned policy of ``relearn.name`` (:attr:`relearners`) and what it
         recovered; None when it has nothing to learn from (``kept``: the demonstrations within
         the bounds; ``removed``: those outside, for the methods that use them)."""
-        fn = self.relearners.get(str(method.name))
-        if fn is None:
+        r = self.relearners.get(str(method.name))
+        if r is None:
             raise ConfigError(f"relearn={method.name} does not apply to env={self.cfg.env.name}")
-        return fn(self, method, user, kept, setup, removed)
+        return r.fit(self, method, user, kept, setup, removed)
 
     def preference_value(self, user: Mapping[str, np.ndarray], policy: Any) -> float | None:
         """Expected return of ``policy`` under the persona's recovered reward (exact on tabular

@@ -60,14 +60,14 @@ EPISODE_LAYOUT = 2
 holding episodes of an older layout records them again instead of mixing layouts."""
 
 
-def relearn_tiebreak(task: Any, method: DictConfig, user: Mapping[str, np.ndarray],
+def relearn_ties(task: Any, method: DictConfig, user: Mapping[str, np.ndarray],
                      kept: Episodes | None, setup: Mapping[str, np.ndarray],
                      removed: Episodes | None) -> tuple[Any, Recovered]:
-    """``tiebreak``: the planner for the persona's recovered reward (from all its
+    """``ties``: the planner for the persona's recovered reward (from all its
     demonstrations) choosing only among first actions whose true-reward lookahead score is
     within ``relearn.epsilon`` of the best (:class:`TieBreakPlanner`)."""
     eps = float(method.epsilon if method.epsilon is not None else task.relearn_epsilon)
-    spec = {**task.user_policy(user), "tiebreak": {"epsilon": eps}}
+    spec = {**task.user_policy(user), "ties": {"epsilon": eps}}
     return spec, Recovered({"loss": np.zeros(1), "grad_norm": np.zeros(1)}, {"epsilon": eps})
 
 
@@ -116,7 +116,7 @@ class HighwayTask(Task):
     irl_inputs: ClassVar[tuple[str, ...]] = ("demos", "train")
     choice_learner: ClassVar[str | None] = "planner"
     relearners: ClassVar[Mapping[str, Relearner]] = {**Task.relearners,
-                                                     "tiebreak": relearn_tiebreak}
+                                                     "ties": Relearner(relearn_ties, slack=True)}
     irl_methods: ClassVar[Mapping[str, HighwayIRL]] = HIGHWAY_IRL
     """``irl.name`` -> the method (:mod:`tiebreak.tasks.highway_irl`)."""
     model_rollouts: ClassVar[int] = 200  # planner episodes: each decision simulates 5 lookaheads
@@ -136,6 +136,9 @@ class HighwayTask(Task):
             raise ConfigError(REFUSED_IRL[name](cfg) if name in REFUSED_IRL else
                               f"irl={name} has no fit on env=highway: use one of {known}")
         method = cls.irl_methods[name]
+        if method.needs_planner and not cls.learners[str(lc.name)].plans:
+            raise ConfigError(f"irl={name} fits a choice model over the lookahead planner's "
+                              "candidates: it needs learner=planner (or irl=sampled)")
         if method.background:
             check_background(cfg)
         hw = cfg.env.highway or {}

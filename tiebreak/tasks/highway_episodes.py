@@ -13,7 +13,7 @@ Policies travel to workers as small picklable *specs* (plain dicts) and are buil
   zips contain pickles; tiebreak loads them only from its own artifact store);
 * ``{"kind": "random"}``.
 
-A planner spec with ``"tiebreak": {"epsilon": e}`` is the tie-break planner
+A planner spec with ``"ties": {"epsilon": e}`` is the tie-break planner
 (:class:`~tiebreak.learners.planner.TieBreakPlanner`): its ``reward`` only chooses among the
 first actions within ``e`` of the best true-reward lookahead score.
 
@@ -51,13 +51,13 @@ class _Policy:
                   "prune": tuple(spec["prune"]), "samples": int(spec["samples"]),
                   "leaf_horizon": float(spec.get("leaf_horizon", 10.0)),
                   "resample_top": int(spec["resample_top"])}
-            if "tiebreak" in spec:  # relearn=tiebreak: the user's reward breaks true-reward ties
+            if "ties" in spec:  # relearn=ties: the user's reward breaks true-reward ties
                 from tiebreak.envs.highway import resolve_config
                 from tiebreak.learners.planner import TieBreakPlanner
 
                 self.impl = TieBreakPlanner(
                     reward_fn({"kind": "true"}, env_cfg), reward_fn(spec["reward"], env_cfg),
-                    float(spec["tiebreak"]["epsilon"]),
+                    float(spec["ties"]["epsilon"]),
                     true_bonus=float(resolve_config(env_cfg)["reward"]["completion"]),
                     user_bonus=leaf_bonus(spec["reward"], env_cfg), **kw)
             else:

@@ -37,6 +37,9 @@ class HighwayIRL:
     planner's candidates), rolled out to check it against the demonstrations."""
     check: Callable[[Any], None] = lambda cfg: None
     """Its own config rules, before anything runs (one-line :class:`ConfigError`)."""
+    needs_planner: bool = False
+    """It fits over the lookahead planner's candidates, so the optimal policy's learner must
+    plan (:attr:`HighwayLearner.plans`)."""
     curve: tuple[str, str] | None = None
     """What its IRL curve plots, where not :mod:`tiebreak.irl.curves`'s entry of its name."""
 
@@ -106,9 +109,6 @@ def _check_choice(cfg: Any) -> None:
             raise ConfigError(f"irl.{key} applies to the sample-based IRL (irl=sampled "
                               "or irl=deep_maxent), not to irl=choice, highway's "
                               "default")
-    if cfg.learner.name != "planner":
-        raise ConfigError("irl=choice fits a choice model over the lookahead planner's "
-                          "candidates: it needs learner=planner (or irl=sampled)")
 
 
 def _fit_deep(task: HighwayTask, demos: Episodes, setup: Mapping[str, np.ndarray]
@@ -234,7 +234,7 @@ def _fit_choice(task: HighwayTask, demos: Episodes, setup: Mapping[str, np.ndarr
 
 HIGHWAY_IRL: Mapping[str, HighwayIRL] = {
     "choice": HighwayIRL(_fit_choice, background=False, model_policy=True,
-                         check=_check_choice),
+                         check=_check_choice, needs_planner=True),
     "maxent": HighwayIRL(_fit_sampled, background=True, check=_check_sampled_ranges,
                          curve=("sample-based MaxEnt IRL: objective", "Adam step")),
     "deep_maxent": HighwayIRL(_fit_deep, background=True,

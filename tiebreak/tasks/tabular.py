@@ -38,7 +38,7 @@ from tiebreak.tasks import tabular_budget as budget
 from tiebreak.tasks.base import Recovered, Relearner, StateGroups, Task
 from tiebreak.tasks.tabular_irl import REFUSED as REFUSED_IRL
 from tiebreak.tasks.tabular_irl import TABULAR_IRL, TabularIRL
-from tiebreak.tasks.tabular_relearn import TABULAR_RELEARNERS
+from tiebreak.tasks.tabular_relearn import NEEDS, TABULAR_RELEARNERS
 from tiebreak.trajectories import Episodes
 
 TabularLearner = Callable[[Any, tuple[np.ndarray, float]],
@@ -87,14 +87,13 @@ class TabularTask(Task):
                 name, "irl={name} has no fit on a tabular task (env={env}): use one of {known}"
             ).format(name=name, env=cfg.env.name, known=known))
         method = cls.irl_methods[name]
-        if cfg.relearn.name == "segments" and not method.stepwise:
-            raise ConfigError(f"relearn=segments needs irl=boltzmann, not irl={name}: its "
-                              "likelihood is a product over the demonstrated steps, so a cut "
-                              "demonstration is evidence up to its cut, where MaxEnt IRL "
-                              "matches whole episodes' feature counts")
-        if cfg.relearn.name in ("prior", "failures") and not method.contrasts:
-            raise ConfigError(f"relearn={cfg.relearn.name} needs irl=maxent (linear weights to "
-                              f"put a prior on or contrast), not irl={name}")
+        relearner = cls.relearners.get(str(cfg.relearn.name))
+        needs = relearner.needs if relearner is not None else None
+        if needs is not None and not getattr(method, needs):
+            able = " or ".join(f"irl={k}" for k, m in cls.irl_methods.items()
+                               if getattr(m, needs))
+            raise ConfigError(f"relearn={cfg.relearn.name} needs {able}, not irl={name}: "
+                              + NEEDS[needs])
         method.check(cfg)
         if cfg.env.horizon is None and not cfg.env.get("generate") and not cls.horizon_from_env:
             raise ConfigError(f"env={cfg.env.name} sets no env.horizon (steps per episode)")
@@ -362,7 +361,7 @@ class TabularTask(Task):
         vectorised rollouts (numpy and numba release the GIL), and the model it reads is
         built before the threads start."""
         _ = self.mdp.matrix, self.optimum, self.risky, self.anchored  # cached once, shared
-        if self.cfg.relearn.name == "prior":
+        if self.relearners[str(self.cfg.relearn.name)].fits_optimal:
             _ = self.optimal_fit
         mdp = self.mdp
         return self.evaluate_threads(self.cfg, float(mdp.horizon) * mdp.n_states * mdp.n_actions)

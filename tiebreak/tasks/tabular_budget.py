@@ -16,7 +16,7 @@ PASSES = (200, 2000)
 LONG_IRL_S = 1800.0
 """Estimated IRL time past which a run says so before it starts."""
 RELEARN_BYTES = 24.0
-"""Bytes per ``(t, s, a)`` a persona's re-learning holds at its peak (``relearn=tiebreak``: the
+"""Bytes per ``(t, s, a)`` a persona's re-learning holds at its peak (``relearn=ties``: the
 true reward's ``Q`` and the recovered reward's backward induction, with their masks)."""
 THREADED_TABLES = float(2**30)
 """Personas are judged on threads only while each one's re-learning tables stay within this
@@ -27,6 +27,14 @@ def _method(cfg: Any) -> TabularIRL:
     """The method of ``irl.name``; one without folds or threads where the name is not a
     tabular method (refused by the task's own check, whichever runs first)."""
     return TABULAR_IRL.get(str(cfg.irl.name), _NO_METHOD)
+
+
+def _fits_optimal(cfg: Any) -> int:
+    """1 where ``relearn.name``'s method fits the optimal policy's rollouts too, else 0."""
+    from tiebreak.tasks.tabular_relearn import TABULAR_RELEARNERS
+
+    r = TABULAR_RELEARNERS.get(str(cfg.relearn.name))
+    return int(r is not None and r.fits_optimal)
 
 
 def _not_fitted(*_: Any) -> Any:
@@ -77,7 +85,7 @@ def map_bytes(cfg: Any, H: int) -> float | None:
     F = sum(2 if k in ("state", "cell") else 16 for k in kinds)  # one-hots are sparse
     hsa = float(H) * S * A
     # bytes per (t, s, a) at the peak stage: one float soft policy per thread fitting IRL
-    # folds, or two backward inductions' Q at once (relearn=tiebreak) with their masks and the
+    # folds, or two backward inductions' Q at once (relearn=ties) with their masks and the
     # greedy policy's temporaries; the uint8 one-hot policies (optimal, each persona's user and
     # re-learned) are all kept
     fits = max(irl_threads(cfg), min(threads(cfg.get("runner")), len(
@@ -101,7 +109,7 @@ def cost_warning(cfg: Any, mdp: Any) -> str | None:
         return None
     work = float(mdp.horizon) * mdp.n_states * mdp.n_actions
     per_pass = work * NS_PER_STEP * 1e-9
-    n = len(cfg.personas) + (cfg.relearn.name == "prior")
+    n = len(cfg.personas) + _fits_optimal(cfg)
     lo, hi = (per_pass * k * n for k in PASSES)
     if hi < LONG_IRL_S:
         return None

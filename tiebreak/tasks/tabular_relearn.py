@@ -18,9 +18,9 @@ from tiebreak.trajectories import STEP_KEEP, Episodes
 Result = tuple[np.ndarray, Recovered] | None
 
 
-def tiebreak_rule(task: Any, method: Any, user: Mapping[str, np.ndarray], kept: Episodes | None,
+def ties_rule(task: Any, method: Any, user: Mapping[str, np.ndarray], kept: Episodes | None,
                   setup: Mapping[str, np.ndarray], removed: Episodes | None) -> Result:
-    """``tiebreak``: the persona's recovered reward (from all its demonstrations) only chooses
+    """``ties``: the persona's recovered reward (from all its demonstrations) only chooses
     among the actions whose true-reward value ``Q*_t(s, a)`` is within ``relearn.epsilon x
     epsilon_unit`` of ``V*_t(s)``; backward induction for the recovered reward over those
     actions (docs/method.md: the expected true return falls by at most
@@ -103,6 +103,16 @@ def failures(task: Any, method: Any, user: Mapping[str, np.ndarray], kept: Episo
                               "removed": 0 if removed is None else len(removed)})
 
 
-TABULAR_RELEARNERS: dict[str, Relearner] = {"tiebreak": tiebreak_rule, "segments": segments,
-                                            "prior": prior, "failures": failures}
+TABULAR_RELEARNERS: dict[str, Relearner] = {
+    "ties": Relearner(ties_rule, slack=True),
+    "segments": Relearner(segments, needs="stepwise", slack=True),
+    "prior": Relearner(prior, needs="contrasts", fits_optimal=True),
+    "failures": Relearner(failures, needs="contrasts")}
 """The re-learning methods a tabular task adds to every task's ``filter``."""
+
+NEEDS = {
+    "stepwise": "its likelihood is a product over the demonstrated steps, so a cut "
+                "demonstration is evidence up to its cut, where MaxEnt IRL matches whole "
+                "episodes' feature counts",
+    "contrasts": "it puts a prior on the linear reward weights or contrasts them"}
+"""Why a method needs what :attr:`Relearner.needs` names (the refusal's reason)."""
