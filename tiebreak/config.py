@@ -76,24 +76,78 @@ class EnvConfig:
 
 
 @dataclass
-class LearnerConfig:
+class LearnerBase:
+    """The keys every learner of the optimal policy has; each ``learner=`` option is a
+    subclass (:data:`LEARNER_SCHEMAS`)."""
+
     name: str = MISSING  # qlearning | value_iteration (tabular); planner | dqn (highway)
     gamma: float = MISSING  # discount of the planning objective
-    # qlearning
-    episodes: int | None = None  # training episodes
-    epsilon: float | None = None  # ε-greedy exploration
-    alpha: float | None = None  # step size
-    gap_tolerance: float | None = None  # train until the value gap to value iteration is within
-    check_every: int | None = None  # episodes between two exact checks of that gap
-    allow_gap: bool | None = None  # past learner.episodes: keep the policy (warned) or stop
-    # planner (highway lookahead)
-    depth: int | None = None  # decisions simulated after the first (continuation IDLE)
-    samples: int | None = None  # noise samples averaged per first action (at most)
-    resample_top: int | None = None  # samples after the first go to this many best actions
-    prune: list[float] | None = None  # m kept behind/ahead of the ego in simulator copies
-    eval_episodes: int | None = None  # planner and dqn: seeded evaluation episodes
-    # dqn (Stable-Baselines3)
-    timesteps: int | None = None  # environment steps
+
+
+@dataclass
+class QLearningConfig(LearnerBase):
+    """``learner=qlearning``: tabular Q-learning, checked against value iteration."""
+
+    episodes: int = MISSING  # training episodes
+    epsilon: float = MISSING  # epsilon-greedy exploration
+    alpha: float = MISSING  # step size
+    gap_tolerance: float | None = MISSING  # train until the value gap to value iteration is
+                                           # within this (null: learner.episodes, unchecked)
+    check_every: int = MISSING  # episodes between two exact checks of that gap
+    allow_gap: bool = MISSING  # past learner.episodes: keep the policy (warned) or stop
+
+
+@dataclass
+class ValueIterationConfig(LearnerBase):
+    """``learner=value_iteration``: exact backward induction on the task's model."""
+
+
+@dataclass
+class PlannerConfig(LearnerBase):
+    """``learner=planner``: highway's lookahead planner on simulator copies."""
+
+    depth: int = MISSING  # decisions simulated after the first (continuation IDLE)
+    samples: int = MISSING  # noise samples averaged per first action (at most)
+    resample_top: int = MISSING  # samples after the first go to this many best actions
+    prune: list[float] = MISSING  # m kept behind/ahead of the ego in simulator copies
+    eval_episodes: int = MISSING  # seeded evaluation episodes
+
+
+@dataclass
+class DQNConfig(LearnerBase):
+    """``learner=dqn``: Stable-Baselines3 DQN on highway."""
+
+    timesteps: int = MISSING  # environment steps
+    learning_rate: float = MISSING
+    buffer_size: int = MISSING
+    learning_starts: int = MISSING
+    batch_size: int = MISSING
+    train_freq: int = MISSING
+    target_update_interval: int = MISSING
+    exploration_fraction: float = MISSING
+    net_arch: list[int] = MISSING
+    checkpoint_freq: int = MISSING  # steps between checkpoints
+    eval_episodes: int = MISSING  # seeded evaluation episodes
+
+
+@dataclass
+class AutoLearnerConfig:
+    """``learner=auto``: the placeholder the defaults resolve; any learner's key until then."""
+
+    name: str = MISSING
+    gamma: float | None = None
+    episodes: int | None = None
+    epsilon: float | None = None
+    alpha: float | None = None
+    gap_tolerance: float | None = None
+    check_every: int | None = None
+    allow_gap: bool | None = None
+    depth: int | None = None
+    samples: int | None = None
+    resample_top: int | None = None
+    prune: list[float] | None = None
+    eval_episodes: int | None = None
+    timesteps: int | None = None
     learning_rate: float | None = None
     buffer_size: int | None = None
     learning_starts: int | None = None
@@ -102,39 +156,121 @@ class LearnerConfig:
     target_update_interval: int | None = None
     exploration_fraction: float | None = None
     net_arch: list[int] | None = None
-    checkpoint_freq: int | None = None  # steps between checkpoints
+    checkpoint_freq: int | None = None
+
+
+LEARNER_SCHEMAS: dict[str, type] = {
+    "auto": AutoLearnerConfig, "qlearning": QLearningConfig,
+    "value_iteration": ValueIterationConfig, "planner": PlannerConfig, "dqn": DQNConfig}
+"""``learner=`` option -> its schema (``learner/schema_<option>`` in the ConfigStore)."""
 
 
 @dataclass
-class IRLConfig:
-    name: str = MISSING  # maxent (linear) | deep_maxent (torch network, Wulfmeier 2016) |
-                         # boltzmann (linear, hard backup: Boltzmann-rational likelihood) |
-                         # choice (linear, a choice model over a planner's candidates)
+class IRLBase:
+    """The keys every IRL method has; each ``irl=`` option is a subclass below (its file
+    composes it: ``conf/irl/<option>.yaml`` names ``IRL_SCHEMAS``' entry in its defaults)."""
+
+    name: str = MISSING  # the method (tiebreak/tasks/tabular_irl.py, tasks/highway_irl.py)
     gamma: float = MISSING  # discount of soft planning and of the visitation counts
     iterations: int = MISSING  # optimiser steps
-    lr: float | None = None  # Adam step size (maxent with optimizer=adam, deep_maxent)
     planner_gamma: float = MISSING  # discount of the user policy's planner
-    l2: float | None = None  # maxent: L2 penalty on the reward weights
-    absorbing: str | None = None  # maxent: zero (terminals absorb at 0) | learned (docs/method)
-    tolerance: float | None = None  # maxent: stop once the dual's gradient norm is at most this
-    optimizer: str | None = None  # maxent: newton | lbfgs | adam
-    l2_grid: list[float] | None = None  # maxent with l2=null: candidates for held-out selection
-    folds: int | None = None  # maxent with l2=null: cross-validation folds over demonstrations
-    user_policy: str | None = None  # tabular: mode (of the MaxEnt model) | greedy (hard planner)
-    tau: float | None = None  # boltzmann: temperature of the backup (0 < tau; -> 0: hard max)
-    selection: str | None = None  # boltzmann with l2=null: auto | cv (folds) | ic (criterion)
-    anchor: bool | None = None  # boltzmann, choice: the true reward as a feature outside the
-                                # penalty
-    # deep_maxent
-    hidden: list[int] | None = None  # widths of sigmoid hidden layers
-    weight_decay: float | None = None  # Adam weight decay
-    patience: int | None = None  # early stopping: steps without improvement (null: none)
     seed: int = MISSING  # network initialisation and highway background samples
-    # sample-based IRL (highway): background trajectories from ε-soft policies
-    background_per_policy: int | None = None  # episodes per background policy
-    background_epsilon: float | None = None  # uniform-action probability of those policies
-    rounds: int | None = None  # sample-based IRL: fits, each after sampling the last fit's
-                               # ε-soft planner (guided cost learning; 1: background only)
+    user_policy: str | None = MISSING  # tabular: mode (of the MaxEnt model) | greedy (hard
+                                       # planner); null where the method has one (choice)
+
+
+@dataclass
+class MaxEntIRLConfig(IRLBase):
+    """``irl=maxent`` (linear MaxEnt IRL, Ziebart 2008) and ``irl=sampled`` (the same on
+    importance-weighted samples, highway)."""
+
+    optimizer: str | None = MISSING  # newton | lbfgs | adam (null: the sample-based Adam)
+    tolerance: float | None = MISSING  # stop once the dual's gradient norm is at most this
+    lr: float | None = MISSING  # Adam step size (optimizer=adam; the sample-based IRL)
+    l2: float | None = MISSING  # L2 penalty on the reward weights (null: held-out selection)
+    l2_grid: list[float] | None = MISSING  # with l2=null: the candidates
+    folds: int | None = MISSING  # with l2=null: cross-validation folds over demonstrations
+    absorbing: str | None = MISSING  # zero (terminals absorb at 0) | learned (docs/method.md)
+    background_per_policy: int | None = None  # sample-based: episodes per background policy
+    background_epsilon: float | None = None  # sample-based: their uniform-action probability
+    rounds: int | None = None  # sample-based: fits, each after sampling the last fit's
+                               # epsilon-soft planner (guided cost learning; 1: background only)
+
+
+@dataclass
+class BoltzmannIRLConfig(IRLBase):
+    """``irl=boltzmann``: linear, the Boltzmann-rational likelihood of a hard backup."""
+
+    tau: float = MISSING  # temperature of the backup (0 < tau; -> 0: hard max)
+    tolerance: float = MISSING  # L-BFGS stops at this gradient norm
+    anchor: bool | None = MISSING  # the true reward as a feature outside the penalty (null:
+                                   # where the task pays it on arrival)
+    l2: float | None = MISSING  # L2 penalty (null: chosen by irl.selection)
+    l2_grid: list[float] | None = MISSING  # with l2=null: the candidates
+    folds: int | None = MISSING  # with selection=cv: cross-validation folds
+    selection: str = MISSING  # with l2=null: auto | cv (folds) | ic (information criterion)
+    absorbing: str | None = MISSING  # zero | learned
+
+
+@dataclass
+class ChoiceIRLConfig(IRLBase):
+    """``irl=choice``: a Boltzmann choice model over the lookahead planner's candidates."""
+
+    tolerance: float = MISSING  # L-BFGS stops at this gradient norm
+    anchor: bool | None = MISSING  # the true reward as a feature outside the penalty
+    l2: float | None = MISSING  # L2 penalty (null: chosen by the information criterion)
+    l2_grid: list[float] | None = MISSING  # with l2=null: the candidates
+    selection: str = MISSING  # auto | ic (its penalty is chosen by the information criterion)
+
+
+@dataclass
+class DeepMaxEntIRLConfig(IRLBase):
+    """``irl=deep_maxent``: a torch network reward (Wulfmeier 2016)."""
+
+    lr: float = MISSING  # Adam step size
+    hidden: list[int] = MISSING  # widths of sigmoid hidden layers
+    weight_decay: float = MISSING  # Adam weight decay
+    patience: int | None = MISSING  # early stopping: steps without improvement (null: none)
+    background_per_policy: int | None = None  # highway: episodes per background policy
+    background_epsilon: float | None = None  # highway: their uniform-action probability
+    rounds: int | None = None  # highway: 1 (the rounds refit a linear reward)
+
+
+@dataclass
+class AutoIRLConfig:
+    """``irl=auto``: the placeholder the defaults resolve (tiebreak/pipeline/defaults.py) and
+    compose again as the chosen option; it takes any method's key until then, and the chosen
+    method's schema refuses those that do not apply to it."""
+
+    name: str = MISSING
+    gamma: float | None = None
+    iterations: int | None = None
+    planner_gamma: float | None = None
+    seed: int | None = None
+    user_policy: str | None = None
+    optimizer: str | None = None
+    tolerance: float | None = None
+    lr: float | None = None
+    l2: float | None = None
+    l2_grid: list[float] | None = None
+    folds: int | None = None
+    absorbing: str | None = None
+    background_per_policy: int | None = None
+    background_epsilon: float | None = None
+    rounds: int | None = None
+    tau: float | None = None
+    anchor: bool | None = None
+    selection: str | None = None
+    hidden: list[int] | None = None
+    weight_decay: float | None = None
+    patience: int | None = None
+
+
+IRL_SCHEMAS: dict[str, type] = {
+    "auto": AutoIRLConfig, "maxent": MaxEntIRLConfig, "sampled": MaxEntIRLConfig,
+    "boltzmann": BoltzmannIRLConfig, "choice": ChoiceIRLConfig,
+    "deep_maxent": DeepMaxEntIRLConfig}
+"""``irl=`` option -> its schema, stored in Hydra's ConfigStore as ``irl/schema_<option>``."""
 
 
 @dataclass
@@ -148,21 +284,63 @@ class RiskConfig:
     bootstrap: int = MISSING  # bootstrap resamples (0: no intervals)
     bootstrap_seed: int = MISSING
     upper: str = MISSING  # max: two-sided bounds (the thesis's) | none: only the lower tail
-    sequential: bool = False  # roll user policies out in batches until the verdict settles
-    batch: int = 50  # sequential: rollouts per policy between two looks
-    max_rollouts: int | None = None  # sequential: cap per policy (null: rollout.n)
-    tolerance: float = 0.0  # absolute slack subtracted from the lower bound (zero-width bounds)
+    sequential: bool = MISSING  # roll user policies out in batches until the verdict settles
+    batch: int = MISSING  # sequential: rollouts per policy between two looks
+    max_rollouts: int | None = MISSING  # sequential: cap per policy (null: rollout.n)
+    tolerance: float = MISSING  # absolute slack subtracted from the lower bound (zero-width bounds)
     features: Any = None  # bounds on the task's measures, e.g. {failure_rate: {max: 0.05}}
                           # (docs/method.md; untyped: a typed dict refuses new keys in struct)
 
 
 @dataclass
-class RelearnConfig:
-    name: str = MISSING  # filter (IRL on the kept demonstrations) | tiebreak (epsilon-constrained)
-    epsilon: float | None = None  # tiebreak: true-reward slack per decision
-    strength: float | None = None  # prior: prior precision, divided by the kept demonstrations
-    prior_rollouts: int | None = None  # prior: optimal rollouts the prior's reward is fitted on
-    weight: float | None = None  # failures: weight c in [0, 1) of the removed demonstrations
+class RelearnBase:
+    """``relearn=filter`` (IRL on the kept demonstrations), and the key every re-learning
+    method has; the others are subclasses (:data:`RELEARN_SCHEMAS`)."""
+
+    name: str = MISSING  # filter | ties | segments | prior | failures (docs/method.md)
+
+
+@dataclass
+class TiesConfig(RelearnBase):
+    """``relearn=ties`` and ``relearn=segments``: the recovered reward only breaks ties."""
+
+    epsilon: float | None = MISSING  # true-reward slack per decision (null: the task kind's)
+
+
+@dataclass
+class PriorConfig(RelearnBase):
+    """``relearn=prior``: MAP IRL with a prior centred on the optimal policy's reward."""
+
+    strength: float = MISSING  # prior precision, divided by the kept demonstrations
+    prior_rollouts: int = MISSING  # optimal rollouts the prior's reward is fitted on
+
+
+@dataclass
+class FailuresConfig(RelearnBase):
+    """``relearn=failures``: the removed demonstrations as negative evidence."""
+
+    weight: float = MISSING  # weight c in [0, 1) of the removed demonstrations
+
+
+@dataclass
+class AutoRelearnConfig:
+    """``relearn=auto``: the placeholder the defaults resolve; any method's key until then."""
+
+    name: str = MISSING
+    epsilon: float | None = None
+    strength: float | None = None
+    prior_rollouts: int | None = None
+    weight: float | None = None
+
+
+RELEARN_SCHEMAS: dict[str, type] = {
+    "auto": AutoRelearnConfig, "filter": RelearnBase, "ties": TiesConfig,
+    "segments": TiesConfig, "prior": PriorConfig, "failures": FailuresConfig}
+"""``relearn=`` option -> its schema (``relearn/schema_<option>`` in the ConfigStore)."""
+
+OPTION_SCHEMAS: dict[str, dict[str, type]] = {
+    "learner": LEARNER_SCHEMAS, "irl": IRL_SCHEMAS, "relearn": RELEARN_SCHEMAS}
+"""Group -> option -> schema: the groups whose options each type their own keys."""
 
 
 @dataclass
@@ -193,7 +371,7 @@ class DemosConfig:
     n: int = MISSING  # demonstrations per persona
     seed: int = MISSING
     keyboard_persona: str = MISSING  # record-keyboard saves to <root>/keyboard/<name>
-    minari_root: str | None = None  # where personas' Minari datasets live (null: Minari's own)
+    minari_root: str | None = MISSING  # where personas' Minari datasets live (null: Minari's own)
 
 
 @dataclass
@@ -205,37 +383,37 @@ class RolloutConfig:
 @dataclass
 class SweepConfig:
     costs: list[float] = MISSING  # cost-sweep: the costs δ of env.cost (thesis 3.2)
-    persona: str | None = None  # the persona to track (default: the first)
+    persona: str | None = MISSING  # the persona to track (default: the first)
 
 
 @dataclass
 class ArtifactsConfig:
     root: str = MISSING
-    lock_timeout: float | None = None  # s to wait for another run's lock (null: no limit)
+    lock_timeout: float | None = MISSING  # s to wait for another run's lock (null: no limit)
 
 
 @dataclass
 class RunnerConfig:
     name: str = MISSING  # local (process pool) | ray
-    workers: int | None = None  # local: processes (null: the CPU count)
+    workers: int | None = MISSING  # local: processes (null: the CPU count)
     chunk: int = MISSING  # episodes per task sent to a worker
-    address: str | None = None  # ray: null (start a local instance) | auto | ray://host:port
-    num_cpus: int | None = None  # ray: CPUs of a local instance (null: all)
-    object_store_mb: float | None = None  # ray: object store of a local instance, MiB
+    address: str | None = MISSING  # ray: null (start a local instance) | auto | ray://host:port
+    num_cpus: int | None = MISSING  # ray: CPUs of a local instance (null: all)
+    object_store_mb: float | None = MISSING  # ray: object store of a local instance, MiB
 
 
 @dataclass
 class LimitsConfig:
-    memory_gb: float | None = None  # refuse runs estimated to need more (null: 80 % of RAM)
+    memory_gb: float | None = MISSING  # refuse runs estimated to need more (null: 80 % of RAM)
 
 
 @dataclass
 class TiebreakConfig:
     env: EnvConfig = MISSING
-    learner: LearnerConfig = MISSING
-    irl: IRLConfig = MISSING
+    learner: Any = MISSING  # one of LEARNER_SCHEMAS, as the learner option's file composes it
+    irl: Any = MISSING  # one of IRL_SCHEMAS, as the irl option's file composes it
     risk: RiskConfig = MISSING
-    relearn: RelearnConfig = MISSING
+    relearn: Any = MISSING  # one of RELEARN_SCHEMAS, as the relearn option's file composes it
     personas: dict[str, PersonaConfig] = MISSING
     demos: DemosConfig = MISSING
     rollout: RolloutConfig = MISSING
@@ -245,13 +423,17 @@ class TiebreakConfig:
     runner: RunnerConfig = MISSING
     seed: int = MISSING
     plots: bool = MISSING
-    profile: str = "default"  # the rules that resolve the auto groups: default | thesis
+    profile: str = MISSING  # the rules that resolve the auto groups: default | thesis
     resolved: dict[str, str] = field(default_factory=dict)  # the defaults resolved, and why
                                                             # (written by compose; read-only)
 
 
 def register() -> None:
-    ConfigStore.instance().store(name="tiebreak_schema", node=TiebreakConfig)
+    cs = ConfigStore.instance()
+    cs.store(name="tiebreak_schema", node=TiebreakConfig)
+    for group, schemas in OPTION_SCHEMAS.items():
+        for option, schema in schemas.items():
+            cs.store(group=group, name=f"schema_{option}", node=schema)
 
 
 def _check(ok: bool, key: str, value: Any, rule: str) -> None:
@@ -273,6 +455,84 @@ def _finite(node: Any, path: str) -> None:
             _finite(v, f"{path}[{i}]")
     elif isinstance(node, float) and not math.isfinite(node):
         raise ConfigError(f"{path}={node} is not a finite number")
+
+
+def _finite_positive(ic: Any, key: str, rule: str = "> 0") -> None:
+    v = ic.get(key)
+    _check(v is not None and v > 0 and math.isfinite(v), f"irl.{key}", v, rule)
+
+
+def _check_penalty(ic: Any) -> None:
+    if ic.l2 is not None:
+        _check(ic.l2 >= 0, "irl.l2", ic.l2, ">= 0")
+    for lam in ic.l2_grid or []:
+        _check(lam >= 0 and math.isfinite(lam), "irl.l2_grid", lam, "finite and >= 0")
+    if ic.get("folds") is not None:
+        _check(ic.folds >= 2, "irl.folds", ic.folds, ">= 2")
+
+
+def _check_user_policy(ic: Any) -> None:
+    if ic.user_policy not in (None, "mode", "greedy"):
+        raise ConfigError(f"irl.user_policy={ic.user_policy} is unknown: expected mode (the "
+                          "MaxEnt model's most likely action) or greedy (the hard planner's)")
+
+
+def _check_maxent(ic: Any) -> None:
+    """``irl=maxent`` and ``irl=sampled`` (:class:`MaxEntIRLConfig`)."""
+    _finite_positive(ic, "lr")
+    if ic.optimizer not in (None, "newton", "lbfgs", "adam"):
+        raise ConfigError(f"irl.optimizer={ic.optimizer} is unknown: expected newton, lbfgs "
+                          "or adam")
+    _check_penalty(ic)
+    if ic.optimizer is not None and ic.l2 is None and (not ic.l2_grid or ic.folds is None):
+        raise ConfigError("irl.l2=null chooses the penalty by held-out likelihood: it needs a "
+                          "non-empty irl.l2_grid and irl.folds >= 2 (or set irl.l2)")
+    _check_user_policy(ic)
+
+
+def _check_boltzmann(ic: Any) -> None:
+    """``irl=boltzmann`` (:class:`BoltzmannIRLConfig`)."""
+    _check(ic.tau is not None and 1e-6 <= ic.tau and math.isfinite(ic.tau), "irl.tau", ic.tau,
+           ">= 1e-06 (a smooth backup)")
+    if ic.selection not in ("auto", "cv", "ic"):
+        raise ConfigError(f"irl.selection={ic.selection} is unknown: expected auto (an "
+                          "information criterion up to 256 weights, else cross-validation), "
+                          "cv or ic")
+    _check_penalty(ic)
+    if ic.l2 is None and (not ic.l2_grid or ic.folds is None and ic.selection != "ic"):
+        raise ConfigError("irl.l2=null chooses the penalty by held-out likelihood: it needs a "
+                          "non-empty irl.l2_grid and irl.folds >= 2 (or set irl.l2)")
+    _check_user_policy(ic)
+
+
+def _check_choice(ic: Any) -> None:
+    """``irl=choice`` (:class:`ChoiceIRLConfig`)."""
+    if ic.user_policy is not None:
+        raise ConfigError("irl.user_policy does not apply to irl=choice: its user policy is "
+                          "the planner for the fitted reward")
+    _check(ic.tolerance is not None and ic.tolerance >= 0 and math.isfinite(ic.tolerance),
+           "irl.tolerance", ic.tolerance, ">= 0")
+    if ic.selection not in ("auto", "ic"):
+        raise ConfigError(f"irl.selection={ic.selection} does not apply to irl=choice: its "
+                          "penalty is chosen by the information criterion (auto or ic)")
+    _check_penalty(ic)
+    if ic.l2 is None and not ic.l2_grid:
+        raise ConfigError("irl.l2=null chooses the penalty from irl.l2_grid: it needs a "
+                          "non-empty irl.l2_grid (or set irl.l2)")
+
+
+def _check_deep(ic: Any) -> None:
+    """``irl=deep_maxent`` (:class:`DeepMaxEntIRLConfig`)."""
+    _finite_positive(ic, "lr")
+    _check(ic.weight_decay >= 0, "irl.weight_decay", ic.weight_decay, ">= 0")
+    if any(h < 1 for h in ic.hidden or []):
+        raise ConfigError(f"irl.hidden={list(ic.hidden)} is out of range: widths must be >= 1")
+    _check_user_policy(ic)
+
+
+IRL_CHECKS = {"maxent": _check_maxent, "boltzmann": _check_boltzmann, "choice": _check_choice,
+              "deep_maxent": _check_deep}
+"""``irl.name`` -> the method's own value rules (its keys are its schema's)."""
 
 
 def validate(cfg: DictConfig) -> None:
@@ -300,11 +560,13 @@ def validate(cfg: DictConfig) -> None:
     root = str(c.artifacts.root).strip()
     if not root:
         raise ConfigError("artifacts.root is empty: name the directory of the artifact store")
-    for key in ("env.step_penalty", "env.cost", "learner.gap_tolerance"):
+    for key in ("env.step_penalty", "env.cost"):
         v = OmegaConf.select(c, key)
         if v is not None:
             _check(abs(v) <= LIMIT, key, v, f"at most {LIMIT:g} in magnitude")
-    if c.learner.gap_tolerance is not None:
+    if c.learner.get("gap_tolerance") is not None:
+        _check(abs(c.learner.gap_tolerance) <= LIMIT, "learner.gap_tolerance",
+               c.learner.gap_tolerance, f"at most {LIMIT:g} in magnitude")
         _check(c.learner.gap_tolerance >= 0, "learner.gap_tolerance", c.learner.gap_tolerance,
                ">= 0")
     for i, v in enumerate(c.sweep.costs or []):  # each becomes env.cost in turn
@@ -334,76 +596,30 @@ def validate(cfg: DictConfig) -> None:
     _check(0.0 <= c.risk.unacceptable < c.risk.acceptable <= 1.0, "risk.acceptable",
            f"{c.risk.acceptable} (unacceptable={c.risk.unacceptable})",
            "0 <= risk.unacceptable < risk.acceptable <= 1")
-    if c.learner.epsilon is not None:
+    if c.learner.get("epsilon") is not None:
         _check(0.0 <= c.learner.epsilon <= 1.0, "learner.epsilon", c.learner.epsilon, "in [0, 1]")
-    if c.learner.alpha is not None:
+    if c.learner.get("alpha") is not None:
         _check(0.0 < c.learner.alpha <= 1.0, "learner.alpha", c.learner.alpha, "in (0, 1]")
     for key in ("learner.episodes", "learner.check_every", "irl.iterations", "demos.n",
                 "rollout.n"):
         v = OmegaConf.select(c, key)
         if v is not None:
             _check(v >= 1, key, v, ">= 1")
-    lbfgs_only = c.irl.name in ("boltzmann", "choice")
-    if not lbfgs_only or c.irl.lr is not None:  # (boltzmann and choice run L-BFGS only)
-        _check(c.irl.lr is not None and c.irl.lr > 0 and math.isfinite(c.irl.lr), "irl.lr",
-               c.irl.lr, "> 0")
-    if c.irl.name != "boltzmann" and c.irl.tau is not None:
-        raise ConfigError(f"irl.tau applies to irl=boltzmann, not irl={c.irl.name}")
-    if not lbfgs_only and (c.irl.anchor is not None or c.irl.selection is not None):
-        raise ConfigError("irl.anchor and irl.selection apply to irl=boltzmann and irl=choice, "
-                          f"not irl={c.irl.name}")
-    if c.irl.name == "choice":
-        for key in ("optimizer", "user_policy", "folds", "lr", "hidden", "weight_decay",
-                    "patience"):
-            if OmegaConf.select(c, f"irl.{key}") is not None:
-                raise ConfigError(f"irl.{key} does not apply to irl=choice: it runs L-BFGS on "
-                                  "the choice likelihood, its penalty chosen by the information "
-                                  "criterion, and its user policy is the planner")
-        _check(c.irl.tolerance is not None and c.irl.tolerance >= 0
-               and math.isfinite(c.irl.tolerance), "irl.tolerance", c.irl.tolerance, ">= 0")
-    if c.irl.name == "choice" and c.irl.selection not in (None, "auto", "ic"):
-        raise ConfigError(f"irl.selection={c.irl.selection} does not apply to irl=choice: its "
-                          "penalty is chosen by the information criterion (auto or ic)")
-    if c.irl.name == "boltzmann":
-        _check(c.irl.tau is not None and 1e-6 <= c.irl.tau and math.isfinite(c.irl.tau),
-               "irl.tau", c.irl.tau, ">= 1e-06 (a smooth backup)")
-        if c.irl.optimizer is not None:
-            raise ConfigError(f"irl.optimizer={c.irl.optimizer} applies to irl=maxent: "
-                              "irl=boltzmann runs L-BFGS")
-    if c.irl.l2 is not None:
-        _check(c.irl.l2 >= 0, "irl.l2", c.irl.l2, ">= 0")
-    if c.irl.name == "choice" and c.irl.l2 is None and not c.irl.l2_grid:
-        raise ConfigError("irl.l2=null chooses the penalty from irl.l2_grid: it needs a "
-                          "non-empty irl.l2_grid (or set irl.l2)")
-    if (c.irl.name == "maxent" and c.irl.optimizer is not None or c.irl.name == "boltzmann") and (
-            c.irl.l2 is None) and (
-            not c.irl.l2_grid or c.irl.folds is None and c.irl.selection != "ic"):
-        raise ConfigError("irl.l2=null chooses the penalty by held-out likelihood: it needs a "
-                          "non-empty irl.l2_grid and irl.folds >= 2 (or set irl.l2)")
-    for lam in c.irl.l2_grid or []:
-        _check(lam >= 0 and math.isfinite(lam), "irl.l2_grid", lam, "finite and >= 0")
-    if c.irl.selection not in (None, "auto", "cv", "ic"):
-        raise ConfigError(f"irl.selection={c.irl.selection} is unknown: expected auto (an "
-                          "information criterion up to 256 weights, else cross-validation), "
-                          "cv or ic")
-    if c.irl.folds is not None:
-        _check(c.irl.folds >= 2, "irl.folds", c.irl.folds, ">= 2")
-    if c.irl.optimizer not in (None, "newton", "lbfgs", "adam"):
-        raise ConfigError(f"irl.optimizer={c.irl.optimizer} is unknown: expected newton, lbfgs "
-                          "or adam")
-    if c.irl.user_policy not in (None, "mode", "greedy"):
-        raise ConfigError(f"irl.user_policy={c.irl.user_policy} is unknown: expected mode (the "
-                          "MaxEnt model's most likely action) or greedy (the hard planner's)")
-    if c.relearn.epsilon is not None:
-        _check(c.relearn.epsilon >= 0, "relearn.epsilon", c.relearn.epsilon, ">= 0")
-    if c.relearn.strength is not None:
-        _check(c.relearn.strength >= 0 and math.isfinite(c.relearn.strength),
-               "relearn.strength", c.relearn.strength, ">= 0")
-    if c.relearn.prior_rollouts is not None:
-        _check(c.relearn.prior_rollouts >= 2, "relearn.prior_rollouts", c.relearn.prior_rollouts,
-               ">= 2")
-    if c.relearn.weight is not None:
-        _check(0.0 <= c.relearn.weight < 1.0, "relearn.weight", c.relearn.weight, "in [0, 1)")
+    name = str(c.irl.name)
+    if name not in IRL_CHECKS:
+        raise ConfigError(f"irl.name={name} is unknown: expected maxent, deep_maxent, "
+                          "boltzmann or choice")
+    IRL_CHECKS[name](c.irl)
+    rc = c.relearn
+    if rc.get("epsilon") is not None:
+        _check(rc.epsilon >= 0, "relearn.epsilon", rc.epsilon, ">= 0")
+    if rc.get("strength") is not None:
+        _check(rc.strength >= 0 and math.isfinite(rc.strength), "relearn.strength",
+               rc.strength, ">= 0")
+    if rc.get("prior_rollouts") is not None:
+        _check(rc.prior_rollouts >= 2, "relearn.prior_rollouts", rc.prior_rollouts, ">= 2")
+    if rc.get("weight") is not None:
+        _check(0.0 <= rc.weight < 1.0, "relearn.weight", rc.weight, "in [0, 1)")
     if c.risk.upper not in ("max", "none"):
         raise ConfigError(f"risk.upper={c.risk.upper} is unknown: expected max (two-sided "
                           "bounds) or none (only the lower tail is risk)")
@@ -428,13 +644,6 @@ def validate(cfg: DictConfig) -> None:
             raise ConfigError("runner=ray needs Ray: pip install 'tiebreak[ray]'")
     if c.risk.max_rollouts is not None:
         _check(c.risk.max_rollouts >= 1, "risk.max_rollouts", c.risk.max_rollouts, ">= 1")
-    if c.irl.name not in ("maxent", "deep_maxent", "boltzmann", "choice"):
-        raise ConfigError(f"irl.name={c.irl.name} is unknown: expected maxent, deep_maxent, "
-                          "boltzmann or choice")
-    if c.irl.weight_decay is not None:
-        _check(c.irl.weight_decay >= 0, "irl.weight_decay", c.irl.weight_decay, ">= 0")
-    if any(h < 1 for h in c.irl.hidden or []):
-        raise ConfigError(f"irl.hidden={list(c.irl.hidden)} is out of range: widths must be >= 1")
     if not c.personas:
         raise ConfigError("no personas configured: select a personas group or add one")
     for name, p in c.personas.items():

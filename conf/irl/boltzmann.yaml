@@ -1,5 +1,8 @@
 # Boltzmann-rational IRL (Ramachandran & Amir 2007's likelihood): pi(a|s) ∝ exp Q*(s, a) with
 # the hard backup, so nothing is credited that the planner does not collect (docs/method.md).
+defaults:
+  - schema_boltzmann
+  - _self_
 name: boltzmann
 gamma: 1.0          # discount of the backup AND of the feature counts
 tau: 0.01           # temperature of the backup's log-sum-exp (-> 0: the hard max; keeps it smooth)

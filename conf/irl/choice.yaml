@@ -3,6 +3,9 @@
 # consider scored by the lookahead returns of the reward's terms, and the linear reward fitted
 # by the conditional-logit likelihood of the actions taken. Needs a task with a lookahead
 # planner (highway).
+defaults:
+  - schema_choice
+  - _self_
 name: choice
 gamma: 1.0
 iterations: 500     # L-BFGS steps at most per penalty

@@ -1,4 +1,7 @@
 # Linear MaxEnt IRL (Ziebart 2008), exact soft value iteration + visitation; docs/method.md.
+defaults:
+  - schema_maxent
+  - _self_
 name: maxent
 gamma: 1.0          # discount of soft planning AND of the visitation counts
 optimizer: newton   # newton (exact Hessian, BFGS-updated; L-BFGS above 20 features) | lbfgs | adam

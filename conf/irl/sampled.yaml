@@ -1,5 +1,8 @@
 # Sample-based MaxEnt IRL for simulator tasks without a model (highway; docs/method.md):
 # importance-weighted background episodes of epsilon-soft policies, Adam on the linear reward.
+defaults:
+  - schema_sampled
+  - _self_
 name: maxent
 gamma: 1.0
 optimizer: null             # Adam over the importance-weighted objective

@@ -1,4 +1,7 @@
 # Stable-Baselines3 DQN with MlpPolicy (highway), highway-env's documented recipe as default.
+defaults:
+  - schema_dqn
+  - _self_
 name: dqn
 gamma: 0.8
 timesteps: 20000

@@ -1,4 +1,7 @@
 # Tabular Q-learning with epsilon-greedy exploration (thesis: epsilon 0.25, alpha 0.1).
+defaults:
+  - schema_qlearning
+  - _self_
 name: qlearning
 gamma: 1.0          # the evaluated objective is the undiscounted episode return (README)
 episodes: 4000      # at most; it stops as soon as the value gap is within gap_tolerance

@@ -4,5 +4,8 @@
 # Boltzmann-rational IRL is fitted on the kept steps (its likelihood is a product over the
 # demonstrated steps) and the tie-break planner plans for that reward (docs/method.md,
 # "Re-learning methods").
+defaults:
+  - schema_segments
+  - _self_
 name: segments
 epsilon: null     # per decision, as relearn=ties's; null: the task kind's

@@ -118,7 +118,7 @@ def test_parallel_launchers_share_upstream(tmp_path, launcher):
 
 @pytest.mark.parametrize("override, needle", [
     ("risk.percentile=150", "risk.percentile=150"),
-    ("learner.episodes=-1", "learner.episodes=-1"),
+    ("learner.episodes=-1", "learner.episodes does not apply to learner=value_iteration"),
     ("learner.episodes=abc", "learner.episodes"),
     ("env=nope", "env/nope"),
     ("learner.nope=1", "nope"),

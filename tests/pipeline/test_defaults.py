@@ -30,7 +30,7 @@ def test_highway_resolves_the_planner_choice_irl_and_its_own_slack():
     cfg = compose(["env=highway", "scale=smoke"])
     assert (cfg.learner.name, cfg.irl.name, cfg.relearn.name) == ("planner", "choice",
                                                                    "ties")
-    assert cfg.irl.anchor is True and cfg.irl.l2 is None and cfg.irl.lr is None
+    assert cfg.irl.anchor is True and cfg.irl.l2 is None and "lr" not in cfg.irl
     assert cfg.learner.depth == 2  # the learner's smoke preset follows the resolved learner
     assert cfg.resolved["irl"].startswith("choice: no model, a lookahead planner")
     dqn = compose(["env=highway", "scale=smoke", "learner=dqn"])  # no planner: no candidates

@@ -64,11 +64,11 @@ def test_highway_config_errors(tmp_path):
     bad = run_cli("run", "env=highway", "irl=sampled", "irl.absorbing=sink", cwd=tmp_path)
     assert bad.returncode == 2 and "irl.absorbing=sink is unknown" in bad.stderr
     bad = run_cli("run", "env=highway", "irl.rounds=3", cwd=tmp_path)  # the default: choice
-    assert bad.returncode == 2 and "not to irl=choice" in bad.stderr
+    assert bad.returncode == 2 and "irl.rounds does not apply to irl=choice" in bad.stderr
     bad = run_cli("run", "env=highway", "learner=dqn", "irl=choice", cwd=tmp_path)
     assert bad.returncode == 2 and "needs learner=planner" in bad.stderr
     bad = run_cli("run", "env=highway", "irl=deep_maxent", "irl.absorbing=learned", cwd=tmp_path)
-    assert bad.returncode == 2 and "needs irl=sampled" in bad.stderr
+    assert bad.returncode == 2 and "irl.absorbing does not apply to irl=deep_maxent" in bad.stderr
     bad = run_cli("run", "env=highway", "irl=deep_maxent", "irl.rounds=3", cwd=tmp_path)
     assert bad.returncode == 2 and "irl.rounds > 1 needs irl=sampled" in bad.stderr
     bad = run_cli("record-keyboard", cwd=tmp_path)

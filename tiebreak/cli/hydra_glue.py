@@ -28,19 +28,6 @@ def _groups() -> dict[str, list[str]]:
     return out
 
 
-def _option_keys(group: str, option: str) -> set[str] | None:
-    """Keys a built-in group option's file sets (None for a user's own option)."""
-    from importlib import resources
-
-    import yaml
-
-    f = resources.files("tiebreak.conf") / group / f"{option}.yaml"
-    try:
-        return set((yaml.safe_load(f.read_text()) or {}).keys())
-    except (OSError, yaml.YAMLError):
-        return None
-
-
 def _compose(app: Any, overrides: list[str]) -> Any:
     """Every composition failure is a usage error: one line, exit 2 (Hydra can raise
     OSError for an override that reads as a config path, grammar errors, ...)."""
@@ -72,11 +59,6 @@ def _show(cfgs: list[Any], what: str, resolve: bool, app: Any, overrides: list[s
     job = OmegaConf.to_container(OmegaConf.masked_copy(cfg, [k for k in cfg if k != "hydra"]),
                                  resolve=resolve)
     hydra = OmegaConf.to_container(cfg.hydra) if "hydra" in cfg else None  # Hydra's: unresolved
-    choices = OmegaConf.to_container(cfg.hydra.runtime.choices) if "hydra" in cfg else {}
-    for group in ("learner", "irl"):  # the selected option's keys, not every option's
-        own = _option_keys(group, str(choices.get(group, "")))
-        if own is not None:
-            job[group] = {k: v for k, v in job[group].items() if v is not None or k in own}
     node = {"job": job, "hydra": {"hydra": hydra}, "all": {**job, "hydra": hydra}}[what]
     return OmegaConf.to_yaml(OmegaConf.create(node))
 

@@ -431,19 +431,55 @@ def _check_overrides(overrides: Sequence[str]) -> None:
                               "artifacts.root is your home)")
 
 
-def compose_with(app: Any, overrides: Sequence[str]) -> DictConfig:
-    """The composed, validated config of these overrides."""
+_NOT_IN_OPTION = re.compile(r"Key '(\w+)' not in '(\w+)'")
+
+
+def _options_schema_refusal(err: Exception) -> ConfigError | None:
+    """Hydra's "Key 'tau' not in 'MaxEntIRLConfig'" as the line a user can act on: the key
+    does not apply to the chosen option, and which options have it."""
+    from tiebreak.config import OPTION_SCHEMAS
+
+    m = _NOT_IN_OPTION.search(f"{err} {err.__cause__}")
+    if m is None:
+        return None
+    key, schema = m.groups()
+    for group, schemas in OPTION_SCHEMAS.items():
+        chosen = [o for o, s in schemas.items() if s.__name__ == schema and o != "auto"]
+        having = [o for o, s in schemas.items() if o != "auto" and key in s.__dataclass_fields__]
+        if schema == schemas["auto"].__name__:
+            return ConfigError(f"{group}.{key} is not a key of any {group} option")
+        if chosen:
+            where = (f"it is a key of {', '.join(f'{group}={o}' for o in having)}" if having
+                     else f"no {group} option has it")
+            return ConfigError(f"{group}.{key} does not apply to "
+                               f"{' or '.join(f'{group}={o}' for o in chosen)}: {where}")
+    return None
+
+
+def _compose_config(app: Any, overrides: list[str]) -> DictConfig:
+    from hydra.errors import ConfigCompositionException
     from hydra.types import RunMode
 
+    try:
+        return app.compose_config(CONFIG_NAME, overrides, run_mode=RunMode.RUN)
+    except ConfigCompositionException as e:
+        refusal = _options_schema_refusal(e)
+        if refusal is None:
+            raise
+        raise refusal from e
+
+
+def compose_with(app: Any, overrides: Sequence[str]) -> DictConfig:
+    """The composed, validated config of these overrides."""
     _check_overrides(overrides)
     _notice_renamed(overrides)
-    cfg = app.compose_config(CONFIG_NAME, list(overrides), run_mode=RunMode.RUN)
+    cfg = _compose_config(app, list(overrides))
     check_interpolations(cfg)
     _refuse_code(cfg)
     found = resolve_choices(cfg)
     groups = [c.override for c in found if c.composed]
     if groups:  # the method's defaults for this task: composed again with them chosen
-        cfg = app.compose_config(CONFIG_NAME, [*overrides, *groups], run_mode=RunMode.RUN)
+        cfg = _compose_config(app, [*overrides, *groups])
         check_interpolations(cfg)
         _refuse_code(cfg)
     if found:

@@ -103,14 +103,6 @@ def _check_sampled_ranges(cfg: Any, network: bool = False) -> None:
                               "the linear reward)")
 
 
-def _check_choice(cfg: Any) -> None:
-    for key in ("rounds", "absorbing", "background_per_policy", "background_epsilon"):
-        if cfg.irl.get(key) is not None:
-            raise ConfigError(f"irl.{key} applies to the sample-based IRL (irl=sampled "
-                              "or irl=deep_maxent), not to irl=choice, highway's "
-                              "default")
-
-
 def _fit_deep(task: HighwayTask, demos: Episodes, setup: Mapping[str, np.ndarray]
               ) -> Recovered:
     """Deep sample-based MaxEnt IRL: a network reward of the features after every step."""
@@ -234,7 +226,7 @@ def _fit_choice(task: HighwayTask, demos: Episodes, setup: Mapping[str, np.ndarr
 
 HIGHWAY_IRL: Mapping[str, HighwayIRL] = {
     "choice": HighwayIRL(_fit_choice, background=False, model_policy=True,
-                         check=_check_choice, needs_planner=True),
+                         needs_planner=True),
     "maxent": HighwayIRL(_fit_sampled, background=True, check=_check_sampled_ranges,
                          curve=("sample-based MaxEnt IRL: objective", "Adam step")),
     "deep_maxent": HighwayIRL(_fit_deep, background=True,

@@ -501,7 +501,7 @@ class TabularTask(Task):
 
         fits = {("maxent", "zero"): maxent_irl_mdp, ("maxent", "learned"): maxent_irl_absorbing,
                 ("boltzmann", "zero"): boltzmann_irl_mdp}
-        return fits[(str(self.cfg.irl.name), str(self.cfg.irl.absorbing or "zero"))]
+        return fits[(str(self.cfg.irl.name), str(self.cfg.irl.get("absorbing") or "zero"))]
 
     @cached_property
     def optimal_fit(self) -> Any:
