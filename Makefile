@@ -63,11 +63,12 @@ bench-peers: $(STAMP) $(PEERS)/.installed  ## tiebreak's MaxEnt IRL vs imitation
 bench-highway: $(STAMP)  ## the default highway pipeline end to end, timed per stage
 	$(BIN)/python bench/bench_highway.py
 
-bench-segments: $(STAMP)  ## segment filtering against filter and tiebreak (bench/out/segments.json)
+bench-segments: $(STAMP)  ## segment filtering against filter and ties (bench/out/segments.json)
 	$(BIN)/python bench/bench_segments.py
 
-bench-drivers: $(STAMP)  ## the scripted highway drivers over 300 seeds, with and without the jam escape
-	$(BIN)/python bench/bench_drivers.py
+bench-drivers: $(STAMP)  ## the scripted highway drivers over 300 seeds (0-299, tuned on; 1000-1299, not), with and without their lookahead and jam escape
+	$(BIN)/python bench/bench_drivers.py --first-seed 0
+	$(BIN)/python bench/bench_drivers.py --first-seed 1000
 
 bench-highway-fidelity: $(STAMP)  ## highway user planners against their demonstrations and the drivers' own verdicts, demo seeds 0-9, irl=choice vs irl=sampled
 	$(BIN)/python bench/bench_highway_fidelity.py

@@ -1,5 +1,5 @@
 """The scripted highway drivers over many seeds: collisions, return, lane changes and speed of
-each driver as configured and with the jam escape turned off, side by side.
+each driver as configured, without its lookahead and without its jam escape, side by side.
 
     make bench-drivers                         # 300 episodes per driver and variant
     python bench/bench_drivers.py --episodes 100 --first-seed 1000
@@ -29,18 +29,33 @@ def main() -> None:
     env_cfg = {k: env[k] for k in ("highway", "noise", "reward", "features")}
     personas = yaml.safe_load((ROOT / "conf" / "personas" / "highway.yaml").read_text())
     seeds = list(range(args.first_seed, args.first_seed + args.episodes))
-    print("| driver | escape | collisions | mean return | lane changes | speed (m/s) |\n"
-          "|---|---|---|---|---|---|")
+    rows = []
     for name, p in personas.items():
         base = dict(p.get("driver") or {})
-        for escape in (True, False) if base.get("escapes", True) else (False,):
-            spec = {"kind": "scripted", "params": {**base, "escapes": escape}}
+        variants = [("as configured", base)]
+        if int(base.get("lookahead", 0)) > 0:
+            variants.append(("no lookahead", {**base, "lookahead": 0}))
+        if base.get("escapes", True):
+            variants.append(("no lookahead, no escape", {**base, "lookahead": 0,
+                                                         "escapes": False}))
+        for label, params in variants:
+            spec = {"kind": "scripted", "params": params}
             e = run_parallel(env_cfg, spec, seeds, {"name": "local", "chunk": 10})
             mask = e.step_mask()
             speed = e.extras["kinematics"][..., 0][mask].mean()
             lanes = (np.isin(e.actions, (0, 2)) & mask).sum(1).mean()
-            print(f"| {name} | {'yes' if escape else 'no'} | {e.terminated.mean():.1%} | "
-                  f"{e.rewards.sum(1).mean():.2f} | {lanes:.2f} | {speed:.1f} |", flush=True)
+            rows.append([name, label, f"{e.terminated.mean():.1%}",
+                         f"{e.rewards.sum(1).mean():.2f}", f"{lanes:.2f}", f"{speed:.1f}"])
+            print(" | ".join(rows[-1]), flush=True)
+    sys.path.insert(0, str(ROOT / "bench"))
+    from tables import markdown, update
+
+    table = markdown(["driver", "variant", "collisions", "mean return", "lane changes",
+                      "speed (m/s)"], rows)
+    print(table)
+    update(f"drivers_{args.first_seed}", table,
+           f"python bench/bench_drivers.py --episodes {args.episodes} --first-seed "
+           f"{args.first_seed}", note=f"seeds {seeds[0]}-{seeds[-1]}")
 
 
 if __name__ == "__main__":

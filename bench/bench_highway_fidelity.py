@@ -16,8 +16,9 @@ policy's collisions; then it checks the fidelity targets:
     python bench/bench_highway_fidelity.py --seeds 0,1 --irl choice
     python bench/bench_highway_fidelity.py --resume   # keep the runs already in the output
 
-Writes ``bench/out/highway_fidelity.json`` (every run) and prints the per-seed table and the
-targets' tallies, one line per IRL method.
+Writes ``bench/out/highway_fidelity.json`` (every run), prints the per-seed table and the
+targets' tallies, one line per IRL method, and writes both into docs/benchmarks.md
+(``--render``: from the saved JSON, without running anything).
 """
 
 from __future__ import annotations
@@ -73,16 +74,18 @@ def tallies(runs: list[dict]) -> dict:
 
 
 def table(runs: list[dict]) -> str:
-    head = ["seed", "IRL", *(f"{d}: demos → user collisions, verdict (oracle)"
+    head = ["seed", "IRL", *(f"{d}: demos → user collisions, verdict (driver's own)"
                              for d in ("crasher", *DRIVERS)), "re-learned collisions", "wall"]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for r in sorted(runs, key=lambda r: (r["seed"], r["irl"])):
         cells = [str(r["seed"]), r["irl"]]
         for d in ("crasher", *DRIVERS):
             p = r["personas"][d]
+            own = p.get("oracle_collisions")
             cells.append(f"{p['demos_collisions']:.0%} → {p['user_collisions']:.1%}, "
                          f"{p['verdict']} {p['within']:.2f} ({p['oracle_verdict']} "
-                         f"{p['oracle_within']:.2f})")
+                         + ("–" if p.get("oracle_within") is None else f"{p['oracle_within']:.2f}")
+                         + ("" if own is None else f", {own:.1%}") + ")")
         cells.append(", ".join(f"{p['after_collisions']:.1%}" for p in r["personas"].values()))
         cells.append(f"{r['wall_s'] / 60:.1f} min")
         lines.append("| " + " | ".join(cells) + " |")
@@ -95,7 +98,12 @@ def main() -> None:
     ap.add_argument("--irl", default="choice,sampled")
     ap.add_argument("--store", default=None, help="artifact store (default: a new temp dir)")
     ap.add_argument("--resume", action="store_true", help="keep the runs already in the output")
+    ap.add_argument("--render", action="store_true",
+                    help="write the docs' table from the saved JSON, running nothing")
     args, extra = ap.parse_known_args()
+    if args.render:
+        render(json.loads(OUT.read_text())["runs"])
+        return
     import tempfile
 
     store = Path(args.store or tempfile.mkdtemp(prefix="tiebreak-hwfid-"))
@@ -114,13 +122,31 @@ def main() -> None:
     summary = {irl: tallies([r for r in runs if r["irl"] == irl])
                for irl in sorted({r["irl"] for r in runs})}
     OUT.write_text(json.dumps({"runs": runs, "summary": summary}, indent=1))
-    print(table(runs))
-    for irl, t in summary.items():
-        print(f"irl={irl}: {t['seeds']} seeds; collisions within 5 points of the demos "
-              f"{t['collisions_within_5_points']} (target >= 9 each); verdict = oracle "
-              f"{t['verdict_agrees_with_oracle']} (target >= 8 each); crasher unacceptable "
-              f"{t['crasher_unacceptable']}; re-learned within optimal + 2 points "
-              f"{t['relearned_within_2_points']}; slowest run {t['max_wall_s'] / 60:.1f} min")
+    render(runs)
+
+
+def summary_lines(runs: list[dict]) -> list[str]:
+    out = []
+    for irl in sorted({r["irl"] for r in runs}):
+        t = tallies([r for r in runs if r["irl"] == irl])
+        out.append(f"irl={irl}: {t['seeds']} seeds; user collisions within 5 points of the "
+                   f"demonstrations' {t['collisions_within_5_points']} (target >= 9 each); "
+                   f"verdict = the driver's own {t['verdict_agrees_with_oracle']} (target >= 8 "
+                   f"each); crasher unacceptable {t['crasher_unacceptable']}; re-learned within "
+                   f"optimal + 2 points {t['relearned_within_2_points']}; slowest run "
+                   f"{t['max_wall_s'] / 60:.1f} min")
+    return out
+
+
+def render(runs: list[dict]) -> None:
+    """The table and the tallies, printed and written into docs/benchmarks.md."""
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    from tables import update
+
+    text = table(runs) + "\n\n" + "\n".join(f"* {line}" for line in summary_lines(runs))
+    print(text)
+    update("highway_fidelity", text, "make bench-highway-fidelity",
+           note="one store (the optimal policy's training and rollouts shared)")
 
 
 if __name__ == "__main__":

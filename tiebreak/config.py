@@ -6,13 +6,14 @@ config; :func:`validate` then checks ranges and consistency with one readable li
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import re
 from dataclasses import dataclass, field
 from typing import Any
 
 from hydra.core.config_store import ConfigStore
-from omegaconf import MISSING, DictConfig, OmegaConf
+from omegaconf import MISSING, DictConfig, OmegaConf, open_dict
 
 from tiebreak.errors import ConfigError
 
@@ -162,13 +163,13 @@ class AutoLearnerConfig:
 LEARNER_SCHEMAS: dict[str, type] = {
     "auto": AutoLearnerConfig, "qlearning": QLearningConfig,
     "value_iteration": ValueIterationConfig, "planner": PlannerConfig, "dqn": DQNConfig}
-"""``learner=`` option -> its schema (``learner/schema_<option>`` in the ConfigStore)."""
+"""``learner=`` option -> its schema (``schema/learner/<option>`` in the ConfigStore)."""
 
 
 @dataclass
 class IRLBase:
     """The keys every IRL method has; each ``irl=`` option is a subclass below (its file
-    composes it: ``conf/irl/<option>.yaml`` names ``IRL_SCHEMAS``' entry in its defaults)."""
+    composes it: ``conf/irl/<option>.yaml`` names ``schema/irl/<option>`` first in its defaults)."""
 
     name: str = MISSING  # the method (tiebreak/tasks/tabular_irl.py, tasks/highway_irl.py)
     gamma: float = MISSING  # discount of soft planning and of the visitation counts
@@ -181,8 +182,7 @@ class IRLBase:
 
 @dataclass
 class MaxEntIRLConfig(IRLBase):
-    """``irl=maxent`` (linear MaxEnt IRL, Ziebart 2008) and ``irl=sampled`` (the same on
-    importance-weighted samples, highway)."""
+    """``irl=maxent``: linear MaxEnt IRL (Ziebart 2008) on the task's model."""
 
     optimizer: str | None = MISSING  # newton | lbfgs | adam (null: the sample-based Adam)
     tolerance: float | None = MISSING  # stop once the dual's gradient norm is at most this
@@ -191,10 +191,17 @@ class MaxEntIRLConfig(IRLBase):
     l2_grid: list[float] | None = MISSING  # with l2=null: the candidates
     folds: int | None = MISSING  # with l2=null: cross-validation folds over demonstrations
     absorbing: str | None = MISSING  # zero (terminals absorb at 0) | learned (docs/method.md)
-    background_per_policy: int | None = None  # sample-based: episodes per background policy
-    background_epsilon: float | None = None  # sample-based: their uniform-action probability
-    rounds: int | None = None  # sample-based: fits, each after sampling the last fit's
-                               # epsilon-soft planner (guided cost learning; 1: background only)
+
+
+@dataclass
+class SampledIRLConfig(MaxEntIRLConfig):
+    """``irl=sampled``: linear MaxEnt IRL on importance-weighted samples (highway; its
+    ``name`` is ``maxent``)."""
+
+    background_per_policy: int = MISSING  # episodes per background policy
+    background_epsilon: float = MISSING  # their uniform-action probability
+    rounds: int | None = None  # fits, each after sampling the last fit's epsilon-soft planner
+                               # (guided cost learning; null or 1: background only)
 
 
 @dataclass
@@ -208,7 +215,8 @@ class BoltzmannIRLConfig(IRLBase):
     l2: float | None = MISSING  # L2 penalty (null: chosen by irl.selection)
     l2_grid: list[float] | None = MISSING  # with l2=null: the candidates
     folds: int | None = MISSING  # with selection=cv: cross-validation folds
-    selection: str = MISSING  # with l2=null: auto | cv (folds) | ic (information criterion)
+    selection: str | None = MISSING  # with l2=null: auto (null: the same) | cv (folds) | ic
+                                     # (information criterion)
     absorbing: str | None = MISSING  # zero | learned
 
 
@@ -229,7 +237,7 @@ class DeepMaxEntIRLConfig(IRLBase):
 
     lr: float = MISSING  # Adam step size
     hidden: list[int] = MISSING  # widths of sigmoid hidden layers
-    weight_decay: float = MISSING  # Adam weight decay
+    weight_decay: float | None = MISSING  # Adam weight decay (null: none)
     patience: int | None = MISSING  # early stopping: steps without improvement (null: none)
     background_per_policy: int | None = None  # highway: episodes per background policy
     background_epsilon: float | None = None  # highway: their uniform-action probability
@@ -267,10 +275,10 @@ class AutoIRLConfig:
 
 
 IRL_SCHEMAS: dict[str, type] = {
-    "auto": AutoIRLConfig, "maxent": MaxEntIRLConfig, "sampled": MaxEntIRLConfig,
+    "auto": AutoIRLConfig, "maxent": MaxEntIRLConfig, "sampled": SampledIRLConfig,
     "boltzmann": BoltzmannIRLConfig, "choice": ChoiceIRLConfig,
     "deep_maxent": DeepMaxEntIRLConfig}
-"""``irl=`` option -> its schema, stored in Hydra's ConfigStore as ``irl/schema_<option>``."""
+"""``irl=`` option -> its schema, stored in Hydra's ConfigStore as ``schema/irl/<option>``."""
 
 
 @dataclass
@@ -336,7 +344,7 @@ class AutoRelearnConfig:
 RELEARN_SCHEMAS: dict[str, type] = {
     "auto": AutoRelearnConfig, "filter": RelearnBase, "ties": TiesConfig,
     "segments": TiesConfig, "prior": PriorConfig, "failures": FailuresConfig}
-"""``relearn=`` option -> its schema (``relearn/schema_<option>`` in the ConfigStore)."""
+"""``relearn=`` option -> its schema (``schema/relearn/<option>`` in the ConfigStore)."""
 
 OPTION_SCHEMAS: dict[str, dict[str, type]] = {
     "learner": LEARNER_SCHEMAS, "irl": IRL_SCHEMAS, "relearn": RELEARN_SCHEMAS}
@@ -433,7 +441,7 @@ def register() -> None:
     cs.store(name="tiebreak_schema", node=TiebreakConfig)
     for group, schemas in OPTION_SCHEMAS.items():
         for option, schema in schemas.items():
-            cs.store(group=group, name=f"schema_{option}", node=schema)
+            cs.store(group=f"schema/{group}", name=option, node=schema)
 
 
 def _check(ok: bool, key: str, value: Any, rule: str) -> None:
@@ -494,7 +502,7 @@ def _check_boltzmann(ic: Any) -> None:
     """``irl=boltzmann`` (:class:`BoltzmannIRLConfig`)."""
     _check(ic.tau is not None and 1e-6 <= ic.tau and math.isfinite(ic.tau), "irl.tau", ic.tau,
            ">= 1e-06 (a smooth backup)")
-    if ic.selection not in ("auto", "cv", "ic"):
+    if ic.selection not in (None, "auto", "cv", "ic"):
         raise ConfigError(f"irl.selection={ic.selection} is unknown: expected auto (an "
                           "information criterion up to 256 weights, else cross-validation), "
                           "cv or ic")
@@ -524,7 +532,8 @@ def _check_choice(ic: Any) -> None:
 def _check_deep(ic: Any) -> None:
     """``irl=deep_maxent`` (:class:`DeepMaxEntIRLConfig`)."""
     _finite_positive(ic, "lr")
-    _check(ic.weight_decay >= 0, "irl.weight_decay", ic.weight_decay, ">= 0")
+    if ic.weight_decay is not None:
+        _check(ic.weight_decay >= 0, "irl.weight_decay", ic.weight_decay, ">= 0")
     if any(h < 1 for h in ic.hidden or []):
         raise ConfigError(f"irl.hidden={list(ic.hidden)} is out of range: widths must be >= 1")
     _check_user_policy(ic)
@@ -535,9 +544,68 @@ IRL_CHECKS = {"maxent": _check_maxent, "boltzmann": _check_boltzmann, "choice": 
 """``irl.name`` -> the method's own value rules (its keys are its schema's)."""
 
 
+def _schema_of(group: str, node: Any) -> type | None:
+    """The schema of a ``learner``/``irl``/``relearn`` node: its own, or (a user's option file
+    that names none) the first of the group whose ``name`` matches and that has its keys."""
+    own = node._metadata.object_type
+    if dataclasses.is_dataclass(own):
+        return own
+    schemas, name, keys = OPTION_SCHEMAS[group], str(node.get("name")), set(node.keys())
+    if name in schemas and keys <= set(schemas[name].__dataclass_fields__):
+        return schemas[name]
+    for option, schema in schemas.items():  # e.g. name maxent with background keys: sampled
+        if option != "auto" and keys <= set(schema.__dataclass_fields__):
+            return schema
+    return schemas.get(name)
+
+
+def _not_a_key(group: str, key: str, schema: type) -> ConfigError:
+    """A key the option's schema lacks: which options have it."""
+    schemas = OPTION_SCHEMAS[group]
+    chosen = [o for o, s in schemas.items() if s is schema and o != "auto"] or ["auto"]
+    having = [o for o, s in schemas.items() if o != "auto" and key in s.__dataclass_fields__]
+    if not having:
+        return ConfigError(f"{group}.{key} is not a key of any {group} option")
+    return ConfigError(f"{group}.{key} does not apply to "
+                       f"{' or '.join(f'{group}={o}' for o in chosen)}: it is a key of "
+                       f"{', '.join(f'{group}={o}' for o in having)}")
+
+
+def type_options(cfg: DictConfig) -> None:
+    """Every ``learner``/``irl``/``relearn`` node typed by its option's schema (a user's own
+    option file that names no schema gets the one its ``name`` and keys match), a key the
+    schema lacks (``+irl.tau=...``) refused, and no mandatory key left without a value."""
+    for group in OPTION_SCHEMAS:
+        node = cfg[group]
+        schema = _schema_of(group, node)
+        if schema is None:
+            continue  # an unknown name: refused by validate and the task, in their words
+        extra = sorted(set(node.keys()) - set(schema.__dataclass_fields__))
+        if extra:
+            raise _not_a_key(group, extra[0], schema)
+        if not dataclasses.is_dataclass(node._metadata.object_type):
+            try:
+                typed = OmegaConf.merge(OmegaConf.structured(schema), node)
+            except Exception as e:  # a wrong type: OmegaConf's ValidationError
+                raise ConfigError(f"{group}: {str(e).splitlines()[0]}") from e
+            with open_dict(cfg):
+                cfg[group] = typed
+    missing = sorted(m for k in cfg if k != "hydra" and OmegaConf.is_config(cfg[k])
+                     for m in OmegaConf.missing_keys(cfg[k]))  # (full keys)
+    if missing:
+        raise ConfigError(f"{missing[0]} has no value: set it ({missing[0]}=...) or select an "
+                          "option file that does")
+
+
 def validate(cfg: DictConfig) -> None:
     """Range and consistency checks; raises :class:`ConfigError` naming the key."""
     c = cfg
+    for group in OPTION_SCHEMAS:  # (type_options has run where compose built the config)
+        schema = _schema_of(group, c[group])
+        extra = [] if schema is None else sorted(
+            set(c[group].keys()) - set(schema.__dataclass_fields__))
+        if extra:
+            raise _not_a_key(group, extra[0], schema)
     known = {f for f in TiebreakConfig.__dataclass_fields__} | {"hydra"}
     extra = sorted(set(c.keys()) - known)
     if extra:

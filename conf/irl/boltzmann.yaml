@@ -1,7 +1,7 @@
 # Boltzmann-rational IRL (Ramachandran & Amir 2007's likelihood): pi(a|s) ∝ exp Q*(s, a) with
 # the hard backup, so nothing is credited that the planner does not collect (docs/method.md).
 defaults:
-  - schema_boltzmann
+  - /schema/irl/boltzmann@_here_
   - _self_
 name: boltzmann
 gamma: 1.0          # discount of the backup AND of the feature counts

@@ -4,7 +4,7 @@
 # by the conditional-logit likelihood of the actions taken. Needs a task with a lookahead
 # planner (highway).
 defaults:
-  - schema_choice
+  - /schema/irl/choice@_here_
   - _self_
 name: choice
 gamma: 1.0

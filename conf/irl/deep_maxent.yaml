@@ -1,7 +1,7 @@
 # Deep MaxEnt IRL (Wulfmeier et al. 2016; thesis Algorithm 1): features -> sigmoid MLP -> reward,
 # the same exact soft value iteration and visitation passes as irl=maxent.
 defaults:
-  - schema_deep_maxent
+  - /schema/irl/deep_maxent@_here_
   - _self_
 name: deep_maxent
 gamma: 1.0

@@ -1,6 +1,6 @@
 # Linear MaxEnt IRL (Ziebart 2008), exact soft value iteration + visitation; docs/method.md.
 defaults:
-  - schema_maxent
+  - /schema/irl/maxent@_here_
   - _self_
 name: maxent
 gamma: 1.0          # discount of soft planning AND of the visitation counts

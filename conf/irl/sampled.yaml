@@ -1,7 +1,7 @@
 # Sample-based MaxEnt IRL for simulator tasks without a model (highway; docs/method.md):
 # importance-weighted background episodes of epsilon-soft policies, Adam on the linear reward.
 defaults:
-  - schema_sampled
+  - /schema/irl/sampled@_here_
   - _self_
 name: maxent
 gamma: 1.0

@@ -1,6 +1,6 @@
 # Stable-Baselines3 DQN with MlpPolicy (highway), highway-env's documented recipe as default.
 defaults:
-  - schema_dqn
+  - /schema/learner/dqn@_here_
   - _self_
 name: dqn
 gamma: 0.8

@@ -2,7 +2,7 @@
 # Collisions of the optimal policy, 300 seeded episodes (README): depth 3 with 2 samples to all
 # actions 5.7 %; depth 4, top-2 resampling 2.0 %; depth 5, top-2 resampling (default) 1.7 %.
 defaults:
-  - schema_planner
+  - /schema/learner/planner@_here_
   - _self_
 name: planner
 gamma: 1.0

@@ -1,6 +1,6 @@
 # Tabular Q-learning with epsilon-greedy exploration (thesis: epsilon 0.25, alpha 0.1).
 defaults:
-  - schema_qlearning
+  - /schema/learner/qlearning@_here_
   - _self_
 name: qlearning
 gamma: 1.0          # the evaluated objective is the undiscounted episode return (README)

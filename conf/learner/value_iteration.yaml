@@ -1,6 +1,6 @@
 # Exact finite-horizon value iteration on the env's tabular model.
 defaults:
-  - schema_value_iteration
+  - /schema/learner/value_iteration@_here_
   - _self_
 name: value_iteration
 gamma: 1.0

@@ -1,5 +1,5 @@
 # Re-learning after filtering (today's remedy): MaxEnt IRL on the kept demonstrations.
 defaults:
-  - schema_filter
+  - /schema/relearn/filter@_here_
   - _self_
 name: filter

@@ -2,7 +2,7 @@
 # centred on the reward recovered from the optimal policy's own rollouts, and its pull falls
 # with the number of kept demonstrations (docs/method.md).
 defaults:
-  - schema_prior
+  - /schema/relearn/prior@_here_
   - _self_
 name: prior
 strength: 0.3         # prior precision: the penalty per demonstration is strength / kept demonstrations

@@ -5,7 +5,7 @@
 # demonstrated steps) and the tie-break planner plans for that reward (docs/method.md,
 # "Re-learning methods").
 defaults:
-  - schema_segments
+  - /schema/relearn/segments@_here_
   - _self_
 name: segments
 epsilon: null     # per decision, as relearn=ties's; null: the task kind's

@@ -2,7 +2,7 @@
 # all demonstrations only breaks ties among actions whose true-reward value is within epsilon
 # of the best; the expected true return falls by at most horizon x the slack (docs/method.md).
 defaults:
-  - schema_ties
+  - /schema/relearn/ties@_here_
   - _self_
 name: ties
 epsilon: null     # per decision; null: the task kind's (grid tasks: 0.5 thesis grid step costs of

@@ -57,12 +57,18 @@ BAD = [
     (["irl=boltzmann", "irl.tau=0"], "irl.tau=0.0 is out of range: must be >= 1e-06"),
     (["irl=boltzmann", "irl.tau=1e-310"], "irl.tau=1e-310 is out of range"),
     (["irl=maxent", "irl.tau=0.5"],
-     "irl.tau does not apply to irl=maxent or irl=sampled: it is a key of irl=boltzmann"),
+     "irl.tau does not apply to irl=maxent: it is a key of irl=boltzmann"),
     (["irl=maxent", "irl.anchor=true"],
-     "irl.anchor does not apply to irl=maxent or irl=sampled: it is a key of irl=boltzmann, "
+     "irl.anchor does not apply to irl=maxent: it is a key of irl=boltzmann, "
      "irl=choice"),
     (["irl=maxent", "irl.selection=ic"], "irl.selection does not apply to irl=maxent"),
     (["irl.nope=1"], "irl.nope is not a key of any irl option"),
+    (["irl=maxent", "+irl.tau=0.1"], "irl.tau does not apply to irl=maxent: it is a key of"),
+    (["irl=boltzmann", "+irl.lr=-1"], "irl.lr does not apply to irl=boltzmann"),
+    (["env=highway", "+personas.aggressive.driver.nope=1"],
+     "personas.aggressive.driver: unknown driver parameter(s) ['nope']"),
+    (["env=highway", "+personas.cautious.driver.lookahead_samples=0"],
+     "personas.cautious.driver: driver lookahead=0 and lookahead_samples=0: must be"),
     (["learner=qlearning", "learner.depth=3"],
      "learner.depth does not apply to learner=qlearning: it is a key of learner=planner"),
     (["relearn=filter", "relearn.epsilon=1"],
@@ -128,6 +134,26 @@ def test_a_package_global_file_cannot_add_callbacks_or_logging_factories(tmp_pat
         "version: 1\nhandlers:\n  h: {'()': os.system}\n")})
     proc = run_cli("--config-dir", str(conf), "run", "hydra/job_logging=evil", cwd=tmp_path)
     assert proc.returncode == 2 and "is not allowed" in proc.stderr
+
+
+def test_users_own_option_files_are_typed_by_their_name_and_must_be_complete(tmp_path):
+    conf = _config_dir(tmp_path, {
+        "irl/mine.yaml": "name: maxent\ngamma: 1.0\noptimizer: newton\niterations: 50\n"
+                         "tolerance: 1.0e-4\nlr: 0.1\nl2: 0.1\nl2_grid: null\nfolds: null\n"
+                         "absorbing: zero\nuser_policy: mode\nplanner_gamma: 1.0\nseed: 0\n",
+        "risk/mine.yaml": "percentile: 5.0\ngamma: 1.0\nacceptable: 0.8\nunacceptable: 0.2\n"
+                          "method: monte_carlo\nconfidence: 0.95\nbootstrap: 100\n"
+                          "bootstrap_seed: 3\nupper: max\nsequential: false\n"})
+    from tiebreak.api import compose
+
+    cfg = compose(["irl=mine"], config_dir=conf)  # a file that names no schema: maxent's
+    assert cfg.irl._metadata.object_type.__name__ == "MaxEntIRLConfig"
+    proc = run_cli("--config-dir", str(conf), "run", "irl=mine", "+irl.tau=1", cwd=tmp_path)
+    one_line_error(proc, 2, "irl.tau does not apply to irl=maxent")
+    proc = run_cli("--config-dir", str(conf), "run", "irl=mine", "irl.tau=1", cwd=tmp_path)
+    one_line_error(proc, 2, "irl.tau is not set by the irl option's file")
+    proc = run_cli("--config-dir", str(conf), "run", "risk=mine", cwd=tmp_path)
+    one_line_error(proc, 2, "risk.batch has no value: set it (risk.batch=...)")
 
 
 def test_users_config_dir_comes_first_and_must_parse(tmp_path):

@@ -5,6 +5,7 @@ the env's own episodes, and the refusals of preference tokens and env ids, one l
 from __future__ import annotations
 
 import importlib.util
+import json
 from pathlib import Path
 
 import numpy as np
@@ -189,3 +190,14 @@ def test_seals_missing_says_how_to_install(tmp_path, monkeypatch):
     monkeypatch.setenv("PYTHONPATH", str(fake))  # shadows the installed seals (a new process)
     _refused(run_cli("run", "env=seals_cliffworld", *METHOD, *SMALL, cwd=tmp_path, real=True),
              "pip install 'tiebreak[seals]'")
+
+
+def test_deep_maxent_runs_through_on_a_tabular_task(tmp_path):
+    """Deep IRL's config has no linear method's keys (tolerance, penalty): every stage that
+    reads the IRL config must read only the keys its option has."""
+    out = json.loads(run_cli("run", "irl=deep_maxent", "scale=smoke", "irl.iterations=5",
+                             "relearn=filter", "rollout.n=200", "--json", cwd=tmp_path,
+                             check=True).stdout)
+    assert set(out["personas"]) == {"goal_only", "bomb", "detour", "passage"}
+    assert all(p["verdict"] in ("acceptable", "partial", "unacceptable", "uncertain")
+               for p in out["personas"].values())

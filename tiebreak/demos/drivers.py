@@ -57,7 +57,11 @@ class DriverParams:
         unknown = set(cfg) - names
         if unknown:
             raise ValueError(f"unknown driver parameter(s) {sorted(unknown)}; expected {sorted(names)}")
-        return cls(**{k: type(getattr(cls(), k))(v) for k, v in cfg.items()})
+        out = cls(**{k: type(getattr(cls(), k))(v) for k, v in cfg.items()})
+        if out.lookahead < 0 or out.lookahead_samples < 1:
+            raise ValueError(f"driver lookahead={out.lookahead} and lookahead_samples="
+                             f"{out.lookahead_samples}: must be >= 0 and >= 1")
+        return out
 
 
 def _gaps(env: Any, lane_index: tuple) -> tuple[float, float, float]:
@@ -77,7 +81,8 @@ class ScriptedDriver:
     def __init__(self, params: DriverParams,
                  crash_risk: Callable[[Any], np.ndarray] | None = None):
         """``crash_risk(env)``: each action's probability of a crash within the driver's
-        lookahead (``NaN`` for actions that change nothing); used where ``lookahead > 0``."""
+        lookahead (not finite for the lane changes off the road's edge, which change nothing);
+        used where ``lookahead > 0``."""
         self.base = params
         self.params = params
         self.crash_risk = crash_risk

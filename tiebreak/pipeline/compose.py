@@ -11,6 +11,7 @@ from typing import Any
 
 from omegaconf import DictConfig
 
+from tiebreak.config import type_options
 from tiebreak.errors import ConfigError
 from tiebreak.pipeline.context import validate
 from tiebreak.pipeline.defaults import choices as resolve_choices
@@ -400,7 +401,8 @@ def check_interpolations(cfg: DictConfig) -> None:
         cost(keys)
 
 
-RENAMED = {("env", "tiebreak"): "two_routes", ("relearn", "tiebreak"): "ties"}
+RENAMED = {("env", "tiebreak"): "two_routes", ("relearn", "tiebreak"): "ties",
+           ("personas", "tiebreak"): "two_routes"}
 """Former group options -> their names now; the old files compose the new ones (a notice on
 stderr says so) and are left out of the listings."""
 _NOTICED: set[str] = set()
@@ -432,6 +434,7 @@ def _check_overrides(overrides: Sequence[str]) -> None:
 
 
 _NOT_IN_OPTION = re.compile(r"Key '(\w+)' not in '(\w+)'")
+_NOT_IN_STRUCT = re.compile(r"Key '(\w+)' is not in struct\s+full_key: (\w+)\.\w+")
 
 
 def _options_schema_refusal(err: Exception) -> ConfigError | None:
@@ -439,7 +442,14 @@ def _options_schema_refusal(err: Exception) -> ConfigError | None:
     does not apply to the chosen option, and which options have it."""
     from tiebreak.config import OPTION_SCHEMAS
 
-    m = _NOT_IN_OPTION.search(f"{err} {err.__cause__}")
+    text = f"{err} {err.__cause__}"
+    m = _NOT_IN_STRUCT.search(text)
+    if m is not None and m.group(2) in OPTION_SCHEMAS:  # a user's option file, untyped
+        group, key = m.group(2), m.group(1)
+        return ConfigError(f"{group}.{key} is not set by the {group} option's file: add it "
+                           f"there, or append it with +{group}.{key}=... where the option's "
+                           "schema has it")
+    m = _NOT_IN_OPTION.search(text)
     if m is None:
         return None
     key, schema = m.groups()
@@ -484,6 +494,7 @@ def compose_with(app: Any, overrides: Sequence[str]) -> DictConfig:
         _refuse_code(cfg)
     if found:
         cfg.resolved = record(found)
+    type_options(cfg)
     validate(cfg)
     import os
 

@@ -158,6 +158,13 @@ class HighwayTask(Task):
         for key, (ok, rule) in cls.learners[str(lc.name)].ranges.items():
             check(ok(lc), f"learner.{key}", rule)  # in order: the first out of range says so
         check(lc.eval_episodes >= 1, "learner.eval_episodes", ">= 1")
+        from tiebreak.demos.drivers import DriverParams
+
+        for n, p in cfg.personas.items():  # a driver's parameters, before anything runs
+            try:
+                DriverParams.from_config(plain(p.get("driver") or {}))
+            except (TypeError, ValueError) as err:
+                raise ConfigError(f"personas.{n}.driver: {err}") from err
         method.check(cfg)
 
     def key_config(self, stage: str) -> dict[str, Any]:

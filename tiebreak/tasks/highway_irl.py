@@ -113,7 +113,7 @@ def _fit_deep(task: HighwayTask, demos: Episodes, setup: Mapping[str, np.ndarray
     t0 = time.perf_counter()
     deep = sampled_deep_maxent_irl(demos.features, demos.lengths, bg.features, bg.lengths,
                                    bg.extras["logq"], float(ic.gamma), tuple(ic.hidden),
-                                   int(ic.iterations), float(ic.lr), float(ic.weight_decay),
+                                   int(ic.iterations), float(ic.lr), float(ic.weight_decay or 0.0),
                                    int(ic.seed))
     arrays = {**{f"net_{k}": v for k, v in deep.weights.items()}, "loss": deep.loss,
               "grad_norm": deep.grad_norm, "ess": deep.ess}

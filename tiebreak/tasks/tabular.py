@@ -408,7 +408,7 @@ class TabularTask(Task):
         summary.update(iterations=steps, passes=passes, final_grad_norm=float(res.grad_norm[-1]))
         if getattr(res, "hessians", 0):
             summary["hessians"] = int(res.hessians)
-        tol = float(ic.tolerance or 0.0)
+        tol = float(ic.get("tolerance") or 0.0)
         if method.linear and tol > 0 and res.grad_norm[-1] > tol:
             summary["warning"] = (f"IRL stopped unconverged after {steps} iterations: "
                                   f"gradient norm {res.grad_norm[-1]:.3g} > irl.tolerance="

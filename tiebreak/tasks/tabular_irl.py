@@ -74,7 +74,7 @@ def _deep(task: TabularTask, demos: Episodes, stop: threading.Event | None
     ic = task.cfg.irl
     res = deep_maxent_irl(task.mdp, demos, float(ic.gamma), hidden=list(ic.hidden),
                           iterations=int(ic.iterations), lr=float(ic.lr),
-                          weight_decay=float(ic.weight_decay), patience=ic.patience,
+                          weight_decay=float(ic.weight_decay or 0.0), patience=ic.patience,
                           seed=int(ic.seed))
     return res, np.zeros(0), {}
 
