@@ -32,3 +32,13 @@ def test_sweep_finds_the_planted_critical_cost(tmp_path):
     assert abs(res["critical_cost_acceptable"] - expect) < 0.1
     assert res["rows"][0]["verdict"] == "acceptable"
     assert res["rows"][-1]["verdict"] == "unacceptable"
+
+
+def test_the_sweep_key_holds_the_remedy(tmp_path):
+    from tiebreak.pipeline import Context
+    from tiebreak.pipeline.stages import sweep_config
+
+    keys = [sweep_config(Context(compose(["env=two_routes", f"relearn={r}",
+                                          f"artifacts.root={tmp_path}"])))
+            for r in ("ties", "filter")]
+    assert keys[0]["relearn"] != keys[1]["relearn"]

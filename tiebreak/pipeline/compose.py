@@ -11,8 +11,8 @@ from typing import Any
 
 from omegaconf import DictConfig
 
-from tiebreak.config import type_options
 from tiebreak.errors import ConfigError
+from tiebreak.options import type_options
 from tiebreak.pipeline.context import validate
 from tiebreak.pipeline.defaults import choices as resolve_choices
 from tiebreak.pipeline.defaults import record
@@ -440,7 +440,7 @@ _NOT_IN_STRUCT = re.compile(r"Key '(\w+)' is not in struct\s+full_key: (\w+)\.\w
 def _options_schema_refusal(err: Exception) -> ConfigError | None:
     """Hydra's "Key 'tau' not in 'MaxEntIRLConfig'" as the line a user can act on: the key
     does not apply to the chosen option, and which options have it."""
-    from tiebreak.config import OPTION_SCHEMAS
+    from tiebreak.options import OPTION_SCHEMAS
 
     text = f"{err} {err.__cause__}"
     m = _NOT_IN_STRUCT.search(text)

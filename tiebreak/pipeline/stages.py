@@ -182,7 +182,7 @@ def run(cfg: DictConfig) -> Artifact:
 def sweep_config(ctx: Context) -> dict[str, Any]:
     tracked = ctx.cfg.sweep.persona or ctx.personas[0]  # the first in config order by default
     return {**ctx.sub("env", "personas", "demos", "irl", "learner", "risk", "rollout", "sweep",
-                      "seed"), "tracked": tracked}
+                      "relearn", "seed"), "tracked": tracked}
 
 
 def cost_sweep(cfg: DictConfig) -> Artifact:
