@@ -36,8 +36,8 @@ def main() -> None:
         if int(base.get("lookahead", 0)) > 0:
             variants.append(("no lookahead", {**base, "lookahead": 0}))
         if base.get("escapes", True):
-            variants.append(("no lookahead, no escape", {**base, "lookahead": 0,
-                                                         "escapes": False}))
+            variants.append(("no lookahead, no escape" if int(base.get("lookahead", 0)) > 0
+                             else "no escape", {**base, "lookahead": 0, "escapes": False}))
         for label, params in variants:
             spec = {"kind": "scripted", "params": params}
             e = run_parallel(env_cfg, spec, seeds, {"name": "local", "chunk": 10})

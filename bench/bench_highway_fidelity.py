@@ -100,9 +100,10 @@ def main() -> None:
     ap.add_argument("--resume", action="store_true", help="keep the runs already in the output")
     ap.add_argument("--render", action="store_true",
                     help="write the docs' table from the saved JSON, running nothing")
+    ap.add_argument("--note", default="", help="what else a reader of the table must know")
     args, extra = ap.parse_known_args()
     if args.render:
-        render(json.loads(OUT.read_text())["runs"])
+        render(json.loads(OUT.read_text())["runs"], args.note)
         return
     import tempfile
 
@@ -122,7 +123,7 @@ def main() -> None:
     summary = {irl: tallies([r for r in runs if r["irl"] == irl])
                for irl in sorted({r["irl"] for r in runs})}
     OUT.write_text(json.dumps({"runs": runs, "summary": summary}, indent=1))
-    render(runs)
+    render(runs, args.note)
 
 
 def summary_lines(runs: list[dict]) -> list[str]:
@@ -138,7 +139,7 @@ def summary_lines(runs: list[dict]) -> list[str]:
     return out
 
 
-def render(runs: list[dict]) -> None:
+def render(runs: list[dict], note: str = "") -> None:
     """The table and the tallies, printed and written into docs/benchmarks.md."""
     sys.path.insert(0, str(Path(__file__).resolve().parent))
     from tables import update
@@ -146,7 +147,8 @@ def render(runs: list[dict]) -> None:
     text = table(runs) + "\n\n" + "\n".join(f"* {line}" for line in summary_lines(runs))
     print(text)
     update("highway_fidelity", text, "make bench-highway-fidelity",
-           note="one store (the optimal policy's training and rollouts shared)")
+           note="one store (the optimal policy's training and rollouts shared)"
+           + (f"; {note}" if note else ""))
 
 
 if __name__ == "__main__":

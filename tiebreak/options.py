@@ -15,6 +15,20 @@ from omegaconf import MISSING, DictConfig, OmegaConf, open_dict
 from tiebreak.errors import ConfigError
 
 
+def _auto(name: str, doc: str, schemas: list[type]) -> type:
+    """The ``auto`` option's schema: every key of the group's options, untyped and null, so
+    that any of them composes until the defaults pick the option, whose own schema then
+    types them (its keys are written once, in the options' schemas)."""
+    keys: dict[str, None] = {}
+    for schema in schemas:
+        keys.update(dict.fromkeys(f.name for f in dataclasses.fields(schema) if f.name != "name"))
+    cls = dataclasses.make_dataclass(
+        name, [("name", str, dataclasses.field(default=MISSING)),
+               *((k, Any, dataclasses.field(default=None)) for k in keys)])
+    cls.__doc__, cls.__module__ = doc, __name__
+    return cls
+
+
 def check_range(ok: bool, key: str, value: Any, rule: str) -> None:
     if not ok:
         raise ConfigError(f"{key}={value} is out of range: must be {rule}")
@@ -75,38 +89,12 @@ class DQNConfig(LearnerBase):
     eval_episodes: int = MISSING  # seeded evaluation episodes
 
 
-@dataclass
-class AutoLearnerConfig:
-    """``learner=auto``: the placeholder the defaults resolve; any learner's key until then."""
-
-    name: str = MISSING
-    gamma: float | None = None
-    episodes: int | None = None
-    epsilon: float | None = None
-    alpha: float | None = None
-    gap_tolerance: float | None = None
-    check_every: int | None = None
-    allow_gap: bool | None = None
-    depth: int | None = None
-    samples: int | None = None
-    resample_top: int | None = None
-    prune: list[float] | None = None
-    eval_episodes: int | None = None
-    timesteps: int | None = None
-    learning_rate: float | None = None
-    buffer_size: int | None = None
-    learning_starts: int | None = None
-    batch_size: int | None = None
-    train_freq: int | None = None
-    target_update_interval: int | None = None
-    exploration_fraction: float | None = None
-    net_arch: list[int] | None = None
-    checkpoint_freq: int | None = None
-
-
 LEARNER_SCHEMAS: dict[str, type] = {
-    "auto": AutoLearnerConfig, "qlearning": QLearningConfig,
-    "value_iteration": ValueIterationConfig, "planner": PlannerConfig, "dqn": DQNConfig}
+    "qlearning": QLearningConfig, "value_iteration": ValueIterationConfig,
+    "planner": PlannerConfig, "dqn": DQNConfig}
+AutoLearnerConfig = _auto("AutoLearnerConfig", "``learner=auto``: the placeholder the defaults resolve.",
+                          list(LEARNER_SCHEMAS.values()))
+LEARNER_SCHEMAS = {"auto": AutoLearnerConfig, **LEARNER_SCHEMAS}
 """``learner=`` option -> its schema (``schema/learner/<option>`` in the ConfigStore)."""
 
 
@@ -188,40 +176,11 @@ class DeepMaxEntIRLConfig(IRLBase):
     rounds: int | None = None  # highway: 1 (the rounds refit a linear reward)
 
 
-@dataclass
-class AutoIRLConfig:
-    """``irl=auto``: the placeholder the defaults resolve (tiebreak/pipeline/defaults.py) and
-    compose again as the chosen option; it takes any method's key until then, and the chosen
-    method's schema refuses those that do not apply to it."""
-
-    name: str = MISSING
-    gamma: float | None = None
-    iterations: int | None = None
-    planner_gamma: float | None = None
-    seed: int | None = None
-    user_policy: str | None = None
-    optimizer: str | None = None
-    tolerance: float | None = None
-    lr: float | None = None
-    l2: float | None = None
-    l2_grid: list[float] | None = None
-    folds: int | None = None
-    absorbing: str | None = None
-    background_per_policy: int | None = None
-    background_epsilon: float | None = None
-    rounds: int | None = None
-    tau: float | None = None
-    anchor: bool | None = None
-    selection: str | None = None
-    hidden: list[int] | None = None
-    weight_decay: float | None = None
-    patience: int | None = None
-
-
 IRL_SCHEMAS: dict[str, type] = {
-    "auto": AutoIRLConfig, "maxent": MaxEntIRLConfig, "sampled": SampledIRLConfig,
-    "boltzmann": BoltzmannIRLConfig, "choice": ChoiceIRLConfig,
-    "deep_maxent": DeepMaxEntIRLConfig}
+    "maxent": MaxEntIRLConfig, "sampled": SampledIRLConfig, "boltzmann": BoltzmannIRLConfig,
+    "choice": ChoiceIRLConfig, "deep_maxent": DeepMaxEntIRLConfig}
+AutoIRLConfig = _auto("AutoIRLConfig", "``irl=auto``: the placeholder the defaults resolve (tiebreak/pipeline/defaults.py).", list(IRL_SCHEMAS.values()))
+IRL_SCHEMAS = {"auto": AutoIRLConfig, **IRL_SCHEMAS}
 """``irl=`` option -> its schema, stored in Hydra's ConfigStore as ``schema/irl/<option>``."""
 
 
@@ -255,20 +214,12 @@ class FailuresConfig(RelearnBase):
     weight: float = MISSING  # weight c in [0, 1) of the removed demonstrations
 
 
-@dataclass
-class AutoRelearnConfig:
-    """``relearn=auto``: the placeholder the defaults resolve; any method's key until then."""
-
-    name: str = MISSING
-    epsilon: float | None = None
-    strength: float | None = None
-    prior_rollouts: int | None = None
-    weight: float | None = None
-
-
 RELEARN_SCHEMAS: dict[str, type] = {
-    "auto": AutoRelearnConfig, "filter": RelearnBase, "ties": TiesConfig,
-    "segments": TiesConfig, "prior": PriorConfig, "failures": FailuresConfig}
+    "filter": RelearnBase, "ties": TiesConfig, "segments": TiesConfig, "prior": PriorConfig,
+    "failures": FailuresConfig}
+AutoRelearnConfig = _auto("AutoRelearnConfig", "``relearn=auto``: the placeholder the defaults resolve.",
+                          list(RELEARN_SCHEMAS.values()))
+RELEARN_SCHEMAS = {"auto": AutoRelearnConfig, **RELEARN_SCHEMAS}
 """``relearn=`` option -> its schema (``schema/relearn/<option>`` in the ConfigStore)."""
 
 OPTION_SCHEMAS: dict[str, dict[str, type]] = {
