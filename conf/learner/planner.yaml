@@ -1,6 +1,6 @@
 # Lookahead on simulator copies (highway): every first action, then `depth` IDLE decisions.
-# Collisions of the optimal policy, 300 seeded episodes (README): depth 3 with 2 samples to all
-# actions 5.7 %; depth 4, top-2 resampling 2.0 %; depth 5, top-2 resampling (default) 1.7 %.
+# Depth 5 with top-2 resampling is the shallowest setting whose optimal policy stays under the
+# collision target (docs/results.md, "Optimal policy quality").
 defaults:
   - /schema/learner/planner@_here_
   - _self_
