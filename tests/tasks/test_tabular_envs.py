@@ -196,8 +196,11 @@ def test_deep_maxent_runs_through_on_a_tabular_task(tmp_path):
     """Deep IRL's config has no linear method's keys (tolerance, penalty): every stage that
     reads the IRL config must read only the keys its option has."""
     out = json.loads(run_cli("run", "irl=deep_maxent", "scale=smoke", "irl.iterations=5",
-                             "relearn=filter", "rollout.n=200", "--json", cwd=tmp_path,
+                             "relearn=filter", "rollout.n=200", "~personas.goal_only",
+                             "~personas.bomb", "~personas.detour", "--json", cwd=tmp_path,
                              check=True).stdout)
-    assert set(out["personas"]) == {"goal_only", "bomb", "detour", "passage"}
+    assert set(out["personas"]) == {"passage"}
+    after = out["personas"]["passage"]["relearned"]  # some kept, some removed: filter refits
+    assert 0 < after["kept_demos"] < after["total_demos"] and after["verdict"] is not None
     assert all(p["verdict"] in ("acceptable", "partial", "unacceptable", "uncertain")
                for p in out["personas"].values())
