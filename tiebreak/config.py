@@ -15,7 +15,7 @@ from hydra.core.config_store import ConfigStore
 from omegaconf import MISSING, DictConfig, OmegaConf
 
 from tiebreak.errors import ConfigError
-from tiebreak.options import IRL_CHECKS, OPTION_SCHEMAS, check_range, not_a_key, schema_of
+from tiebreak.options import IRL_CHECKS, OPTION_SCHEMAS, check_range, refuse_foreign_keys
 
 
 def plain(node: Any) -> Any:
@@ -207,12 +207,7 @@ def _finite(node: Any, path: str) -> None:
 def validate(cfg: DictConfig) -> None:
     """Range and consistency checks; raises :class:`ConfigError` naming the key."""
     c = cfg
-    for group in OPTION_SCHEMAS:  # (type_options has run where compose built the config)
-        schema = schema_of(group, c[group])
-        extra = [] if schema is None else sorted(
-            set(c[group].keys()) - set(schema.__dataclass_fields__))
-        if extra:
-            raise not_a_key(group, extra[0], schema)
+    refuse_foreign_keys(c)  # (as type_options did where compose built the config)
     known = {f for f in TiebreakConfig.__dataclass_fields__} | {"hydra"}
     extra = sorted(set(c.keys()) - known)
     if extra:

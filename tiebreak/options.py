@@ -333,18 +333,33 @@ def not_a_key(group: str, key: str, schema: type) -> ConfigError:
                        f"{', '.join(f'{group}={o}' for o in having)}")
 
 
+def schema_named(name: str) -> tuple[str, type] | None:
+    """``(group, schema)`` of the option schema whose class is called ``name``."""
+    return next(((g, s) for g, schemas in OPTION_SCHEMAS.items() for s in schemas.values()
+                 if s.__name__ == name), None)
+
+
+def refuse_foreign_keys(cfg: DictConfig) -> None:
+    """A key of a ``learner``/``irl``/``relearn`` node that its option's schema lacks (one
+    appended with ``+``): refused, naming the options that have it."""
+    for group in OPTION_SCHEMAS:
+        schema = schema_of(group, cfg[group])
+        extra = [] if schema is None else sorted(
+            set(cfg[group].keys()) - set(schema.__dataclass_fields__))
+        if extra:
+            raise not_a_key(group, extra[0], schema)
+
+
 def type_options(cfg: DictConfig) -> None:
     """Every ``learner``/``irl``/``relearn`` node typed by its option's schema (a user's own
     option file that names no schema gets the one its ``name`` and keys match), a key the
     schema lacks (``+irl.tau=...``) refused, and no mandatory key left without a value."""
+    refuse_foreign_keys(cfg)
     for group in OPTION_SCHEMAS:
         node = cfg[group]
         schema = schema_of(group, node)
         if schema is None:
             continue  # an unknown name: refused by validate and the task, in their words
-        extra = sorted(set(node.keys()) - set(schema.__dataclass_fields__))
-        if extra:
-            raise not_a_key(group, extra[0], schema)
         if not dataclasses.is_dataclass(node._metadata.object_type):
             try:
                 typed = OmegaConf.merge(OmegaConf.structured(schema), node)

@@ -440,7 +440,7 @@ _NOT_IN_STRUCT = re.compile(r"Key '(\w+)' is not in struct\s+full_key: (\w+)\.\w
 def _options_schema_refusal(err: Exception) -> ConfigError | None:
     """Hydra's "Key 'tau' not in 'MaxEntIRLConfig'" as the line a user can act on: the key
     does not apply to the chosen option, and which options have it."""
-    from tiebreak.options import OPTION_SCHEMAS
+    from tiebreak.options import OPTION_SCHEMAS, not_a_key, schema_named
 
     text = f"{err} {err.__cause__}"
     m = _NOT_IN_STRUCT.search(text)
@@ -452,18 +452,9 @@ def _options_schema_refusal(err: Exception) -> ConfigError | None:
     m = _NOT_IN_OPTION.search(text)
     if m is None:
         return None
-    key, schema = m.groups()
-    for group, schemas in OPTION_SCHEMAS.items():
-        chosen = [o for o, s in schemas.items() if s.__name__ == schema and o != "auto"]
-        having = [o for o, s in schemas.items() if o != "auto" and key in s.__dataclass_fields__]
-        if schema == schemas["auto"].__name__:
-            return ConfigError(f"{group}.{key} is not a key of any {group} option")
-        if chosen:
-            where = (f"it is a key of {', '.join(f'{group}={o}' for o in having)}" if having
-                     else f"no {group} option has it")
-            return ConfigError(f"{group}.{key} does not apply to "
-                               f"{' or '.join(f'{group}={o}' for o in chosen)}: {where}")
-    return None
+    key, name = m.groups()
+    found = schema_named(name)
+    return None if found is None else not_a_key(found[0], key, found[1])
 
 
 def _compose_config(app: Any, overrides: list[str]) -> DictConfig:
