@@ -218,9 +218,14 @@ def _fit_choice(task: HighwayTask, demos: Episodes, setup: Mapping[str, np.ndarr
                "accuracy": res.accuracy, "decisions": res.decisions, "nll": res.nll,
                "final_grad_norm": res.final_grad_max}
     if res.final_grad_max > float(ic.tolerance):
+        # below the cap, L-BFGS stopped because its objective no longer decreased: more
+        # iterations would not move it
+        why = ("raise irl.iterations" if res.iterations >= int(ic.iterations) else
+               "L-BFGS found no further decrease of the objective, so more iterations would "
+               "not help")
         summary["warning"] = (f"IRL stopped unconverged after {res.iterations} iterations: "
                               f"gradient {res.final_grad_max:.3g} > irl.tolerance="
-                              f"{float(ic.tolerance):g}; raise irl.iterations")
+                              f"{float(ic.tolerance):g}; {why}")
     return Recovered(arrays, summary, {"irl_s": time.perf_counter() - t0, "replay_s": t1 - t0})
 
 
