@@ -109,7 +109,7 @@ class IRLBase:
     planner_gamma: float = MISSING  # discount of the user policy's planner
     seed: int = MISSING  # network initialisation and highway background samples
     user_policy: str | None = MISSING  # tabular: mode (of the MaxEnt model) | greedy (hard
-                                       # planner); null where the method has one (choice)
+                                       # planner); choice: model | planner
 
 
 @dataclass
@@ -275,11 +275,16 @@ def _check_boltzmann(ic: Any) -> None:
     _check_user_policy(ic)
 
 
+CHOICE_USER_POLICIES = ("model", "planner")
+"""``irl.user_policy`` of ``irl=choice``: the policy judged as the user's."""
+
+
 def _check_choice(ic: Any) -> None:
     """``irl=choice`` (:class:`ChoiceIRLConfig`)."""
-    if ic.user_policy is not None:
-        raise ConfigError("irl.user_policy does not apply to irl=choice: its user policy is "
-                          "the planner for the fitted reward")
+    if ic.user_policy not in (None, *CHOICE_USER_POLICIES):  # null: the planner (as before)
+        raise ConfigError(f"irl.user_policy={ic.user_policy} is unknown for irl=choice: "
+                          "expected model (the fitted choice model, which samples its "
+                          "candidates' softmax) or planner (the argmax planner for its reward)")
     check_range(ic.tolerance is not None and ic.tolerance >= 0 and math.isfinite(ic.tolerance),
            "irl.tolerance", ic.tolerance, ">= 0")
     if ic.selection not in ("auto", "ic"):

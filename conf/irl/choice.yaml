@@ -15,6 +15,7 @@ anchor: true        # the true reward is a term outside the penalty: the penalty
 l2: null            # L2 penalty on the standardised weights; null: chosen from l2_grid
 l2_grid: [10.0, 1.0, 0.1, 0.01, 0.001]
 selection: ic       # the information criterion (AIC, effective number of parameters)
-user_policy: null   # the user policy is the task's planner for the recovered reward
+user_policy: planner  # planner: the argmax planner for the recovered reward is the user
+                      # policy judged | model: the fitted choice model, a ∝ exp(score(a))
 planner_gamma: 1.0
 seed: 0

@@ -116,3 +116,23 @@ def test_the_task_refuses_demonstrations_it_cannot_replay():
     rec = task.recover(eps, {})
     assert set(rec.arrays) >= {"theta", "true", "lane_change", "loss"}
     assert rec.summary["decisions"] == int(eps.lengths[0])
+
+
+def test_the_user_policy_is_the_fitted_model_or_its_planner():
+    """``irl.user_policy=planner`` (the default) judges the argmax planner for the fitted reward
+    and rolls the fitted choice model out beside it; ``model`` judges the model, which samples
+    the softmax of the planner's scores. The tie-break remedy plans with the recovered reward
+    either way."""
+    from tiebreak.api import compose
+    from tiebreak.tasks.highway import HighwayTask, relearn_ties
+
+    rec = {"theta": np.zeros(9), "true": np.ones(1), "lane_change": -np.ones(1)}
+    model = HighwayTask(compose(["env=highway", "scale=smoke", "irl.user_policy=model"]))
+    planner = HighwayTask(compose(["env=highway", "scale=smoke"]))
+    assert model.user_policy(rec) == {**planner.user_policy(rec), "rationality": 1.0}
+    assert model.model_policy(rec) is None
+    assert planner.model_policy(rec) == model.user_policy(rec)
+    assert planner.user_policy(rec)["reward"]["lane_change"] == -1.0
+    for task in (model, planner):
+        spec, _ = relearn_ties(task, task.cfg.relearn, rec, None, {}, None)
+        assert "rationality" not in spec and spec["ties"]["epsilon"] > 0

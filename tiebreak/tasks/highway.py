@@ -67,7 +67,7 @@ def relearn_ties(task: Any, method: DictConfig, user: Mapping[str, np.ndarray],
     demonstrations) choosing only among first actions whose true-reward lookahead score is
     within ``relearn.epsilon`` of the best (:class:`TieBreakPlanner`)."""
     eps = float(method.epsilon if method.epsilon is not None else task.relearn_epsilon)
-    spec = {**task.user_policy(user), "ties": {"epsilon": eps}}
+    spec = {**task.planner_spec(reward_spec(user)), "ties": {"epsilon": eps}}
     return spec, Recovered({"loss": np.zeros(1), "grad_norm": np.zeros(1)}, {"epsilon": eps})
 
 
@@ -350,14 +350,27 @@ class HighwayTask(Task):
         return self.irl_methods[str(self.cfg.irl.name)]
 
     def user_policy(self, recovered: Mapping[str, np.ndarray]) -> dict[str, Any]:
+        """The planner for the recovered reward, or with ``irl=choice`` and
+        ``irl.user_policy=model`` (its default) the fitted choice model itself."""
+        if self._judges_model:
+            return self._model(recovered)
         return self.planner_spec(reward_spec(recovered))
 
+    @property
+    def _judges_model(self) -> bool:
+        return self.irl_method.model_policy and self.cfg.irl.get("user_policy") == "model"
+
+    def _model(self, recovered: Mapping[str, np.ndarray]) -> dict[str, Any]:
+        """The fitted choice model, ``P(a) ∝ exp(score(a))`` over the planner's candidates
+        (its rationality is the scale of the weights)."""
+        return {**self.planner_spec(reward_spec(recovered)), "rationality": 1.0}
+
     def model_policy(self, recovered: Mapping[str, np.ndarray]) -> dict[str, Any] | None:
-        """``irl=choice``: the fitted choice model itself, ``P(a) ∝ exp(score(a))`` over the
-        planner's candidates (its rationality is the scale of the weights)."""
-        if not self.irl_method.model_policy:
+        """``irl=choice`` with the planner as the user policy: the fitted choice model, rolled
+        out beside it (None where the model is itself the user policy)."""
+        if not self.irl_method.model_policy or self._judges_model:
             return None
-        return {**self.user_policy(recovered), "rationality": 1.0}
+        return self._model(recovered)
 
     def preference_returns(self, user: Mapping[str, np.ndarray], episodes: Episodes
                            ) -> np.ndarray | None:
