@@ -176,9 +176,19 @@ class DeepMaxEntIRLConfig(IRLBase):
     rounds: int | None = None  # highway: 1 (the rounds refit a linear reward)
 
 
+@dataclass
+class DeepChoiceIRLConfig(IRLBase):
+    """``irl=deep_choice``: the choice model with a network reward of the raw observables."""
+
+    lr: float = MISSING  # Adam step size
+    hidden: list[int] = MISSING  # widths of sigmoid hidden layers
+    weight_decay: float | None = MISSING  # on the network's weights (null: none)
+
+
 IRL_SCHEMAS: dict[str, type] = {
     "maxent": MaxEntIRLConfig, "sampled": SampledIRLConfig, "boltzmann": BoltzmannIRLConfig,
-    "choice": ChoiceIRLConfig, "deep_maxent": DeepMaxEntIRLConfig}
+    "choice": ChoiceIRLConfig, "deep_maxent": DeepMaxEntIRLConfig,
+    "deep_choice": DeepChoiceIRLConfig}
 AutoIRLConfig = _auto("AutoIRLConfig", "``irl=auto``: the placeholder the defaults resolve (tiebreak/pipeline/defaults.py).", list(IRL_SCHEMAS.values()))
 IRL_SCHEMAS = {"auto": AutoIRLConfig, **IRL_SCHEMAS}
 """``irl=`` option -> its schema, stored in Hydra's ConfigStore as ``schema/irl/<option>``."""
@@ -296,18 +306,31 @@ def _check_choice(ic: Any) -> None:
                           "non-empty irl.l2_grid (or set irl.l2)")
 
 
-def _check_deep(ic: Any) -> None:
-    """``irl=deep_maxent`` (:class:`DeepMaxEntIRLConfig`)."""
+def _check_network(ic: Any) -> None:
     _finite_positive(ic, "lr")
     if ic.weight_decay is not None:
         check_range(ic.weight_decay >= 0, "irl.weight_decay", ic.weight_decay, ">= 0")
     if any(h < 1 for h in ic.hidden or []):
         raise ConfigError(f"irl.hidden={list(ic.hidden)} is out of range: widths must be >= 1")
+
+
+def _check_deep(ic: Any) -> None:
+    """``irl=deep_maxent`` (:class:`DeepMaxEntIRLConfig`)."""
+    _check_network(ic)
     _check_user_policy(ic)
 
 
+def _check_deep_choice(ic: Any) -> None:
+    """``irl=deep_choice`` (:class:`DeepChoiceIRLConfig`)."""
+    _check_network(ic)
+    check_range(ic.iterations >= 1, "irl.iterations", ic.iterations, ">= 1")
+    if ic.user_policy not in (None, *CHOICE_USER_POLICIES):
+        raise ConfigError(f"irl.user_policy={ic.user_policy} is unknown for irl=deep_choice: "
+                          "expected model or planner")
+
+
 IRL_CHECKS = {"maxent": _check_maxent, "boltzmann": _check_boltzmann, "choice": _check_choice,
-              "deep_maxent": _check_deep}
+              "deep_maxent": _check_deep, "deep_choice": _check_deep_choice}
 """``irl.name`` -> the method's own value rules (its keys are its schema's)."""
 
 

@@ -79,6 +79,8 @@ BAD = [
     (["env=highway", "irl.optimizer=adam"], "irl.optimizer does not apply to irl=choice"),
     (["env=highway", "irl.folds=5"], "irl.folds does not apply to irl=choice"),
     (["env=highway", "irl.user_policy=greedy"], "irl.user_policy=greedy is unknown for irl=choice"),
+    (["env=highway", "irl=deep_choice", "irl.hidden=[0]"], "irl.hidden=[0] is out of range"),
+    (["irl=deep_choice"], "irl=deep_choice fits a choice model over a lookahead planner"),
     (["env=highway", "irl.tolerance=null"], "field 'irl.tolerance' is not Optional"),
     (["env=highway", "irl.l2_grid=[]"], "irl.l2=null chooses the penalty from irl.l2_grid"),
     (["irl=boltzmann", "irl.selection=aic"], "irl.selection=aic is unknown: expected auto"),

@@ -12,6 +12,7 @@ from tiebreak.envs.highway import (
     features,
     features_batch,
     make_highway_env,
+    raw_observables,
     true_reward_terms,
     true_terms_batch,
 )
@@ -31,7 +32,11 @@ def _rewards():
             "linear": reward_fn({"kind": "linear", "theta": THETA}, {}),
             "absorbing": reward_fn({"kind": "linear", "theta": THETA, "absorbing": -2.0}, {}),
             "network": reward_fn({"kind": "network",
-                                  "weights": {k: v.tolist() for k, v in net.items()}}, {})}
+                                  "weights": {k: v.tolist() for k, v in net.items()}}, {}),
+            "raw_network": reward_fn({"kind": "network", "inputs": "raw", "true": 0.5,
+                                      "lane_change": -0.3, "weights": {
+                                          **{k: v.tolist() for k, v in net.items()},
+                                          "w0": rng.normal(size=(4, 11)).tolist()}}, {})}
 
 
 def _states(env, seeds, steps, rng):
@@ -57,7 +62,8 @@ DENSE = {"highway": {"vehicles_count": 40, "vehicles_density": 2.5, "compiled_si
 
 
 @pytest.mark.parametrize(("kind", "cfg"), [("true", PY), ("linear", PY), ("network", PY),
-                                           ("absorbing", DENSE), ("true", DENSE)])
+                                           ("raw_network", PY), ("absorbing", DENSE),
+                                           ("true", DENSE)])
 def test_batched_lookahead_scores_equal_the_deep_copies(kind, cfg):
     fn = _rewards()[kind]
     env = make_highway_env(cfg)
@@ -125,6 +131,7 @@ def test_crashing_copies_equal_the_deep_copies():
                 assert np.allclose(true_terms_batch(raw[c, d], np.array(act)),
                                    [terms[k] for k in REWARD_TERMS], atol=1e-9)
                 assert np.allclose(features_batch(raw[c, d]), features(sim), atol=1e-9)
+                assert np.allclose(raw[c, d], raw_observables(sim), atol=1e-9, equal_nan=True)
                 act = 3
                 if sim.vehicle.crashed:
                     break

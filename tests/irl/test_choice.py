@@ -136,3 +136,64 @@ def test_the_user_policy_is_the_fitted_model_or_its_planner():
     for task in (model, planner):
         spec, _ = relearn_ties(task, task.cfg.relearn, rec, None, {}, None)
         assert "rationality" not in spec and spec["ties"]["epsilon"] > 0
+
+
+def test_the_network_planners_score_is_the_deep_choice_models_score():
+    """``irl=deep_choice``: the planner of a network reward (plus the true reward and the
+    lane-change indicator) scores each first action ``theta · Phi(a) + sum w · g(x)`` over the
+    lookahead steps :meth:`candidate_steps` returns, on the same noise sample."""
+    from tiebreak.envs.highway import make_highway_env, observation_inputs
+    from tiebreak.irl.sampled import mlp_reward
+    from tiebreak.learners.planner import LookaheadPlanner
+    from tiebreak.tasks.highway_episodes import (
+        DEEP_CHOICE_COLUMNS,
+        _choice_fns,
+        leaf_bonus,
+        reward_fn,
+    )
+
+    cfg = {"highway": {"vehicles_count": 12, "duration": 12}}
+    env = make_highway_env(cfg)
+    env.reset(seed=4)
+    rng = np.random.default_rng(0)
+    net = {"w0": rng.normal(size=(6, 11)), "b0": rng.normal(size=6),
+           "w1": rng.normal(size=(1, 6)), "b1": rng.normal(size=1)}
+    spec = {"kind": "network", "inputs": "raw", "true": 0.8, "lane_change": -1.2,
+            "weights": {k: v.tolist() for k, v in net.items()}}
+    fns, bonuses = _choice_fns(cfg, DEEP_CHOICE_COLUMNS)
+    for t in range(4):
+        plain = LookaheadPlanner(reward_fn(spec, cfg), depth=3, samples=1,
+                                 leaf_bonus=leaf_bonus(spec, cfg), seed=t)
+        cand = LookaheadPlanner(fns[0], depth=3, samples=1, seed=t)
+        scores = plain.scores(env)
+        got = cand.candidate_steps(env, fns, bonuses)
+        ok = np.isfinite(scores)
+        np.testing.assert_array_equal(ok, np.isfinite(got["phi"][:, 0]))
+        g = mlp_reward(net, observation_inputs(got["raw"][ok]))  # [A, S, D]
+        model = got["phi"][ok] @ [0.8, -1.2] + (got["weight"][ok] * g).sum((-1, -2))
+        np.testing.assert_allclose(model, scores[ok], rtol=1e-9, atol=1e-9)
+        env.step(int(np.argmax(scores)))
+
+
+def test_deep_choice_fits_the_choices_of_a_network_planner():
+    """Choices sampled from the softmax of a known network reward's scores: the fitted network
+    choice model explains them better than the true-reward chooser it starts from."""
+    from tiebreak.irl.choice_deep import deep_choice_irl
+
+    rng = np.random.default_rng(1)
+    M, A, S, D, F = 400, 4, 1, 3, 5
+    x = rng.uniform(size=(M, A, S, D, F))
+    w = np.ones((M, A, S, D))
+    phi = rng.normal(size=(M, A, 2))
+    g = 3.0 * x[..., 0] - 2.0 * x[..., 1] ** 2  # the preference: a reward of the inputs
+    score = phi @ [1.0, 0.5] + (w * g).sum((-1, -2))
+    p = np.exp(score - score.max(1, keepdims=True))
+    chosen = np.array([rng.choice(A, p=q / q.sum()) for q in p])
+    res = deep_choice_irl(phi[None], x[None], w[None], chosen[None], 1, (8,), 300, 0.05, 0.0)
+    start = deep_choice_irl(phi[None], x[None], w[None], chosen[None], 1, (8,), 1, 1e-9, 0.0)
+    assert res.decisions == M and res.loss[-1] < 0.8 * start.loss[0]
+    assert res.accuracy > 0.5 and abs(res.theta[1] - 0.5) < 0.3
+    with pytest.raises(ValueError, match="not among the planner's candidates"):
+        bad = phi.copy()
+        bad[0, chosen[0]] = np.nan
+        deep_choice_irl(bad[None], x[None], w[None], chosen[None], 1, (8,), 1)

@@ -68,6 +68,8 @@ __all__ = [
     "TrueRewardWrapper",
     "features",
     "features_batch",
+    "observation_inputs",
+    "raw_observables",
     "lane_gaps",
     "make_highway_env",
     "true_reward_terms",
@@ -358,6 +360,37 @@ def features(env: gym.Env, params: Mapping | None = None) -> np.ndarray:
     phi_speed = max(1.0 - outside / p["speed_decay"], 0.0)
     phi_heading = 1.0 - min(abs(_heading_error(u)) / p["max_heading"], 1.0)
     return np.concatenate([phi_gap.ravel(), [phi_speed, phi_heading, float(ego.crashed)]])
+
+
+def raw_observables(env: gym.Env) -> np.ndarray:
+    """The raw observables of the current state, ``[N_RAW]`` named by
+    :data:`tiebreak.envs.lookahead_kernel.RAW_NAMES` (what the compiled lookahead returns after
+    each decision): every lane's gaps ahead and behind [m] (``inf``: none, NaN: a lane the road
+    lacks), the gap ahead in the ego's lane [m], forward and plain speed [m/s], heading error
+    [rad], crashed."""
+    u = env.unwrapped
+    ego = u.vehicle
+    g = lane_gaps(u)
+    gaps = np.full((N_LANES, 2), np.nan)
+    gaps[: min(len(g), N_LANES)] = g[:N_LANES]
+    return np.array([*gaps.ravel(), g[ego.lane_index[2], 0], ego.speed * np.cos(ego.heading),
+                     ego.speed, _heading_error(u), float(ego.crashed)])
+
+
+def observation_inputs(raw: np.ndarray, params: Mapping | None = None) -> np.ndarray:
+    """The inputs of a reward network of raw observables (``irl=deep_choice``): ``[..., N_RAW]``
+    -> ``[..., N_RAW]``, gaps ``min(gap, max_gap) / max_gap`` (0 for a lane the road lacks),
+    speeds over the top of ``features.speed_range``, the heading error over ``max_heading``,
+    crashed as it is: each of order 1, none shaped by hand beyond its scale."""
+    p = {**DEFAULT_CONFIG["features"], **_plain(params or {})}
+    raw = np.asarray(raw, float)
+    k = lookahead_kernel
+    gaps = raw[..., k.R_GAPS:k.R_AHEAD + 1]
+    gaps = np.where(np.isnan(gaps), 0.0, np.minimum(gaps, p["max_gap"]) / p["max_gap"])
+    top = float(p["speed_range"][1])
+    return np.concatenate([gaps, raw[..., k.R_VFWD:k.R_SPEED + 1] / top,
+                           raw[..., k.R_HEADING, None] / p["max_heading"],
+                           raw[..., k.R_CRASHED, None]], axis=-1)
 
 
 # ----------------------------------------------------------------------------- true reward

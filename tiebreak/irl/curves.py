@@ -13,6 +13,7 @@ CURVES: Mapping[str, tuple[str, str | Mapping[str, str]]] = {
                   "L-BFGS iteration"),
     "choice": ("choice-model IRL: penalised negative log-likelihood", "L-BFGS iteration"),
     "deep_maxent": ("deep MaxEnt IRL: negative log-likelihood", "Adam step"),
+    "deep_choice": ("network choice-model IRL: negative log-likelihood", "Adam step"),
 }
 """``irl.name`` -> (objective, step or ``irl.optimizer`` -> step)."""
 

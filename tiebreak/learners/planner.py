@@ -216,6 +216,53 @@ class LookaheadPlanner:
         out[actions] = (total / self.samples).T
         return out
 
+    def candidate_steps(self, env: Any, fns: list[Any], bonuses: list[float]
+                        ) -> dict[str, np.ndarray] | None:
+        """:meth:`candidate_returns` of ``fns`` together with, for every candidate and noise
+        sample, the raw observables after each lookahead decision (``raw`` ``[n_actions,
+        samples, depth + 1, N_RAW]``) and the weight each step's reward has in the return
+        (``weight``, same shape without the last axis: the discount, the leaf's held steps on
+        the last, 0 after a crash), so that any reward ``r`` of the raw observables scores a
+        candidate ``mean_samples sum_steps weight · r(raw)``: what a choice model with a network
+        reward fits. NaN for the no-ops; ``None`` where the compiled lookahead does not apply."""
+        skip = self._no_ops(env)
+        actions = [a for a in range(self.n_actions) if a not in skip]
+        D = self.depth + 1
+        seen: list[np.ndarray] = []
+
+        def record(raw: np.ndarray, _actions: np.ndarray) -> np.ndarray:
+            seen.append(np.array(raw))
+            return np.zeros(raw.shape[:2])
+
+        def unit(j: int) -> Any:
+            def fn(env: Any, action: int) -> float:  # never called: the batch path applies
+                raise NotImplementedError
+
+            fn.batch = lambda raw, _a: np.broadcast_to(np.eye(D)[j], raw.shape[:2])
+            return fn
+
+        record_fn = unit(0)
+        record_fn.batch = record
+        probe = [*fns, record_fn, *(unit(j) for j in range(D))]
+        probe_bonuses = [*bonuses, 0.0, *([0.0] * D)]
+        total = np.zeros((len(fns), len(actions)))
+        raws, weights = [], []
+        for _k in range(self.samples):
+            seen.clear()
+            batch = self._batch_returns(env, actions, probe, probe_bonuses)
+            if batch is None:
+                return None
+            total += batch[:len(fns)]
+            raws.append(seen[0])
+            weights.append(batch[len(fns) + 1:].T)  # [len(actions), D]
+        out = {"phi": np.full((self.n_actions, len(fns)), np.nan),
+               "raw": np.full((self.n_actions, self.samples, D, seen[0].shape[-1]), np.nan),
+               "weight": np.full((self.n_actions, self.samples, D), np.nan)}
+        out["phi"][actions] = (total / self.samples).T
+        out["raw"][actions] = np.stack(raws, axis=1)
+        out["weight"][actions] = np.stack(weights, axis=1)
+        return out
+
     @staticmethod
     def _no_ops(env: Any) -> list[int]:
         """Lane changes off the edge of the road (highway-env keeps the lane: same as IDLE)."""

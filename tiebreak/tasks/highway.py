@@ -378,6 +378,8 @@ class HighwayTask(Task):
         after every step (what the user's planner maximises), summed over the episode."""
         from tiebreak.irl.sampled import mlp_reward
 
+        if "raw_inputs" in user:  # irl=deep_choice: episodes keep no raw observables
+            return None
         phi = episodes.features[:, 1:]  # [N, T, F]: after each step
         if "theta" in user:
             r = phi @ np.asarray(user["theta"], float)

@@ -135,8 +135,7 @@ def leaf_bonus(spec: Mapping[str, Any], env_cfg: Mapping[str, Any]) -> float:
     true reward, scaled by its weight in a linear reward that includes it (``"true"``)."""
     from tiebreak.envs.highway import resolve_config
 
-    weight = 1.0 if spec["kind"] == "true" else float(spec.get("true", 0.0)) if (
-        spec["kind"] == "linear") else 0.0
+    weight = 1.0 if spec["kind"] == "true" else float(spec.get("true", 0.0))
     return weight * float(resolve_config(env_cfg)["reward"]["completion"]) if weight else 0.0
 
 
@@ -173,20 +172,8 @@ def reward_fn(spec: Mapping[str, Any], env_cfg: Mapping[str, Any]) -> Callable[[
 
         true.batch = true_batch
         return true
-    if spec["kind"] == "network":  # deep IRL reward: a small MLP on the features
-        from tiebreak.irl.sampled import mlp_reward
-
-        weights = {k: np.asarray(v, float) for k, v in spec["weights"].items()}
-
-        def network(env: Any, action: int) -> float:
-            return float(mlp_reward(weights, features(env, cfg["features"])[None, :])[0])
-
-        def network_batch(raw: np.ndarray, actions: np.ndarray) -> np.ndarray:
-            phi = features_batch(raw, cfg["features"])
-            return mlp_reward(weights, phi.reshape(-1, phi.shape[-1])).reshape(phi.shape[:-1])
-
-        network.batch = network_batch
-        return network
+    if spec["kind"] == "network":
+        return _network(spec, env_cfg)
     theta = np.asarray(spec["theta"], float)
     w_true, w_lane = float(spec.get("true", 0.0)), float(spec.get("lane_change", 0.0))
     true = reward_fn({"kind": "true"}, env_cfg) if w_true else None
@@ -207,6 +194,53 @@ def reward_fn(spec: Mapping[str, Any], env_cfg: Mapping[str, Any]) -> Callable[[
     if "absorbing" in spec:  # the planner scores the steps after a crash with this reward
         linear.absorbing = float(spec["absorbing"])
     return linear
+
+
+def _network(spec: Mapping[str, Any], env_cfg: Mapping[str, Any]) -> Callable[[Any, int], float]:
+    """A network reward: a small MLP of the features φ (deep MaxEnt IRL) or, with ``"inputs":
+    "raw"`` (``irl=deep_choice``), of the raw observables, plus ``true`` times the true reward
+    and ``lane_change`` times the lane-change indicator where the spec has them."""
+    from tiebreak.envs.highway import (
+        features,
+        features_batch,
+        observation_inputs,
+        raw_observables,
+        resolve_config,
+    )
+    from tiebreak.irl.sampled import mlp_reward
+
+    fp = resolve_config(env_cfg)["features"]
+    weights = {k: np.asarray(v, float) for k, v in spec["weights"].items()}
+    if spec.get("inputs", "features") == "raw":
+        def inputs(env: Any) -> np.ndarray:
+            return observation_inputs(raw_observables(env), fp)
+
+        def inputs_batch(raw: np.ndarray) -> np.ndarray:
+            return observation_inputs(raw, fp)
+    else:
+        def inputs(env: Any) -> np.ndarray:
+            return features(env, fp)
+
+        def inputs_batch(raw: np.ndarray) -> np.ndarray:
+            return features_batch(raw, fp)
+    w_true, w_lane = float(spec.get("true", 0.0)), float(spec.get("lane_change", 0.0))
+    true = reward_fn({"kind": "true"}, env_cfg) if w_true else None
+
+    def network(env: Any, action: int) -> float:
+        r = float(mlp_reward(weights, inputs(env)[None, :])[0])
+        if w_lane:
+            r += w_lane * float(action in LANE_CHANGES)
+        return r + (w_true * true(env, action) if true is not None else 0.0)
+
+    def network_batch(raw: np.ndarray, actions: np.ndarray) -> np.ndarray:
+        x = inputs_batch(raw)
+        r = mlp_reward(weights, x.reshape(-1, x.shape[-1])).reshape(x.shape[:-1])
+        if w_lane:
+            r = r + w_lane * np.isin(actions, LANE_CHANGES)
+        return r + (w_true * true.batch(raw, actions) if true is not None else 0.0)
+
+    network.batch = network_batch
+    return network
 
 
 def run_episodes(env_cfg: Mapping[str, Any], spec: Mapping[str, Any], seeds: Sequence[int],
@@ -289,15 +323,23 @@ def choice_columns() -> tuple[str, ...]:
     return ("true", *FEATURE_NAMES, "lane_change")
 
 
-def _choice_fns(env_cfg: Mapping[str, Any]) -> tuple[list[Any], list[float]]:
-    """One reward per :func:`choice_columns` entry and the leaf bonus of each."""
+DEEP_CHOICE_COLUMNS = ("true", "lane_change")
+"""The linear columns of the network choice model (``irl=deep_choice``), beside its network."""
+
+
+def _choice_fns(env_cfg: Mapping[str, Any], columns: Sequence[str] | None = None
+                ) -> tuple[list[Any], list[float]]:
+    """One reward per :func:`choice_columns` entry (or per entry of ``columns``, a subset) and
+    the leaf bonus of each."""
     from tiebreak.envs.highway import FEATURE_NAMES
 
     F = len(FEATURE_NAMES)
-    specs = [{"kind": "true"}, *({"kind": "linear", "theta": np.eye(F)[k].tolist()}
-                                 for k in range(F)),
-             {"kind": "linear", "theta": [0.0] * F, "lane_change": 1.0}]
-    return [reward_fn(s, env_cfg) for s in specs], [leaf_bonus(s, env_cfg) for s in specs]
+    specs = {"true": {"kind": "true"},
+             **{n: {"kind": "linear", "theta": np.eye(F)[k].tolist()}
+                for k, n in enumerate(FEATURE_NAMES)},
+             "lane_change": {"kind": "linear", "theta": [0.0] * F, "lane_change": 1.0}}
+    chosen = [specs[c] for c in (columns or choice_columns())]
+    return [reward_fn(s, env_cfg) for s in chosen], [leaf_bonus(s, env_cfg) for s in chosen]
 
 
 class ReplayError(ValueError):
@@ -307,7 +349,8 @@ class ReplayError(ValueError):
 
 def candidate_features(env_cfg: Mapping[str, Any], planner: Mapping[str, Any],
                        seeds: Sequence[int], actions: np.ndarray, lengths: np.ndarray,
-                       recorded: np.ndarray | None = None) -> dict[str, np.ndarray]:
+                       recorded: np.ndarray | None = None, steps: bool = False
+                       ) -> dict[str, np.ndarray]:
     """Replay each episode (reset seed, its actions) and, at every decision, the planner's
     lookahead return of every candidate first action under each reward of
     :func:`choice_columns` (:meth:`~tiebreak.learners.planner.LookaheadPlanner.candidate_returns`,
@@ -317,19 +360,27 @@ def candidate_features(env_cfg: Mapping[str, Any], planner: Mapping[str, Any],
 
     ``recorded``: the episodes' ``[N, T+1, F]`` features; a replay that leaves them, or ends
     before the episode did, raises :class:`ReplayError` (another env config, or an episode that
-    is not this simulator's)."""
+    is not this simulator's).
+
+    ``steps`` (``irl=deep_choice``): ``phi`` holds the :data:`DEEP_CHOICE_COLUMNS` only, and
+    ``raw`` ``[N, T, A, samples, depth + 1, N_RAW]`` and ``weight`` (the same without the last
+    axis) every candidate's lookahead steps
+    (:meth:`~tiebreak.learners.planner.LookaheadPlanner.candidate_steps`)."""
     from tiebreak.envs.highway import make_highway_env
+    from tiebreak.envs.lookahead_kernel import N_RAW
     from tiebreak.learners.planner import IDLE, LookaheadPlanner
 
-    fns, bonuses = _choice_fns(env_cfg)
+    fns, bonuses = _choice_fns(env_cfg, DEEP_CHOICE_COLUMNS if steps else None)
     env = make_highway_env(env_cfg)
     T = int(env.unwrapped.config["duration"] * env.unwrapped.config["policy_frequency"])
     impl = LookaheadPlanner(fns[0], depth=int(planner["depth"]), gamma=float(planner["gamma"]),
                             prune=tuple(planner["prune"]), samples=int(planner["samples"]),
                             leaf_horizon=float(planner.get("leaf_horizon", 10.0)))
-    N = len(seeds)
+    N, S, D = len(seeds), impl.samples, impl.depth + 1
     phi = np.full((N, T, N_ACTIONS, len(fns)), np.nan)
     chosen = np.full((N, T), -1, np.int64)
+    raw = np.full((N, T, N_ACTIONS, S, D, N_RAW), np.nan) if steps else None
+    weight = np.full((N, T, N_ACTIONS, S, D), np.nan) if steps else None
     for i, seed in enumerate(seeds):
         _obs, info = env.reset(seed=int(seed))
         impl.reseed(int(seed) + 1)  # a seeded noise stream per episode: reproducible
@@ -341,7 +392,14 @@ def candidate_features(env_cfg: Mapping[str, Any], planner: Mapping[str, Any],
                                   f"features differ at step {t}")
             if t == L:
                 break
-            phi[i, t] = impl.candidate_returns(env, fns, bonuses)
+            if steps:
+                got = impl.candidate_steps(env, fns, bonuses)
+                if got is None:
+                    raise ReplayError(f"episode {i} (seed {int(seed)}) leaves what the "
+                                      f"compiled lookahead models at step {t}")
+                phi[i, t], raw[i, t], weight[i, t] = got["phi"], got["raw"], got["weight"]
+            else:
+                phi[i, t] = impl.candidate_returns(env, fns, bonuses)
             a = int(actions[i, t])
             chosen[i, t] = IDLE if a in impl._no_ops(env) else a
             _obs, _r, terminated, truncated, info = env.step(a)
@@ -349,7 +407,7 @@ def candidate_features(env_cfg: Mapping[str, Any], planner: Mapping[str, Any],
                 raise ReplayError(f"episode {i} (seed {int(seed)}) does not replay: it ends "
                                   f"after {t + 1} of its {L} steps")
     env.close()
-    return {"phi": phi, "chosen": chosen}
+    return {"phi": phi, "chosen": chosen, **({"raw": raw, "weight": weight} if steps else {})}
 
 
 def _candidates_worker(args: tuple) -> dict[str, np.ndarray]:
@@ -359,7 +417,7 @@ def _candidates_worker(args: tuple) -> dict[str, np.ndarray]:
 def candidate_features_parallel(env_cfg: Mapping[str, Any], planner: Mapping[str, Any],
                                 seeds: Sequence[int], actions: np.ndarray, lengths: np.ndarray,
                                 recorded: np.ndarray | None = None,
-                                runner: Mapping[str, Any] | None = None
+                                runner: Mapping[str, Any] | None = None, steps: bool = False
                                 ) -> dict[str, np.ndarray]:
     """:func:`candidate_features` over chunks of episodes on the configured runner."""
     from tiebreak.runners import chunk_size, run_chunks
@@ -367,10 +425,10 @@ def candidate_features_parallel(env_cfg: Mapping[str, Any], planner: Mapping[str
     seeds = [int(s) for s in seeds]
     chunk = chunk_size(runner)
     if len(seeds) <= chunk and (runner or {}).get("name", "local") == "local":
-        return candidate_features(env_cfg, planner, seeds, actions, lengths, recorded)
+        return candidate_features(env_cfg, planner, seeds, actions, lengths, recorded, steps)
     cut = range(0, len(seeds), chunk)
     parts = run_chunks(_candidates_worker, [
         (dict(env_cfg), dict(planner), seeds[i:i + chunk], actions[i:i + chunk],
-         lengths[i:i + chunk], None if recorded is None else recorded[i:i + chunk])
+         lengths[i:i + chunk], None if recorded is None else recorded[i:i + chunk], steps)
         for i in cut], runner)
-    return {k: np.concatenate([p[k] for p in parts]) for k in ("phi", "chosen")}
+    return {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}

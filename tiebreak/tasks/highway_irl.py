@@ -63,8 +63,13 @@ def reward_spec(out: Mapping[str, Any]) -> dict[str, Any]:
             if key in out:
                 spec[key] = float(np.asarray(out[key]).ravel()[0])
         return spec
-    return {"kind": "network", "weights": {k[4:]: np.asarray(v).tolist()
+    spec = {"kind": "network", "weights": {k[4:]: np.asarray(v).tolist()
                                            for k, v in out.items() if k.startswith("net_")}}
+    if "raw_inputs" in out:  # irl=deep_choice: a network of the raw observables
+        spec["inputs"] = "raw"
+        for key in ("true", "lane_change"):
+            spec[key] = float(np.asarray(out[key]).ravel()[0])
+    return spec
 
 
 def _check(cfg: Any, ok: bool, key: str, rule: str) -> None:
@@ -188,15 +193,11 @@ def _fit_choice(task: HighwayTask, demos: Episodes, setup: Mapping[str, np.ndarr
     )
 
     ic, name = task.cfg.irl, task.cfg.env.name
-    seeds = demos.extras.get("seeds")
-    if seeds is None or len(seeds) != len(demos) or (np.asarray(seeds) < 0).any():
-        raise ConfigError(f"irl=choice replays each demonstration from its reset seed, and "
-                          f"these on env={name} carry none (a dataset without seeds?): use "
-                          "irl=sampled")
+    seeds = _replay_seeds(demos, name, "irl=choice")
     t0 = time.perf_counter()
     try:
         cand = candidate_features_parallel(
-            task.env_config, task.planner_spec({"kind": "true"}), np.asarray(seeds),
+            task.env_config, task.planner_spec({"kind": "true"}), seeds,
             demos.actions, demos.lengths, demos.features, plain(task.cfg.runner))
     except ReplayError as err:
         raise ConfigError(f"irl=choice: {err}: the demonstrations were not recorded on "
@@ -229,6 +230,54 @@ def _fit_choice(task: HighwayTask, demos: Episodes, setup: Mapping[str, np.ndarr
     return Recovered(arrays, summary, {"irl_s": time.perf_counter() - t0, "replay_s": t1 - t0})
 
 
+def _fit_deep_choice(task: HighwayTask, demos: Episodes, setup: Mapping[str, np.ndarray]
+                     ) -> Recovered:
+    """``irl=deep_choice`` (:mod:`tiebreak.irl.choice_deep`): the replay of :func:`_fit_choice`
+    keeping every candidate's lookahead steps, and the conditional logit of a network reward
+    of their raw observables beside the true reward and the lane-change indicator."""
+    from tiebreak.envs.highway import observation_inputs
+    from tiebreak.irl.choice_deep import deep_choice_irl
+    from tiebreak.tasks.highway_episodes import (
+        DEEP_CHOICE_COLUMNS,
+        ReplayError,
+        candidate_features_parallel,
+    )
+
+    ic, name = task.cfg.irl, task.cfg.env.name
+    seeds = _replay_seeds(demos, name, "irl=deep_choice")
+    t0 = time.perf_counter()
+    try:
+        cand = candidate_features_parallel(
+            task.env_config, task.planner_spec({"kind": "true"}), seeds, demos.actions,
+            demos.lengths, demos.features, plain(task.cfg.runner), steps=True)
+    except ReplayError as err:
+        raise ConfigError(f"irl=deep_choice: {err}: the demonstrations were not recorded on "
+                          f"env={name} as configured (use irl=sampled for them)") from err
+    t1 = time.perf_counter()
+    x = observation_inputs(cand["raw"], task.env_config.get("features"))
+    res = deep_choice_irl(cand["phi"], x, cand["weight"], cand["chosen"], len(demos),
+                          tuple(int(h) for h in ic.hidden), int(ic.iterations), float(ic.lr),
+                          float(ic.weight_decay or 0.0), int(ic.seed))
+    cols = dict(zip(DEEP_CHOICE_COLUMNS, res.theta[:, None], strict=True))
+    arrays = {**{f"net_{k}": v for k, v in res.weights.items()}, **cols,
+              "raw_inputs": np.ones(1), "loss": res.loss, "grad_norm": res.grad_norm}
+    summary = {"theta": {k: float(v[0]) for k, v in cols.items()},
+               "iterations": len(res.loss), "accuracy": res.accuracy,
+               "decisions": res.decisions, "nll": res.nll,
+               "final_grad_norm": float(res.grad_norm[-1])}
+    return Recovered(arrays, summary, {"irl_s": time.perf_counter() - t0, "replay_s": t1 - t0})
+
+
+def _replay_seeds(demos: Episodes, env: str, method: str) -> np.ndarray:
+    """The demonstrations' reset seeds, which the choice models replay them from."""
+    seeds = demos.extras.get("seeds")
+    if seeds is None or len(seeds) != len(demos) or (np.asarray(seeds) < 0).any():
+        raise ConfigError(f"{method} replays each demonstration from its reset seed, and "
+                          f"these on env={env} carry none (a dataset without seeds?): use "
+                          "irl=sampled")
+    return np.asarray(seeds)
+
+
 HIGHWAY_IRL: Mapping[str, HighwayIRL] = {
     "choice": HighwayIRL(_fit_choice, background=False, model_policy=True,
                          needs_planner=True),
@@ -236,6 +285,8 @@ HIGHWAY_IRL: Mapping[str, HighwayIRL] = {
                          curve=("sample-based MaxEnt IRL: objective", "Adam step")),
     "deep_maxent": HighwayIRL(_fit_deep, background=True,
                               check=functools.partial(_check_sampled_ranges, network=True)),
+    "deep_choice": HighwayIRL(_fit_deep_choice, background=False, model_policy=True,
+                              needs_planner=True),
 }
 """``irl.name`` -> the method on the highway task (``irl=sampled`` is ``maxent`` with
 background samples)."""

@@ -116,5 +116,8 @@ TABULAR_IRL: Mapping[str, TabularIRL] = {
 REFUSED: Mapping[str, str] = {
     "choice": "irl=choice fits a choice model over a lookahead planner's candidate actions "
               "(env=highway); env={env} has a model: irl=boltzmann is its exact counterpart",
+    "deep_choice": "irl=deep_choice fits a choice model over a lookahead planner's candidate "
+                   "actions (env=highway); env={env} has a model: irl=deep_maxent is its "
+                   "exact network counterpart",
 }
 """The line that refuses an IRL method other tasks have (``{env}``: the env's name)."""
