@@ -277,8 +277,8 @@ def validate(cfg: DictConfig) -> None:
             check_range(v >= 1, key, v, ">= 1")
     name = str(c.irl.name)
     if name not in IRL_CHECKS:
-        raise ConfigError(f"irl.name={name} is unknown: expected maxent, deep_maxent, "
-                          "boltzmann or choice")
+        raise ConfigError(f"irl.name={name} is unknown: expected one of "
+                          f"{', '.join(sorted(IRL_CHECKS))}")
     IRL_CHECKS[name](c.irl)
     rc = c.relearn
     if rc.get("epsilon") is not None:

@@ -129,7 +129,8 @@ def test_the_user_policy_is_the_fitted_model_or_its_planner():
     rec = {"theta": np.zeros(9), "true": np.ones(1), "lane_change": -np.ones(1)}
     model = HighwayTask(compose(["env=highway", "scale=smoke", "irl.user_policy=model"]))
     planner = HighwayTask(compose(["env=highway", "scale=smoke"]))
-    assert model.user_policy(rec) == {**planner.user_policy(rec), "rationality": 1.0}
+    assert model.user_policy(rec) == {**planner.user_policy(rec), "rationality": 1.0,
+                                      "resample_top": 0}  # every candidate on every sample
     assert model.model_policy(rec) is None
     assert planner.model_policy(rec) == model.user_policy(rec)
     assert planner.user_policy(rec)["reward"]["lane_change"] == -1.0
@@ -197,3 +198,36 @@ def test_deep_choice_fits_the_choices_of_a_network_planner():
         bad = phi.copy()
         bad[0, chosen[0]] = np.nan
         deep_choice_irl(bad[None], x[None], w[None], chosen[None], 1, (8,), 1)
+
+
+def test_deep_choice_through_the_task():
+    """``irl=deep_choice`` on the task: the replay in chunks on the runner keeps every
+    candidate's steps, the fit saves a network of raw observables beside the true reward's and
+    the lane change's weights, and the user policy plans with it."""
+    from tiebreak.api import compose
+    from tiebreak.tasks.highway import HighwayTask
+    from tiebreak.tasks.highway_episodes import candidate_features_parallel, run_episodes
+
+    task = HighwayTask(compose(["env=highway", "scale=smoke", "irl=deep_choice",
+                                "irl.iterations=20", "env.highway.duration=4"]))
+    eps = run_episodes(task.env_config, {"kind": "scripted", "params": {"impulsive": 0.3}},
+                       [3, 4, 5])
+    planner = task.planner_spec({"kind": "true"})
+    whole = candidate_features_parallel(task.env_config, planner, eps.extras["seeds"],
+                                        eps.actions, eps.lengths, eps.features, steps=True)
+    parts = candidate_features_parallel(task.env_config, planner, eps.extras["seeds"],
+                                        eps.actions, eps.lengths, eps.features,
+                                        {"name": "local", "chunk": 2, "workers": 2}, steps=True)
+    assert set(whole) == {"phi", "chosen", "raw", "weight"}
+    for k in whole:
+        np.testing.assert_array_equal(whole[k], parts[k])
+    assert whole["raw"].shape[:3] == whole["phi"].shape[:3] and whole["phi"].shape[-1] == 2
+    rec = task.recover(eps, {})
+    assert {"net_w0", "net_b1", "true", "lane_change", "raw_inputs"} <= set(rec.arrays)
+    assert rec.summary["decisions"] == int(eps.lengths.sum())
+    spec = task.user_policy(rec.arrays)
+    assert spec["reward"]["kind"] == "network" and spec["reward"]["inputs"] == "raw"
+    assert task.preference_returns(rec.arrays, eps) is None
+    assert task.model_policy(rec.arrays)["rationality"] == 1.0
+    out = run_episodes(task.env_config, spec, [7])
+    assert out.lengths[0] >= 1

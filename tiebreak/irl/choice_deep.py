@@ -13,9 +13,12 @@ the leaf's held steps, 0 after a crash:
     score_m(a) = theta · Phi_m(a) + (1/S) sum_{s,d} w_{m,a,s,d} g_psi(x_{m,a,s,d})
 
 (``Phi_m(a)``: the lookahead returns of the linear columns ``c``, the true reward and the
-lane-change indicator), exactly the score the planner gives that reward on the same noise.
+lane-change indicator), exactly the score the planner gives that reward on the same noise
+(with one sample per candidate; with more, the planner gives the extra samples only to its
+best candidates, so its scores of the others carry more noise, the same in expectation).
 The demonstrator chooses ``P(a | m) ∝ exp(score_m(a))``; ``psi`` and ``theta`` minimise the
-negative log-likelihood per demonstration with Adam, weight decay on the network only (the
+negative log-likelihood per demonstration with Adam, weight decay on the network's weights and
+biases only (the
 true reward's weight is the anchor, as ``irl=choice``'s is outside its penalty). The loss is
 not convex in ``psi``: the network starts near zero (a scaled-down initialisation), so the fit
 starts from the true-reward chooser and a preference is what the data add.
@@ -36,7 +39,8 @@ class DeepChoiceResult:
     theta: np.ndarray
     """``[K]`` weights of the linear columns."""
     loss: np.ndarray
-    """``[iterations]`` penalised negative log-likelihood per demonstration."""
+    """``[iterations]`` negative log-likelihood per demonstration (the weight decay acts in
+    Adam's step, not in this objective)."""
     grad_norm: np.ndarray
     """``[iterations]`` the gradient's norm alongside ``loss``."""
     nll: float

@@ -153,6 +153,9 @@ class HighwayTask(Task):
         if kind is not None and kind not in VEHICLE_TYPES:  # highway-env imports this path
             raise ConfigError(f"env.highway.other_vehicles_type={kind} is not allowed: a config "
                               f"imports no code; use one of {', '.join(VEHICLE_TYPES)}")
+        if method.compiled and kind not in (None, VEHICLE_TYPES[0]):
+            raise ConfigError(f"irl={name} needs the compiled lookahead, which models "
+                              f"{VEHICLE_TYPES[0]} only: use irl=choice")
         if hw.get("simulation_frequency", 5) < hw.get("policy_frequency", 1):
             raise ConfigError("env.highway.simulation_frequency must be >= policy_frequency")
         for key, (ok, rule) in cls.learners[str(lc.name)].ranges.items():
@@ -350,8 +353,8 @@ class HighwayTask(Task):
         return self.irl_methods[str(self.cfg.irl.name)]
 
     def user_policy(self, recovered: Mapping[str, np.ndarray]) -> dict[str, Any]:
-        """The planner for the recovered reward, or with ``irl=choice`` and
-        ``irl.user_policy=model`` (its default) the fitted choice model itself."""
+        """The planner for the recovered reward, or with a choice model (``irl=choice``,
+        ``irl=deep_choice``) and ``irl.user_policy=model`` the fitted model itself."""
         if self._judges_model:
             return self._model(recovered)
         return self.planner_spec(reward_spec(recovered))
@@ -362,8 +365,10 @@ class HighwayTask(Task):
 
     def _model(self, recovered: Mapping[str, np.ndarray]) -> dict[str, Any]:
         """The fitted choice model, ``P(a) ∝ exp(score(a))`` over the planner's candidates
-        (its rationality is the scale of the weights)."""
-        return {**self.planner_spec(reward_spec(recovered)), "rationality": 1.0}
+        (its rationality is the scale of the weights), every candidate scored on all the
+        noise samples, as the fit scored them (no ``resample_top``)."""
+        return {**self.planner_spec(reward_spec(recovered)), "rationality": 1.0,
+                "resample_top": 0}
 
     def model_policy(self, recovered: Mapping[str, np.ndarray]) -> dict[str, Any] | None:
         """``irl=choice`` with the planner as the user policy: the fitted choice model, rolled

@@ -5,7 +5,8 @@ Policies travel to workers as small picklable *specs* (plain dicts) and are buil
 
 * ``{"kind": "planner", "reward": {"kind": "true"} | {"kind": "linear", "theta": [...],
   "absorbing": a (optional: reward per step after a crash)}
-  | {"kind": "network", "weights": {...}},
+  | {"kind": "network", "weights": {...}, "inputs": "raw" (optional: of the raw observables,
+  not the features), "true": w, "lane_change": w (optional)},
   "depth": 5, "samples": 2, "resample_top": 2, "prune": [-60, 100], "gamma": 1}`` — lookahead on
   simulator copies (every key required: the values live in ``conf/learner/planner.yaml``);
 * ``{"kind": "scripted", "params": {...}}`` — a :class:`~tiebreak.demos.drivers.ScriptedDriver`;
@@ -347,6 +348,10 @@ class ReplayError(ValueError):
     reproduce."""
 
 
+class NotCompiled(ValueError):
+    """A replayed state that the compiled lookahead does not model (``steps=True`` needs it)."""
+
+
 def candidate_features(env_cfg: Mapping[str, Any], planner: Mapping[str, Any],
                        seeds: Sequence[int], actions: np.ndarray, lengths: np.ndarray,
                        recorded: np.ndarray | None = None, steps: bool = False
@@ -395,8 +400,8 @@ def candidate_features(env_cfg: Mapping[str, Any], planner: Mapping[str, Any],
             if steps:
                 got = impl.candidate_steps(env, fns, bonuses)
                 if got is None:
-                    raise ReplayError(f"episode {i} (seed {int(seed)}) leaves what the "
-                                      f"compiled lookahead models at step {t}")
+                    raise NotCompiled(f"episode {i} (seed {int(seed)}) reaches a state at "
+                                      f"step {t}")
                 phi[i, t], raw[i, t], weight[i, t] = got["phi"], got["raw"], got["weight"]
             else:
                 phi[i, t] = impl.candidate_returns(env, fns, bonuses)

@@ -40,6 +40,9 @@ class HighwayIRL:
     needs_planner: bool = False
     """It fits over the lookahead planner's candidates, so the optimal policy's learner must
     plan (:attr:`HighwayLearner.plans`)."""
+    compiled: bool = False
+    """It needs every lookahead step of every candidate, which only the compiled lookahead
+    (:mod:`tiebreak.envs.lookahead_kernel`) returns."""
     curve: tuple[str, str] | None = None
     """What its IRL curve plots, where not :mod:`tiebreak.irl.curves`'s entry of its name."""
 
@@ -239,6 +242,7 @@ def _fit_deep_choice(task: HighwayTask, demos: Episodes, setup: Mapping[str, np.
     from tiebreak.irl.choice_deep import deep_choice_irl
     from tiebreak.tasks.highway_episodes import (
         DEEP_CHOICE_COLUMNS,
+        NotCompiled,
         ReplayError,
         candidate_features_parallel,
     )
@@ -250,6 +254,9 @@ def _fit_deep_choice(task: HighwayTask, demos: Episodes, setup: Mapping[str, np.
         cand = candidate_features_parallel(
             task.env_config, task.planner_spec({"kind": "true"}), seeds, demos.actions,
             demos.lengths, demos.features, plain(task.cfg.runner), steps=True)
+    except NotCompiled as err:
+        raise ConfigError(f"irl=deep_choice: {err}, which the compiled lookahead does not "
+                          "model (use irl=choice)") from err
     except ReplayError as err:
         raise ConfigError(f"irl=deep_choice: {err}: the demonstrations were not recorded on "
                           f"env={name} as configured (use irl=sampled for them)") from err
@@ -286,7 +293,7 @@ HIGHWAY_IRL: Mapping[str, HighwayIRL] = {
     "deep_maxent": HighwayIRL(_fit_deep, background=True,
                               check=functools.partial(_check_sampled_ranges, network=True)),
     "deep_choice": HighwayIRL(_fit_deep_choice, background=False, model_policy=True,
-                              needs_planner=True),
+                              needs_planner=True, compiled=True),
 }
 """``irl.name`` -> the method on the highway task (``irl=sampled`` is ``maxent`` with
 background samples)."""
