@@ -12,7 +12,7 @@ policy's collisions; then it checks the fidelity targets:
 * aggressive's and cautious's verdicts agree with the oracle's on at least 8 of 10 seeds;
 * the re-learned policies collide at most 2 points above the optimal policy.
 
-    make bench-highway-fidelity                       # seeds 0-9, irl=choice and irl=sampled
+    make bench-highway-fidelity                       # seeds 0-9, irl=deep_choice, choice, sampled
     python bench/bench_highway_fidelity.py --seeds 0,1 --irl choice
     python bench/bench_highway_fidelity.py --resume   # keep the runs already in the output
 
@@ -95,7 +95,7 @@ def table(runs: list[dict]) -> str:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", default="0,1,2,3,4,5,6,7,8,9")
-    ap.add_argument("--irl", default="choice,sampled")
+    ap.add_argument("--irl", default="deep_choice,choice,sampled")
     ap.add_argument("--store", default=None, help="artifact store (default: a new temp dir)")
     ap.add_argument("--resume", action="store_true", help="keep the runs already in the output")
     ap.add_argument("--render", action="store_true",

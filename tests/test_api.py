@@ -20,7 +20,7 @@ def test_env_defaults_reach_the_composed_config():
 
     hw = compose(["env=highway"])
     assert hw.rollout.n == 1000 and hw.learner.name == "planner" and hw.learner.depth == 5
-    assert hw.irl.name == "choice" and hw.irl.anchor is True and "crasher" in hw.personas
+    assert hw.irl.name == "deep_choice" and "crasher" in hw.personas
     assert compose(["env=highway", "scale=smoke"]).rollout.n == 12
     assert compose(["env=highway", "rollout.n=77"]).rollout.n == 77
     assert compose([]).rollout.n == 10_000

@@ -61,7 +61,7 @@ HOME_VALUE = os.environ.get("HOME", "/nonexistent-home")
 def test_highway_envs_own_vehicle_classes_are_allowed():
     from tiebreak.api import compose
 
-    cfg = compose(["env=highway", "scale=smoke",
+    cfg = compose(["env=highway", "scale=smoke", "irl=choice",  # deep_choice: compiled only
                    "+env.highway.other_vehicles_type=highway_env.vehicle.behavior.IDMVehicle"])
     assert cfg.env.highway.other_vehicles_type.endswith("IDMVehicle")
 

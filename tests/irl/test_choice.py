@@ -103,7 +103,8 @@ def test_the_task_refuses_demonstrations_it_cannot_replay():
     from tiebreak.tasks.highway_episodes import run_episodes
     from tiebreak.trajectories import Episodes
 
-    task = HighwayTask(compose(["env=highway", "scale=smoke", "env.highway.duration=4"]))
+    task = HighwayTask(compose(["env=highway", "scale=smoke", "irl=choice",
+                                "env.highway.duration=4"]))
     eps = run_episodes(task.env_config, {"kind": "scripted", "params": {}}, [3])
     bare = Episodes(eps.actions, eps.rewards, eps.lengths, eps.terminated,
                     features=eps.features)
@@ -227,6 +228,9 @@ def test_deep_choice_through_the_task():
     assert rec.summary["decisions"] == int(eps.lengths.sum())
     spec = task.user_policy(rec.arrays)
     assert spec["reward"]["kind"] == "network" and spec["reward"]["inputs"] == "raw"
+    pref = task.preference_returns(rec.arrays, eps)  # the network of each step's raw observables
+    assert pref.shape == (3,) and np.isfinite(pref).all()
+    del eps.extras["raw"]  # a recording that kept none (a keyboard session)
     assert task.preference_returns(rec.arrays, eps) is None
     assert task.model_policy(rec.arrays)["rationality"] == 1.0
     out = run_episodes(task.env_config, spec, [7])

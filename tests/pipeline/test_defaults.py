@@ -28,11 +28,11 @@ def test_highway_resolves_the_planner_choice_irl_and_its_own_slack():
     from tiebreak.pipeline import Context
 
     cfg = compose(["env=highway", "scale=smoke"])
-    assert (cfg.learner.name, cfg.irl.name, cfg.relearn.name) == ("planner", "choice",
+    assert (cfg.learner.name, cfg.irl.name, cfg.relearn.name) == ("planner", "deep_choice",
                                                                    "ties")
-    assert cfg.irl.anchor is True and cfg.irl.l2 is None and "lr" not in cfg.irl
+    assert cfg.irl.hidden == [32] and "anchor" not in cfg.irl
     assert cfg.learner.depth == 2  # the learner's smoke preset follows the resolved learner
-    assert cfg.resolved["irl"].startswith("choice: no model, a lookahead planner")
+    assert cfg.resolved["irl"].startswith("deep_choice: no model, a lookahead planner")
     dqn = compose(["env=highway", "scale=smoke", "learner=dqn"])  # no planner: no candidates
     assert dqn.irl.name == "maxent" and dqn.resolved["irl"].startswith("sampled:")
     assert cfg.resolved["relearn.epsilon"].startswith("1:")
@@ -95,7 +95,7 @@ def test_a_remedy_on_maxent_weights_resolves_maxent_and_highway_refuses_exact_ir
     cfg = compose(["relearn=prior"])
     assert cfg.irl.name == "maxent" and cfg.resolved["irl"].startswith("maxent: relearn=prior")
     bad = run_cli("run", "env=highway", "irl=maxent", cwd=tmp_path)
-    assert bad.returncode == 2 and "irl=choice, the default" in bad.stderr
+    assert bad.returncode == 2 and "irl=deep_choice" in bad.stderr
     assert len(bad.stderr.strip().splitlines()) == 1
 
 

@@ -63,8 +63,8 @@ def test_highway_config_errors(tmp_path):
     assert bad.returncode == 2 and "irl.rounds=0 is out of range" in bad.stderr
     bad = run_cli("run", "env=highway", "irl=sampled", "irl.absorbing=sink", cwd=tmp_path)
     assert bad.returncode == 2 and "irl.absorbing=sink is unknown" in bad.stderr
-    bad = run_cli("run", "env=highway", "irl.rounds=3", cwd=tmp_path)  # the default: choice
-    assert bad.returncode == 2 and "irl.rounds does not apply to irl=choice" in bad.stderr
+    bad = run_cli("run", "env=highway", "irl.rounds=3", cwd=tmp_path)  # the default: deep_choice
+    assert bad.returncode == 2 and "irl.rounds does not apply to irl=deep_choice" in bad.stderr
     bad = run_cli("run", "env=highway", "learner=dqn", "irl=choice", cwd=tmp_path)
     assert bad.returncode == 2 and "needs learner=planner" in bad.stderr
     bad = run_cli("run", "env=highway", "irl=deep_maxent", "irl.absorbing=learned", cwd=tmp_path)

@@ -459,7 +459,8 @@ class TrueRewardWrapper(gym.Wrapper):
     """Replaces the reward with the task's true reward ``Σ_k w_k · term_k``.
 
     ``info`` of every step gets ``true_rewards`` (term name -> weighted value, summing to the
-    reward), ``collision`` (bool), ``features`` (φ of the new state) and ``kinematics``
+    reward), ``collision`` (bool), ``features`` (φ of the new state), ``raw`` (its raw
+    observables, :func:`raw_observables`) and ``kinematics``
     (forward speed [m/s], bumper-to-bumper gap to the vehicle ahead in the ego lane [m], inf
     when none); ``reset``'s info gets ``features``. ``reward``/``features`` override ``DEFAULT_CONFIG``'s sections.
     """
@@ -487,6 +488,7 @@ class TrueRewardWrapper(gym.Wrapper):
         info["true_rewards"] = weighted
         info["collision"] = bool(self.env.unwrapped.vehicle.crashed)
         info["features"] = self.features()
+        info["raw"] = raw_observables(self.env)
         ego = self.env.unwrapped.vehicle
         info["kinematics"] = np.array([ego.speed * np.cos(ego.heading),  # [m/s] forward
                                        lane_gaps(self.env)[ego.lane_index[2], 0]])  # [m] ahead

@@ -58,9 +58,9 @@ def _irl(cls: type[Task], profile: str, relearn: str | None = None,
          learner: str | None = None) -> Choice:
     if not cls.exact and cls.choice_learner and profile != "thesis" and learner in (
             None, cls.choice_learner):
-        return Choice("irl", "choice", "no model, a lookahead planner: a Boltzmann choice model "
-                      "over the planner's candidate actions, fitted on the demonstrated "
-                      "decisions")
+        return Choice("irl", "deep_choice", "no model, a lookahead planner: a Boltzmann choice "
+                      "model over the planner's candidate actions with a network reward of "
+                      "the lookahead's raw observables, fitted on the demonstrated decisions")
     if not cls.exact:
         return Choice("irl", "sampled", ("thesis: " if profile == "thesis" else "")
                       + "no model: MaxEnt IRL on importance-weighted samples")

@@ -55,9 +55,10 @@ VEHICLE_TYPES = ("tiebreak.envs.highway.NoisyIDMVehicle",
 """The values of ``env.highway.other_vehicles_type``, a class path highway-env imports."""
 
 
-EPISODE_LAYOUT = 2
-"""The episodes' arrays (2: per-step ``kinematics``): in the train and demos keys, so a store
-holding episodes of an older layout records them again instead of mixing layouts."""
+EPISODE_LAYOUT = 3
+"""The episodes' arrays (2: per-step ``kinematics``; 3: per-step raw observables, ``raw``): in
+the train and demos keys, so a store holding episodes of an older layout records them again
+instead of mixing layouts."""
 
 
 def relearn_ties(task: Any, method: DictConfig, user: Mapping[str, np.ndarray],
@@ -383,10 +384,18 @@ class HighwayTask(Task):
         after every step (what the user's planner maximises), summed over the episode."""
         from tiebreak.irl.sampled import mlp_reward
 
-        if "raw_inputs" in user:  # irl=deep_choice: episodes keep no raw observables
-            return None
         phi = episodes.features[:, 1:]  # [N, T, F]: after each step
-        if "theta" in user:
+        if "raw_inputs" in user:  # irl=deep_choice: a network of the raw observables
+            from tiebreak.envs.highway import observation_inputs
+
+            raw = episodes.extras.get("raw")
+            if raw is None:  # a recording that kept none (a keyboard session, a dataset)
+                return None
+            x = np.nan_to_num(observation_inputs(raw, self.env_config.get("features")))
+            weights = {k[4:]: np.asarray(v, float) for k, v in user.items()
+                       if k.startswith("net_")}
+            r = mlp_reward(weights, x.reshape(-1, x.shape[-1])).reshape(x.shape[:2])
+        elif "theta" in user:
             r = phi @ np.asarray(user["theta"], float)
         else:
             weights = {k[4:]: np.asarray(v, float) for k, v in user.items()

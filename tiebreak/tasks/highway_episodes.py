@@ -244,6 +244,13 @@ def _network(spec: Mapping[str, Any], env_cfg: Mapping[str, Any]) -> Callable[[A
     return network
 
 
+def info_raw_names() -> tuple[str, ...]:
+    """The raw observables every recorded step keeps (``extras["raw"]``, after the step)."""
+    from tiebreak.envs.lookahead_kernel import RAW_NAMES
+
+    return RAW_NAMES
+
+
 def run_episodes(env_cfg: Mapping[str, Any], spec: Mapping[str, Any], seeds: Sequence[int],
                  progress: Callable[[int], None] | None = None) -> Episodes:
     """Run one episode per seed in this process."""
@@ -264,7 +271,8 @@ def run_episodes(env_cfg: Mapping[str, Any], spec: Mapping[str, Any], seeds: Seq
                    "rewards": np.zeros((N, T)), "terms": np.zeros((N, T, K)),
                    "lengths": np.zeros(N, np.int64), "collided": np.zeros(N, bool),
                    "logq": np.zeros(N), "seeds": np.asarray(seeds, np.int64),
-                   "kinematics": np.full((N, T, 2), np.nan)}
+                   "kinematics": np.full((N, T, 2), np.nan),
+                   "raw": np.full((N, T, len(info_raw_names())), np.nan)}
         out["features"][i, 0] = info["features"]
         for t in range(T):
             a, logp = policy.act(env, obs)
@@ -273,6 +281,7 @@ def run_episodes(env_cfg: Mapping[str, Any], spec: Mapping[str, Any], seeds: Seq
             out["terms"][i, t] = [info["true_rewards"][k] for k in REWARD_TERMS]
             out["features"][i, t + 1] = info["features"]
             out["kinematics"][i, t] = info["kinematics"]
+            out["raw"][i, t] = info["raw"]
             out["logq"][i] += logp
             out["lengths"][i] = t + 1
             if terminated or truncated:
@@ -284,7 +293,7 @@ def run_episodes(env_cfg: Mapping[str, Any], spec: Mapping[str, Any], seeds: Seq
     return Episodes(out["actions"], out["rewards"], out["lengths"], out["collided"],
                     features=out["features"],
                     extras={"terms": out["terms"], "logq": out["logq"], "seeds": out["seeds"],
-                            "kinematics": out["kinematics"]})
+                            "kinematics": out["kinematics"], "raw": out["raw"]})
 
 
 def _worker(args: tuple) -> Episodes:

@@ -82,7 +82,8 @@ def _check(cfg: Any, ok: bool, key: str, rule: str) -> None:
 
 def _no_background(cfg: Any) -> str:
     return (f"irl={cfg.irl.name} has no background samples on env=highway: its IRL is the "
-            "choice model (irl=choice, the default) or sample-based (irl=sampled or "
+            "choice models (irl=deep_choice, the default, or irl=choice) or "
+            "sample-based (irl=sampled or "
             "irl=deep_maxent)")
 
 
@@ -301,7 +302,8 @@ background samples)."""
 REFUSED: Mapping[str, Callable[[Any], str]] = {
     "boltzmann": lambda cfg: (
         "irl=boltzmann needs a tabular task (exact backward induction); on highway its "
-        "counterpart is irl=choice (the default), or the sample-based irl=sampled or "
+        "counterparts are the choice models (irl=deep_choice, the default, or "
+        "irl=choice), or the sample-based irl=sampled or "
         "irl=deep_maxent"),
 }
 """The line that refuses an IRL method other tasks have."""
