@@ -56,7 +56,8 @@ def run_one(seed: int, irl: str, store: Path, extra: list[str]) -> dict:
             "after_verdict": a.get("verdict"), "after_collisions": a.get("collision_rate")}
     return {"seed": seed, "irl": irl, "wall_s": wall,
             "optimal_collisions": out["optimal"]["collision_rate"], "personas": rows,
-            "command": " ".join(["tiebreak", *cmd[3:]])}
+            "command": " ".join(["tiebreak", *(a for a in cmd[3:] if not a.startswith(
+                "artifacts.root=") and a not in extra)])}
 
 
 def tallies(runs: list[dict]) -> dict:
@@ -147,7 +148,8 @@ def render(runs: list[dict], note: str = "") -> None:
     text = table(runs) + "\n\n" + "\n".join(f"* {line}" for line in summary_lines(runs))
     print(text)
     update("highway_fidelity", text, "make bench-highway-fidelity",
-           note="one store (the optimal policy's training and rollouts shared)"
+           note="each IRL method's runs in one store (the optimal policy's training and "
+                "rollouts shared; they are seeded, so every store holds the same)"
            + (f"; {note}" if note else ""))
 
 

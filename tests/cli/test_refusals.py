@@ -84,6 +84,8 @@ BAD = [
     (["env=highway", "irl=deep_choice",
       "+env.highway.other_vehicles_type=highway_env.vehicle.behavior.IDMVehicle"],
      "irl=deep_choice needs the compiled lookahead"),
+    (["env=highway", "+env.highway.fast_sim=false"],
+     "irl=deep_choice needs the compiled lookahead, which runs on env.highway.fast_sim=true"),
     (["env=highway", "irl=choice", "irl.tolerance=null"], "field 'irl.tolerance' is not Optional"),
     (["env=highway", "irl=choice", "irl.l2_grid=[]"], "irl.l2=null chooses the penalty from irl.l2_grid"),
     (["irl=boltzmann", "irl.selection=aic"], "irl.selection=aic is unknown: expected auto"),

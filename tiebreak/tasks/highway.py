@@ -157,6 +157,9 @@ class HighwayTask(Task):
         if method.compiled and kind not in (None, VEHICLE_TYPES[0]):
             raise ConfigError(f"irl={name} needs the compiled lookahead, which models "
                               f"{VEHICLE_TYPES[0]} only: use irl=choice")
+        if method.compiled and hw.get("fast_sim") is False:
+            raise ConfigError(f"irl={name} needs the compiled lookahead, which runs on "
+                              "env.highway.fast_sim=true only: use irl=choice")
         if hw.get("simulation_frequency", 5) < hw.get("policy_frequency", 1):
             raise ConfigError("env.highway.simulation_frequency must be >= policy_frequency")
         for key, (ok, rule) in cls.learners[str(lc.name)].ranges.items():
@@ -198,8 +201,9 @@ class HighwayTask(Task):
 
     @classmethod
     def estimate_bytes(cls, cfg: DictConfig) -> dict[str, float]:
-        out = super().estimate_bytes(cfg)  # features are 9 floats a step, terms 5, kinematics 2
-        return {k: v * (16 / 3 if k in ("rollout.n", "demos.n") else 1) for k, v in out.items()}
+        out = super().estimate_bytes(cfg)  # a step: features 9 floats, terms 5, kinematics 2,
+        return {k: v * (27 / 3 if k in ("rollout.n", "demos.n") else 1)  # raw observables 11
+                for k, v in out.items()}
 
     def spaces(self) -> tuple[Any, Any]:
         import gymnasium as gym
@@ -389,7 +393,7 @@ class HighwayTask(Task):
             from tiebreak.envs.highway import observation_inputs
 
             raw = episodes.extras.get("raw")
-            if raw is None:  # a recording that kept none (a keyboard session, a dataset)
+            if raw is None:  # episodes from elsewhere that kept none
                 return None
             x = np.nan_to_num(observation_inputs(raw, self.env_config.get("features")))
             weights = {k[4:]: np.asarray(v, float) for k, v in user.items()
