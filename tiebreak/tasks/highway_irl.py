@@ -190,22 +190,11 @@ def _fit_choice(task: HighwayTask, demos: Episodes, setup: Mapping[str, np.ndarr
     returns of the reward's terms (:func:`~tiebreak.tasks.highway_episodes.candidate_features`)
     and fit the conditional logit of the actions taken."""
     from tiebreak.irl.choice import choice_irl
-    from tiebreak.tasks.highway_episodes import (
-        ReplayError,
-        candidate_features_parallel,
-        choice_columns,
-    )
+    from tiebreak.tasks.highway_episodes import choice_columns
 
-    ic, name = task.cfg.irl, task.cfg.env.name
-    seeds = _replay_seeds(demos, name, "irl=choice")
+    ic = task.cfg.irl
     t0 = time.perf_counter()
-    try:
-        cand = candidate_features_parallel(
-            task.env_config, task.planner_spec({"kind": "true"}), seeds,
-            demos.actions, demos.lengths, demos.features, plain(task.cfg.runner))
-    except ReplayError as err:
-        raise ConfigError(f"irl=choice: {err}: the demonstrations were not recorded on "
-                          f"env={name} as configured (use irl=sampled for them)") from err
+    cand = _replay(task, demos, "irl=choice", steps=False)
     t1 = time.perf_counter()
     cols = choice_columns()
     anchor = ic.get("anchor") is not False  # null: anchored (the true reward is known)
@@ -241,26 +230,11 @@ def _fit_deep_choice(task: HighwayTask, demos: Episodes, setup: Mapping[str, np.
     of their raw observables beside the true reward and the lane-change indicator."""
     from tiebreak.envs.highway import observation_inputs
     from tiebreak.irl.choice_deep import deep_choice_irl
-    from tiebreak.tasks.highway_episodes import (
-        DEEP_CHOICE_COLUMNS,
-        NotCompiled,
-        ReplayError,
-        candidate_features_parallel,
-    )
+    from tiebreak.tasks.highway_episodes import DEEP_CHOICE_COLUMNS
 
-    ic, name = task.cfg.irl, task.cfg.env.name
-    seeds = _replay_seeds(demos, name, "irl=deep_choice")
+    ic = task.cfg.irl
     t0 = time.perf_counter()
-    try:
-        cand = candidate_features_parallel(
-            task.env_config, task.planner_spec({"kind": "true"}), seeds, demos.actions,
-            demos.lengths, demos.features, plain(task.cfg.runner), steps=True)
-    except NotCompiled as err:
-        raise ConfigError(f"irl=deep_choice: {err}, which the compiled lookahead does not "
-                          "model (use irl=choice)") from err
-    except ReplayError as err:
-        raise ConfigError(f"irl=deep_choice: {err}: the demonstrations were not recorded on "
-                          f"env={name} as configured (use irl=sampled for them)") from err
+    cand = _replay(task, demos, "irl=deep_choice", steps=True)
     t1 = time.perf_counter()
     x = observation_inputs(cand["raw"], task.env_config.get("features"))
     res = deep_choice_irl(cand["phi"], x, cand["weight"], cand["chosen"], len(demos),
@@ -276,14 +250,33 @@ def _fit_deep_choice(task: HighwayTask, demos: Episodes, setup: Mapping[str, np.
     return Recovered(arrays, summary, {"irl_s": time.perf_counter() - t0, "replay_s": t1 - t0})
 
 
-def _replay_seeds(demos: Episodes, env: str, method: str) -> np.ndarray:
-    """The demonstrations' reset seeds, which the choice models replay them from."""
+def _replay(task: HighwayTask, demos: Episodes, method: str, steps: bool
+            ) -> dict[str, np.ndarray]:
+    """The choice models' replay of every demonstration from its reset seed
+    (:func:`~tiebreak.tasks.highway_episodes.candidate_features`, ``steps`` for the network's),
+    refusing in one line demonstrations it cannot replay."""
+    from tiebreak.tasks.highway_episodes import (
+        NotCompiled,
+        ReplayError,
+        candidate_features_parallel,
+    )
+
+    name = task.cfg.env.name
     seeds = demos.extras.get("seeds")
     if seeds is None or len(seeds) != len(demos) or (np.asarray(seeds) < 0).any():
         raise ConfigError(f"{method} replays each demonstration from its reset seed, and "
-                          f"these on env={env} carry none (a dataset without seeds?): use "
+                          f"these on env={name} carry none (a dataset without seeds?): use "
                           "irl=sampled")
-    return np.asarray(seeds)
+    try:
+        return candidate_features_parallel(
+            task.env_config, task.planner_spec({"kind": "true"}), np.asarray(seeds),
+            demos.actions, demos.lengths, demos.features, plain(task.cfg.runner), steps=steps)
+    except NotCompiled as err:
+        raise ConfigError(f"{method}: {err}, which the compiled lookahead does not model "
+                          "(use irl=choice)") from err
+    except ReplayError as err:
+        raise ConfigError(f"{method}: {err}: the demonstrations were not recorded on "
+                          f"env={name} as configured (use irl=sampled for them)") from err
 
 
 HIGHWAY_IRL: Mapping[str, HighwayIRL] = {
