@@ -332,7 +332,8 @@ def _heading_error(env: gym.Env) -> float:
     return float(utils.wrap_to_pi(ego.heading - lane.heading_at(s)))
 
 
-def features(env: gym.Env, params: Mapping | None = None) -> np.ndarray:
+def features(env: gym.Env, params: Mapping | None = None,
+             gaps: np.ndarray | None = None) -> np.ndarray:
     """φ of the current simulator state of ``env.unwrapped``: ``[9]`` floats in [0, 1] named by
     :data:`FEATURE_NAMES`.
 
@@ -346,12 +347,13 @@ def features(env: gym.Env, params: Mapping | None = None) -> np.ndarray:
       (1 = driving straight along the lane).
     - ``collision``: 1 if the ego vehicle has crashed, else 0.
 
-    ``params`` overrides ``DEFAULT_CONFIG["features"]``.
+    ``params`` overrides ``DEFAULT_CONFIG["features"]``; ``gaps``: :func:`lane_gaps` of this
+    state where the caller has them.
     """
     p = {**DEFAULT_CONFIG["features"], **_plain(params or {})}
     u = env.unwrapped
     ego = u.vehicle
-    g = lane_gaps(u)[:N_LANES]
+    g = (lane_gaps(u) if gaps is None else gaps)[:N_LANES]
     phi_gap = np.zeros((N_LANES, 2))  # lanes the road lacks stay 0
     phi_gap[: len(g)] = np.minimum(g, p["max_gap"]) / p["max_gap"]
     v = ego.speed * np.cos(ego.heading)
@@ -362,15 +364,15 @@ def features(env: gym.Env, params: Mapping | None = None) -> np.ndarray:
     return np.concatenate([phi_gap.ravel(), [phi_speed, phi_heading, float(ego.crashed)]])
 
 
-def raw_observables(env: gym.Env) -> np.ndarray:
+def raw_observables(env: gym.Env, gaps: np.ndarray | None = None) -> np.ndarray:
     """The raw observables of the current state, ``[N_RAW]`` named by
     :data:`tiebreak.envs.lookahead_kernel.RAW_NAMES` (what the compiled lookahead returns after
     each decision): every lane's gaps ahead and behind [m] (``inf``: none, NaN: a lane the road
     lacks), the gap ahead in the ego's lane [m], forward and plain speed [m/s], heading error
-    [rad], crashed."""
+    [rad], crashed. ``gaps``: :func:`lane_gaps` of this state where the caller has them."""
     u = env.unwrapped
     ego = u.vehicle
-    g = lane_gaps(u)
+    g = lane_gaps(u) if gaps is None else gaps
     gaps = np.full((N_LANES, 2), np.nan)
     gaps[: min(len(g), N_LANES)] = g[:N_LANES]
     return np.array([*gaps.ravel(), g[ego.lane_index[2], 0], ego.speed * np.cos(ego.heading),
@@ -397,16 +399,18 @@ def observation_inputs(raw: np.ndarray, params: Mapping | None = None) -> np.nda
 
 
 def true_reward_terms(env: gym.Env, action: Any, truncated: bool,
-                      params: Mapping | None = None) -> dict[str, float]:
+                      params: Mapping | None = None,
+                      gaps: np.ndarray | None = None) -> dict[str, float]:
     """Raw (unweighted) true-reward terms of the current state after ``action`` (see module
     docstring); ``truncated``: the episode ended by time. ``params`` overrides
-    ``DEFAULT_CONFIG["reward"]``."""
+    ``DEFAULT_CONFIG["reward"]``; ``gaps``: :func:`lane_gaps` of this state where the caller
+    has them."""
     p = {**DEFAULT_CONFIG["reward"], **_plain(params or {})}
     u = env.unwrapped
     ego = u.vehicle
     v = ego.speed * np.cos(ego.heading)
     speed = float(np.clip(utils.lmap(v, p["speed_range"], [0.0, 1.0]), 0.0, 1.0))
-    gap = lane_gaps(u)[ego.lane_index[2], 0]
+    gap = (lane_gaps(u) if gaps is None else gaps)[ego.lane_index[2], 0]
     safe = p["safe_distance"] + p["safe_time_gap"] * max(ego.speed, 0.0)
     distance = float(np.clip(1.0 - gap / safe, 0.0, 1.0)) if safe > 0 else 0.0
     try:
@@ -483,15 +487,16 @@ class TrueRewardWrapper(gym.Wrapper):
 
     def step(self, action):
         obs, _, terminated, truncated, info = self.env.step(action)
-        raw = true_reward_terms(self.env, action, truncated, self.reward_params)
+        gaps = lane_gaps(self.env)  # once a step: every measure below reads them
+        raw = true_reward_terms(self.env, action, truncated, self.reward_params, gaps)
         weighted = {k: self.weights[k] * raw[k] + 0.0 for k in REWARD_TERMS}  # no -0.0
         info["true_rewards"] = weighted
         info["collision"] = bool(self.env.unwrapped.vehicle.crashed)
-        info["features"] = self.features()
-        info["raw"] = raw_observables(self.env)
+        info["features"] = features(self.env, self.feature_params, gaps)
+        info["raw"] = raw_observables(self.env, gaps)
         ego = self.env.unwrapped.vehicle
         info["kinematics"] = np.array([ego.speed * np.cos(ego.heading),  # [m/s] forward
-                                       lane_gaps(self.env)[ego.lane_index[2], 0]])  # [m] ahead
+                                       gaps[ego.lane_index[2], 0]])  # [m] ahead
         return obs, float(sum(weighted.values())), terminated, truncated, info
 
 
