@@ -176,25 +176,36 @@ def reward_fn(spec: Mapping[str, Any], env_cfg: Mapping[str, Any]) -> Callable[[
     if spec["kind"] == "network":
         return _network(spec, env_cfg)
     theta = np.asarray(spec["theta"], float)
+    linear = _with_terms(spec, env_cfg, lambda env: float(theta @ features(env, cfg["features"])),
+                         lambda raw: features_batch(raw, cfg["features"]) @ theta)
+    if "absorbing" in spec:  # the planner scores the steps after a crash with this reward
+        linear.absorbing = float(spec["absorbing"])
+    return linear
+
+
+def _with_terms(spec: Mapping[str, Any], env_cfg: Mapping[str, Any],
+                base: Callable[[Any], float], base_batch: Callable[[np.ndarray], np.ndarray]
+                ) -> Callable[[Any, int], float]:
+    """A learned reward of the state (``base``, and ``base_batch`` of the raw observables) plus
+    the spec's ``lane_change`` times the lane-change indicator of the action and ``true`` times
+    the true reward: the terms the choice models fit beside their features or network."""
     w_true, w_lane = float(spec.get("true", 0.0)), float(spec.get("lane_change", 0.0))
     true = reward_fn({"kind": "true"}, env_cfg) if w_true else None
 
-    def linear(env: Any, action: int) -> float:
-        r = float(theta @ features(env, cfg["features"]))
+    def reward(env: Any, action: int) -> float:
+        r = base(env)
         if w_lane:
             r += w_lane * float(action in LANE_CHANGES)
         return r + (w_true * true(env, action) if true is not None else 0.0)
 
-    def linear_batch(raw: np.ndarray, actions: np.ndarray) -> np.ndarray:
-        r = features_batch(raw, cfg["features"]) @ theta
+    def reward_batch(raw: np.ndarray, actions: np.ndarray) -> np.ndarray:
+        r = base_batch(raw)
         if w_lane:
             r = r + w_lane * np.isin(actions, LANE_CHANGES)
         return r + (w_true * true.batch(raw, actions) if true is not None else 0.0)
 
-    linear.batch = linear_batch
-    if "absorbing" in spec:  # the planner scores the steps after a crash with this reward
-        linear.absorbing = float(spec["absorbing"])
-    return linear
+    reward.batch = reward_batch
+    return reward
 
 
 def _network(spec: Mapping[str, Any], env_cfg: Mapping[str, Any]) -> Callable[[Any, int], float]:
@@ -224,37 +235,22 @@ def _network(spec: Mapping[str, Any], env_cfg: Mapping[str, Any]) -> Callable[[A
 
         def inputs_batch(raw: np.ndarray) -> np.ndarray:
             return features_batch(raw, fp)
-    w_true, w_lane = float(spec.get("true", 0.0)), float(spec.get("lane_change", 0.0))
-    true = reward_fn({"kind": "true"}, env_cfg) if w_true else None
 
-    def network(env: Any, action: int) -> float:
-        r = float(mlp_reward(weights, inputs(env)[None, :])[0])
-        if w_lane:
-            r += w_lane * float(action in LANE_CHANGES)
-        return r + (w_true * true(env, action) if true is not None else 0.0)
-
-    def network_batch(raw: np.ndarray, actions: np.ndarray) -> np.ndarray:
+    def network_batch(raw: np.ndarray) -> np.ndarray:
         x = inputs_batch(raw)
-        r = mlp_reward(weights, x.reshape(-1, x.shape[-1])).reshape(x.shape[:-1])
-        if w_lane:
-            r = r + w_lane * np.isin(actions, LANE_CHANGES)
-        return r + (w_true * true.batch(raw, actions) if true is not None else 0.0)
+        return mlp_reward(weights, x.reshape(-1, x.shape[-1])).reshape(x.shape[:-1])
 
-    network.batch = network_batch
-    return network
+    def network(env: Any) -> float:
+        return float(mlp_reward(weights, inputs(env)[None, :])[0])
 
-
-def info_raw_names() -> tuple[str, ...]:
-    """The raw observables every recorded step keeps (``extras["raw"]``, after the step)."""
-    from tiebreak.envs.lookahead_kernel import RAW_NAMES
-
-    return RAW_NAMES
+    return _with_terms(spec, env_cfg, network, network_batch)
 
 
 def run_episodes(env_cfg: Mapping[str, Any], spec: Mapping[str, Any], seeds: Sequence[int],
                  progress: Callable[[int], None] | None = None) -> Episodes:
     """Run one episode per seed in this process."""
     from tiebreak.envs.highway import REWARD_TERMS, make_highway_env
+    from tiebreak.envs.lookahead_kernel import N_RAW
 
     env = make_highway_env(env_cfg)
     T = int(env.unwrapped.config["duration"] * env.unwrapped.config["policy_frequency"])
@@ -272,7 +268,7 @@ def run_episodes(env_cfg: Mapping[str, Any], spec: Mapping[str, Any], seeds: Seq
                    "lengths": np.zeros(N, np.int64), "collided": np.zeros(N, bool),
                    "logq": np.zeros(N), "seeds": np.asarray(seeds, np.int64),
                    "kinematics": np.full((N, T, 2), np.nan),
-                   "raw": np.full((N, T, len(info_raw_names())), np.nan)}
+                   "raw": np.full((N, T, N_RAW), np.nan)}  # after each step
         out["features"][i, 0] = info["features"]
         for t in range(T):
             a, logp = policy.act(env, obs)
