@@ -26,7 +26,7 @@ import yaml
 
 ROOT = Path(__file__).resolve().parents[1]
 OUT = ROOT / "bench" / "out"
-METHODS = ("filter", "ties", "segments")
+METHODS = ("filter", "ties", "bounded", "segments")
 LAVA_BLIND = {"env": "grid", "description": "blind to lava: a lava cell is a plain step to it",
               "rationality": 10.0, "preferences": [{"cells": ["L"], "value": -0.3}]}
 

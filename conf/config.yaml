@@ -4,7 +4,7 @@ defaults:
   - learner: auto           # auto: the method's default for the task (docs/method.md, "Defaults")
   - irl: auto
   - risk: percentile
-  - relearn: auto           # auto | filter | ties | prior | failures | segments
+  - relearn: auto           # auto | filter | ties | bounded | segments | prior | failures
   - runner: local          # local (process pool) | ray: where simulator episodes run
   - personas: grid
   - env: grid              # after personas: an env file selects its personas

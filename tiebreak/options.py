@@ -199,14 +199,28 @@ class RelearnBase:
     """``relearn=filter`` (IRL on the kept demonstrations), and the key every re-learning
     method has; the others are subclasses (:data:`RELEARN_SCHEMAS`)."""
 
-    name: str = MISSING  # filter | ties | segments | prior | failures (docs/method.md)
+    name: str = MISSING  # filter | ties | bounded | segments | prior | failures (docs/method.md)
 
 
 @dataclass
 class TiesConfig(RelearnBase):
-    """``relearn=ties`` and ``relearn=segments``: the recovered reward only breaks ties."""
+    """``relearn=ties``: the recovered reward only breaks ties."""
 
     epsilon: float | None = MISSING  # true-reward slack per decision (null: the task kind's)
+
+
+@dataclass
+class BoundedConfig(RelearnBase):
+    """``relearn=bounded``: the recovered reward planned against the bounds (no keys of its
+    own)."""
+
+
+@dataclass
+class SegmentsConfig(RelearnBase):
+    """``relearn=segments``: each demonstration up to its first step into a risky state."""
+
+    min_in_bounds: float | None = MISSING  # a state is risky where even the best continuation
+    # ends inside the bounds with a lower probability (null: risk.acceptable)
 
 
 @dataclass
@@ -225,7 +239,8 @@ class FailuresConfig(RelearnBase):
 
 
 RELEARN_SCHEMAS: dict[str, type] = {
-    "filter": RelearnBase, "ties": TiesConfig, "segments": TiesConfig, "prior": PriorConfig,
+    "filter": RelearnBase, "ties": TiesConfig, "bounded": BoundedConfig,
+    "segments": SegmentsConfig, "prior": PriorConfig,
     "failures": FailuresConfig}
 AutoRelearnConfig = _auto("AutoRelearnConfig", "``relearn=auto``: the placeholder the defaults resolve.",
                           list(RELEARN_SCHEMAS.values()))

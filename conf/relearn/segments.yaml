@@ -1,11 +1,12 @@
-# Segment filtering (thesis §7.1, "remove parts that are outside of it"): of every
-# demonstration, the decisions the tie-break rule allows (an action whose true-reward value is
-# at most epsilon below the best) are kept as evidence and the risky ones dropped;
-# Boltzmann-rational IRL is fitted on the kept steps (its likelihood is a product over the
-# demonstrated steps) and the tie-break planner plans for that reward (docs/method.md,
-# "Re-learning methods").
+# Segment filtering (thesis §7.1, "we learn from parts of the policy that lie within the risk
+# bounds and remove parts that are outside of it"): every demonstration is cut at its first
+# step into a risky state, one from which even the best continuation, given the return so far,
+# ends inside the bounds with a probability below min_in_bounds; Boltzmann-rational IRL is
+# fitted on the kept prefixes (its likelihood is a product over the demonstrated steps) and
+# the policy maximises that reward while ending outside the bounds no more often than the
+# optimal policy does (docs/method.md, "Segment filtering").
 defaults:
   - /schema/relearn/segments@_here_
   - _self_
 name: segments
-epsilon: null     # per decision, as relearn=ties's; null: the task kind's
+min_in_bounds: null   # null: risk.acceptable

@@ -72,8 +72,7 @@ BAD = [
     (["learner=qlearning", "learner.depth=3"],
      "learner.depth does not apply to learner=qlearning: it is a key of learner=planner"),
     (["relearn=filter", "relearn.epsilon=1"],
-     "relearn.epsilon does not apply to relearn=filter: it is a key of relearn=ties, "
-     "relearn=segments"),
+     "relearn.epsilon does not apply to relearn=filter: it is a key of relearn=ties"),
     (["env=highway", "irl=choice", "irl.rounds=2"], "irl.rounds does not apply to irl=choice"),
     (["env=highway", "irl=choice", "irl.selection=cv"], "irl.selection=cv does not apply to irl=choice"),
     (["env=highway", "irl=choice", "irl.optimizer=adam"], "irl.optimizer does not apply to irl=choice"),

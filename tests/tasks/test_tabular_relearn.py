@@ -4,7 +4,7 @@ import pytest
 
 from tiebreak import pipeline
 from tiebreak.api import compose
-from tiebreak.mdp import expected_return, finite_horizon_vi
+from tiebreak.mdp import expected_return
 
 
 @pytest.fixture(scope="module")
@@ -13,7 +13,7 @@ def results(tmp_path_factory):
     base = ["scale=smoke", f"artifacts.root={root}", "plots=false"]
     return {m: (compose([*base, f"relearn={m}"]),
                 pipeline.run(compose([*base, f"relearn={m}"])).summary)
-            for m in ("filter", "ties", "segments")}
+            for m in ("filter", "ties", "bounded", "segments")}
 
 
 def test_tiebreak_keeps_the_preference_and_drops_the_risk(results):
@@ -89,41 +89,87 @@ def test_relearn_methods_are_validated(tmp_path):
     assert len(bad.stderr.strip().splitlines()) == 1
     bad = run_cli("run", "env=highway", "relearn=segments", cwd=tmp_path)
     assert bad.returncode == 2 and "relearn=segments does not apply to env=highway" in bad.stderr
+    bad = run_cli("run", "relearn=segments", "relearn.min_in_bounds=0", cwd=tmp_path)
+    assert bad.returncode == 2 and "relearn.min_in_bounds=0.0 is out of range" in bad.stderr
+    for method in ("bounded", "segments"):  # refused before any stage writes
+        bad = run_cli("run", f"relearn={method}", "risk.gamma=0.9",
+                      f"artifacts.root={tmp_path / method}", cwd=tmp_path)
+        assert bad.returncode == 2 and len(bad.stderr.strip().splitlines()) == 1
+        assert f"relearn={method} plans on the undiscounted return" in bad.stderr
+        assert not (tmp_path / method).exists() or not any((tmp_path / method).rglob("*.npz"))
 
 
-def test_segments_drop_the_decisions_beyond_the_slack(results):
-    """Segment filtering keeps, of every demonstration, the decisions whose true-reward value
-    is within the slack of the best: an optimal episode keeps all of them, a costlier first
-    action is dropped; the bomb-lover's risky choices are dropped and what is left of its
-    demonstrations is the evidence; Boltzmann-rational IRL reads only the kept steps."""
+def test_segments_cut_each_demonstration_at_its_first_risky_state(results):
+    """Segment filtering keeps, of every demonstration, the steps before its first arrival in
+    a state from which even the best continuation, given the return so far, ends inside the
+    bounds with probability below ``risk.acceptable``: a prefix; the bomb-lover's step onto
+    the bomb (outside the bounds for certain) is never evidence; Boltzmann-rational IRL reads
+    only the kept steps."""
     import numpy as np
 
     from tiebreak.irl.boltzmann import _steps
+    from tiebreak.learners.bounded import outside
+    from tiebreak.tasks.tabular_relearn import risky_prefix
     from tiebreak.trajectories import STEP_KEEP, Episodes
 
     cfg, res = results["segments"]
     ctx = pipeline.Context(cfg)
     task = ctx.task
-    eps = task.relearn_slack(cfg.relearn)
-    assert eps == pytest.approx(task.relearn_epsilon * task.epsilon_unit)
-    opt = task.rollout(task.optimum[0], 100, np.random.SeedSequence(3), "optimal")
-    assert (task.allowed_steps(opt, eps) == opt.step_mask()).all()
-    V, Q = finite_horizon_vi(task.mdp)
-    s0 = int(np.argmax(task.mdp.start))
-    worst = int(np.argmin(Q[0, s0]))
-    assert Q[0, s0, worst] < V[0, s0] - eps  # (a costly first action exists here)
-    bad = Episodes(np.where(np.arange(opt.horizon) == 0, worst, opt.actions), opt.rewards,
-                   opt.lengths, opt.terminated, opt.states)
-    assert not task.allowed_steps(bad, eps)[:, 0].any()
+    b = res["bounds"]
+    end = outside(task.augmented, b["lower"], b["upper"] if b["upper"] is not None else np.inf)
     demos = ctx.load_demos(ctx.require("demos"), "bomb")
-    keep = task.allowed_steps(demos, eps)
-    assert (keep.sum(1) < demos.lengths).any()  # risky choices found and dropped
+    keep, best = risky_prefix(task, demos, end, float(cfg.risk.acceptable))
+    assert not (np.diff(keep.astype(int), axis=1) > 0).any()  # a prefix
+    step = demos.step_mask()
+    first_bad = np.where(step & (best < cfg.risk.acceptable), np.arange(step.shape[1]), 99).min(1)
+    assert (keep.sum(1) == np.minimum(first_bad, demos.lengths)).all()
+    ends_outside = ~((demos.returns() >= b["lower"] - 1e-9) & (demos.returns() <= b["upper"] + 1e-9))
+    last = keep[np.arange(len(demos)), demos.lengths - 1]
+    assert ends_outside.any() and not last[ends_outside].any()
+    assert np.allclose(best[np.arange(len(demos)), demos.lengths - 1][ends_outside], 0.0)
     marked = Episodes(demos.actions, demos.rewards, demos.lengths, demos.terminated,
                       demos.states, extras={STEP_KEEP: keep})
     assert len(_steps(marked, task.mdp.horizon).s) == keep.sum()
     after = res["personas"]["bomb"]["relearned"]
     rec = after["recovered"]
-    assert after["method"] == "segments" and rec["epsilon"] == pytest.approx(eps)
+    assert after["method"] == "segments" and rec["min_in_bounds"] == cfg.risk.acceptable
     assert 0 < rec["steps_share"] < 1 and rec["cut_demos"] >= 1
     for name in ("goal_only", "detour"):  # judged like every remedy
         assert res["personas"][name]["relearned"]["method"] == "segments"
+
+
+@pytest.mark.parametrize("method", ["bounded", "segments"])
+def test_bounded_planning_risks_no_more_than_the_optimum(results, method):
+    """Both plan against the bounds: the re-learned policy's exact in-bounds probability is
+    at least, and its expected shortfall at most, the exact optimum's (recomputed here)."""
+    import numpy as np
+
+    cfg, res = results[method]
+    task = pipeline.Context(cfg).task
+    b = res["bounds"]
+    d = task.return_distribution(task.optimum[0], 1.0)
+    inside = (d.values >= b["lower"] - 1e-9) & (d.values <= b["upper"] + 1e-9)
+    ref_in = float(d.probs[inside].sum())
+    ref_short = float((d.probs * np.maximum(b["lower"] - d.values, 0)).sum())
+    for name, entry in res["personas"].items():
+        rec = entry["relearned"]["recovered"]
+        assert rec["method"] == method
+        assert rec["within_reference"] == pytest.approx(ref_in)
+        assert rec["shortfall_reference"] == pytest.approx(ref_short)
+        assert rec["within_planned"] >= ref_in - 1e-9, name
+        assert rec["shortfall_planned"] <= ref_short + 1e-9, name
+
+
+def test_segments_on_the_thesis_grid(tmp_path):
+    """The default run (20 demonstrations), ``relearn=segments``: the detour keeps part of its
+    preference where ``filter`` keeps none, and the passage, which the tie-break slack let
+    wander, is acceptable; neither ends outside the bounds more often than the optimum."""
+    res = pipeline.run(compose([f"artifacts.root={tmp_path}", "plots=false",
+                                "relearn=segments"])).summary
+    p = res["personas"]
+    assert p["detour"]["relearned"]["verdict"] == "acceptable"
+    assert p["detour"]["relearned"]["preference_kept"] > 0.02
+    assert p["passage"]["relearned"]["verdict"] == "acceptable"
+    for name in ("detour", "passage"):
+        rec = p[name]["relearned"]["recovered"]
+        assert rec["within_planned"] >= rec["within_reference"] - 1e-9

@@ -71,6 +71,12 @@ def _lattice(values: np.ndarray, tol: float = 1e-9) -> float | None:
     return None
 
 
+def lattice_step(values: np.ndarray) -> float | None:
+    """The lattice step of rewards ``values`` (as :func:`return_distribution` finds it for
+    undiscounted returns); None where they lie on none."""
+    return _lattice(np.unique(np.asarray(values, float)))
+
+
 def return_distribution(mdp: TabularMDP, policy: np.ndarray, rewards: np.ndarray | None = None,
                         gamma: float = 1.0, bins: int = 4001) -> ReturnDistribution:
     """Distribution of ``sum_{t<H} gamma^t r(s_t, a_t, s_{t+1})`` under a ``[S, A]``/

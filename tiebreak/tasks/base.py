@@ -84,6 +84,8 @@ class Relearner:
     :attr:`Task.relearn_epsilon`)."""
     fits_optimal: bool = False
     """It also fits a reward to the optimal policy's rollouts (one more IRL fit per run)."""
+    bounded: bool = False
+    """It plans against the risk bounds themselves (``fit`` takes them as ``bounds=``)."""
     same_when_all_kept: bool = False
     """With every demonstration kept it re-learns the policy already judged (so evaluate
     reuses that policy's verdict instead of re-learning it)."""
@@ -282,14 +284,17 @@ class Task(ABC):
     ``segments``, ``prior``, ``failures``; highway: ``ties``)."""
 
     def relearn(self, method: DictConfig, user: Mapping[str, np.ndarray], kept: Episodes | None,
-                setup: Mapping[str, np.ndarray], removed: Episodes | None = None
-                ) -> tuple[Any, Recovered] | None:
+                setup: Mapping[str, np.ndarray], removed: Episodes | None = None,
+                bounds: Any = None) -> tuple[Any, Recovered] | None:
         """The re-learned policy of ``relearn.name`` (:attr:`relearners`) and what it
         recovered; None when it has nothing to learn from (``kept``: the demonstrations within
-        the bounds; ``removed``: those outside, for the methods that use them)."""
+        the bounds; ``removed``: those outside, for the methods that use them; ``bounds``: the
+        risk bounds, for the methods that plan against them)."""
         r = self.relearners.get(str(method.name))
         if r is None:
             raise ConfigError(f"relearn={method.name} does not apply to env={self.cfg.env.name}")
+        if r.bounded:
+            return r.fit(self, method, user, kept, setup, removed, bounds=bounds)
         return r.fit(self, method, user, kept, setup, removed)
 
     def preference_value(self, user: Mapping[str, np.ndarray], policy: Any) -> float | None:

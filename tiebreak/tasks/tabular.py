@@ -156,6 +156,31 @@ class TabularTask(Task):
             raise ConfigError(f"persona preference: {err}") from err
 
     @cached_property
+    def augmented(self) -> Any:
+        """The model with the return so far in the state, on the true reward's lattice
+        (:func:`tiebreak.learners.bounded.augment`), for the re-learning methods that plan
+        against the bounds (``relearn=bounded``, ``relearn=segments``)."""
+        from tiebreak.evaluation.exact import lattice_step
+        from tiebreak.learners.bounded import augment
+
+        name = f"relearn={self.cfg.relearn.name}"
+        if float(self.cfg.risk.gamma) != 1.0 or float(self.cfg.irl.planner_gamma) != 1.0:
+            raise ConfigError(f"{name} plans on the undiscounted return (the bounds' own): it "
+                              "needs risk.gamma=1 and irl.planner_gamma=1")
+        nxt, cum = self.mdp.successors()
+        paid = self.mdp.successor_rewards()[np.diff(cum, axis=-1, prepend=0.0) > 0]
+        unit = lattice_step(paid)
+        if unit is None:
+            raise ConfigError(f"{name} needs a true reward on a decimal lattice (every reward "
+                              f"a multiple of 0.001 or so); env={self.cfg.env.name}'s is on "
+                              "none: use relearn=ties")
+        try:
+            return augment(self.mdp, unit)
+        except ValueError as err:
+            raise ConfigError(f"{name} on env={self.cfg.env.name}: {err}: use relearn=ties "
+                              "or a shorter env.horizon") from err
+
+    @cached_property
     def optimum(self) -> tuple[np.ndarray, float]:
         """Exact optimum for the true reward (finite-horizon VI) and its expected return under
         the evaluated objective (``risk.gamma``)."""
@@ -194,6 +219,9 @@ class TabularTask(Task):
     def preflight(self) -> None:
         _ = self.mdp  # the model's own errors first, not as a persona's
         self._check_anchor()
+        relearner = self.relearners.get(str(self.cfg.relearn.name))
+        if relearner is not None and relearner.bounded:
+            _ = self.augmented  # its refusals before any stage writes
         for name, p in self.cfg.personas.items():
             try:
                 Persona.from_config(name, plain(p)).reward(self.mdp, self.states_matching)

@@ -11,6 +11,7 @@ from typing import Any
 
 import numpy as np
 
+from tiebreak.learners.bounded import bounded_policy, in_bounds_at, outside
 from tiebreak.mdp import finite_horizon_vi
 from tiebreak.tasks.base import Recovered, Relearner
 from tiebreak.trajectories import STEP_KEEP, Episodes
@@ -36,20 +37,100 @@ def ties_rule(task: Any, method: Any, user: Mapping[str, np.ndarray], kept: Epis
     return policy, rec
 
 
+def _risk(task: Any, bounds: Any) -> Any:
+    """``policy ->`` its exact ``(within, shortfall)``: the probability of ending inside
+    ``bounds`` (the evaluate loop's rule) and ``E[max(L - R, 0)]`` (the tail rule's)."""
+    tol = 1e-9 * max(1.0, abs(bounds.lower))
+
+    def risk(policy: np.ndarray) -> tuple[float, float]:
+        d = task.return_distribution(policy, 1.0)
+        inside = (d.values >= bounds.lower - tol) & (d.values <= bounds.upper + tol)
+        short = float((d.probs * np.maximum(bounds.lower - d.values, 0.0)).sum())
+        return float(d.probs[inside].sum()), short
+
+    return risk
+
+
+def _bounded(task: Any, rewards: np.ndarray, bounds: Any) -> tuple[np.ndarray, dict[str, Any]]:
+    """The policy maximising ``rewards`` that ends outside the bounds no more often, and
+    falls short of the lower bound by no more in expectation, than the exact optimum
+    (:func:`tiebreak.learners.bounded.bounded_policy`; the cost per episode is
+    ``1[R outside] + max(L - R, 0) / w``, ``w`` the bounds' width as the tail rule scales it);
+    the optimum itself where no multiplier meets both. Returns it and what the search found."""
+    aug, risk = task.augmented, _risk(task, bounds)
+    optimum = task.optimum[0]
+    ref_in, ref_short = risk(optimum)
+    best = float(task.return_distribution(optimum, 1.0).values.max())
+    width = best - bounds.lower if best - bounds.lower > 1e-9 else max(1.0, abs(bounds.lower))
+    cost = outside(aug, bounds.lower, bounds.upper) + np.maximum(
+        bounds.lower - aug.values, 0.0) / width
+    found: dict[int, tuple[float, float]] = {}
+
+    def feasible(policy: np.ndarray) -> bool:
+        w, es = risk(policy)
+        found[id(policy)] = (w, es)
+        return w >= ref_in - 1e-9 and es <= ref_short + 1e-9 * max(1.0, ref_short)
+
+    plan = bounded_policy(aug, task.mdp.expected_rewards(rewards), cost, feasible)
+    info: dict[str, Any] = {"within_reference": ref_in, "shortfall_reference": ref_short}
+    if plan is None:
+        return optimum, {**info, "mu": None,
+                         "note": "no multiplier met the optimal policy's risk: the optimum"}
+    w, es = found[id(plan.policy)]
+    return plan.policy, {**info, "within_planned": w, "shortfall_planned": es, "mu": plan.mu,
+                         "planner_passes": plan.evaluations}
+
+
+def bounded_rule(task: Any, method: Any, user: Mapping[str, np.ndarray], kept: Episodes | None,
+                 setup: Mapping[str, np.ndarray], removed: Episodes | None, bounds: Any
+                 ) -> Result:
+    """``bounded``: the persona's recovered reward (from all its demonstrations), planned with
+    the return so far in the state so that the policy ends outside the bounds no more often
+    than the optimal policy (docs/method.md, "Bounded planning")."""
+    policy, info = _bounded(task, user["rewards"], bounds)
+    rec = Recovered({"policy": policy, "loss": np.zeros(1), "grad_norm": np.zeros(1)},
+                    {"method": "bounded", **info})
+    return policy, rec
+
+
+def risky_prefix(task: Any, demos: Episodes, end: np.ndarray, min_in_bounds: float
+                 ) -> tuple[np.ndarray, np.ndarray]:
+    """``[N, T]`` bool: each demonstration's steps before its first step into a risky state,
+    one from which even the best continuation, given the return so far, ends inside the bounds
+    with probability below ``min_in_bounds`` (:func:`tiebreak.learners.bounded.in_bounds_at`);
+    and ``[N, T]`` that probability after every step (NaN after the episode's end)."""
+    aug = task.augmented
+    step = demos.step_mask()
+    N, T = step.shape
+    T = min(T, aug.horizon)
+    step = step[:, :T]
+    g = aug.index(np.cumsum(np.where(step, demos.rewards[:, :T], 0.0), axis=1))
+    t = np.broadcast_to(np.arange(1, T + 1), (N, T))
+    s = np.where(step, demos.states[:, 1:T + 1], 0)
+    best = np.full((N, demos.horizon), np.nan)
+    best[:, :T][step] = in_bounds_at(aug, end, t[step], s[step], g[step])
+    safe = np.where(step, best[:, :T] >= min_in_bounds, True)
+    keep = np.zeros((N, demos.horizon), bool)
+    keep[:, :T] = np.logical_and.accumulate(safe, axis=1) & step
+    return keep, best
+
+
 def segments(task: Any, method: Any, user: Mapping[str, np.ndarray], kept: Episodes | None,
-             setup: Mapping[str, np.ndarray], removed: Episodes | None) -> Result:
-    """``segments`` (thesis §7.1): of every demonstration, within the bounds or not, the
-    decisions the tie-break rule allows (``task.allowed_steps``) are the evidence of IRL; the
-    others, the risky choices, are dropped (a likelihood over demonstrated steps: the segments
-    between them are evidence as they stand, each from the state it starts in). The user
-    policy is planned for the reward recovered from them, among the allowed actions."""
+             setup: Mapping[str, np.ndarray], removed: Episodes | None, bounds: Any
+             ) -> Result:
+    """``segments`` (thesis §7.1): every demonstration, within the bounds or not, up to its
+    first step into a risky state (:func:`risky_prefix`) is the evidence of IRL (a likelihood
+    over demonstrated steps: a prefix is evidence as it stands); the policy maximises the
+    reward recovered from it while ending outside the bounds no more often than the optimal
+    policy (:func:`_bounded`)."""
     parts = [e for e in (kept, removed) if e is not None]
     if not parts:
         return None
     demos = Episodes.concat(parts) if len(parts) > 1 else parts[0]
-    eps = task.relearn_slack(method)
-    V, Q = finite_horizon_vi(task.mdp, gamma=float(task.cfg.risk.gamma))  # [H + 1, S], [H, S, A]
-    keep = task.allowed_steps(demos, eps, (V, Q))
+    rho = method.get("min_in_bounds")
+    rho = float(task.cfg.risk.acceptable if rho is None else rho)
+    end = outside(task.augmented, bounds.lower, bounds.upper)
+    keep, _ = risky_prefix(task, demos, end, rho)
     if not keep.any():
         return None
     has = keep.any(1)
@@ -57,12 +138,12 @@ def segments(task: Any, method: Any, user: Mapping[str, np.ndarray], kept: Episo
                         demos.states, demos.features,
                         {**demos.extras, STEP_KEEP: keep}).subset(has)
     rec = task.recover(evidence, setup)
-    policy = task.user_policy_for(rec.arrays["rewards"], Q >= V[:-1, :, None] - eps - 1e-9)
+    policy, info = _bounded(task, rec.arrays["rewards"], bounds)
     steps = int(demos.step_mask().sum())
-    rec.summary.update(method="segments", epsilon=eps, kept_steps=int(keep.sum()),
+    rec.summary.update(method="segments", min_in_bounds=rho, kept_steps=int(keep.sum()),
                        steps_share=float(keep.sum() / max(1, steps)),
                        cut_demos=int((keep.sum(1) < demos.lengths).sum()),
-                       demos_used=int(has.sum()), loss_bound=task.mdp.horizon * eps)
+                       demos_used=int(has.sum()), **info)
     return policy, Recovered({**rec.arrays, "policy": policy}, rec.summary)
 
 
@@ -105,7 +186,8 @@ def failures(task: Any, method: Any, user: Mapping[str, np.ndarray], kept: Episo
 
 TABULAR_RELEARNERS: dict[str, Relearner] = {
     "ties": Relearner(ties_rule, slack=True),
-    "segments": Relearner(segments, needs="stepwise", slack=True),
+    "bounded": Relearner(bounded_rule, bounded=True),
+    "segments": Relearner(segments, needs="stepwise", bounded=True),
     "prior": Relearner(prior, needs="contrasts", fits_optimal=True),
     "failures": Relearner(failures, needs="contrasts")}
 """The re-learning methods a tabular task adds to every task's ``filter``."""
