@@ -141,7 +141,8 @@ def test_segments_cut_each_demonstration_at_its_first_risky_state(results):
 @pytest.mark.parametrize("method", ["bounded", "segments"])
 def test_bounded_planning_risks_no_more_than_the_optimum(results, method):
     """Both plan against the bounds: the re-learned policy's exact in-bounds probability is
-    at least, and its expected shortfall at most, the exact optimum's (recomputed here)."""
+    at least, and its expected shortfall at most, the reference's: the exact optimum's
+    (recomputed here), or an acceptable user policy's own where that is laxer."""
     import numpy as np
 
     cfg, res = results[method]
@@ -154,10 +155,16 @@ def test_bounded_planning_risks_no_more_than_the_optimum(results, method):
     for name, entry in res["personas"].items():
         rec = entry["relearned"]["recovered"]
         assert rec["method"] == method
-        assert rec["within_reference"] == pytest.approx(ref_in)
-        assert rec["shortfall_reference"] == pytest.approx(ref_short)
-        assert rec["within_planned"] >= ref_in - 1e-9, name
-        assert rec["shortfall_planned"] <= ref_short + 1e-9, name
+        if rec["reference"] == "optimal":
+            assert rec["within_reference"] == pytest.approx(ref_in)
+            assert rec["shortfall_reference"] == pytest.approx(ref_short)
+        else:  # an acceptable user policy: its own risk, where laxer
+            assert entry["within_fraction"] >= cfg.risk.acceptable - 0.1
+            assert rec["within_reference"] <= ref_in + 1e-12
+            assert rec["within_reference"] >= cfg.risk.acceptable
+        assert rec["within_planned"] >= rec["within_reference"] - 1e-9, name
+        assert rec["shortfall_planned"] <= rec["shortfall_reference"] + 1e-9, name
+    assert res["personas"]["bomb"]["relearned"]["recovered"]["reference"] == "optimal"
 
 
 def test_segments_on_the_thesis_grid(tmp_path):

@@ -51,17 +51,24 @@ def _risk(task: Any, bounds: Any) -> Any:
     return risk
 
 
-def _bounded(task: Any, rewards: np.ndarray, bounds: Any) -> tuple[np.ndarray, dict[str, Any]]:
+def _bounded(task: Any, rewards: np.ndarray, bounds: Any, user_policy: np.ndarray
+             ) -> tuple[np.ndarray, dict[str, Any]]:
     """The policy maximising ``rewards`` that ends outside the bounds no more often, and
-    falls short of the lower bound by no more in expectation, than the exact optimum
+    falls short of the lower bound by no more in expectation, than the reference
     (:func:`tiebreak.learners.bounded.bounded_policy`; the cost per episode is
     ``1[R outside] + max(L - R, 0) / w``, ``w`` the bounds' width as the tail rule scales it);
-    the optimum itself where no multiplier meets both. Returns it and what the search found."""
+    the optimum itself where no multiplier meets both. The reference is the user policy where
+    its exact in-bounds probability is acceptable (``>= risk.acceptable``: the risk the
+    verdict already accepted), else the exact optimum. Returns it and what the search found."""
     aug, risk = task.augmented, _risk(task, bounds)
     optimum = task.optimum[0]
     ref_in, ref_short = risk(optimum)
     best = float(task.return_distribution(optimum, 1.0).values.max())
     width = best - bounds.lower if best - bounds.lower > 1e-9 else max(1.0, abs(bounds.lower))
+    user_in, user_short = risk(user_policy)
+    reference, ok = "optimal", float(task.cfg.risk.acceptable)
+    if user_in >= ok and user_short - ref_short < (1.0 - ok) * width:  # (the tail rule's)
+        ref_in, ref_short, reference = min(ref_in, user_in), max(ref_short, user_short), "user"
     cost = outside(aug, bounds.lower, bounds.upper) + np.maximum(
         bounds.lower - aug.values, 0.0) / width
     found: dict[int, tuple[float, float]] = {}
@@ -72,7 +79,8 @@ def _bounded(task: Any, rewards: np.ndarray, bounds: Any) -> tuple[np.ndarray, d
         return w >= ref_in - 1e-9 and es <= ref_short + 1e-9 * max(1.0, ref_short)
 
     plan = bounded_policy(aug, task.mdp.expected_rewards(rewards), cost, feasible)
-    info: dict[str, Any] = {"within_reference": ref_in, "shortfall_reference": ref_short}
+    info: dict[str, Any] = {"reference": reference, "within_reference": ref_in,
+                            "shortfall_reference": ref_short}
     if plan is None:
         return optimum, {**info, "mu": None,
                          "note": "no multiplier met the optimal policy's risk: the optimum"}
@@ -86,8 +94,8 @@ def bounded_rule(task: Any, method: Any, user: Mapping[str, np.ndarray], kept: E
                  ) -> Result:
     """``bounded``: the persona's recovered reward (from all its demonstrations), planned with
     the return so far in the state so that the policy ends outside the bounds no more often
-    than the optimal policy (docs/method.md, "Bounded planning")."""
-    policy, info = _bounded(task, user["rewards"], bounds)
+    than the reference of :func:`_bounded` (docs/method.md, "Bounded planning")."""
+    policy, info = _bounded(task, user["rewards"], bounds, user["policy"])
     rec = Recovered({"policy": policy, "loss": np.zeros(1), "grad_norm": np.zeros(1)},
                     {"method": "bounded", **info})
     return policy, rec
@@ -121,8 +129,8 @@ def segments(task: Any, method: Any, user: Mapping[str, np.ndarray], kept: Episo
     """``segments`` (thesis §7.1): every demonstration, within the bounds or not, up to its
     first step into a risky state (:func:`risky_prefix`) is the evidence of IRL (a likelihood
     over demonstrated steps: a prefix is evidence as it stands); the policy maximises the
-    reward recovered from it while ending outside the bounds no more often than the optimal
-    policy (:func:`_bounded`)."""
+    reward recovered from it while ending outside the bounds no more often than the reference
+    (:func:`_bounded`)."""
     parts = [e for e in (kept, removed) if e is not None]
     if not parts:
         return None
@@ -138,7 +146,7 @@ def segments(task: Any, method: Any, user: Mapping[str, np.ndarray], kept: Episo
                         demos.states, demos.features,
                         {**demos.extras, STEP_KEEP: keep}).subset(has)
     rec = task.recover(evidence, setup)
-    policy, info = _bounded(task, rec.arrays["rewards"], bounds)
+    policy, info = _bounded(task, rec.arrays["rewards"], bounds, user["policy"])
     steps = int(demos.step_mask().sum())
     rec.summary.update(method="segments", min_in_bounds=rho, kept_steps=int(keep.sum()),
                        steps_share=float(keep.sum() / max(1, steps)),
