@@ -10,6 +10,7 @@ and rollouts are shared; only the remedy differs). Writes ``bench/out/segments.j
 
     make bench-segments
     python bench/bench_segments.py --seeds 1,2,3 --size 15
+    python bench/bench_segments.py --render     # the docs' table from the saved JSON
 """
 
 from __future__ import annotations
@@ -68,11 +69,45 @@ def row(entry: dict[str, Any], method: str) -> dict[str, Any]:
             "within": after["within_fraction"], "failure_rate": after.get("failure_rate"),
             "preference_kept": after.get("preference_kept"),
             "kept_demos": f"{after['kept_demos']}/{after['total_demos']}",
-            "cut_demos": rec.get("cut_demos"), "steps_share": rec.get("steps_share")}
+            "cut_demos": rec.get("cut_demos"), "steps_share": rec.get("steps_share"),
+            "reference": rec.get("reference"), "within_reference": rec.get("within_reference"),
+            "within_planned": rec.get("within_planned")}
 
 
 def _f(x: Any, fmt: str = ".2f") -> str:
     return "-" if x is None else format(x, fmt)
+
+
+HEADER = ("case", "persona", "before", "remedy", "after", "within", "failures",
+          "preference kept", "steps kept", "risk reference (exact)")
+
+
+def cells(r: dict[str, Any]) -> list[str]:
+    """One row of the table: the verdicts, the re-learned policy's sampled within fraction
+    and failure rate, the preference it keeps, the evidence segment filtering kept, and
+    for the bounded planners the reference they met with their exact in-bounds probability."""
+    ref = ("-" if r.get("reference") is None else
+           f"{r['reference']} {_f(r['within_reference'], '.3f')} "
+           f"(planned {_f(r['within_planned'], '.3f')})")
+    remedy = f"**{r['method']}**" if r["method"] == "segments" else r["method"]
+    return [r["case"], r["persona"], f"{r['verdict_before']} {_f(r['within_before'])}", remedy,
+            r["verdict"], _f(r["within"]), _f(r["failure_rate"]), _f(r["preference_kept"]),
+            _f(r["steps_share"], ".0%"), ref]
+
+
+def render(out: dict[str, Any], note: str = "") -> str:
+    """The table, printed and written into docs/benchmarks.md (block ``segments``)."""
+    sys.path.insert(0, str(ROOT / "bench"))
+    from tables import markdown, update
+
+    order = {m: i for i, m in enumerate(METHODS)}
+    rows = sorted(out["rows"], key=lambda r: (r["case"], r["persona"], order[r["method"]]))
+    text = markdown(HEADER, [cells(r) for r in rows])
+    print(text)
+    update("segments", text, "make bench-segments",
+           note=f"user maps {out['size']}x{out['size']} of seeds "
+                f"{', '.join(map(str, out['seeds']))}" + (f"; {note}" if note else ""))
+    return text
 
 
 def main(argv: list[str] | None = None) -> dict[str, Any]:
@@ -80,7 +115,14 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     ap.add_argument("--seeds", default="1,2,3", help="user-map seeds (default 1,2,3)")
     ap.add_argument("--size", type=int, default=15, help="user-map side (default 15)")
     ap.add_argument("--out", type=Path, default=OUT)
+    ap.add_argument("--render", action="store_true",
+                    help="write the docs' table from the saved JSON, running nothing")
+    ap.add_argument("--note", default="", help="what else a reader of the table must know")
     args = ap.parse_args(argv)
+    if args.render:
+        saved = json.loads((args.out / "segments.json").read_text())
+        render(saved, args.note)
+        return saved
     sys.path.insert(0, str(ROOT))
     seeds = [int(s) for s in args.seeds.split(",") if s]
     results: list[dict[str, Any]] = []
@@ -107,6 +149,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
            "seeds": seeds, "size": args.size}
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "segments.json").write_text(json.dumps(out, indent=1))
+    render(out, args.note)
     return out
 
 
