@@ -68,6 +68,7 @@ def row(entry: dict[str, Any], method: str) -> dict[str, Any]:
             "within_before": entry["within_fraction"], "verdict": after["verdict"],
             "within": after["within_fraction"], "failure_rate": after.get("failure_rate"),
             "preference_kept": after.get("preference_kept"),
+            "preference_kept_own": after.get("preference_kept_own"),
             "kept_demos": f"{after['kept_demos']}/{after['total_demos']}",
             "cut_demos": rec.get("cut_demos"), "steps_share": rec.get("steps_share"),
             "reference": rec.get("reference"), "within_reference": rec.get("within_reference"),
@@ -79,12 +80,13 @@ def _f(x: Any, fmt: str = ".2f") -> str:
 
 
 HEADER = ("case", "persona", "before", "remedy", "after", "within", "failures",
-          "preference kept", "steps kept", "risk reference (exact)")
+          "preference kept", "kept (own reward)", "steps kept", "risk reference (exact)")
 
 
 def cells(r: dict[str, Any]) -> list[str]:
     """One row of the table: the verdicts, the re-learned policy's sampled within fraction
-    and failure rate, the preference it keeps, the evidence segment filtering kept, and
+    and failure rate, the preference it keeps (under the recovered reward, and under the
+    persona's own), the evidence segment filtering kept, and
     for the bounded planners the reference they met with their exact in-bounds probability."""
     ref = ("-" if r.get("reference") is None else
            f"{r['reference']} {_f(r['within_reference'], '.3f')} "
@@ -92,7 +94,7 @@ def cells(r: dict[str, Any]) -> list[str]:
     remedy = f"**{r['method']}**" if r["method"] == "segments" else r["method"]
     return [r["case"], r["persona"], f"{r['verdict_before']} {_f(r['within_before'])}", remedy,
             r["verdict"], _f(r["within"]), _f(r["failure_rate"]), _f(r["preference_kept"]),
-            _f(r["steps_share"], ".0%"), ref]
+            _f(r.get("preference_kept_own")), _f(r["steps_share"], ".0%"), ref]
 
 
 def render(out: dict[str, Any], note: str = "") -> str:

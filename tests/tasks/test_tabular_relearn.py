@@ -180,3 +180,17 @@ def test_segments_on_the_thesis_grid(tmp_path):
     for name in ("detour", "passage"):
         rec = p[name]["relearned"]["recovered"]
         assert rec["within_planned"] >= rec["within_reference"] - 1e-9
+    # preference_kept_own: the same ratio under the persona's own reward (recomputed here)
+    from tiebreak.config import plain
+    from tiebreak.demos.personas import Persona
+
+    cfg = compose([f"artifacts.root={tmp_path}", "plots=false", "relearn=segments"])
+    ctx = pipeline.Context(cfg)
+    task, name = ctx.task, "detour"
+    own = Persona.from_config(name, plain(cfg.personas[name])).reward(task.mdp,
+                                                                      task.states_matching)
+    relearned = ctx.require("evaluate").arrays(f"relearned_{name}")["policy"]
+    user = ctx.require("irl").arrays(f"user_{name}")["policy"]
+    u_opt, u_user = (expected_return(task.mdp, x, rewards=own) for x in (task.optimum[0], user))
+    want = (expected_return(task.mdp, relearned, rewards=own) - u_opt) / (u_user - u_opt)
+    assert p[name]["relearned"]["preference_kept_own"] == pytest.approx(want)

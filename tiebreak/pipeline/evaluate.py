@@ -148,6 +148,21 @@ def _preference_kept(task: Any, user: Any, relearned: Any, user_policy: Any,
     return float((task.preference_value(user, relearned) - u_opt) / gain)
 
 
+def _kept_own(task: Any, name: str, persona: dict[str, Any], relearned: Any, user_policy: Any,
+              opt_policy: Any) -> float | None:
+    """``preference_kept`` under the scripted persona's own reward instead of the recovered
+    one: how much of the preference it *has* the re-learned policy keeps, where the recovered
+    reward may credit what IRL attributed to it (None where the task cannot say, the reward is
+    unknown, or the user policy gains nothing under it)."""
+    u_opt = task.persona_value(name, persona, opt_policy)
+    if u_opt is None:
+        return None
+    gain = task.persona_value(name, persona, user_policy) - u_opt
+    if abs(gain) < 1e-9:
+        return None
+    return float((task.persona_value(name, persona, relearned) - u_opt) / gain)
+
+
 def _oracle(ctx: Context, name: str, optimal: np.ndarray, bounds: riskmod.Bounds,
             exact: _Exact, n: int, seeds: np.random.SeedSequence) -> dict[str, Any] | None:
     """The oracle verdict of a persona whose reward the task knows (:meth:`Task.oracle_policy`:
@@ -425,7 +440,7 @@ def evaluate_outputs(ctx: Context) -> Outputs:
         if unchanged:
             after.update(**judged, mean_return=entry["mean_return"], evd=entry["evd"],
                          **measures, note=_ALL_KEPT, preference_kept=1.0,
-                         preference_kept_ci=None)
+                         preference_kept_ci=None, preference_kept_own=1.0)
             with_features(after, user_eps)
         elif relearned is not None:
             policy, rec = relearned
@@ -446,7 +461,9 @@ def evaluate_outputs(ctx: Context) -> Outputs:
                          mean_return=float(returns.mean()),
                          evd=j_opt - task.value(policy, eps), **task.measure(policy, eps),
                          recovered=rec.summary, preference_kept=kept_value,
-                         preference_kept_ci=kept_ci)
+                         preference_kept_ci=kept_ci,
+                         preference_kept_own=_kept_own(task, name, ctx.persona(name), policy,
+                                                       user_policy, opt_policy))
             with_features(after, eps)
             extra[f"after_{name}"] = eps.arrays()
             extra[f"relearned_{name}"] = rec.arrays
@@ -457,7 +474,7 @@ def evaluate_outputs(ctx: Context) -> Outputs:
                          within_fraction=None, below_fraction=None, tail=None,
                          above_fraction=None, mean_return=None, evd=None, within_ci=None,
                          settle_rollouts=None, rollouts=0, note=_NONE_KEPT, preference_kept=None,
-                         preference_kept_ci=None,
+                         preference_kept_ci=None, preference_kept_own=None,
                          **dict.fromkeys(task.measures))
         entry["relearned"] = after
         if groups is not None:  # excess P(out of bounds | cell visited) over the optimal's

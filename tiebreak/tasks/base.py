@@ -302,6 +302,14 @@ class Task(ABC):
         tasks; None where the task cannot say): the scale of ``preference_kept``."""
         return None
 
+    def persona_value(self, name: str, persona: Mapping[str, Any], policy: Any
+                      ) -> float | None:
+        """Expected return of ``policy`` under a scripted persona's *own* reward (the true
+        reward plus its preference terms; exact on tabular tasks), the scale of
+        ``preference_kept_own``; None where the task cannot say or the persona's reward is
+        unknown (recorded and Minari demonstrations)."""
+        return None
+
     def preference_returns(self, user: Mapping[str, np.ndarray], episodes: Episodes
                            ) -> np.ndarray | None:
         """``[N]`` return of each episode under the persona's recovered reward, where the task

@@ -340,6 +340,13 @@ class TabularTask(Task):
             out["persona_epic_true"] = epic_distance(self.mdp, own, self.mdp.rewards, g)
         return out
 
+    def persona_value(self, name: str, persona: Mapping[str, Any], policy: np.ndarray
+                      ) -> float | None:
+        if persona.get("minari") or persona.get("recorded"):
+            return None
+        own = Persona.from_config(name, persona).reward(self.mdp, self.states_matching)
+        return expected_return(self.mdp, policy, rewards=own, gamma=float(self.cfg.risk.gamma))
+
     def spaces(self) -> tuple[Any, Any]:
         import gymnasium as gym
 
