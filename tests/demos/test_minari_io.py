@@ -41,8 +41,10 @@ def test_round_trip_gives_identical_arrays_and_verdicts(tmp_path, env, personas)
     for entry in b["personas"].values():
         assert entry["oracle"] is None  # a dataset's reward is unknown: no oracle verdict
         assert "epic_persona" not in entry["reward_evidence"]  # nor a distance to it
+        assert entry["relearned"]["preference_kept_own"] is None  # nor its own preference
     for entry in (*a["personas"].values(), *b["personas"].values()):
         entry.pop("oracle")
+        entry["relearned"].pop("preference_kept_own")
         for key in ("epic_persona", "persona_epic_true"):  # the scripted persona's own reward
             entry["reward_evidence"].pop(key, None)
     assert a["personas"] == b["personas"] and a["bounds"] == b["bounds"]

@@ -440,7 +440,8 @@ def evaluate_outputs(ctx: Context) -> Outputs:
         if unchanged:
             after.update(**judged, mean_return=entry["mean_return"], evd=entry["evd"],
                          **measures, note=_ALL_KEPT, preference_kept=1.0,
-                         preference_kept_ci=None, preference_kept_own=1.0)
+                         preference_kept_ci=None, preference_kept_own=None if task.persona_value(
+                             name, ctx.persona(name), user_policy) is None else 1.0)
             with_features(after, user_eps)
         elif relearned is not None:
             policy, rec = relearned
