@@ -4,7 +4,8 @@
 # ends inside the bounds with a probability below min_in_bounds; Boltzmann-rational IRL is
 # fitted on the kept prefixes (its likelihood is a product over the demonstrated steps) and
 # the policy maximises that reward while ending outside the bounds no more often than the
-# optimal policy does (docs/method.md, "Segment filtering").
+# reference: an acceptable user policy, else the optimal policy (docs/method.md, "Re-learning
+# methods" and "Bounded planning").
 defaults:
   - /schema/relearn/segments@_here_
   - _self_

@@ -128,4 +128,42 @@ def test_augment_refuses_off_lattice_rewards_and_huge_lattices():
     with pytest.raises(ValueError, match="not on a lattice of step 0.3"):
         augment(m, 0.3)
     with pytest.raises(ValueError, match="return lattice has"):
-        augment(m, 0.5, max_points=10)
+        augment(m, 0.5, max_bytes=10)
+
+
+@pytest.mark.parametrize("seed", [0, 5])
+def test_the_window_changes_nothing_where_the_outcome_is_open(seed):
+    """Cutting the lattice to the returns so far whose outcome is still open (with the
+    cost's linear tail below it) leaves the values and in-bounds probabilities as on the
+    whole lattice, on a model whose lattice it shortens."""
+    m = tiny_mdp(seed, S=6, A=2, H=8)
+    r = np.round(np.random.default_rng(seed + 1).normal(size=6) * 4) / 2
+    r[m.sink] = 0.0
+    m = TabularMDP(m.transitions, r, m.terminal, m.start, m.horizon, m.features, m.sink)
+    ru = np.random.default_rng(seed + 2).normal(size=6)
+    ru[m.sink] = 0.0
+    full = augment(m, 0.5)
+    cut = full.window(L, U)
+    assert cut.size < full.size
+    width = U - L
+    s0 = int(np.argmax(m.start))
+    for mu in (0.5, 5.0):
+        got = {}
+        for aug in (full, cut):
+            cost = outside(aug, L, U) + np.maximum(L - aug.values, 0.0) / width
+            seen = {}
+            pol = backward(aug, m.expected_rewards(ru), cost, mu,
+                           lambda t, W, seen=seen: seen.setdefault(t, W.copy()),
+                           tail_slope=aug.unit / width)
+            policy, final = markov(aug, pol)
+            got[aug.size] = (seen[0][s0, aug.origin], expected_return(m, policy, rewards=ru),
+                             float(final @ (1.0 - outside(aug, L, U))))
+        assert np.allclose(got[full.size], got[cut.size], atol=1e-10), got
+    t = np.repeat(np.arange(m.horizon + 1), m.n_states)
+    s = np.tile(np.arange(m.n_states), m.horizon + 1)
+    for g in (-3.0, -1.0, 0.0, 0.5, 2.0):  # (t, s, g) inside the whole lattice's reach
+        gg = np.full(len(t), g)
+        a = in_bounds_at(full, outside(full, L, U), t, s, full.index(gg))
+        b = in_bounds_at(cut, outside(cut, L, U), t, s, cut.index(gg))
+        ok = (gg >= full.values[0]) & (gg <= full.values[-1])
+        assert np.allclose(a[ok], b[ok], atol=1e-12)

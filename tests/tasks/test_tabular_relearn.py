@@ -91,6 +91,9 @@ def test_relearn_methods_are_validated(tmp_path):
     assert bad.returncode == 2 and "relearn=segments does not apply to env=highway" in bad.stderr
     bad = run_cli("run", "relearn=segments", "relearn.min_in_bounds=0", cwd=tmp_path)
     assert bad.returncode == 2 and "relearn.min_in_bounds=0.0 is out of range" in bad.stderr
+    bad = run_cli("run", "relearn=bounded", "irl=maxent", "irl.absorbing=learned",
+                  cwd=tmp_path)
+    assert bad.returncode == 2 and "use irl.absorbing=zero" in bad.stderr
     for method in ("bounded", "segments"):  # refused before any stage writes
         bad = run_cli("run", f"relearn={method}", "risk.gamma=0.9",
                       f"artifacts.root={tmp_path / method}", cwd=tmp_path)
@@ -105,10 +108,11 @@ def test_segments_cut_each_demonstration_at_its_first_risky_state(results):
     bounds with probability below ``risk.acceptable``: a prefix; the bomb-lover's step onto
     the bomb (outside the bounds for certain) is never evidence; Boltzmann-rational IRL reads
     only the kept steps."""
+    from types import SimpleNamespace
+
     import numpy as np
 
     from tiebreak.irl.boltzmann import _steps
-    from tiebreak.learners.bounded import outside
     from tiebreak.tasks.tabular_relearn import risky_prefix
     from tiebreak.trajectories import STEP_KEEP, Episodes
 
@@ -116,9 +120,10 @@ def test_segments_cut_each_demonstration_at_its_first_risky_state(results):
     ctx = pipeline.Context(cfg)
     task = ctx.task
     b = res["bounds"]
-    end = outside(task.augmented, b["lower"], b["upper"] if b["upper"] is not None else np.inf)
+    bounds = SimpleNamespace(lower=b["lower"],
+                             upper=b["upper"] if b["upper"] is not None else np.inf)
     demos = ctx.load_demos(ctx.require("demos"), "bomb")
-    keep, best = risky_prefix(task, demos, end, float(cfg.risk.acceptable))
+    keep, best = risky_prefix(task, demos, bounds, float(cfg.risk.acceptable))
     assert not (np.diff(keep.astype(int), axis=1) > 0).any()  # a prefix
     step = demos.step_mask()
     first_bad = np.where(step & (best < cfg.risk.acceptable), np.arange(step.shape[1]), 99).min(1)

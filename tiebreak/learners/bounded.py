@@ -27,14 +27,14 @@ own exact in-bounds probability.
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
 from tiebreak.mdp import TabularMDP
 
-MAX_POINTS = 60_000_000
-"""Largest ``S x A x lattice points`` the augmented model is built for (about 0.5 GB a step)."""
+MAX_BYTES = 4 * 2**30
+"""Largest working set of one plan (:meth:`Augmented.bytes`) the augmented model is built for."""
 
 
 @dataclass(frozen=True)
@@ -58,6 +58,28 @@ class Augmented:
     horizon: int
     n_states: int
     n_actions: int
+    gain: int = 0
+    """The most the rest of an episode can add to the return, from any state and step (units)."""
+    loss: int = 0
+    """The most it can take away (units, >= 0)."""
+
+    def bytes(self) -> int:
+        """Working set of one plan: the ``[H, S, G]`` policy table, three ``[S * A, G]`` float
+        arrays of a backward step and the ``[S, A, G]`` mass of a forward one."""
+        sag = self.n_states * self.n_actions * self.size
+        return self.horizon * self.n_states * self.size * _dtype(self.n_actions).itemsize \
+            + 8 * 4 * sag
+
+    def window(self, lower: float, upper: float) -> Augmented:
+        """The lattice cut to the returns so far whose outcome is still open. From a return
+        so far below ``lower - gain`` every episode ends below the bounds, so the cost grows
+        linearly as it falls (:func:`backward` extrapolates it); above ``upper + loss`` every
+        episode ends above them (``lower + loss`` without an upper bound: inside), so the
+        value is constant (the lattice's clip)."""
+        top = upper if np.isfinite(upper) else lower
+        lo = max(self.lo, int(np.floor(lower / self.unit + 1e-9)) - self.gain - 1)
+        hi = min(self.lo + self.size - 1, int(np.ceil(top / self.unit - 1e-9)) + self.loss + 1)
+        return replace(self, lo=lo, size=max(1, hi - lo + 1))
 
     @property
     def values(self) -> np.ndarray:
@@ -66,8 +88,8 @@ class Augmented:
 
     @property
     def origin(self) -> int:
-        """Lattice index of the return 0."""
-        return -self.lo
+        """Lattice index of the return 0 (clipped to the lattice)."""
+        return int(self.index(np.zeros(1))[0])
 
     def index(self, returns: np.ndarray) -> np.ndarray:
         """Lattice index of returns (multiples of :attr:`unit`), clipped to the lattice."""
@@ -75,11 +97,15 @@ class Augmented:
         return np.clip(k, 0, self.size - 1)
 
 
-def augment(mdp: TabularMDP, unit: float, max_points: int = MAX_POINTS) -> Augmented:
+def _dtype(n_actions: int) -> np.dtype:
+    return np.dtype(np.int8 if n_actions <= 127 else np.int16)
+
+
+def augment(mdp: TabularMDP, unit: float, max_bytes: int = MAX_BYTES) -> Augmented:
     """The augmented model of ``mdp`` on the lattice of step ``unit``.
 
-    Raises ValueError where a reward is no multiple of ``unit`` or the lattice would exceed
-    ``max_points`` (``S x A x G``)."""
+    Raises ValueError where a reward is no multiple of ``unit`` or one plan's working set on
+    the whole lattice would exceed ``max_bytes``."""
     from scipy.sparse import csr_array
 
     nxt, cum = mdp.successors()
@@ -92,12 +118,17 @@ def augment(mdp: TabularMDP, unit: float, max_points: int = MAX_POINTS) -> Augme
         raise ValueError(f"the true reward is not on a lattice of step {unit:g}")
     u = np.where(live, u, 0).astype(np.int64)
     H = int(mdp.horizon)
-    lo, hi = _reach(u, live, nxt, np.asarray(mdp.terminal, bool), np.asarray(mdp.start) > 0, H)
+    terminal = np.asarray(mdp.terminal, bool)
+    lo, hi = _reach(u, live, nxt, terminal, np.asarray(mdp.start) > 0, H)
+    gain, loss = _to_go(u, live, nxt, terminal, H)
     size = hi - lo + 1
-    if S * A * size > max_points:
+    need = Augmented(float(unit), int(lo), int(size), (), (), terminal, np.asarray(mdp.start),
+                     H, S, A).bytes()
+    if need > max_bytes:
         raise ValueError(f"the return lattice has {size} points (returns {lo * unit:g} to "
-                         f"{hi * unit:g} in steps of {unit:g}) over {S} states and {A} actions: "
-                         f"more than {max_points:.0e} values a step")
+                         f"{hi * unit:g} in steps of {unit:g}) over {S} states, {A} actions "
+                         f"and {H} steps: {need / 2**30:.1f} GiB a plan, more than "
+                         f"{max_bytes / 2**30:.1f}")
     shifts, blocks = [], []
     rows = np.repeat(np.arange(S * A), K).reshape(S, A, K)
     for k in np.unique(u[live]):
@@ -106,8 +137,8 @@ def augment(mdp: TabularMDP, unit: float, max_points: int = MAX_POINTS) -> Augme
         m.sum_duplicates()
         shifts.append(int(k))
         blocks.append(m)
-    return Augmented(float(unit), int(lo), int(size), tuple(shifts), tuple(blocks),
-                     np.asarray(mdp.terminal, bool), np.asarray(mdp.start, float), H, S, A)
+    return Augmented(float(unit), int(lo), int(size), tuple(shifts), tuple(blocks), terminal,
+                     np.asarray(mdp.start, float), H, S, A, int(gain), int(loss))
 
 
 def _reach(u: np.ndarray, live: np.ndarray, nxt: np.ndarray, terminal: np.ndarray,
@@ -133,53 +164,84 @@ def _reach(u: np.ndarray, live: np.ndarray, nxt: np.ndarray, terminal: np.ndarra
     return lo, hi
 
 
+def _to_go(u: np.ndarray, live: np.ndarray, nxt: np.ndarray, terminal: np.ndarray, H: int
+           ) -> tuple[int, int]:
+    """The most the rest of an episode can add to, and take from, the return, over every
+    state and step (backward envelopes of the rewards still to come), in units."""
+    S = len(terminal)
+    top, bot = np.zeros(S, np.int64), np.zeros(S, np.int64)
+    gain = loss = 0
+    big = np.iinfo(np.int64).max // 4
+    for _ in range(H):
+        nt = np.where(terminal[nxt], 0, top[nxt]) + u
+        nb = np.where(terminal[nxt], 0, bot[nxt]) + u
+        top = np.where(live, nt, -big).max((1, 2))
+        bot = np.where(live, nb, big).min((1, 2))
+        top[terminal], bot[terminal] = 0, 0
+        gain, loss = max(gain, int(top.max())), max(loss, int(-bot.min()))
+    return gain, loss
+
+
 def outside(aug: Augmented, lower: float, upper: float) -> np.ndarray:
     """``[G]`` 1.0 where a final return lies outside ``[lower, upper]`` (upper may be inf)."""
     v, tol = aug.values, 1e-9 * max(1.0, abs(lower))
     return ((v < lower - tol) | (v > upper + tol)).astype(float)
 
 
-def _pull(W: np.ndarray, k: int) -> np.ndarray:
-    """``X[:, g] = W[:, g + k]``, clipped at the lattice's ends (never reached: the lattice
-    spans every reachable return)."""
+def _pull(W: np.ndarray, k: int, slope: float = 0.0) -> np.ndarray:
+    """``X[:, g] = W[:, g + k]``. Beyond the lattice's top the value is its last (constant
+    there, :meth:`Augmented.window`); below its bottom it falls by ``slope`` a unit (the
+    value's slope where every episode ends below the bounds)."""
     if k == 0:
         return W
     X = np.empty_like(W)
     if k > 0:
         X[:, :-k], X[:, -k:] = W[:, k:], W[:, -1:]
     else:
-        X[:, -k:], X[:, :-k] = W[:, :k], W[:, :1]
+        n = min(-k, W.shape[1])
+        X[:, n:] = W[:, :W.shape[1] - n]
+        X[:, :n] = W[:, :1] + slope * (np.arange(n) + k)[None, :]
     return X
 
 
 def _push(y: np.ndarray, k: int, out: np.ndarray) -> None:
-    """``out[:, g + k] += y[:, g]`` (mass moved by a reward of ``k`` units)."""
+    """``out[:, g + k] += y[:, g]`` (mass moved by a reward of ``k`` units); mass beyond an
+    end of the lattice stays at that end (its outcome is settled there)."""
+    G = y.shape[1]
     if k == 0:
         out += y
     elif k > 0:
-        out[:, k:] += y[:, :-k]
+        n = min(k, G)
+        out[:, k:] += y[:, :G - n] if n < G else 0.0
+        out[:, -1] += y[:, G - n:].sum(1)
     else:
-        out[:, :k] += y[:, -k:]
+        n = min(-k, G)
+        out[:, :G - n] += y[:, n:]
+        out[:, 0] += y[:, :n].sum(1)
 
 
 def backward(aug: Augmented, reward_sa: np.ndarray, end: np.ndarray, mu: float,
-             record: Callable[[int, np.ndarray], None] | None = None) -> np.ndarray:
-    """Backward induction on the augmented model: ``[H, S, G]`` int8 greedy action of
-    ``W`` (module docstring) for the expected recovered reward ``reward_sa [S, A]`` and the
-    payoff ``-mu end`` where the episode ends. ``record(t, W_t)`` sees each step's values with
-    the terminal states' payoff in place (``t = H .. 0``), for :func:`in_bounds_at`."""
+             record: Callable[[int, np.ndarray], None] | None = None, tail_slope: float = 0.0
+             ) -> np.ndarray:
+    """Backward induction on the augmented model: ``[H, S, G]`` greedy action of ``W``
+    (module docstring) for the expected recovered reward ``reward_sa [S, A]`` and the payoff
+    ``-mu end`` where the episode ends. ``tail_slope``: the cost added per unit of return
+    below the lattice's bottom (where every episode ends below the bounds). ``record(t, W_t)``
+    sees each step's values with the terminal states' payoff in place (``t = H .. 0``), for
+    :func:`in_bounds_at`."""
     S, A, G, H = aug.n_states, aug.n_actions, aug.size, aug.horizon
     payoff = -mu * end
     W = np.broadcast_to(payoff, (S, G)).copy()
-    pol = np.empty((H, S, G), np.int8)
-    base = np.repeat(np.asarray(reward_sa, float).reshape(S * A, 1), G, axis=1)
+    pol = np.empty((H, S, G), _dtype(A))
+    base = np.asarray(reward_sa, float).reshape(S * A, 1)
     for t in range(H - 1, -1, -1):
         W[aug.terminal] = payoff
         if record is not None:
             record(t + 1, W)
-        Q = base.copy()
+        Q = np.zeros((S * A, G))
         for k, B in zip(aug.shifts, aug.blocks, strict=True):
-            Q += B @ _pull(W, k)
+            Q += B @ _pull(W, k, mu * tail_slope)
+        Q += base
         Q = Q.reshape(S, A, G)
         pol[t] = Q.argmax(1)
         W = Q.max(1)
@@ -210,7 +272,7 @@ def markov(aug: Augmented, pol: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """The augmented policy ``pol [H, S, G]`` marginalised over the return so far (module
     docstring): ``[H, S, A]`` Markov policy (a state it never reaches at ``t`` takes the
     augmented action at return 0) and the ``[G]`` distribution of the augmented policy's final
-    return."""
+    return (the lattice's ends hold the mass beyond them)."""
     S, A, G, H = aug.n_states, aug.n_actions, aug.size, aug.horizon
     d = np.zeros((S, G))
     d[:, aug.origin] = aug.start
@@ -247,21 +309,23 @@ class BoundedPlan:
 
 
 def bounded_policy(aug: Augmented, reward_sa: np.ndarray, cost: np.ndarray,
-                   feasible: Callable[[np.ndarray], bool], iterations: int = 24
-                   ) -> BoundedPlan | None:
+                   feasible: Callable[[np.ndarray], bool], tail_slope: float = 0.0,
+                   iterations: int = 24) -> BoundedPlan | None:
     """The policy that maximises ``reward_sa - mu E[cost(final return)]`` (``cost [G]`` on
     the lattice) with the smallest ``mu`` whose Markov policy is ``feasible``.
 
     ``mu = 0`` first (the recovered reward's own optimum); then a geometric search for a
     feasible ``mu`` (up to ``1e9`` times the reward's scale) and bisection on ``log mu``
     (feasibility grows with ``mu``: the cost's weight). None where no ``mu`` is feasible (the
-    caller falls back to the optimal policy)."""
+    caller falls back to the optimal policy). ``tail_slope``: :func:`backward`'s."""
+    if not np.isfinite(reward_sa).all():
+        raise ValueError("the recovered reward is not finite")
     n = 0
 
     def at(mu: float) -> tuple[np.ndarray, bool]:
         nonlocal n
         n += 1
-        policy, _ = markov(aug, backward(aug, reward_sa, cost, mu))
+        policy, _ = markov(aug, backward(aug, reward_sa, cost, mu, tail_slope=tail_slope))
         return policy, bool(feasible(policy))
 
     policy, ok = at(0.0)

@@ -436,7 +436,8 @@ def evaluate_outputs(ctx: Context) -> Outputs:
         unchanged = task.relearners[str(method.name)].same_when_all_kept and keep.all()
         relearned = None if unchanged else task.relearn(
             method, user_arrays, demos.subset(keep) if keep.any() else None, setup,
-            demos.subset(~keep) if (~keep).any() else None, bounds=bounds)
+            demos.subset(~keep) if (~keep).any() else None, bounds=bounds,
+            user_verdict=str(entry["verdict"]))
         if unchanged:
             after.update(**judged, mean_return=entry["mean_return"], evd=entry["evd"],
                          **measures, note=_ALL_KEPT, preference_kept=1.0,

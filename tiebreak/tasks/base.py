@@ -21,7 +21,7 @@ from typing import Any, ClassVar
 import numpy as np
 from omegaconf import DictConfig
 
-from tiebreak.errors import ConfigError
+from tiebreak.errors import ConfigError, TiebreakError
 from tiebreak.mdp import TabularMDP
 from tiebreak.store import Artifact, Outputs
 from tiebreak.trajectories import Episodes
@@ -285,16 +285,22 @@ class Task(ABC):
 
     def relearn(self, method: DictConfig, user: Mapping[str, np.ndarray], kept: Episodes | None,
                 setup: Mapping[str, np.ndarray], removed: Episodes | None = None,
-                bounds: Any = None) -> tuple[Any, Recovered] | None:
+                bounds: Any = None, user_verdict: str | None = None
+                ) -> tuple[Any, Recovered] | None:
         """The re-learned policy of ``relearn.name`` (:attr:`relearners`) and what it
         recovered; None when it has nothing to learn from (``kept``: the demonstrations within
         the bounds; ``removed``: those outside, for the methods that use them; ``bounds``: the
-        risk bounds, for the methods that plan against them)."""
+        risk bounds, and ``user_verdict`` the user policy's, for the methods that plan against
+        them)."""
         r = self.relearners.get(str(method.name))
         if r is None:
             raise ConfigError(f"relearn={method.name} does not apply to env={self.cfg.env.name}")
         if r.bounded:
-            return r.fit(self, method, user, kept, setup, removed, bounds=bounds)
+            if bounds is None:
+                raise TiebreakError(f"relearn={method.name} plans against the risk bounds: "
+                                    "call relearn with bounds=")
+            return r.fit(self, method, user, kept, setup, removed, bounds=bounds,
+                         user_verdict=user_verdict)
         return r.fit(self, method, user, kept, setup, removed)
 
     def preference_value(self, user: Mapping[str, np.ndarray], policy: Any) -> float | None:

@@ -167,6 +167,10 @@ class TabularTask(Task):
         if float(self.cfg.risk.gamma) != 1.0 or float(self.cfg.irl.planner_gamma) != 1.0:
             raise ConfigError(f"{name} plans on the undiscounted return (the bounds' own): it "
                               "needs risk.gamma=1 and irl.planner_gamma=1")
+        if self.irl_method.linear and self.cfg.irl.get("absorbing") == "learned":
+            raise ConfigError(f"{name} plans on the task's own model, where ending is worth 0: "
+                              "irl.absorbing=learned values it otherwise; use "
+                              "irl.absorbing=zero")
         nxt, cum = self.mdp.successors()
         paid = self.mdp.successor_rewards()[np.diff(cum, axis=-1, prepend=0.0) > 0]
         unit = lattice_step(paid)

@@ -51,63 +51,69 @@ def _risk(task: Any, bounds: Any) -> Any:
     return risk
 
 
-def _bounded(task: Any, rewards: np.ndarray, bounds: Any, user_policy: np.ndarray
-             ) -> tuple[np.ndarray, dict[str, Any]]:
+def _bounded(task: Any, rewards: np.ndarray, bounds: Any, user_policy: np.ndarray,
+             user_verdict: str | None) -> tuple[np.ndarray, dict[str, Any]]:
     """The policy maximising ``rewards`` that ends outside the bounds no more often, and
     falls short of the lower bound by no more in expectation, than the reference
     (:func:`tiebreak.learners.bounded.bounded_policy`; the cost per episode is
-    ``1[R outside] + max(L - R, 0) / w``, ``w`` the bounds' width as the tail rule scales it);
-    the optimum itself where no multiplier meets both. The reference is the user policy where
-    its exact in-bounds probability is acceptable (``>= risk.acceptable``: the risk the
-    verdict already accepted), else the exact optimum. Returns it and what the search found."""
-    aug, risk = task.augmented, _risk(task, bounds)
+    ``1[R outside] + max(L - R, 0) / w``, ``w`` the tail rule's width of the bounds); the
+    optimum itself where no multiplier meets both. The reference is the exact optimum, or
+    where the user policy's verdict is acceptable (the risk the verdict already accepted) and
+    its exact risk is laxer, the user policy's own. Returns it and what the search found."""
+    aug = task.augmented.window(bounds.lower, bounds.upper)
+    risk = _risk(task, bounds)
     optimum = task.optimum[0]
     ref_in, ref_short = risk(optimum)
-    best = float(task.return_distribution(optimum, 1.0).values.max())
-    width = best - bounds.lower if best - bounds.lower > 1e-9 else max(1.0, abs(bounds.lower))
-    user_in, user_short = risk(user_policy)
-    reference, ok = "optimal", float(task.cfg.risk.acceptable)
-    if user_in >= ok and user_short - ref_short < (1.0 - ok) * width:  # (the tail rule's)
-        ref_in, ref_short, reference = min(ref_in, user_in), max(ref_short, user_short), "user"
+    best = bounds.upper if np.isfinite(bounds.upper) else float(
+        task.return_distribution(optimum, 1.0).values.max())
+    width = best - bounds.lower
+    if width <= 1e-9 * max(1.0, abs(bounds.lower), abs(best)):  # (tail_threshold's rule)
+        width = abs(bounds.lower) if abs(bounds.lower) > 0 else 1.0
+    reference = "optimal"
+    if user_verdict == "acceptable":
+        user_in, user_short = risk(user_policy)
+        if user_in < ref_in or user_short > ref_short:
+            ref_in, ref_short = min(ref_in, user_in), max(ref_short, user_short)
+            reference = "user"
     cost = outside(aug, bounds.lower, bounds.upper) + np.maximum(
         bounds.lower - aug.values, 0.0) / width
-    found: dict[int, tuple[float, float]] = {}
 
     def feasible(policy: np.ndarray) -> bool:
         w, es = risk(policy)
-        found[id(policy)] = (w, es)
         return w >= ref_in - 1e-9 and es <= ref_short + 1e-9 * max(1.0, ref_short)
 
-    plan = bounded_policy(aug, task.mdp.expected_rewards(rewards), cost, feasible)
+    plan = bounded_policy(aug, task.mdp.expected_rewards(rewards), cost, feasible,
+                          tail_slope=aug.unit / width)
     info: dict[str, Any] = {"reference": reference, "within_reference": ref_in,
-                            "shortfall_reference": ref_short}
+                            "shortfall_reference": ref_short, "lattice_points": aug.size}
     if plan is None:
         return optimum, {**info, "mu": None,
-                         "note": "no multiplier met the optimal policy's risk: the optimum"}
-    w, es = found[id(plan.policy)]
+                         "note": f"no multiplier met the {reference} policy's risk: the optimum"}
+    w, es = risk(plan.policy)
     return plan.policy, {**info, "within_planned": w, "shortfall_planned": es, "mu": plan.mu,
                          "planner_passes": plan.evaluations}
 
 
 def bounded_rule(task: Any, method: Any, user: Mapping[str, np.ndarray], kept: Episodes | None,
-                 setup: Mapping[str, np.ndarray], removed: Episodes | None, bounds: Any
-                 ) -> Result:
+                 setup: Mapping[str, np.ndarray], removed: Episodes | None, bounds: Any,
+                 user_verdict: str | None = None) -> Result:
     """``bounded``: the persona's recovered reward (from all its demonstrations), planned with
     the return so far in the state so that the policy ends outside the bounds no more often
     than the reference of :func:`_bounded` (docs/method.md, "Bounded planning")."""
-    policy, info = _bounded(task, user["rewards"], bounds, user["policy"])
+    policy, info = _bounded(task, user["rewards"], bounds, user["policy"], user_verdict)
     rec = Recovered({"policy": policy, "loss": np.zeros(1), "grad_norm": np.zeros(1)},
                     {"method": "bounded", **info})
     return policy, rec
 
 
-def risky_prefix(task: Any, demos: Episodes, end: np.ndarray, min_in_bounds: float
+def risky_prefix(task: Any, demos: Episodes, bounds: Any, min_in_bounds: float
                  ) -> tuple[np.ndarray, np.ndarray]:
     """``[N, T]`` bool: each demonstration's steps before its first step into a risky state,
     one from which even the best continuation, given the return so far, ends inside the bounds
     with probability below ``min_in_bounds`` (:func:`tiebreak.learners.bounded.in_bounds_at`);
     and ``[N, T]`` that probability after every step (NaN after the episode's end)."""
-    aug = task.augmented
+    aug = task.augmented.window(bounds.lower, bounds.upper)
+    end = outside(aug, bounds.lower, bounds.upper)
     step = demos.step_mask()
     N, T = step.shape
     T = min(T, aug.horizon)
@@ -124,8 +130,8 @@ def risky_prefix(task: Any, demos: Episodes, end: np.ndarray, min_in_bounds: flo
 
 
 def segments(task: Any, method: Any, user: Mapping[str, np.ndarray], kept: Episodes | None,
-             setup: Mapping[str, np.ndarray], removed: Episodes | None, bounds: Any
-             ) -> Result:
+             setup: Mapping[str, np.ndarray], removed: Episodes | None, bounds: Any,
+             user_verdict: str | None = None) -> Result:
     """``segments`` (thesis §7.1): every demonstration, within the bounds or not, up to its
     first step into a risky state (:func:`risky_prefix`) is the evidence of IRL (a likelihood
     over demonstrated steps: a prefix is evidence as it stands); the policy maximises the
@@ -137,8 +143,7 @@ def segments(task: Any, method: Any, user: Mapping[str, np.ndarray], kept: Episo
     demos = Episodes.concat(parts) if len(parts) > 1 else parts[0]
     rho = method.get("min_in_bounds")
     rho = float(task.cfg.risk.acceptable if rho is None else rho)
-    end = outside(task.augmented, bounds.lower, bounds.upper)
-    keep, _ = risky_prefix(task, demos, end, rho)
+    keep, _ = risky_prefix(task, demos, bounds, rho)
     if not keep.any():
         return None
     has = keep.any(1)
@@ -146,7 +151,7 @@ def segments(task: Any, method: Any, user: Mapping[str, np.ndarray], kept: Episo
                         demos.states, demos.features,
                         {**demos.extras, STEP_KEEP: keep}).subset(has)
     rec = task.recover(evidence, setup)
-    policy, info = _bounded(task, rec.arrays["rewards"], bounds, user["policy"])
+    policy, info = _bounded(task, rec.arrays["rewards"], bounds, user["policy"], user_verdict)
     steps = int(demos.step_mask().sum())
     rec.summary.update(method="segments", min_in_bounds=rho, kept_steps=int(keep.sum()),
                        steps_share=float(keep.sum() / max(1, steps)),
