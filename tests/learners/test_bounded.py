@@ -147,18 +147,19 @@ def test_the_window_changes_nothing_where_the_outcome_is_open(seed):
     assert cut.size < full.size
     width = U - L
     s0 = int(np.argmax(m.start))
-    for mu in (0.5, 5.0):
-        got = {}
-        for aug in (full, cut):
-            cost = outside(aug, L, U) + np.maximum(L - aug.values, 0.0) / width
+    for lower, upper, mu in ((L, U, 0.5), (L, U, 5.0), (L, np.inf, 5.0),
+                             (full.values[0] - 50.0, np.inf, 5.0)):  # (every episode inside)
+        got = []
+        for aug in (full, full.window(lower, upper)):
+            cost = outside(aug, lower, upper) + np.maximum(lower - aug.values, 0.0) / width
             seen = {}
             pol = backward(aug, m.expected_rewards(ru), cost, mu,
                            lambda t, W, seen=seen: seen.setdefault(t, W.copy()),
                            tail_slope=aug.unit / width)
             policy, final = markov(aug, pol)
-            got[aug.size] = (seen[0][s0, aug.origin], expected_return(m, policy, rewards=ru),
-                             float(final @ (1.0 - outside(aug, L, U))))
-        assert np.allclose(got[full.size], got[cut.size], atol=1e-10), got
+            got.append((seen[0][s0, aug.origin], expected_return(m, policy, rewards=ru),
+                        float(final @ (1.0 - outside(aug, lower, upper)))))
+        assert np.allclose(*got, atol=1e-10), got
     t = np.repeat(np.arange(m.horizon + 1), m.n_states)
     s = np.tile(np.arange(m.n_states), m.horizon + 1)
     for g in (-3.0, -1.0, 0.0, 0.5, 2.0):  # (t, s, g) inside the whole lattice's reach

@@ -58,9 +58,9 @@ class Augmented:
     horizon: int
     n_states: int
     n_actions: int
-    gain: int = 0
+    gain: int
     """The most the rest of an episode can add to the return, from any state and step (units)."""
-    loss: int = 0
+    loss: int
     """The most it can take away (units, >= 0)."""
 
     def bytes(self) -> int:
@@ -76,7 +76,7 @@ class Augmented:
         linearly as it falls (:func:`backward` extrapolates it); above ``upper + loss`` every
         episode ends above them (``lower + loss`` without an upper bound: inside), so the
         value is constant (the lattice's clip)."""
-        top = upper if np.isfinite(upper) else lower
+        top = max(upper if np.isfinite(upper) else lower, self.lo * self.unit)
         lo = max(self.lo, int(np.floor(lower / self.unit + 1e-9)) - self.gain - 1)
         hi = min(self.lo + self.size - 1, int(np.ceil(top / self.unit - 1e-9)) + self.loss + 1)
         return replace(self, lo=lo, size=max(1, hi - lo + 1))
@@ -123,7 +123,7 @@ def augment(mdp: TabularMDP, unit: float, max_bytes: int = MAX_BYTES) -> Augment
     gain, loss = _to_go(u, live, nxt, terminal, H)
     size = hi - lo + 1
     need = Augmented(float(unit), int(lo), int(size), (), (), terminal, np.asarray(mdp.start),
-                     H, S, A).bytes()
+                     H, S, A, int(gain), int(loss)).bytes()
     if need > max_bytes:
         raise ValueError(f"the return lattice has {size} points (returns {lo * unit:g} to "
                          f"{hi * unit:g} in steps of {unit:g}) over {S} states, {A} actions "

@@ -56,7 +56,8 @@ def _bounded(task: Any, rewards: np.ndarray, bounds: Any, user_policy: np.ndarra
     """The policy maximising ``rewards`` that ends outside the bounds no more often, and
     falls short of the lower bound by no more in expectation, than the reference
     (:func:`tiebreak.learners.bounded.bounded_policy`; the cost per episode is
-    ``1[R outside] + max(L - R, 0) / w``, ``w`` the tail rule's width of the bounds); the
+    ``1[R outside] + max(L - R, 0) / w``, ``w`` the bounds' width: the upper bound, or
+    without one the optimum's best exact return, less ``L``); the
     optimum itself where no multiplier meets both. The reference is the exact optimum, or
     where the user policy's verdict is acceptable (the risk the verdict already accepted) and
     its exact risk is laxer, the user policy's own. Returns it and what the search found."""
@@ -88,7 +89,7 @@ def _bounded(task: Any, rewards: np.ndarray, bounds: Any, user_policy: np.ndarra
                             "shortfall_reference": ref_short, "lattice_points": aug.size}
     if plan is None:
         return optimum, {**info, "mu": None,
-                         "note": f"no multiplier met the {reference} policy's risk: the optimum"}
+                         "note": "no multiplier met the reference's risk: the optimum"}
     w, es = risk(plan.policy)
     return plan.policy, {**info, "within_planned": w, "shortfall_planned": es, "mu": plan.mu,
                          "planner_passes": plan.evaluations}
