@@ -209,6 +209,7 @@ TABULAR_RELEARNERS: dict[str, Relearner] = {
 NEEDS = {
     "stepwise": "its likelihood is a product over the demonstrated steps, so a cut "
                 "demonstration is evidence up to its cut, where MaxEnt IRL matches whole "
-                "episodes' feature counts",
+                "episodes' feature counts (MaxEnt's soft policy over steps is irl=boltzmann "
+                "irl.tau=1)",
     "contrasts": "it puts a prior on the linear reward weights or contrasts them"}
 """Why a method needs what :attr:`Relearner.needs` names (the refusal's reason)."""
