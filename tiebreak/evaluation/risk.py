@@ -93,6 +93,19 @@ def within_mask(returns: np.ndarray, bounds: Bounds) -> np.ndarray:
     return (r >= bounds.lower - tol) & (r <= bounds.upper + tol)
 
 
+def exact_sides(values: np.ndarray, probs: np.ndarray, bounds: Bounds
+                ) -> tuple[dict[str, float], float]:
+    """The within/below/above probabilities of an exact return distribution (``values`` with
+    ``probs``), as :func:`sides`' keys, and its expected shortfall ``E[max(L - R, 0)]``."""
+    v, p = np.asarray(values, float), np.asarray(probs, float)
+    tol = 1e-9 * max(1.0, abs(bounds.lower))
+    below = float(p[v < bounds.lower - tol].sum())
+    above = float(p[v > bounds.upper + tol].sum())
+    es = float(stats.expected_shortfall(v, bounds.lower, p))
+    return {"within_fraction": 1.0 - below - above, "below_fraction": below,
+            "above_fraction": above}, es
+
+
 def sides(returns: np.ndarray, bounds: Bounds) -> dict[str, float | None]:
     """``within``, ``below`` and ``above`` fractions of a sample (they sum to 1)."""
     r = np.asarray(returns, dtype=float)

@@ -63,14 +63,8 @@ class _Exact:
         if dist is None and self.method != "exact":
             return {}
         d = self.distribution(policy) if dist is None else dist
-        b = self.bounds
-        tol = 1e-9 * max(1.0, abs(b.lower))
-        below = float(d.probs[d.values < b.lower - tol].sum())
-        above = float(d.probs[d.values > b.upper + tol].sum())
-        es = float(stats.expected_shortfall(d.values, b.lower, d.probs))
-        return {"fraction": {"within_fraction": 1.0 - below - above, "below_fraction": below,
-                             "above_fraction": above},
-                "shortfall": (es, self.optimal_shortfall)}
+        fraction, es = riskmod.exact_sides(d.values, d.probs, self.bounds)
+        return {"fraction": fraction, "shortfall": (es, self.optimal_shortfall)}
 
 
 def _bounds(ctx: Context, optimal: np.ndarray, opt_policy: Any

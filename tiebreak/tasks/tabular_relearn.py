@@ -11,6 +11,7 @@ from typing import Any
 
 import numpy as np
 
+from tiebreak.evaluation.risk import exact_sides
 from tiebreak.learners.bounded import bounded_policy, in_bounds_at, outside
 from tiebreak.mdp import finite_horizon_vi
 from tiebreak.tasks.base import Recovered, Relearner
@@ -39,14 +40,13 @@ def ties_rule(task: Any, method: Any, user: Mapping[str, np.ndarray], kept: Epis
 
 def _risk(task: Any, bounds: Any) -> Any:
     """``policy ->`` its exact ``(within, shortfall)``: the probability of ending inside
-    ``bounds`` (the evaluate loop's rule) and ``E[max(L - R, 0)]`` (the tail rule's)."""
-    tol = 1e-9 * max(1.0, abs(bounds.lower))
+    ``bounds`` and ``E[max(L - R, 0)]``, by the evaluate loop's own rule
+    (:func:`tiebreak.evaluation.risk.exact_sides`)."""
 
     def risk(policy: np.ndarray) -> tuple[float, float]:
         d = task.return_distribution(policy, 1.0)
-        inside = (d.values >= bounds.lower - tol) & (d.values <= bounds.upper + tol)
-        short = float((d.probs * np.maximum(bounds.lower - d.values, 0.0)).sum())
-        return float(d.probs[inside].sum()), short
+        fraction, short = exact_sides(d.values, d.probs, bounds)
+        return fraction["within_fraction"], short
 
     return risk
 
@@ -64,9 +64,10 @@ def _bounded(task: Any, rewards: np.ndarray, bounds: Any, user_policy: np.ndarra
     aug = task.augmented.window(bounds.lower, bounds.upper)
     risk = _risk(task, bounds)
     optimum = task.optimum[0]
-    ref_in, ref_short = risk(optimum)
-    best = bounds.upper if np.isfinite(bounds.upper) else float(
-        task.return_distribution(optimum, 1.0).values.max())
+    d_opt = task.return_distribution(optimum, 1.0)
+    fraction, ref_short = exact_sides(d_opt.values, d_opt.probs, bounds)
+    ref_in = fraction["within_fraction"]
+    best = bounds.upper if np.isfinite(bounds.upper) else float(d_opt.values.max())
     width = best - bounds.lower
     if width <= 1e-9 * max(1.0, abs(bounds.lower), abs(best)):  # (tail_threshold's rule)
         width = abs(bounds.lower) if abs(bounds.lower) > 0 else 1.0
