@@ -54,12 +54,22 @@ def test_a_demonstrated_action_that_is_no_candidate_is_refused():
         choice_irl(phi, chosen, 1, np.array([False]), [1.0])
 
 
+def _planner_scores(spec, cfg, fns, env, seed):
+    """The plain planner's scores for reward ``spec`` and the planner that records every
+    candidate's columns, both on the same noise (``seed``)."""
+    from tiebreak.learners.planner import LookaheadPlanner
+    from tiebreak.tasks.highway_episodes import leaf_bonus, reward_fn
+
+    plain = LookaheadPlanner(reward_fn(spec, cfg), depth=3, samples=1,
+                             leaf_bonus=leaf_bonus(spec, cfg), seed=seed)
+    return plain.scores(env), LookaheadPlanner(fns[0], depth=3, samples=1, seed=seed)
+
+
 def test_the_planners_score_is_linear_in_the_candidate_features():
     """The user planner of weights ``w`` scores each first action ``w · Phi(a)`` on the same
     noise sample: the choice model fits the choices that planner makes."""
     from tiebreak.envs.highway import make_highway_env
-    from tiebreak.learners.planner import LookaheadPlanner
-    from tiebreak.tasks.highway_episodes import _choice_fns, leaf_bonus, reward_fn
+    from tiebreak.tasks.highway_episodes import _choice_fns
 
     cfg = {"highway": {"vehicles_count": 12, "duration": 12}}
     env = make_highway_env(cfg)
@@ -68,10 +78,7 @@ def test_the_planners_score_is_linear_in_the_candidate_features():
     w = np.array([0.7, 0.1, -0.2, 0.3, 0.0, -0.1, 0.2, 0.5, 0.05, -1.5, -0.8])
     spec = {"kind": "linear", "theta": w[1:-1].tolist(), "true": w[0], "lane_change": w[-1]}
     for t in range(4):
-        plain = LookaheadPlanner(reward_fn(spec, cfg), depth=3, samples=1,
-                                 leaf_bonus=leaf_bonus(spec, cfg), seed=t)
-        cand = LookaheadPlanner(fns[0], depth=3, samples=1, seed=t)
-        scores = plain.scores(env)
+        scores, cand = _planner_scores(spec, cfg, fns, env, t)
         phi = cand.candidate_returns(env, fns, bonuses)
         ok = np.isfinite(scores)
         np.testing.assert_array_equal(ok, np.isfinite(phi[:, 0]))
@@ -146,12 +153,9 @@ def test_the_network_planners_score_is_the_deep_choice_models_score():
     lookahead steps :meth:`candidate_steps` returns, on the same noise sample."""
     from tiebreak.envs.highway import make_highway_env, observation_inputs
     from tiebreak.irl.sampled import mlp_reward
-    from tiebreak.learners.planner import LookaheadPlanner
     from tiebreak.tasks.highway_episodes import (
         DEEP_CHOICE_COLUMNS,
         _choice_fns,
-        leaf_bonus,
-        reward_fn,
     )
 
     cfg = {"highway": {"vehicles_count": 12, "duration": 12}}
@@ -164,10 +168,7 @@ def test_the_network_planners_score_is_the_deep_choice_models_score():
             "weights": {k: v.tolist() for k, v in net.items()}}
     fns, bonuses = _choice_fns(cfg, DEEP_CHOICE_COLUMNS)
     for t in range(4):
-        plain = LookaheadPlanner(reward_fn(spec, cfg), depth=3, samples=1,
-                                 leaf_bonus=leaf_bonus(spec, cfg), seed=t)
-        cand = LookaheadPlanner(fns[0], depth=3, samples=1, seed=t)
-        scores = plain.scores(env)
+        scores, cand = _planner_scores(spec, cfg, fns, env, t)
         got = cand.candidate_steps(env, fns, bonuses)
         ok = np.isfinite(scores)
         np.testing.assert_array_equal(ok, np.isfinite(got["phi"][:, 0]))
