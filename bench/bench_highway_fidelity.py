@@ -12,7 +12,8 @@ policy's collisions; then it checks the fidelity targets:
 * aggressive's and cautious's verdicts agree with the oracle's on at least 8 of 10 seeds;
 * the re-learned policies collide at most 2 points above the optimal policy.
 
-    make bench-highway-fidelity                       # seeds 0-9, irl=deep_choice, choice, sampled
+    make bench-highway-fidelity  # seeds 0-9: deep_choice, deep_choice_kinematics, choice, sampled
+    python bench/bench_highway_fidelity.py --irl deep_choice_kinematics --resume  # one method added
     python bench/bench_highway_fidelity.py --seeds 0,1 --irl choice
     python bench/bench_highway_fidelity.py --resume   # keep the runs already in the output
 
@@ -32,11 +33,14 @@ from pathlib import Path
 
 OUT = Path(__file__).resolve().parent / "out" / "highway_fidelity.json"
 DRIVERS = ("aggressive", "cautious")
+METHODS = {"deep_choice_kinematics": ["irl=deep_choice", "irl.inputs=kinematics"]}
+"""Method labels that are more than ``irl=<label>``: their overrides."""
 
 
 def run_one(seed: int, irl: str, store: Path, extra: list[str]) -> dict:
     cmd = [sys.executable, "-m", "tiebreak.cli", "run", "env=highway", f"demos.seed={seed}",
-           f"irl={irl}", "plots=false", f"artifacts.root={store}", "--json", *extra]
+           *METHODS.get(irl, [f"irl={irl}"]), "plots=false", f"artifacts.root={store}", "--json",
+           *extra]
     t0 = time.perf_counter()
     proc = subprocess.run(cmd, capture_output=True, text=True)
     wall = time.perf_counter() - t0
@@ -96,7 +100,8 @@ def table(runs: list[dict]) -> str:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", default="0,1,2,3,4,5,6,7,8,9")
-    ap.add_argument("--irl", default="deep_choice,choice,sampled")
+    ap.add_argument("--irl", default="deep_choice,deep_choice_kinematics,choice,sampled",
+                    help="IRL methods: irl= options, or " + ", ".join(METHODS))
     ap.add_argument("--store", default=None, help="artifact store (default: a new temp dir)")
     ap.add_argument("--resume", action="store_true", help="keep the runs already in the output")
     ap.add_argument("--render", action="store_true",

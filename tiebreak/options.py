@@ -180,6 +180,7 @@ class DeepMaxEntIRLConfig(IRLBase):
 class DeepChoiceIRLConfig(IRLBase):
     """``irl=deep_choice``: the choice model with a network reward of the raw observables."""
 
+    inputs: str = MISSING  # raw: gaps, speeds, heading, crash | kinematics: the Kinematics obs.
     lr: float = MISSING  # Adam step size
     hidden: list[int] = MISSING  # widths of sigmoid hidden layers
     weight_decay: float | None = MISSING  # on the network's weights (null: none)
@@ -303,6 +304,10 @@ def _check_boltzmann(ic: Any) -> None:
 CHOICE_USER_POLICIES = ("model", "planner")
 """``irl.user_policy`` of ``irl=choice``: the policy judged as the user's."""
 
+NETWORK_INPUTS = ("raw", "kinematics")
+"""``irl.inputs`` of ``irl=deep_choice``: what its reward network reads
+(:func:`tiebreak.envs.highway.observation_inputs`)."""
+
 
 def _check_choice(ic: Any) -> None:
     """``irl=choice`` (:class:`ChoiceIRLConfig`)."""
@@ -339,6 +344,9 @@ def _check_deep_choice(ic: Any) -> None:
     """``irl=deep_choice`` (:class:`DeepChoiceIRLConfig`)."""
     _check_network(ic)
     check_range(ic.iterations >= 1, "irl.iterations", ic.iterations, ">= 1")
+    if ic.inputs not in NETWORK_INPUTS:
+        raise ConfigError(f"irl.inputs={ic.inputs} is unknown for irl=deep_choice: expected "
+                          + " or ".join(NETWORK_INPUTS))
     if ic.user_policy not in (None, *CHOICE_USER_POLICIES):
         raise ConfigError(f"irl.user_policy={ic.user_policy} is unknown for irl=deep_choice: "
                           "expected model or planner")

@@ -8,6 +8,8 @@ defaults:
   - _self_
 name: deep_choice
 gamma: 1.0
+inputs: raw         # raw: gaps of every lane, speeds, heading error, crash | kinematics:
+                    # highway-env's Kinematics observation (5 vehicles' x, y, vx, vy)
 iterations: 300     # Adam steps
 lr: 0.01
 hidden: [32]        # raw observables -> 32 -> 1, a sigmoid between

@@ -78,6 +78,7 @@ BAD = [
     (["env=highway", "irl=choice", "irl.optimizer=adam"], "irl.optimizer does not apply to irl=choice"),
     (["env=highway", "irl=choice", "irl.folds=5"], "irl.folds does not apply to irl=choice"),
     (["env=highway", "irl=choice", "irl.user_policy=greedy"], "irl.user_policy=greedy is unknown for irl=choice"),
+    (["env=highway", "irl=deep_choice", "irl.inputs=pixels"], "irl.inputs=pixels is unknown for irl=deep_choice: expected raw or kinematics"),
     (["env=highway", "irl=deep_choice", "irl.hidden=[0]"], "irl.hidden=[0] is out of range"),
     (["irl=deep_choice"], "irl=deep_choice fits a choice model over a lookahead planner"),
     (["env=highway", "irl=deep_choice",

@@ -36,7 +36,11 @@ def _rewards():
             "raw_network": reward_fn({"kind": "network", "inputs": "raw", "true": 0.5,
                                       "lane_change": -0.3, "weights": {
                                           **{k: v.tolist() for k, v in net.items()},
-                                          "w0": rng.normal(size=(4, 11)).tolist()}}, {})}
+                                          "w0": rng.normal(size=(4, 11)).tolist()}}, {}),
+            "kinematics_network": reward_fn({"kind": "network", "inputs": "kinematics",
+                                             "true": 0.5, "weights": {
+                                                 **{k: v.tolist() for k, v in net.items()},
+                                                 "w0": rng.normal(size=(4, 23)).tolist()}}, {})}
 
 
 def _states(env, seeds, steps, rng):
@@ -59,10 +63,12 @@ def test_a_block_of_normals_is_the_stream_drawn_two_at_a_time():
 
 
 DENSE = {"highway": {"vehicles_count": 40, "vehicles_density": 2.5, "compiled_sim": False}}
+SPARSE = {"highway": {"vehicles_count": 3, "lanes_count": 2, "compiled_sim": False}}
 
 
 @pytest.mark.parametrize(("kind", "cfg"), [("true", PY), ("linear", PY), ("network", PY),
-                                           ("raw_network", PY), ("absorbing", DENSE),
+                                           ("raw_network", PY), ("kinematics_network", DENSE),
+                                           ("kinematics_network", SPARSE), ("absorbing", DENSE),
                                            ("true", DENSE)])
 def test_batched_lookahead_scores_equal_the_deep_copies(kind, cfg):
     fn = _rewards()[kind]
@@ -138,6 +144,25 @@ def test_crashing_copies_equal_the_deep_copies():
             assert done[c] == d + 1
             crashed += int(sim.vehicle.crashed)
     assert crashed >= 3
+
+
+@pytest.mark.parametrize("highway", [{}, {"lanes_count": 2, "vehicles_count": 3},
+                                     {"vehicles_count": 40, "vehicles_density": 2.5}])
+def test_the_kinematics_columns_are_highway_envs_observation(highway):
+    """The raw observables' ``Kinematics`` columns (which the kernel matches to 1e-9 in the
+    test above) are what highway-env's own pandas ``KinematicObservation`` returns on its
+    default settings: sparse roads (padding rows), two lanes (the y range), dense traffic."""
+    from highway_env.envs.common.observation import KinematicObservation
+
+    env = make_highway_env({"highway": {**highway, "compiled_sim": False}})
+    k = lookahead_kernel
+    seen = 0
+    for e in _states(env, [0, 3], 10, np.random.default_rng(5)):
+        want = KinematicObservation(e.unwrapped).observe()  # float32
+        got = raw_observables(e)[k.R_KIN:].reshape(k.KIN_VEHICLES, len(k.KIN_FEATURES))
+        assert np.allclose(got, want, rtol=0, atol=1e-6)
+        seen += int(want[:, 0].sum() < k.KIN_VEHICLES)
+    assert highway.get("vehicles_count", 50) > 10 or seen  # the sparse road pads rows
 
 
 def test_what_the_kernel_does_not_model_falls_back_to_copies():

@@ -147,7 +147,8 @@ def test_the_user_policy_is_the_fitted_model_or_its_planner():
         assert "rationality" not in spec and spec["ties"]["epsilon"] > 0
 
 
-def test_the_network_planners_score_is_the_deep_choice_models_score():
+@pytest.mark.parametrize(("inputs", "width"), [("raw", 11), ("kinematics", 23)])
+def test_the_network_planners_score_is_the_deep_choice_models_score(inputs, width):
     """``irl=deep_choice``: the planner of a network reward (plus the true reward and the
     lane-change indicator) scores each first action ``theta · Phi(a) + sum w · g(x)`` over the
     lookahead steps :meth:`candidate_steps` returns, on the same noise sample."""
@@ -162,9 +163,9 @@ def test_the_network_planners_score_is_the_deep_choice_models_score():
     env = make_highway_env(cfg)
     env.reset(seed=4)
     rng = np.random.default_rng(0)
-    net = {"w0": rng.normal(size=(6, 11)), "b0": rng.normal(size=6),
+    net = {"w0": rng.normal(size=(6, width)), "b0": rng.normal(size=6),
            "w1": rng.normal(size=(1, 6)), "b1": rng.normal(size=1)}
-    spec = {"kind": "network", "inputs": "raw", "true": 0.8, "lane_change": -1.2,
+    spec = {"kind": "network", "inputs": inputs, "true": 0.8, "lane_change": -1.2,
             "weights": {k: v.tolist() for k, v in net.items()}}
     fns, bonuses = _choice_fns(cfg, DEEP_CHOICE_COLUMNS)
     for t in range(4):
@@ -172,7 +173,7 @@ def test_the_network_planners_score_is_the_deep_choice_models_score():
         got = cand.candidate_steps(env, fns, bonuses)
         ok = np.isfinite(scores)
         np.testing.assert_array_equal(ok, np.isfinite(got["phi"][:, 0]))
-        g = mlp_reward(net, observation_inputs(got["raw"][ok]))  # [A, S, D]
+        g = mlp_reward(net, observation_inputs(got["raw"][ok], inputs=inputs))  # [A, S, D]
         model = got["phi"][ok] @ [0.8, -1.2] + (got["weight"][ok] * g).sum((-1, -2))
         np.testing.assert_allclose(model, scores[ok], rtol=1e-9, atol=1e-9)
         env.step(int(np.argmax(scores)))
@@ -202,16 +203,19 @@ def test_deep_choice_fits_the_choices_of_a_network_planner():
         deep_choice_irl(bad[None], x[None], w[None], chosen[None], 1, (8,), 1)
 
 
-def test_deep_choice_through_the_task():
+@pytest.mark.parametrize("inputs", ["raw", "kinematics"])
+def test_deep_choice_through_the_task(inputs):
     """``irl=deep_choice`` on the task: the replay in chunks on the runner keeps every
-    candidate's steps, the fit saves a network of raw observables beside the true reward's and
-    the lane change's weights, and the user policy plans with it."""
+    candidate's steps, the fit saves a network of raw observables (or of the Kinematics
+    observation) beside the true reward's and the lane change's weights, and the user policy
+    plans with it."""
     from tiebreak.api import compose
     from tiebreak.tasks.highway import HighwayTask
     from tiebreak.tasks.highway_episodes import candidate_features_parallel, run_episodes
 
     task = HighwayTask(compose(["env=highway", "scale=smoke", "irl=deep_choice",
-                                "irl.iterations=20", "env.highway.duration=4"]))
+                                "irl.iterations=20", "env.highway.duration=4",
+                                f"irl.inputs={inputs}"]))
     eps = run_episodes(task.env_config, {"kind": "scripted", "params": {"impulsive": 0.3}},
                        [3, 4, 5])
     planner = task.planner_spec({"kind": "true"})
@@ -226,9 +230,10 @@ def test_deep_choice_through_the_task():
     assert whole["raw"].shape[:3] == whole["phi"].shape[:3] and whole["phi"].shape[-1] == 2
     rec = task.recover(eps, {})
     assert {"net_w0", "net_b1", "true", "lane_change", "raw_inputs"} <= set(rec.arrays)
+    assert rec.arrays["net_w0"].shape[1] == {"raw": 11, "kinematics": 23}[inputs]
     assert rec.summary["decisions"] == int(eps.lengths.sum())
     spec = task.user_policy(rec.arrays)
-    assert spec["reward"]["kind"] == "network" and spec["reward"]["inputs"] == "raw"
+    assert spec["reward"]["kind"] == "network" and spec["reward"]["inputs"] == inputs
     pref = task.preference_returns(rec.arrays, eps)  # the network of each step's raw observables
     assert pref.shape == (3,) and np.isfinite(pref).all()
     del eps.extras["raw"]  # a recording that kept none (a keyboard session)

@@ -57,6 +57,7 @@ from tiebreak.envs.highway_fastpaths import (
     speed_up,
 )
 from tiebreak.envs.highway_fastpaths import supported as highway_fastpaths_supported
+from tiebreak.options import NETWORK_INPUTS
 
 __all__ = [
     "DEFAULT_CONFIG",
@@ -369,24 +370,40 @@ def raw_observables(env: gym.Env, gaps: np.ndarray | None = None) -> np.ndarray:
     :data:`tiebreak.envs.lookahead_kernel.RAW_NAMES` (what the compiled lookahead returns after
     each decision): every lane's gaps ahead and behind [m] (``inf``: none, NaN: a lane the road
     lacks), the gap ahead in the ego's lane [m], forward and plain speed [m/s], heading error
-    [rad], crashed. ``gaps``: :func:`lane_gaps` of this state where the caller has them."""
+    [rad], crashed, then highway-env's ``Kinematics`` observation on its default settings
+    (:data:`~tiebreak.envs.lookahead_kernel.KIN_FEATURES` of 5 vehicles, row by row). ``gaps``:
+    :func:`lane_gaps` of this state where the caller has them."""
     u = env.unwrapped
     ego = u.vehicle
     g = lane_gaps(u) if gaps is None else gaps
     gaps = np.full((N_LANES, 2), np.nan)
     gaps[: min(len(g), N_LANES)] = g[:N_LANES]
+    kin = FastKinematicObservation(u).observe64()  # highway-env's defaults, whatever env observes
     return np.array([*gaps.ravel(), g[ego.lane_index[2], 0], ego.speed * np.cos(ego.heading),
-                     ego.speed, _heading_error(u), float(ego.crashed)])
+                     ego.speed, _heading_error(u), float(ego.crashed), *kin.ravel()])
 
 
-def observation_inputs(raw: np.ndarray, params: Mapping | None = None) -> np.ndarray:
-    """The inputs of a reward network of raw observables (``irl=deep_choice``): ``[..., N_RAW]``
-    -> ``[..., N_RAW]``, gaps ``min(gap, max_gap) / max_gap`` (0 for a lane the road lacks),
-    speeds over the top of ``features.speed_range``, the heading error over ``max_heading``,
-    crashed as it is: each of order 1, none shaped by hand beyond its scale."""
-    p = {**DEFAULT_CONFIG["features"], **_plain(params or {})}
-    raw = np.asarray(raw, float)
+def observation_inputs(raw: np.ndarray, params: Mapping | None = None,
+                       inputs: str = "raw") -> np.ndarray:
+    """The inputs of a reward network of the observables (``irl=deep_choice``) from ``raw``
+    ``[..., N_RAW]``.
+
+    ``inputs="raw"`` -> ``[..., 11]``: gaps ``min(gap, max_gap) / max_gap`` (0 for a lane the
+    road lacks), speeds over the top of ``features.speed_range``, the heading error over
+    ``max_heading``, crashed as it is: each of order 1, none shaped by hand beyond its scale.
+
+    ``inputs="kinematics"`` -> ``[..., 23]``: highway-env's ``Kinematics`` observation as the
+    env normalises it, less the ego row's presence (always 1) and absolute x (the distance
+    driven, which a straight highway's reward does not depend on): the ego's lateral position
+    and velocity, and the relative position and velocity of the 4 nearest vehicles (0 where
+    absent), with no gap, lane or crash computed for the network."""
     k = lookahead_kernel
+    raw = np.asarray(raw, float)
+    if inputs == "kinematics":
+        return raw[..., k.R_KIN + 2:k.N_RAW]
+    if inputs != "raw":
+        raise ValueError(f"unknown network inputs {inputs!r}: expected one of {NETWORK_INPUTS}")
+    p = {**DEFAULT_CONFIG["features"], **_plain(params or {})}
     gaps = raw[..., k.R_GAPS:k.R_AHEAD + 1]
     gaps = np.where(np.isnan(gaps), 0.0, np.minimum(gaps, p["max_gap"]) / p["max_gap"])
     top = float(p["speed_range"][1])

@@ -382,6 +382,10 @@ class FastKinematicObservation(KinematicObservation):
         if (not self.env.road or self.order != "sorted"
                 or any(f not in _KINEMATIC for f in self.features)):
             return super().observe()
+        return self.observe64().astype(self.space().dtype)
+
+    def observe64(self) -> np.ndarray:
+        """``observe`` before its cast to float32 (a road and the features it covers)."""
         ego = self.observer_vehicle
         close = self.env.road.close_objects_to(
             ego, self.env.PERCEPTION_DISTANCE, count=self.vehicles_count - 1,
@@ -406,7 +410,7 @@ class FastKinematicObservation(KinematicObservation):
                         cols[f] = np.clip(cols[f], -1, 1)
         obs = np.zeros((self.vehicles_count, len(self.features)))
         obs[: len(rows)] = np.stack([cols[f] for f in self.features], axis=1)
-        return obs.astype(self.space().dtype)
+        return obs
 
 
 class _EmptyFrame(dict):

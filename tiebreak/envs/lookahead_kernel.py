@@ -16,8 +16,9 @@ call:
   vehicles draw nothing) from a block of standard normals that each copy draws from its own
   seeded generator, the stream the per-copy code draws two at a time;
 * after each decision, the raw true-reward terms and the features φ of
-  :func:`tiebreak.envs.highway.features`, so any reward of them (true, linear, network) is
-  computed vectorised over copies.
+  :func:`tiebreak.envs.highway.features`, and highway-env's default ``Kinematics`` observation
+  (:data:`KIN_FEATURES` of the ego and its :data:`KIN_VEHICLES` - 1 nearest vehicles), so any
+  reward of them (true, linear, network) is computed vectorised over copies.
 
 :func:`extract` reads the state of a live env into arrays and returns ``None`` for anything the
 kernel does not model (curved or several road segments, road objects, other vehicle classes,
@@ -57,6 +58,12 @@ RAW_NAMES: tuple[str, ...] = (
     "crashed",
 )
 R_GAPS, R_AHEAD, R_VFWD, R_SPEED, R_HEADING, R_CRASHED = 0, 6, 7, 8, 9, 10
+KIN_VEHICLES = 5  # rows of highway-env's default Kinematics observation: the ego, 4 others
+KIN_FEATURES: tuple[str, ...] = ("presence", "x", "y", "vx", "vy")  # its default columns
+RAW_NAMES += tuple(f"kin{v}_{f}" for v in range(KIN_VEHICLES) for f in KIN_FEATURES)
+"""... then the ``Kinematics`` observation row by row, normalised to [-1, 1] and clipped as
+highway-env does (the ego's row absolute, the others relative to it; rows of absent vehicles 0)."""
+R_KIN = R_CRASHED + 1
 N_RAW = len(RAW_NAMES)
 VEHICLE_LENGTH = 5.0  # highway-env's AbstractLane.VEHICLE_LENGTH [m]
 
@@ -88,6 +95,9 @@ class State:
     """Simulation steps per decision."""
     time: float
     """Env time [s] at this state."""
+    observation: tuple[float, float, float, float]
+    """The ``Kinematics`` observation's perception distance [m] and the half-widths of its
+    normalisation ranges: x, y [m], vx and vy [m/s]."""
 
 
 def extract(env: Any, prune: tuple[float, float], depth: int) -> State | None:
@@ -166,7 +176,18 @@ def extract(env: Any, prune: tuple[float, float], depth: int) -> State | None:
     if ts.size < 2 or not np.allclose(np.diff(ts), ts[1] - ts[0]):
         return None
     return State(xs, ints, ps, L, ego, ts, tuple(float(s) for s in road.noise_std), dt, frames,
-                 float(base.time))
+                 float(base.time), _observation_ranges(base, len(lanes)))
+
+
+def _observation_ranges(base: Any, n_lanes: int) -> tuple[float, float, float, float]:
+    """What ``KinematicObservation.normalize_obs`` takes as its default ranges on a road of
+    ``n_lanes`` lanes (x: 5, vx and vy: 2 times the vehicle class's top speed; y: the default
+    lane width times the lanes), beside the env's perception distance."""
+    from highway_env.road.lane import AbstractLane
+    from highway_env.vehicle.kinematics import Vehicle
+
+    return (float(base.PERCEPTION_DISTANCE), 5.0 * Vehicle.MAX_SPEED,
+            AbstractLane.DEFAULT_WIDTH * n_lanes, 2.0 * Vehicle.MAX_SPEED)
 
 
 def _model(obj: Any) -> str | None:
@@ -203,7 +224,7 @@ def simulate(state: State, first: np.ndarray, continuation: int, decisions: int,
                          f"got {noise.shape[1]}")
     _simulate(state.x, state.i, state.p, state.lanes, state.ego, state.target_speeds,
               state.noise[0], state.noise[1], state.dt, state.frames, first, int(continuation),
-              decisions, noise, raw, done)
+              decisions, noise, np.asarray(state.observation, float), raw, done)
     return raw, done
 
 
@@ -535,7 +556,7 @@ def _collisions(xs, ii, P, dt, pa, pb):
 
 
 @_jit
-def _observe(xs, ii, P, L, ego, raw):
+def _observe(xs, ii, P, L, ego, obs, raw):
     """The ego's raw observables after a decision (``RAW_NAMES``), from which
     :func:`tiebreak.envs.highway.true_terms_batch` and ``features_batch`` compute the reward
     terms and features: bumper-to-bumper gaps as in ``lane_gaps`` (NaN: a lane the road
@@ -566,6 +587,56 @@ def _observe(xs, ii, P, L, ego, raw):
     raw[R_SPEED] = xs[ego, V]
     raw[R_HEADING] = _wrap(xs[ego, H] - L[lane, L_HEAD])
     raw[R_CRASHED] = float(ii[ego, CRASHED])
+    _kinematics(xs, ii, P, L, ego, obs, raw)
+
+
+@_jit
+def _kinematics(xs, ii, P, L, ego, obs, raw):
+    """``KinematicObservation.observe`` (default settings: sorted, relative, normalised,
+    clipped, not seeing behind) into ``raw[R_KIN:]``: the ego, then up to 4 vehicles within
+    the perception distance and less than two ego lengths behind, nearest first by
+    ``|lane_distance_to|`` (ties in road order, as Python's stable sort)."""
+    n = xs.shape[0]
+    F = len(KIN_FEATURES)
+    for q in range(R_KIN, R_KIN + KIN_VEHICLES * F):
+        raw[q] = 0.0
+    key = np.full(n, np.inf)
+    for v in range(n):
+        if v == ego:
+            continue
+        d = _lane_distance(xs, ii, L, ego, v)
+        if (math.hypot(xs[v, X] - xs[ego, X], xs[v, Y] - xs[ego, Y]) < obs[0]
+                and -2 * P[ego, P_LEN] < d):
+            key[v] = abs(d)
+    rows = np.full(KIN_VEHICLES, -1)
+    rows[0] = ego
+    for r in range(1, KIN_VEHICLES):
+        best = -1
+        for v in range(n):
+            if key[v] < np.inf and (best < 0 or key[v] < key[best]):
+                best = v
+        if best < 0:
+            break
+        rows[r] = best
+        key[best] = np.inf
+    half = (obs[1], obs[2], obs[3], obs[3])
+    origin = np.zeros(4)
+    for r in range(KIN_VEHICLES):
+        v = rows[r]
+        if v < 0:
+            break
+        h = xs[v, H]
+        vals = (xs[v, X], xs[v, Y], xs[v, V] * math.cos(h), xs[v, V] * math.sin(h))
+        base = R_KIN + r * F
+        raw[base] = 1.0
+        for f in range(4):
+            if r == 0:  # the ego's row is absolute, the others relative to it
+                origin[f] = vals[f]
+                val = vals[f]
+            else:
+                val = vals[f] - origin[f]
+            val = -1 + (val + half[f]) * 2 / (2 * half[f])
+            raw[base + 1 + f] = min(max(val, -1.0), 1.0)
 
 
 @_jit
@@ -591,7 +662,7 @@ def _decision(xs, ii, P, L, act, ego, ts, a_std, s_std, dt, frames, meta, noise,
 
 @_jit
 def _simulate(x0, i0, P, L, ego, ts, a_std, s_std, dt, frames, first, continuation, decisions,
-              noise, raw, done):
+              noise, obs, raw, done):
     act = np.zeros((x0.shape[0], 2))
     for c in range(first.shape[0]):
         xs, ii = x0.copy(), i0.copy()
@@ -600,7 +671,7 @@ def _simulate(x0, i0, P, L, ego, ts, a_std, s_std, dt, frames, first, continuati
             meta = first[c] if d == 0 else continuation
             ptr = _decision(xs, ii, P, L, act, ego, ts, a_std, s_std, dt, frames, meta,
                             noise[c], ptr)
-            _observe(xs, ii, P, L, ego, raw[c, d])
+            _observe(xs, ii, P, L, ego, obs, raw[c, d])
             done[c] = d + 1
             if ii[ego, CRASHED] != 0:
                 break

@@ -26,7 +26,13 @@ from tiebreak.seeds import episode_seeds, stream
 from tiebreak.store import Artifact, Outputs
 from tiebreak.tasks.base import Recovered, Relearner, Task, rollout_seeds
 from tiebreak.tasks.highway_episodes import N_ACTIONS, run_parallel
-from tiebreak.tasks.highway_irl import HIGHWAY_IRL, HighwayIRL, check_background, reward_spec
+from tiebreak.tasks.highway_irl import (
+    HIGHWAY_IRL,
+    HighwayIRL,
+    check_background,
+    network_inputs,
+    reward_spec,
+)
 from tiebreak.tasks.highway_irl import REFUSED as REFUSED_IRL
 from tiebreak.trajectories import Episodes
 
@@ -55,8 +61,9 @@ VEHICLE_TYPES = ("tiebreak.envs.highway.NoisyIDMVehicle",
 """The values of ``env.highway.other_vehicles_type``, a class path highway-env imports."""
 
 
-EPISODE_LAYOUT = 3
-"""The episodes' arrays (2: per-step ``kinematics``; 3: per-step raw observables, ``raw``): in
+EPISODE_LAYOUT = 4
+"""The episodes' arrays (2: per-step ``kinematics``; 3: per-step raw observables, ``raw``; 4:
+the ``Kinematics`` observation appended to ``raw``): in
 the train and demos keys, so a store holding episodes of an older layout records them again
 instead of mixing layouts."""
 
@@ -202,7 +209,7 @@ class HighwayTask(Task):
     @classmethod
     def estimate_bytes(cls, cfg: DictConfig) -> dict[str, float]:
         out = super().estimate_bytes(cfg)  # a step: features 9 floats, terms 5, kinematics 2,
-        return {k: v * (27 / 3 if k in ("rollout.n", "demos.n") else 1)  # raw observables 11
+        return {k: v * (52 / 3 if k in ("rollout.n", "demos.n") else 1)  # raw observables 36
                 for k, v in out.items()}
 
     def spaces(self) -> tuple[Any, Any]:
@@ -389,13 +396,14 @@ class HighwayTask(Task):
         from tiebreak.irl.sampled import mlp_reward
 
         phi = episodes.features[:, 1:]  # [N, T, F]: after each step
-        if "raw_inputs" in user:  # irl=deep_choice: a network of the raw observables
+        if "raw_inputs" in user:  # irl=deep_choice: a network of the observables
             from tiebreak.envs.highway import observation_inputs
 
             raw = episodes.extras.get("raw")
             if raw is None:  # episodes from elsewhere that kept none
                 return None
-            x = np.nan_to_num(observation_inputs(raw, self.env_config.get("features")))
+            x = np.nan_to_num(observation_inputs(raw, self.env_config.get("features"),
+                                                 network_inputs(user)))
             weights = {k[4:]: np.asarray(v, float) for k, v in user.items()
                        if k.startswith("net_")}
             r = mlp_reward(weights, x.reshape(-1, x.shape[-1])).reshape(x.shape[:2])

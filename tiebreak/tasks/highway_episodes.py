@@ -5,8 +5,8 @@ Policies travel to workers as small picklable *specs* (plain dicts) and are buil
 
 * ``{"kind": "planner", "reward": {"kind": "true"} | {"kind": "linear", "theta": [...],
   "absorbing": a (optional: reward per step after a crash)}
-  | {"kind": "network", "weights": {...}, "inputs": "raw" (optional: of the raw observables,
-  not the features), "true": w, "lane_change": w (optional)},
+  | {"kind": "network", "weights": {...}, "inputs": "raw" | "kinematics" (optional: of the
+  raw observables or the Kinematics observation, not the features), "true": w, "lane_change": w (optional)},
   "depth": 5, "samples": 2, "resample_top": 2, "prune": [-60, 100], "gamma": 1}`` — lookahead on
   simulator copies (every key required: the values live in ``conf/learner/planner.yaml``);
 * ``{"kind": "scripted", "params": {...}}`` — a :class:`~tiebreak.demos.drivers.ScriptedDriver`;
@@ -210,7 +210,8 @@ def _with_terms(spec: Mapping[str, Any], env_cfg: Mapping[str, Any],
 
 def _network(spec: Mapping[str, Any], env_cfg: Mapping[str, Any]) -> Callable[[Any, int], float]:
     """A network reward: a small MLP of the features φ (deep MaxEnt IRL) or, with ``"inputs":
-    "raw"`` (``irl=deep_choice``), of the raw observables, plus ``true`` times the true reward
+    "raw"`` or ``"kinematics"`` (``irl=deep_choice``), of the raw observables or the
+    ``Kinematics`` observation (:func:`~tiebreak.envs.highway.observation_inputs`), plus ``true`` times the true reward
     and ``lane_change`` times the lane-change indicator where the spec has them."""
     from tiebreak.envs.highway import (
         features,
@@ -223,12 +224,13 @@ def _network(spec: Mapping[str, Any], env_cfg: Mapping[str, Any]) -> Callable[[A
 
     fp = resolve_config(env_cfg)["features"]
     weights = {k: np.asarray(v, float) for k, v in spec["weights"].items()}
-    if spec.get("inputs", "features") == "raw":
+    kind = spec.get("inputs", "features")
+    if kind != "features":  # irl=deep_choice: raw or kinematics observables
         def inputs(env: Any) -> np.ndarray:
-            return observation_inputs(raw_observables(env), fp)
+            return observation_inputs(raw_observables(env), fp, kind)
 
         def inputs_batch(raw: np.ndarray) -> np.ndarray:
-            return observation_inputs(raw, fp)
+            return observation_inputs(raw, fp, kind)
     else:
         def inputs(env: Any) -> np.ndarray:
             return features(env, fp)

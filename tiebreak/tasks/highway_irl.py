@@ -68,11 +68,17 @@ def reward_spec(out: Mapping[str, Any]) -> dict[str, Any]:
         return spec
     spec = {"kind": "network", "weights": {k[4:]: np.asarray(v).tolist()
                                            for k, v in out.items() if k.startswith("net_")}}
-    if "raw_inputs" in out:  # irl=deep_choice: a network of the raw observables
-        spec["inputs"] = "raw"
+    if "raw_inputs" in out:  # irl=deep_choice: a network of the observables
+        spec["inputs"] = network_inputs(out)
         for key in ("true", "lane_change"):
             spec[key] = float(np.asarray(out[key]).ravel()[0])
     return spec
+
+
+def network_inputs(user: Mapping[str, np.ndarray]) -> str:
+    """What an ``irl=deep_choice`` network reads (``irl.inputs``), from its recovered arrays:
+    ``kinematics_inputs`` marks the ``Kinematics`` observation, otherwise the raw observables."""
+    return "kinematics" if "kinematics_inputs" in user else "raw"
 
 
 def _check(cfg: Any, ok: bool, key: str, rule: str) -> None:
@@ -227,7 +233,8 @@ def _fit_deep_choice(task: HighwayTask, demos: Episodes, setup: Mapping[str, np.
                      ) -> Recovered:
     """``irl=deep_choice`` (:mod:`tiebreak.irl.choice_deep`): the replay of :func:`_fit_choice`
     keeping every candidate's lookahead steps, and the conditional logit of a network reward
-    of their raw observables beside the true reward and the lane-change indicator."""
+    of their raw observables or ``Kinematics`` observation (``irl.inputs``) beside the true
+    reward and the lane-change indicator."""
     from tiebreak.envs.highway import observation_inputs
     from tiebreak.irl.choice_deep import deep_choice_irl
     from tiebreak.tasks.highway_episodes import DEEP_CHOICE_COLUMNS
@@ -236,14 +243,15 @@ def _fit_deep_choice(task: HighwayTask, demos: Episodes, setup: Mapping[str, np.
     t0 = time.perf_counter()
     cand = _replay(task, demos, "irl=deep_choice", steps=True)
     t1 = time.perf_counter()
-    x = observation_inputs(cand["raw"], task.env_config.get("features"))
+    x = observation_inputs(cand["raw"], task.env_config.get("features"), str(ic.inputs))
     res = deep_choice_irl(cand["phi"], x, cand["weight"], cand["chosen"], len(demos),
                           tuple(int(h) for h in ic.hidden), int(ic.iterations), float(ic.lr),
                           float(ic.weight_decay or 0.0), int(ic.seed))
     cols = dict(zip(DEEP_CHOICE_COLUMNS, res.theta[:, None], strict=True))
     arrays = {**{f"net_{k}": v for k, v in res.weights.items()}, **cols,
-              "raw_inputs": np.ones(1), "loss": res.loss, "grad_norm": res.grad_norm}
-    summary = {"theta": {k: float(v[0]) for k, v in cols.items()},
+              "raw_inputs": np.ones(1), "loss": res.loss, "grad_norm": res.grad_norm,
+              **({"kinematics_inputs": np.ones(1)} if ic.inputs == "kinematics" else {})}
+    summary = {"theta": {k: float(v[0]) for k, v in cols.items()}, "inputs": str(ic.inputs),
                "iterations": len(res.loss), "accuracy": res.accuracy,
                "decisions": res.decisions, "nll": res.nll,
                "final_grad_norm": float(res.grad_norm[-1])}
