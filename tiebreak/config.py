@@ -291,6 +291,8 @@ def validate(cfg: DictConfig) -> None:
     if rc.get("min_in_bounds") is not None:
         check_range(0.0 < rc.min_in_bounds <= 1.0, "relearn.min_in_bounds", rc.min_in_bounds,
                     "in (0, 1]")
+    if rc.get("samples") is not None:
+        check_range(rc.samples >= 1, "relearn.samples", rc.samples, ">= 1")
     if rc.get("weight") is not None:
         check_range(0.0 <= rc.weight < 1.0, "relearn.weight", rc.weight, "in [0, 1)")
     if c.risk.upper not in ("max", "none"):

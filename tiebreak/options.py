@@ -221,7 +221,10 @@ class SegmentsConfig(RelearnBase):
     """``relearn=segments``: each demonstration up to its first step into a risky state."""
 
     min_in_bounds: float | None = MISSING  # a state is risky where even the best continuation
-    # ends inside the bounds with a lower probability (null: risk.acceptable)
+    # ends inside the bounds with a lower probability (null: risk.acceptable); highway: where
+    # the best first action's lookahead samples are crash-free in a lower share
+    samples: int | None = None  # highway: lookahead noise samples per candidate in judging a
+    # state (null: 8); tabular tasks judge exactly and refuse it
 
 
 @dataclass

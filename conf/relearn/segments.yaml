@@ -5,9 +5,12 @@
 # fitted on the kept prefixes (its likelihood is a product over the demonstrated steps) and
 # the policy maximises that reward while ending outside the bounds no more often than the
 # reference: an acceptable user policy, else the optimal policy (docs/method.md, "Re-learning
-# methods" and "Bounded planning").
+# methods" and "Bounded planning"). On highway, which has no model, a state is risky where the
+# optimal planner's lookahead finds no first action crash-free in a share min_in_bounds of its
+# samples, the choice model is fitted on the kept prefixes and its user planner re-learned.
 defaults:
   - /schema/relearn/segments@_here_
   - _self_
 name: segments
 min_in_bounds: null   # null: risk.acceptable
+samples: null         # highway: lookahead noise samples per candidate in judging a state (null: 8)

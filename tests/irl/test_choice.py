@@ -132,7 +132,8 @@ def test_the_user_policy_is_the_fitted_model_or_its_planner():
     the softmax of the planner's scores. The tie-break remedy plans with the recovered reward
     either way."""
     from tiebreak.api import compose
-    from tiebreak.tasks.highway import HighwayTask, relearn_ties
+    from tiebreak.tasks.highway import HighwayTask
+    from tiebreak.tasks.highway_relearn import relearn_ties
 
     rec = {"theta": np.zeros(9), "true": np.ones(1), "lane_change": -np.ones(1)}
     model = HighwayTask(compose(["env=highway", "scale=smoke", "irl.user_policy=model"]))

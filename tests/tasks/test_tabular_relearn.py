@@ -87,8 +87,10 @@ def test_relearn_methods_are_validated(tmp_path):
     bad = run_cli("run", "relearn=segments", "irl=maxent", cwd=tmp_path)
     assert bad.returncode == 2 and "relearn=segments needs irl=boltzmann" in bad.stderr
     assert len(bad.stderr.strip().splitlines()) == 1
-    bad = run_cli("run", "env=highway", "relearn=segments", cwd=tmp_path)
-    assert bad.returncode == 2 and "relearn=segments does not apply to env=highway" in bad.stderr
+    bad = run_cli("run", "env=highway", "relearn=bounded", cwd=tmp_path)
+    assert bad.returncode == 2 and "relearn=bounded does not apply to env=highway" in bad.stderr
+    bad = run_cli("run", "relearn=segments", "relearn.samples=8", cwd=tmp_path)
+    assert bad.returncode == 2 and "relearn.samples applies to env=highway only" in bad.stderr
     bad = run_cli("run", "relearn=segments", "relearn.min_in_bounds=0", cwd=tmp_path)
     assert bad.returncode == 2 and "relearn.min_in_bounds=0.0 is out of range" in bad.stderr
     bad = run_cli("run", "relearn=bounded", "irl=maxent", "irl.absorbing=learned",

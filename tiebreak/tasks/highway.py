@@ -34,6 +34,7 @@ from tiebreak.tasks.highway_irl import (
     reward_spec,
 )
 from tiebreak.tasks.highway_irl import REFUSED as REFUSED_IRL
+from tiebreak.tasks.highway_relearn import relearn_segments, relearn_ties
 from tiebreak.trajectories import Episodes
 
 
@@ -66,17 +67,6 @@ EPISODE_LAYOUT = 4
 the ``Kinematics`` observation appended to ``raw``): in
 the train and demos keys, so a store holding episodes of an older layout records them again
 instead of mixing layouts."""
-
-
-def relearn_ties(task: Any, method: DictConfig, user: Mapping[str, np.ndarray],
-                     kept: Episodes | None, setup: Mapping[str, np.ndarray],
-                     removed: Episodes | None) -> tuple[Any, Recovered]:
-    """``ties``: the planner for the persona's recovered reward (from all its
-    demonstrations) choosing only among first actions whose true-reward lookahead score is
-    within ``relearn.epsilon`` of the best (:class:`TieBreakPlanner`)."""
-    eps = float(method.epsilon if method.epsilon is not None else task.relearn_epsilon)
-    spec = {**task.planner_spec(reward_spec(user)), "ties": {"epsilon": eps}}
-    return spec, Recovered({"loss": np.zeros(1), "grad_norm": np.zeros(1)}, {"epsilon": eps})
 
 
 @dataclass(frozen=True)
@@ -123,8 +113,11 @@ class HighwayTask(Task):
     failure_measure: ClassVar[str | None] = "collision_rate"
     irl_inputs: ClassVar[tuple[str, ...]] = ("demos", "train")
     choice_learner: ClassVar[str | None] = "planner"
-    relearners: ClassVar[Mapping[str, Relearner]] = {**Task.relearners,
-                                                     "ties": Relearner(relearn_ties, slack=True)}
+    relearners: ClassVar[Mapping[str, Relearner]] = {
+        **Task.relearners, "ties": Relearner(relearn_ties, slack=True),
+        "segments": Relearner(relearn_segments, needs="stepwise")}
+    compiled_relearners: ClassVar[frozenset[str]] = frozenset({"segments"})
+    """Re-learning methods that replay the demonstrations through the compiled lookahead."""
     irl_methods: ClassVar[Mapping[str, HighwayIRL]] = HIGHWAY_IRL
     """``irl.name`` -> the method (:mod:`tiebreak.tasks.highway_irl`)."""
     model_rollouts: ClassVar[int] = 200  # planner episodes: each decision simulates 5 lookaheads
@@ -161,12 +154,25 @@ class HighwayTask(Task):
         if kind is not None and kind not in VEHICLE_TYPES:  # highway-env imports this path
             raise ConfigError(f"env.highway.other_vehicles_type={kind} is not allowed: a config "
                               f"imports no code; use one of {', '.join(VEHICLE_TYPES)}")
-        if method.compiled and kind not in (None, VEHICLE_TYPES[0]):
-            raise ConfigError(f"irl={name} needs the compiled lookahead, which models "
-                              f"{VEHICLE_TYPES[0]} only: use irl=choice")
-        if method.compiled and hw.get("fast_sim") is False:
-            raise ConfigError(f"irl={name} needs the compiled lookahead, which runs on "
-                              "env.highway.fast_sim=true only: use irl=choice")
+        rname = str(cfg.relearn.name)
+        relearner = cls.relearners.get(rname)
+        if relearner is not None and relearner.needs and not getattr(method, relearner.needs):
+            able = " or ".join(f"irl={k}" for k, m in cls.irl_methods.items()
+                               if getattr(m, relearner.needs))
+            raise ConfigError(f"relearn={rname} fits the kept prefixes of the demonstrations, "
+                              f"which needs a likelihood over single decisions ({able}); "
+                              f"irl={name} fits whole episodes")
+        for who, other, needed in ((f"irl={name}", "irl=choice", method.compiled),
+                                   (f"relearn={rname}", "relearn=filter",
+                                    rname in cls.compiled_relearners)):
+            if not needed:
+                continue
+            if kind not in (None, VEHICLE_TYPES[0]):
+                raise ConfigError(f"{who} needs the compiled lookahead, which models "
+                                  f"{VEHICLE_TYPES[0]} only: use {other}")
+            if hw.get("fast_sim") is False:
+                raise ConfigError(f"{who} needs the compiled lookahead, which runs on "
+                                  f"env.highway.fast_sim=true only: use {other}")
         if hw.get("simulation_frequency", 5) < hw.get("policy_frequency", 1):
             raise ConfigError("env.highway.simulation_frequency must be >= policy_frequency")
         for key, (ok, rule) in cls.learners[str(lc.name)].ranges.items():

@@ -45,6 +45,9 @@ class HighwayIRL:
     (:mod:`tiebreak.envs.lookahead_kernel`) returns."""
     curve: tuple[str, str] | None = None
     """What its IRL curve plots, where not :mod:`tiebreak.irl.curves`'s entry of its name."""
+    stepwise: bool = False
+    """Its likelihood is a product over single decisions, so a demonstration's prefix is
+    evidence as it stands (``relearn=segments``)."""
 
 
 def weights(theta: np.ndarray) -> dict[str, np.ndarray]:
@@ -262,7 +265,9 @@ def _replay(task: HighwayTask, demos: Episodes, method: str, steps: bool
             ) -> dict[str, np.ndarray]:
     """The choice models' replay of every demonstration from its reset seed
     (:func:`~tiebreak.tasks.highway_episodes.candidate_features`, ``steps`` for the network's),
-    refusing in one line demonstrations it cannot replay."""
+    refusing in one line demonstrations it cannot replay. Only the decisions of
+    :meth:`~tiebreak.trajectories.Episodes.evidence_mask` are choices (``chosen`` -1 at the
+    others), and each episode is replayed up to its last such decision."""
     from tiebreak.tasks.highway_episodes import (
         NotCompiled,
         ReplayError,
@@ -275,27 +280,32 @@ def _replay(task: HighwayTask, demos: Episodes, method: str, steps: bool
         raise ConfigError(f"{method} replays each demonstration from its reset seed, and "
                           f"these on env={name} carry none (a dataset without seeds?): use "
                           "irl=sampled")
+    ev = demos.evidence_mask()
+    upto = np.where(ev.any(1), ev.shape[1] - np.argmax(ev[:, ::-1], 1), 0)
     try:
-        return candidate_features_parallel(
+        cand = candidate_features_parallel(
             task.env_config, task.planner_spec({"kind": "true"}), np.asarray(seeds),
-            demos.actions, demos.lengths, demos.features, plain(task.cfg.runner), steps=steps)
+            demos.actions, upto, demos.features, plain(task.cfg.runner), steps=steps)
     except NotCompiled as err:
         raise ConfigError(f"{method}: {err}, which the compiled lookahead does not model "
                           "(use irl=choice)") from err
     except ReplayError as err:
         raise ConfigError(f"{method}: {err}: the demonstrations were not recorded on "
                           f"env={name} as configured (use irl=sampled for them)") from err
+    T = min(cand["chosen"].shape[1], ev.shape[1])
+    cand["chosen"][:, :T][~ev[:, :T]] = -1
+    return cand
 
 
 HIGHWAY_IRL: Mapping[str, HighwayIRL] = {
     "choice": HighwayIRL(_fit_choice, background=False, model_policy=True,
-                         needs_planner=True),
+                         needs_planner=True, stepwise=True),
     "maxent": HighwayIRL(_fit_sampled, background=True, check=_check_sampled_ranges,
                          curve=("sample-based MaxEnt IRL: objective", "Adam step")),
     "deep_maxent": HighwayIRL(_fit_deep, background=True,
                               check=functools.partial(_check_sampled_ranges, network=True)),
     "deep_choice": HighwayIRL(_fit_deep_choice, background=False, model_policy=True,
-                              needs_planner=True, compiled=True),
+                              needs_planner=True, compiled=True, stepwise=True),
 }
 """``irl.name`` -> the method on the highway task (``irl=sampled`` is ``maxent`` with
 background samples)."""

@@ -95,6 +95,9 @@ class TabularTask(Task):
             raise ConfigError(f"relearn={cfg.relearn.name} needs {able}, not irl={name}: "
                               + NEEDS[needs])
         method.check(cfg)
+        if cfg.relearn.get("samples") is not None:
+            raise ConfigError(f"relearn.samples applies to env=highway only: env={cfg.env.name} "
+                              "judges a state's risk exactly, on its model")
         if cfg.env.horizon is None and not cfg.env.get("generate") and not cls.horizon_from_env:
             raise ConfigError(f"env={cfg.env.name} sets no env.horizon (steps per episode)")
         kinds = str(cfg.env.features).split("+")
