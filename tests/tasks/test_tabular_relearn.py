@@ -201,3 +201,19 @@ def test_segments_on_the_thesis_grid(tmp_path):
     u_opt, u_user = (expected_return(task.mdp, x, rewards=own) for x in (task.optimum[0], user))
     want = (expected_return(task.mdp, relearned, rewards=own) - u_opt) / (u_user - u_opt)
     assert p[name]["relearned"]["preference_kept_own"] == pytest.approx(want)
+
+
+def test_bounded_plans_share_threads_only_while_each_fits_the_threaded_budget():
+    """Personas planned against the bounds on threads each hold a plan (the augmented policy
+    table and a backward step's arrays): above the threaded budget they are judged one at a
+    time, as large re-learning tables are."""
+    from tiebreak.api import compose
+    from tiebreak.tasks import task_class
+    from tiebreak.tasks.tabular_budget import THREADED_TABLES, evaluate_threads
+
+    cfg = compose(["relearn=bounded", "runner.workers=2"])
+    assert evaluate_threads(cfg, 1e3) == 2
+    assert evaluate_threads(cfg, 1e3, plan_bytes=THREADED_TABLES + 1) == 1
+    task = task_class(str(cfg.env.kind))(cfg)
+    assert task.evaluate_workers() == 2  # the grid's plan is small
+    assert 0 < task.augmented.bytes() < THREADED_TABLES

@@ -403,10 +403,14 @@ class TabularTask(Task):
         vectorised rollouts (numpy and numba release the GIL), and the model it reads is
         built before the threads start."""
         _ = self.mdp.matrix, self.optimum, self.risky, self.anchored  # cached once, shared
-        if self.relearners[str(self.cfg.relearn.name)].fits_optimal:
+        relearner = self.relearners[str(self.cfg.relearn.name)]
+        if relearner.fits_optimal:
             _ = self.optimal_fit
+        # a bounded plan's working set, on the whole lattice: at most what the window holds
+        plan = float(self.augmented.bytes()) if relearner.bounded else 0.0
         mdp = self.mdp
-        return self.evaluate_threads(self.cfg, float(mdp.horizon) * mdp.n_states * mdp.n_actions)
+        return self.evaluate_threads(self.cfg, float(mdp.horizon) * mdp.n_states * mdp.n_actions,
+                                     plan)
 
     def recover_all(self, jobs: Sequence[tuple[Episodes, Mapping[str, np.ndarray]]],
                     done: Callable[[int], None] = lambda n: None) -> list[Recovered]:

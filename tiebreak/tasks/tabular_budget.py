@@ -55,12 +55,13 @@ def irl_threads(cfg: Any) -> int:
     return min(threads(cfg.get("runner")), int(ic.folds))
 
 
-def evaluate_threads(cfg: Any, hsa: float) -> int:
+def evaluate_threads(cfg: Any, hsa: float, plan_bytes: float = 0.0) -> int:
     """Personas the evaluate loop judges at once: ``runner.workers`` (at most one per
     persona), while each one's re-learning tables (:data:`RELEARN_BYTES` per ``(t, s, a)`` of
-    ``hsa``) stay within :data:`THREADED_TABLES`; one persona at a time above."""
+    ``hsa``, or ``plan_bytes``, a bounded plan's working set, where larger) stay within
+    :data:`THREADED_TABLES`; one persona at a time above."""
     n = min(threads(cfg.get("runner")), max(1, len(cfg.personas)))
-    return n if RELEARN_BYTES * hsa <= THREADED_TABLES else 1
+    return n if max(RELEARN_BYTES * hsa, plan_bytes) <= THREADED_TABLES else 1
 
 
 def map_bytes(cfg: Any, H: int) -> float | None:
