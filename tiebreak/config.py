@@ -344,3 +344,16 @@ def validate(cfg: DictConfig) -> None:
             if term.add is None and term.value is None:
                 raise ConfigError(f"personas.{name}.preferences[{i}] has neither add nor value: "
                                   "it would change nothing")
+
+
+def memory_limit_gb(cfg: DictConfig) -> float | None:
+    """``limits.memory_gb``, or 80 % of the machine's memory when null (None: unknown)."""
+    import os
+
+    limit_gb = cfg.limits.memory_gb
+    if limit_gb is None:
+        try:
+            limit_gb = 0.8 * os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES") / 2**30
+        except (ValueError, OSError, AttributeError):  # not a POSIX system: no check
+            return None
+    return float(limit_gb)

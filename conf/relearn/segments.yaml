@@ -7,7 +7,7 @@
 # reference: an acceptable user policy, else the optimal policy (docs/method.md, "Re-learning
 # methods" and "Bounded planning"). On highway, which has no model, a state is risky where the
 # optimal planner's lookahead finds no first action crash-free in a share min_in_bounds of its
-# samples, the choice model is fitted on the kept prefixes and its user planner re-learned.
+# samples, the choice model is fitted on the kept prefixes and its user policy re-learned.
 defaults:
   - /schema/relearn/segments@_here_
   - _self_

@@ -85,3 +85,15 @@ def test_highway_run_with_segments(tmp_path):
         assert rec["kept_steps"] == rec["decisions"] > 0 and rec["samples"] == 8
         assert 0.0 <= after["collision_rate"] <= 1.0
     assert out["personas"]["crasher"]["relearned"]["recovered"]["cut_demos"] >= 1
+
+
+def test_recorded_demonstrations_shorter_than_the_env_horizon_are_cut_too(crasher):
+    """A keyboard recording is padded to its longest episode, not to the env's horizon."""
+    task, eps = crasher
+    T = int(eps.lengths.max())
+    short = Episodes(eps.actions[:, :T], eps.rewards[:, :T], eps.lengths, eps.terminated,
+                     None, eps.features[:, :T + 1], eps.extras)
+    keep, after = risky_prefix(task, short, 0.9, 4)
+    full, _ = risky_prefix(task, eps, 0.9, 4)
+    assert keep.shape == (len(eps), T)
+    np.testing.assert_array_equal(keep, full[:, :T])

@@ -217,3 +217,14 @@ def test_bounded_plans_share_threads_only_while_each_fits_the_threaded_budget():
     task = task_class(str(cfg.env.kind))(cfg)
     assert task.evaluate_workers() == 2  # the grid's plan is small
     assert 0 < task.augmented.bytes() < THREADED_TABLES
+
+
+def test_a_plan_larger_than_the_memory_limit_is_refused_before_anything_is_written(tmp_path):
+    from tests.conftest import run_cli
+
+    # Taxi's plan on the whole lattice is about 0.7 GiB, its other arrays about 0.2
+    bad = run_cli("run", "env=taxi", "relearn=bounded", "limits.memory_gb=0.5",
+                  f"artifacts.root={tmp_path / 'store'}", cwd=tmp_path)
+    assert bad.returncode == 2 and len(bad.stderr.strip().splitlines()) == 1
+    assert "relearn=bounded on env=taxi plans with about 0.7 GiB" in bad.stderr
+    assert "limits.memory_gb" in bad.stderr and not (tmp_path / "store").exists()

@@ -399,6 +399,9 @@ def observation_inputs(raw: np.ndarray, params: Mapping | None = None,
     absent), with no gap, lane or crash computed for the network."""
     k = lookahead_kernel
     raw = np.asarray(raw, float)
+    if raw.shape[-1] != k.N_RAW:
+        raise ValueError(f"raw observables of {raw.shape[-1]} columns, not {k.N_RAW}: recorded "
+                         "by another tiebreak version")
     if inputs == "kinematics":
         return raw[..., k.R_KIN + 2:k.N_RAW]
     if inputs != "raw":

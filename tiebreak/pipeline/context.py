@@ -15,7 +15,7 @@ from typing import Any
 import numpy as np
 from omegaconf import DictConfig, OmegaConf
 
-from tiebreak.config import plain
+from tiebreak.config import memory_limit_gb, plain
 from tiebreak.errors import ConfigError, TiebreakError
 from tiebreak.progress import stage as progress_stage
 from tiebreak.runners import serial_blas
@@ -86,19 +86,6 @@ def _check_datasets(cfg: DictConfig) -> None:
                 check_dataset_id(p.minari)
             except ValueError as err:
                 raise ConfigError(f"personas.{name}.minari: {err}") from err
-
-
-def memory_limit_gb(cfg: DictConfig) -> float | None:
-    """``limits.memory_gb``, or 80 % of the machine's memory when null (None: unknown)."""
-    import os
-
-    limit_gb = cfg.limits.memory_gb
-    if limit_gb is None:
-        try:
-            limit_gb = 0.8 * os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES") / 2**30
-        except (ValueError, OSError, AttributeError):  # not a POSIX system: no check
-            return None
-    return float(limit_gb)
 
 
 def _check_memory(cfg: DictConfig, needs: dict[str, float]) -> None:

@@ -404,9 +404,10 @@ class HighwayTask(Task):
         phi = episodes.features[:, 1:]  # [N, T, F]: after each step
         if "raw_inputs" in user:  # irl=deep_choice: a network of the observables
             from tiebreak.envs.highway import observation_inputs
+            from tiebreak.envs.lookahead_kernel import N_RAW
 
             raw = episodes.extras.get("raw")
-            if raw is None:  # episodes from elsewhere that kept none
+            if raw is None or np.shape(raw)[-1] != N_RAW:  # kept none, or an older layout
                 return None
             x = np.nan_to_num(observation_inputs(raw, self.env_config.get("features"),
                                                  network_inputs(user)))

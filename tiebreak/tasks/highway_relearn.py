@@ -57,7 +57,10 @@ def no_crash_share(task: Any, demos: Episodes, samples: int) -> np.ndarray:
         cand = candidate_features_parallel(task.env_config, planner, np.asarray(seeds),
                                            demos.actions, demos.lengths, demos.features,
                                            plain(task.cfg.runner), steps=True)
-    except (NotCompiled, ReplayError) as err:
+    except NotCompiled as err:
+        raise ConfigError(f"relearn=segments: {err}, which the compiled lookahead does not "
+                          "model (use relearn=filter)") from err
+    except ReplayError as err:
         raise ConfigError(f"relearn=segments: {err} (use relearn=filter)") from err
     crashed = (cand["raw"][..., R_CRASHED] == 1).any(-1)  # [N, T, A, S]
     candidate = np.isfinite(cand["phi"][..., 0])  # [N, T, A]: not a no-op, not past the end
@@ -74,7 +77,8 @@ def risky_prefix(task: Any, demos: Episodes, min_share: float, samples: int
     step = demos.step_mask()
     N, T = step.shape
     after = np.full((N, T), np.nan)
-    after[:, :-1] = share[:, 1:]  # the state after step t is the one decision t + 1 judges
+    n = min(T, share.shape[1])  # recorded episodes may be padded to less than the env horizon
+    after[:, :n - 1] = share[:, 1:n]  # the state after step t is the one decision t + 1 judges
     last = demos.lengths - 1
     after[np.arange(N), last] = np.where(demos.terminated, 0.0, 1.0)  # a crash, or the end
     after[~step] = np.nan

@@ -17,7 +17,7 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from tiebreak.config import plain
+from tiebreak.config import memory_limit_gb, plain
 from tiebreak.demos.personas import Persona
 from tiebreak.envs.tabular_rollouts import sample_rollouts
 from tiebreak.errors import ConfigError, TiebreakError
@@ -228,7 +228,13 @@ class TabularTask(Task):
         self._check_anchor()
         relearner = self.relearners.get(str(self.cfg.relearn.name))
         if relearner is not None and relearner.bounded:
-            _ = self.augmented  # its refusals before any stage writes
+            plan = self.augmented.bytes()  # its refusals before any stage writes
+            limit = memory_limit_gb(self.cfg)
+            if limit is not None and plan > limit * 2**30:
+                raise ConfigError(f"relearn={self.cfg.relearn.name} on env={self.cfg.env.name} "
+                                  f"plans with about {plan / 2**30:.1f} GiB, more than the "
+                                  f"{limit:.1f} GiB limit (limits.memory_gb): use "
+                                  "relearn=ties or a shorter env.horizon")
         for name, p in self.cfg.personas.items():
             try:
                 Persona.from_config(name, plain(p)).reward(self.mdp, self.states_matching)
