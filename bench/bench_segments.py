@@ -11,6 +11,11 @@ and rollouts are shared; only the remedy differs). Writes ``bench/out/segments.j
     make bench-segments
     python bench/bench_segments.py --seeds 1,2,3 --size 15
     python bench/bench_segments.py --render     # the docs' table from the saved JSON
+    python bench/bench_segments.py --highway    # highway's drivers, demo seeds 0 and 37
+
+``--highway`` runs highway's default pipeline instead (its three drivers; ``filter``, ``ties``
+and ``segments``, ``bounded`` needing a model), on ``--seeds`` as demo seeds (default 0, 37),
+and writes ``bench/out/segments_highway.json`` and the block ``segments_highway``.
 """
 
 from __future__ import annotations
@@ -28,6 +33,7 @@ import yaml
 ROOT = Path(__file__).resolve().parents[1]
 OUT = ROOT / "bench" / "out"
 METHODS = ("filter", "ties", "bounded", "segments")
+HIGHWAY_METHODS = ("filter", "ties", "segments")
 LAVA_BLIND = {"env": "grid", "description": "blind to lava: a lava cell is a plain step to it",
               "rationality": 10.0, "preferences": [{"cells": ["L"], "value": -0.3}]}
 
@@ -51,6 +57,12 @@ def cases(conf: Path, seeds: list[int], size: int) -> list[tuple[str, list[str],
     return out
 
 
+def highway_cases(seeds: list[int]) -> list[tuple[str, list[str], str | None, list[str]]]:
+    """Highway's default run on each demo seed, its three drivers reported."""
+    return [(f"highway demo seed {s}", ["env=highway", f"demos.seed={s}"], None,
+             ["crasher", "aggressive", "cautious"]) for s in seeds]
+
+
 def run_case(overrides: list[str], config_dir: str | None, store: Path, method: str
              ) -> dict[str, Any]:
     from tiebreak import pipeline
@@ -61,12 +73,12 @@ def run_case(overrides: list[str], config_dir: str | None, store: Path, method: 
     return pipeline.run(cfg).summary
 
 
-def row(entry: dict[str, Any], method: str) -> dict[str, Any]:
+def row(entry: dict[str, Any], method: str, failure: str = "failure_rate") -> dict[str, Any]:
     after = entry["relearned"]
     rec = after.get("recovered") or {}
     return {"method": method, "verdict_before": entry["verdict"],
             "within_before": entry["within_fraction"], "verdict": after["verdict"],
-            "within": after["within_fraction"], "failure_rate": after.get("failure_rate"),
+            "within": after["within_fraction"], "failure_rate": after.get(failure),
             "preference_kept": after.get("preference_kept"),
             "preference_kept_own": after.get("preference_kept_own"),
             "kept_demos": f"{after['kept_demos']}/{after['total_demos']}",
@@ -98,7 +110,8 @@ def cells(r: dict[str, Any]) -> list[str]:
 
 
 def render(out: dict[str, Any], note: str = "") -> str:
-    """The table, printed and written into docs/benchmarks.md (block ``segments``)."""
+    """The table, printed and written into docs/benchmarks.md (block ``segments``, or
+    ``segments_highway``)."""
     sys.path.insert(0, str(ROOT / "bench"))
     from tables import markdown, update
 
@@ -106,27 +119,37 @@ def render(out: dict[str, Any], note: str = "") -> str:
     rows = sorted(out["rows"], key=lambda r: (r["case"], r["persona"], order[r["method"]]))
     text = markdown(HEADER, [cells(r) for r in rows])
     print(text)
-    update("segments", text, "make bench-segments",
-           note=f"user maps {out['size']}x{out['size']} of seeds "
-                f"{', '.join(map(str, out['seeds']))}" + (f"; {note}" if note else ""))
+    if out.get("highway"):
+        update("segments_highway", text, "python bench/bench_segments.py --highway",
+               note=f"demo seeds {', '.join(map(str, out['seeds']))}; failures are collisions"
+               + (f"; {note}" if note else ""))
+    else:
+        update("segments", text, "make bench-segments",
+               note=f"user maps {out['size']}x{out['size']} of seeds "
+                    f"{', '.join(map(str, out['seeds']))}" + (f"; {note}" if note else ""))
     return text
 
 
 def main(argv: list[str] | None = None) -> dict[str, Any]:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--seeds", default="1,2,3", help="user-map seeds (default 1,2,3)")
+    ap.add_argument("--seeds", default=None,
+                    help="user-map seeds (default 1,2,3), or highway demo seeds (0,37)")
+    ap.add_argument("--highway", action="store_true", help="highway's drivers instead")
     ap.add_argument("--size", type=int, default=15, help="user-map side (default 15)")
     ap.add_argument("--out", type=Path, default=OUT)
     ap.add_argument("--render", action="store_true",
                     help="write the docs' table from the saved JSON, running nothing")
     ap.add_argument("--note", default="", help="what else a reader of the table must know")
     args = ap.parse_args(argv)
+    name = "segments_highway.json" if args.highway else "segments.json"
     if args.render:
-        saved = json.loads((args.out / "segments.json").read_text())
+        saved = json.loads((args.out / name).read_text())
         render(saved, args.note)
         return saved
     sys.path.insert(0, str(ROOT))
-    seeds = [int(s) for s in args.seeds.split(",") if s]
+    seeds = [int(s) for s in (args.seeds or ("0,37" if args.highway else "1,2,3")).split(",")
+             if s]
+    methods = HIGHWAY_METHODS if args.highway else METHODS
     results: list[dict[str, Any]] = []
     t0 = time.perf_counter()
     print("| case | persona | remedy | before | after | within after | failures after | "
@@ -134,23 +157,25 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
           "|---|---|---|---|---|---|---|---|---|---|", flush=True)
     with tempfile.TemporaryDirectory() as tmp:
         conf = Path(tmp) / "conf"
-        for label, ov, cdir, personas in cases(conf, seeds, args.size):
+        chosen = highway_cases(seeds) if args.highway else cases(conf, seeds, args.size)
+        for label, ov, cdir, personas in chosen:
             store = Path(tmp) / "".join(c if c.isalnum() else "_" for c in label)
-            for method in METHODS:
+            for method in methods:
                 summary = run_case(ov, cdir, store, method)
-                for name in personas:
-                    r = {"case": label, "persona": name, **row(summary["personas"][name],
-                                                               method)}
+                failure = summary.get("failure_measure") or "failure_rate"
+                for persona in personas:
+                    r = {"case": label, "persona": persona,
+                         **row(summary["personas"][persona], method, failure)}
                     results.append(r)
-                    print(f"| {label} | {name} | {method} | {r['verdict_before']} "
+                    print(f"| {label} | {persona} | {method} | {r['verdict_before']} "
                           f"{_f(r['within_before'])} | {r['verdict']} | {_f(r['within'])} | "
                           f"{_f(r['failure_rate'])} | {_f(r['preference_kept'])} | "
                           f"{r['kept_demos']} | {_f(r['cut_demos'], 'd')} "
                           f"({_f(r['steps_share'], '.0%')}) |", flush=True)
     out = {"rows": results, "seconds": time.perf_counter() - t0,
-           "seeds": seeds, "size": args.size}
+           "seeds": seeds, "size": args.size, "highway": args.highway}
     args.out.mkdir(parents=True, exist_ok=True)
-    (args.out / "segments.json").write_text(json.dumps(out, indent=1))
+    (args.out / name).write_text(json.dumps(out, indent=1))
     render(out, args.note)
     return out
 
