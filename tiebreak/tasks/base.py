@@ -24,7 +24,7 @@ from omegaconf import DictConfig
 from tiebreak.errors import ConfigError, TiebreakError
 from tiebreak.mdp import TabularMDP
 from tiebreak.store import Artifact, Outputs
-from tiebreak.trajectories import Episodes
+from tiebreak.trajectories import STEP_KEEP, Episodes
 
 
 @dataclass(frozen=True)
@@ -99,6 +99,33 @@ def relearn_filter(task: Task, method: DictConfig, user: Mapping[str, np.ndarray
         return None
     rec = task.recover(kept, setup)
     return task.user_policy(rec.arrays), rec
+
+
+def segment_demos(task: Task, method: DictConfig, kept: Episodes | None,
+                  removed: Episodes | None) -> tuple[Episodes, float] | None:
+    """``relearn=segments``' inputs: every demonstration, within the bounds or not, and the
+    ``relearn.min_in_bounds`` of its cut (null: ``risk.acceptable``); None without any."""
+    parts = [e for e in (kept, removed) if e is not None]
+    if not parts:
+        return None
+    rho = method.get("min_in_bounds")
+    return (Episodes.concat(parts) if len(parts) > 1 else parts[0],
+            float(task.cfg.risk.acceptable if rho is None else rho))
+
+
+def segment_evidence(demos: Episodes, keep: np.ndarray) -> tuple[Episodes, dict[str, Any]]:
+    """The demonstrations with the steps ``keep`` ``[N, T]`` marks as their evidence
+    (``extras["step_keep"]``), those with none left out, and the counts the summary reports:
+    kept steps, their share of all demonstrated steps, demonstrations cut and used."""
+    has = keep.any(1)
+    evidence = Episodes(demos.actions, demos.rewards, demos.lengths, demos.terminated,
+                        demos.states, demos.features,
+                        {**demos.extras, STEP_KEEP: keep}).subset(has)
+    steps = int(demos.step_mask().sum())
+    return evidence, {"kept_steps": int(keep.sum()),
+                      "steps_share": float(keep.sum() / max(1, steps)),
+                      "cut_demos": int((keep.sum(1) < demos.lengths).sum()),
+                      "demos_used": int(has.sum())}
 
 
 class Task(ABC):

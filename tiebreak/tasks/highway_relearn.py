@@ -17,9 +17,9 @@ from omegaconf import DictConfig
 
 from tiebreak.config import plain
 from tiebreak.errors import ConfigError
-from tiebreak.tasks.base import Recovered
+from tiebreak.tasks.base import Recovered, segment_demos, segment_evidence
 from tiebreak.tasks.highway_irl import reward_spec
-from tiebreak.trajectories import STEP_KEEP, Episodes
+from tiebreak.trajectories import Episodes
 
 SEGMENT_SAMPLES = 8
 """Noise samples per candidate in judging a state's risk (``relearn.samples`` null)."""
@@ -93,25 +93,16 @@ def relearn_segments(task: Any, method: DictConfig, user: Mapping[str, np.ndarra
     first step into a risky state (:func:`risky_prefix`) is the evidence of the choice model
     (a likelihood over demonstrated decisions: a prefix is evidence as it stands), and the
     user planner for the reward it recovers is the re-learned policy."""
-    parts = [e for e in (kept, removed) if e is not None]
-    if not parts:
+    given = segment_demos(task, method, kept, removed)
+    if given is None:
         return None
-    demos = Episodes.concat(parts) if len(parts) > 1 else parts[0]
-    share = method.get("min_in_bounds")
-    share = float(task.cfg.risk.acceptable if share is None else share)
+    demos, share = given
     samples = method.get("samples")
     samples = SEGMENT_SAMPLES if samples is None else int(samples)
     keep, _ = risky_prefix(task, demos, share, samples)
-    has = keep.any(1)
-    if not has.any():
+    if not keep.any():
         return None
-    evidence = Episodes(demos.actions, demos.rewards, demos.lengths, demos.terminated,
-                        demos.states, demos.features,
-                        {**demos.extras, STEP_KEEP: keep}).subset(has)
+    evidence, counts = segment_evidence(demos, keep)
     rec = task.recover(evidence, setup)
-    steps = int(demos.step_mask().sum())
-    rec.summary.update(method="segments", min_in_bounds=share, samples=samples,
-                       kept_steps=int(keep.sum()), steps_share=float(keep.sum() / max(1, steps)),
-                       cut_demos=int((keep.sum(1) < demos.lengths).sum()),
-                       demos_used=int(has.sum()))
+    rec.summary.update(method="segments", min_in_bounds=share, samples=samples, **counts)
     return task.user_policy(rec.arrays), rec

@@ -14,8 +14,8 @@ import numpy as np
 from tiebreak.evaluation.risk import exact_sides
 from tiebreak.learners.bounded import bounded_policy, in_bounds_at, outside
 from tiebreak.mdp import finite_horizon_vi
-from tiebreak.tasks.base import Recovered, Relearner
-from tiebreak.trajectories import STEP_KEEP, Episodes
+from tiebreak.tasks.base import Recovered, Relearner, segment_demos, segment_evidence
+from tiebreak.trajectories import Episodes
 
 Result = tuple[np.ndarray, Recovered] | None
 
@@ -139,26 +139,17 @@ def segments(task: Any, method: Any, user: Mapping[str, np.ndarray], kept: Episo
     over demonstrated steps: a prefix is evidence as it stands); the policy maximises the
     reward recovered from it while ending outside the bounds no more often than the reference
     (:func:`_bounded`)."""
-    parts = [e for e in (kept, removed) if e is not None]
-    if not parts:
+    given = segment_demos(task, method, kept, removed)
+    if given is None:
         return None
-    demos = Episodes.concat(parts) if len(parts) > 1 else parts[0]
-    rho = method.get("min_in_bounds")
-    rho = float(task.cfg.risk.acceptable if rho is None else rho)
+    demos, rho = given
     keep, _ = risky_prefix(task, demos, bounds, rho)
     if not keep.any():
         return None
-    has = keep.any(1)
-    evidence = Episodes(demos.actions, demos.rewards, demos.lengths, demos.terminated,
-                        demos.states, demos.features,
-                        {**demos.extras, STEP_KEEP: keep}).subset(has)
+    evidence, counts = segment_evidence(demos, keep)
     rec = task.recover(evidence, setup)
     policy, info = _bounded(task, rec.arrays["rewards"], bounds, user["policy"], user_verdict)
-    steps = int(demos.step_mask().sum())
-    rec.summary.update(method="segments", min_in_bounds=rho, kept_steps=int(keep.sum()),
-                       steps_share=float(keep.sum() / max(1, steps)),
-                       cut_demos=int((keep.sum(1) < demos.lengths).sum()),
-                       demos_used=int(has.sum()), **info)
+    rec.summary.update(method="segments", min_in_bounds=rho, **counts, **info)
     return policy, Recovered({**rec.arrays, "policy": policy}, rec.summary)
 
 
