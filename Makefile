@@ -70,7 +70,7 @@ bench-drivers: $(STAMP)  ## the scripted highway drivers over 300 seeds (0-299, 
 	$(BIN)/python bench/bench_drivers.py --first-seed 0
 	$(BIN)/python bench/bench_drivers.py --first-seed 1000
 
-bench-highway-fidelity: $(STAMP)  ## highway user planners against their demonstrations and the drivers' own verdicts, demo seeds 0-9, irl=deep_choice (default, raw observables) vs its Kinematics-observation network vs irl=choice vs irl=sampled
+bench-highway-fidelity: $(STAMP)  ## highway user planners against their demonstrations and the drivers' own verdicts, demo seeds 0-9, irl=deep_choice on the Kinematics observation (default) and on the raw observables vs irl=choice vs irl=sampled
 	$(BIN)/python bench/bench_highway_fidelity.py
 
 clean:

@@ -12,8 +12,8 @@ policy's collisions; then it checks the fidelity targets:
 * aggressive's and cautious's verdicts agree with the oracle's on at least 8 of 10 seeds;
 * the re-learned policies collide at most 2 points above the optimal policy.
 
-    make bench-highway-fidelity  # seeds 0-9: deep_choice, deep_choice_kinematics, choice, sampled
-    python bench/bench_highway_fidelity.py --irl deep_choice_kinematics --resume  # one method added
+    make bench-highway-fidelity  # seeds 0-9: deep_choice_kinematics (the default), _raw, choice, sampled
+    python bench/bench_highway_fidelity.py --irl deep_choice_raw --resume  # one method added
     python bench/bench_highway_fidelity.py --seeds 0,1 --irl choice
     python bench/bench_highway_fidelity.py --resume   # keep the runs already in the output
 
@@ -33,7 +33,8 @@ from pathlib import Path
 
 OUT = Path(__file__).resolve().parent / "out" / "highway_fidelity.json"
 DRIVERS = ("aggressive", "cautious")
-METHODS = {"deep_choice_kinematics": ["irl=deep_choice", "irl.inputs=kinematics"]}
+METHODS = {"deep_choice_kinematics": ["irl=deep_choice", "irl.inputs=kinematics"],
+           "deep_choice_raw": ["irl=deep_choice", "irl.inputs=raw"]}
 """Method labels that are more than ``irl=<label>``: their overrides."""
 
 
@@ -100,7 +101,7 @@ def table(runs: list[dict]) -> str:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", default="0,1,2,3,4,5,6,7,8,9")
-    ap.add_argument("--irl", default="deep_choice,deep_choice_kinematics,choice,sampled",
+    ap.add_argument("--irl", default="deep_choice_kinematics,deep_choice_raw,choice,sampled",
                     help="IRL methods: irl= options, or " + ", ".join(METHODS))
     ap.add_argument("--store", default=None, help="artifact store (default: a new temp dir)")
     ap.add_argument("--resume", action="store_true", help="keep the runs already in the output")

@@ -155,6 +155,14 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     print("| case | persona | remedy | before | after | within after | failures after | "
           "preference kept | demos kept | demos with a step dropped (steps kept) |\n"
           "|---|---|---|---|---|---|---|---|---|---|", flush=True)
+    args.out.mkdir(parents=True, exist_ok=True)
+
+    def save() -> dict[str, Any]:  # after every remedy, so a stopped run keeps what it measured
+        out = {"rows": results, "seconds": time.perf_counter() - t0,
+               "seeds": seeds, "size": args.size, "highway": args.highway}
+        (args.out / name).write_text(json.dumps(out, indent=1))
+        return out
+
     with tempfile.TemporaryDirectory() as tmp:
         conf = Path(tmp) / "conf"
         chosen = highway_cases(seeds) if args.highway else cases(conf, seeds, args.size)
@@ -172,10 +180,8 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
                           f"{_f(r['failure_rate'])} | {_f(r['preference_kept'])} | "
                           f"{r['kept_demos']} | {_f(r['cut_demos'], 'd')} "
                           f"({_f(r['steps_share'], '.0%')}) |", flush=True)
-    out = {"rows": results, "seconds": time.perf_counter() - t0,
-           "seeds": seeds, "size": args.size, "highway": args.highway}
-    args.out.mkdir(parents=True, exist_ok=True)
-    (args.out / name).write_text(json.dumps(out, indent=1))
+                save()
+    out = save()
     render(out, args.note)
     return out
 

@@ -178,7 +178,7 @@ class DeepMaxEntIRLConfig(IRLBase):
 
 @dataclass
 class DeepChoiceIRLConfig(IRLBase):
-    """``irl=deep_choice``: the choice model with a network reward of the raw observables."""
+    """``irl=deep_choice``: the choice model with a network reward of the observables."""
 
     inputs: str = MISSING  # raw: gaps, speeds, heading, crash | kinematics: the Kinematics obs.
     lr: float = MISSING  # Adam step size

@@ -1,18 +1,19 @@
 # Choice-model IRL with a network reward (tiebreak/irl/choice_deep.py; docs/method.md): the
 # conditional logit of irl=choice over the planner's candidates, its hand-made features
-# replaced by a sigmoid MLP of the raw observables after every lookahead decision (gaps of
-# every lane and of the ego's, speeds, heading error, crash), beside the true reward and the
-# lane-change indicator. Needs a task with a lookahead planner (highway).
+# replaced by a sigmoid MLP of the observation after every lookahead decision (irl.inputs),
+# beside the true reward and the lane-change indicator. Needs a task with a lookahead planner
+# (highway).
 defaults:
   - /schema/irl/deep_choice@_here_
   - _self_
 name: deep_choice
 gamma: 1.0
-inputs: raw         # raw: gaps of every lane, speeds, heading error, crash | kinematics:
-                    # highway-env's Kinematics observation (5 vehicles' x, y, vx, vy)
+inputs: kinematics  # kinematics: highway-env's Kinematics observation (the ego's and its 4
+                    # nearest vehicles' y, vx, vy, relative x) | raw: gaps of every lane,
+                    # speeds, heading error, crash (docs/results.md, "Fidelity over demo seeds")
 iterations: 300     # Adam steps
 lr: 0.01
-hidden: [32]        # raw observables -> 32 -> 1, a sigmoid between
+hidden: [32]        # inputs -> 32 -> 1, a sigmoid between
 weight_decay: 1.0e-3  # on the network's weights; the true reward's weight is the anchor
 user_policy: planner  # planner: the argmax planner for the recovered reward | model: the fit
 planner_gamma: 1.0

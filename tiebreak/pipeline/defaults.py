@@ -60,7 +60,8 @@ def _irl(cls: type[Task], profile: str, relearn: str | None = None,
             None, cls.choice_learner):
         return Choice("irl", "deep_choice", "no model, a lookahead planner: a Boltzmann choice "
                       "model over the planner's candidate actions with a network reward of "
-                      "the lookahead's raw observables, fitted on the demonstrated decisions")
+                      "highway-env's Kinematics observation after each lookahead decision, "
+                      "fitted on the demonstrated decisions")
     if not cls.exact:
         return Choice("irl", "sampled", ("thesis: " if profile == "thesis" else "")
                       + "no model: MaxEnt IRL on importance-weighted samples")
