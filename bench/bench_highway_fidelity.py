@@ -137,7 +137,8 @@ def summary_lines(runs: list[dict]) -> list[str]:
     out = []
     for irl in sorted({r["irl"] for r in runs}):
         t = tallies([r for r in runs if r["irl"] == irl])
-        out.append(f"irl={irl}: {t['seeds']} seeds; user collisions within 5 points of the "
+        label = irl if irl in METHODS else f"irl={irl}"
+        out.append(f"{label}: {t['seeds']} seeds; user collisions within 5 points of the "
                    f"demonstrations' {t['collisions_within_5_points']} (target >= 9 each); "
                    f"verdict = the driver's own {t['verdict_agrees_with_oracle']} (target >= 8 "
                    f"each); crasher unacceptable {t['crasher_unacceptable']}; re-learned within "

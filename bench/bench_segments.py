@@ -12,6 +12,7 @@ and rollouts are shared; only the remedy differs). Writes ``bench/out/segments.j
     python bench/bench_segments.py --seeds 1,2,3 --size 15
     python bench/bench_segments.py --render     # the docs' table from the saved JSON
     python bench/bench_segments.py --highway    # highway's drivers, demo seeds 0 and 37
+    python bench/bench_segments.py --highway irl.inputs=raw   # overrides of every run
 
 ``--highway`` runs highway's default pipeline instead (its three drivers; ``filter``, ``ties``
 and ``segments``, ``bounded`` needing a model), on ``--seeds`` as demo seeds (default 0, 37),
@@ -120,7 +121,8 @@ def render(out: dict[str, Any], note: str = "") -> str:
     text = markdown(HEADER, [cells(r) for r in rows])
     print(text)
     if out.get("highway"):
-        update("segments_highway", text, "python bench/bench_segments.py --highway",
+        update("segments_highway", text, " ".join(["python bench/bench_segments.py --highway",
+                                                  *out.get("overrides", [])]),
                note=f"demo seeds {', '.join(map(str, out['seeds']))}; failures are collisions"
                + (f"; {note}" if note else ""))
     else:
@@ -140,11 +142,11 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     ap.add_argument("--render", action="store_true",
                     help="write the docs' table from the saved JSON, running nothing")
     ap.add_argument("--note", default="", help="what else a reader of the table must know")
-    args = ap.parse_args(argv)
+    args, extra = ap.parse_known_args(argv)  # the rest: overrides of every case's run
     name = "segments_highway.json" if args.highway else "segments.json"
     if args.render:
         saved = json.loads((args.out / name).read_text())
-        render(saved, args.note)
+        render(saved, args.note or saved.get("note", ""))
         return saved
     sys.path.insert(0, str(ROOT))
     seeds = [int(s) for s in (args.seeds or ("0,37" if args.highway else "1,2,3")).split(",")
@@ -158,8 +160,9 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     args.out.mkdir(parents=True, exist_ok=True)
 
     def save() -> dict[str, Any]:  # after every remedy, so a stopped run keeps what it measured
-        out = {"rows": results, "seconds": time.perf_counter() - t0,
-               "seeds": seeds, "size": args.size, "highway": args.highway}
+        out = {"rows": results, "seconds": time.perf_counter() - t0, "seeds": seeds,
+               "size": args.size, "highway": args.highway, "overrides": extra,
+               "note": args.note}
         (args.out / name).write_text(json.dumps(out, indent=1))
         return out
 
@@ -169,7 +172,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         for label, ov, cdir, personas in chosen:
             store = Path(tmp) / "".join(c if c.isalnum() else "_" for c in label)
             for method in methods:
-                summary = run_case(ov, cdir, store, method)
+                summary = run_case([*ov, *extra], cdir, store, method)
                 failure = summary.get("failure_measure") or "failure_rate"
                 for persona in personas:
                     r = {"case": label, "persona": persona,

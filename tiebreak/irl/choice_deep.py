@@ -1,6 +1,7 @@
 """Choice-model IRL with a network reward over the planner's lookahead steps (``irl=deep_choice``;
 the conditional logit of :mod:`tiebreak.irl.choice` with the linear reward of hand-made
-features replaced by a network of raw observables, as deep MaxEnt IRL replaces linear MaxEnt,
+features replaced by a network of the observation (``irl.inputs``: highway-env's Kinematics
+observation by default, or the raw observables), as deep MaxEnt IRL replaces linear MaxEnt,
 Wulfmeier et al. 2016).
 
 At each demonstrated decision ``m`` the planner simulates every candidate first action ``a`` on

@@ -308,7 +308,7 @@ class Task(ABC):
     relearners: ClassVar[Mapping[str, Relearner]] = {
         "filter": Relearner(relearn_filter, same_when_all_kept=True)}
     """``relearn.name`` -> its method; a task kind adds its own (tabular: ``ties``,
-    ``segments``, ``prior``, ``failures``; highway: ``ties``)."""
+    ``bounded``, ``segments``, ``prior``, ``failures``; highway: ``ties``, ``segments``)."""
 
     def relearn(self, method: DictConfig, user: Mapping[str, np.ndarray], kept: Episodes | None,
                 setup: Mapping[str, np.ndarray], removed: Episodes | None = None,
