@@ -8,9 +8,10 @@ defaults:
   - _self_
 name: deep_choice
 gamma: 1.0
-inputs: kinematics  # kinematics: highway-env's Kinematics observation (the ego's and its 4
-                    # nearest vehicles' y, vx, vy, relative x) | raw: gaps of every lane,
-                    # speeds, heading error, crash (docs/results.md, "Fidelity over demo seeds")
+inputs: kinematics  # kinematics: highway-env's Kinematics observation (the ego's y, vx, vy;
+                    # its 4 nearest vehicles' presence, relative x, y, vx, vy) | raw: gaps of
+                    # every lane, speeds, heading error, crash (docs/results.md, "Fidelity
+                    # over demo seeds")
 iterations: 300     # Adam steps
 lr: 0.01
 hidden: [32]        # inputs -> 32 -> 1, a sigmoid between
